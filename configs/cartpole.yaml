@@ -1,0 +1,58 @@
+# The paper's CartPole experiment: a depth-2 tree over (cart position, pole angle),
+# R = (0, 1), Adam with lr 1e-3 and weight decay 1e-3, 2,000 training pairs of 20-step snippets.
+seed_everything: 0
+test_after_fit: true          # evaluate the best checkpoint on the test split after fit
+trainer:
+  max_epochs: 30
+  accelerator: cpu
+  deterministic: true
+  log_every_n_steps: 50
+  enable_model_summary: false
+  logger:
+    class_path: ddt_lightning.tracking.MLFlowLogger
+    init_args:
+      experiment_name: cartpole
+      tracking_uri: sqlite:///mlruns/mlflow.db   # MLFLOW_TRACKING_URI overrides this
+      log_model: true                            # upload the checkpoints as run artifacts
+  callbacks:
+    - class_path: lightning.pytorch.callbacks.ModelCheckpoint
+      init_args:
+        monitor: val/pref_acc
+        mode: max
+        save_last: true
+        filename: "best-{epoch}"
+model:
+  depth: 2
+  num_classes: 2
+  reward_range: [0.0, 1.0]
+  reward_values: null
+  beta: 1.0
+  learn_beta: false           # beta is fixed at 1.0
+  lr: 0.001
+  weight_decay: 0.001
+  balance_penalty: 0.0        # Frosst & Hinton penalty off
+data:
+  class_path: ddt_lightning.data.GymPreferenceDataModule
+  init_args:
+    env_id: CartPole-v1
+    features: [0, 2]          # cart position, pole angle
+    true_reward:
+      class_path: ddt_lightning.data.CartPoleUprightReward
+      init_args:
+        x_limit: 2.4
+        angle_limit_deg: 12.0
+    num_trajectories: 200
+    horizon: 100
+    val_fraction: 0.2
+    test_fraction: 0.2
+    snippet_length: 20
+    num_train_pairs: 2000
+    num_val_pairs: 500
+    num_test_pairs: 500
+    temperature: 0.0
+    flip_rate: 0.0
+    ties: drop
+    seed: 0
+    cache_dir: .cache/ddt_lightning
+    batch_size: 32
+    eval_batch_size: 512

@@ -1,0 +1,56 @@
+"""Argument checks that fail with one line: ``"<arg> must be <rule> but got <value>."``."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable
+from typing import Any
+
+import torch
+
+
+def require(condition: bool, arg: str, rule: str, value: Any) -> None:
+    """Raise ``ValueError("<arg> must be <rule> but got <value>.")`` unless ``condition`` holds."""
+    if not condition:
+        raise ValueError(f"{arg} must be {rule} but got {value!r}.")
+
+
+def require_int_at_least(value: Any, arg: str, minimum: int) -> None:
+    """Require an integer (not a bool) that is at least ``minimum``."""
+    require(
+        isinstance(value, int) and not isinstance(value, bool) and value >= minimum,
+        arg,
+        f"an integer >= {minimum}",
+        value,
+    )
+
+
+def require_positive(value: Any, arg: str) -> None:
+    """Require a finite number greater than zero."""
+    require(
+        isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value) and value > 0,
+        arg,
+        "a finite number > 0",
+        value,
+    )
+
+
+def require_fraction(value: Any, arg: str, *, open_right: bool = False) -> None:
+    """Require a number in [0, 1] (or [0, 1) when ``open_right``)."""
+    ok = isinstance(value, (int, float)) and not isinstance(value, bool) and 0 <= value and (
+        value < 1 if open_right else value <= 1
+    )
+    require(ok, arg, "in [0, 1)" if open_right else "in [0, 1]", value)
+
+
+def require_choice(value: Any, arg: str, choices: Iterable[str]) -> None:
+    """Require ``value`` to be one of ``choices``."""
+    choices = tuple(choices)
+    require(value in choices, arg, f"one of {{{', '.join(repr(c) for c in choices)}}}", value)
+
+
+def require_finite(tensor: torch.Tensor, arg: str) -> None:
+    """Require every entry of a tensor to be finite (no NaN or inf)."""
+    if tensor.is_floating_point() and not bool(torch.isfinite(tensor).all()):
+        bad = int((~torch.isfinite(tensor)).sum())
+        raise ValueError(f"{arg} must be finite (no NaN or inf) but got {bad} non-finite values.")

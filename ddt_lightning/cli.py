@@ -1,0 +1,62 @@
+"""The ``ddt-lightning`` command: LightningCLI subcommands (fit, validate, test, predict)."""
+
+from __future__ import annotations
+
+import importlib
+import sys
+import warnings
+
+from lightning.pytorch.cli import LightningArgumentParser, LightningCLI
+
+from ddt_lightning.data.datamodules import PreferenceDataModule
+from ddt_lightning.module import DDTRewardModel
+from ddt_lightning.tracking import LogConfigToRun
+
+
+class DDTLightningCLI(LightningCLI):
+    """LightningCLI with the data chosen by ``class_path``, the model sized by the data, and a test after fit."""
+
+    def add_arguments_to_parser(self, parser: LightningArgumentParser) -> None:
+        """Link the data's feature count into the model and add the ``test_after_fit`` switch."""
+        parser.link_arguments("data.input_dim", "model.input_dim", apply_on="instantiate")
+        parser.add_argument(
+            "--test_after_fit", type=bool, default=True,
+            help="After fit, evaluate the best checkpoint on the test split and log test/* to the same run.",
+        )
+
+    def after_fit(self) -> None:
+        """Evaluate the best checkpoint (or the final weights without one) on the test split."""
+        if not self.config[self.subcommand].get("test_after_fit", True):
+            return
+        checkpoint = self.trainer.checkpoint_callback
+        has_best = checkpoint is not None and getattr(checkpoint, "best_model_path", "")
+        self.trainer.test(self.model, datamodule=self.datamodule, ckpt_path="best" if has_best else None)
+
+
+def cli_main(args: list[str] | None = None) -> DDTLightningCLI:
+    """Run the CLI on ``args`` (default: ``sys.argv[1:]``)."""
+    # Our loaders hand over whole batches in the main process, so worker processes would only add overhead.
+    warnings.filterwarnings("ignore", message=r".*does not have many workers.*")
+    return DDTLightningCLI(
+        DDTRewardModel,
+        PreferenceDataModule,
+        subclass_mode_data=True,
+        save_config_callback=LogConfigToRun,
+        save_config_kwargs={"overwrite": True},
+        args=args,
+        auto_configure_optimizers=False,
+    )
+
+
+# Commands beyond LightningCLI's, as "module:function", imported only when used.
+EXTRA_COMMANDS: dict[str, str] = {}
+
+
+def main() -> None:
+    """Console-script entry point: an extra command by name, else the LightningCLI."""
+    command = sys.argv[1] if len(sys.argv) > 1 else ""
+    if command in EXTRA_COMMANDS:
+        module_name, function_name = EXTRA_COMMANDS[command].split(":")
+        module = importlib.import_module(module_name)
+        sys.exit(getattr(module, function_name)(sys.argv[2:]))
+    cli_main()

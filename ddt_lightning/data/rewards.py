@@ -1,0 +1,54 @@
+"""Ground-truth rewards that label preferences; pluggable by ``class_path`` in a config."""
+
+from __future__ import annotations
+
+import math
+from abc import ABC, abstractmethod
+
+import torch
+
+
+class TrueReward(ABC):
+    """Per-step ground-truth reward of raw environment observations, used only to label and evaluate."""
+
+    @abstractmethod
+    def __call__(self, obs: torch.Tensor, env_reward: torch.Tensor) -> torch.Tensor:
+        """Reward ``[N, T]`` from raw observations ``[N, T, F_raw]`` and the env's own rewards ``[N, T]``."""
+
+    def __repr__(self) -> str:
+        settings = ", ".join(f"{key}={value!r}" for key, value in vars(self).items())
+        return f"{type(self).__name__}({settings})"
+
+
+class EnvReward(TrueReward):
+    """The environment's own step reward (for CartPole: 1 until the pole first falls, then 0)."""
+
+    def __call__(self, obs: torch.Tensor, env_reward: torch.Tensor) -> torch.Tensor:
+        """Return the env's reward unchanged."""
+        return env_reward.float()
+
+
+class CartPoleUprightReward(TrueReward):
+    """The paper's CartPole labeller: 1 while ``|x| <= x_limit`` and ``|theta| <= angle_limit_deg``, else 0.
+
+    Args:
+        x_limit: largest allowed cart position (the env's 2.4).
+        angle_limit_deg: largest allowed pole angle in degrees (the env's 12).
+        position_index: index of the cart position in the raw observation.
+        angle_index: index of the pole angle (radians, not wrapped) in the raw observation.
+    """
+
+    def __init__(
+        self, x_limit: float = 2.4, angle_limit_deg: float = 12.0, position_index: int = 0, angle_index: int = 2
+    ) -> None:
+        self.x_limit = x_limit
+        self.angle_limit = math.radians(angle_limit_deg)
+        self.position_index = position_index
+        self.angle_index = angle_index
+
+    def __call__(self, obs: torch.Tensor, env_reward: torch.Tensor) -> torch.Tensor:
+        """Return 1.0 where the cart and pole are within their limits."""
+        upright = (obs[..., self.position_index].abs() <= self.x_limit) & (
+            obs[..., self.angle_index].abs() <= self.angle_limit
+        )
+        return upright.float()

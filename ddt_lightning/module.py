@@ -1,0 +1,131 @@
+"""The LightningModule: a :class:`SoftDecisionTree` reward trained with the Bradley-Terry loss."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import lightning.pytorch as pl
+import torch
+
+from ddt_lightning.checks import require
+from ddt_lightning.metrics import spearman
+from ddt_lightning.preference import bradley_terry_loss, preference_scores, snippet_returns
+from ddt_lightning.tree import SoftDecisionTree
+
+
+class DDTRewardModel(pl.LightningModule):
+    """Learn a tree-shaped reward from pairwise preferences.
+
+    Args:
+        input_dim: features per flattened state; linked from the datamodule by the CLI.
+        depth: tree depth (``2^depth`` leaves).
+        num_classes: number of reward classes.
+        reward_range: ``[r_min, r_max]`` over which the class values are evenly spaced.
+        reward_values: explicit class values (overrides ``num_classes`` and ``reward_range``).
+        beta: routing inverse temperature (its initial value when ``learn_beta``).
+        learn_beta: learn ``beta`` (kept positive) instead of fixing it.
+        lr: Adam learning rate.
+        weight_decay: Adam weight decay.
+        balance_penalty: weight ``lambda`` of the Frosst & Hinton balance penalty; 0 turns it off.
+    """
+
+    def __init__(
+        self,
+        input_dim: int,
+        depth: int = 2,
+        num_classes: int = 2,
+        reward_range: Sequence[float] = (0.0, 1.0),
+        reward_values: Sequence[float] | None = None,
+        beta: float = 1.0,
+        learn_beta: bool = False,
+        lr: float = 1e-3,
+        weight_decay: float = 0.0,
+        balance_penalty: float = 0.0,
+    ) -> None:
+        super().__init__()
+        require(isinstance(lr, (int, float)) and math.isfinite(lr) and lr > 0, "lr", "a finite number > 0", lr)
+        require(isinstance(weight_decay, (int, float)) and weight_decay >= 0, "weight_decay", "a number >= 0",
+                weight_decay)
+        require(isinstance(balance_penalty, (int, float)) and balance_penalty >= 0, "balance_penalty",
+                "a number >= 0", balance_penalty)
+        self.save_hyperparameters()
+        self.tree = SoftDecisionTree(
+            input_dim, depth, num_classes, tuple(reward_range), reward_values, beta, learn_beta
+        )
+        self._epoch_sums: dict[str, dict[str, list[torch.Tensor]]] = {}
+
+    def forward(self, states: torch.Tensor, lead_dims: int, hard: bool = False) -> torch.Tensor:
+        """Per-state reward of ``states [*lead, *state_shape]`` with ``lead_dims`` leading dims: ``-> [*lead]``."""
+        flat = states.flatten(start_dim=lead_dims)
+        return self.tree.hard_reward(flat) if hard else self.tree(flat)
+
+    def pair_returns(self, batch: dict[str, torch.Tensor], hard: bool = False) -> torch.Tensor:
+        """Predicted snippet returns ``[B, 2]`` of a pair batch."""
+        return snippet_returns(self(batch["states"], lead_dims=3, hard=hard), batch["mask"])
+
+    def training_step(self, batch: dict[str, torch.Tensor], batch_idx: int) -> torch.Tensor:
+        """Bradley-Terry loss (plus the optional balance penalty) on one batch of pairs."""
+        returns = self.pair_returns(batch)
+        loss = bradley_terry_loss(returns[:, 0], returns[:, 1], batch["labels"])
+        if self.hparams.balance_penalty > 0:
+            states = batch["states"].flatten(start_dim=3)[batch["mask"]]
+            loss = loss + self.hparams.balance_penalty * self.tree.balance_penalty(states)
+        # Per-epoch logging only: per-step logging costs more than the tiny model's step.
+        self.log("train/loss", loss, on_step=False, on_epoch=True, batch_size=returns.shape[0])
+        return loss
+
+    def _eval_step(self, batch: dict[str, torch.Tensor], stage: str) -> None:
+        sums = self._epoch_sums.setdefault(stage, {})
+        if "labels" in batch:
+            returns, hard_returns = self.pair_returns(batch), self.pair_returns(batch, hard=True)
+            labels = batch["labels"]
+            loss = bradley_terry_loss(returns[:, 0], returns[:, 1], labels)
+            self.log(f"{stage}/loss", loss, batch_size=labels.shape[0], add_dataloader_idx=False)
+            for key, value in zip(("soft", "hard"), (returns, hard_returns)):
+                correct, count = preference_scores(value[:, 0], value[:, 1], labels)
+                sums.setdefault(f"{key}_correct", []).append(correct)
+                sums.setdefault(f"{key}_count", []).append(count)
+        else:
+            predicted = snippet_returns(self(batch["states"], lead_dims=2), batch["mask"])
+            sums.setdefault("predicted_returns", []).append(predicted)
+            sums.setdefault("true_returns", []).append(batch["true_returns"])
+
+    def _eval_epoch_end(self, stage: str) -> None:
+        sums = self._epoch_sums.pop(stage, {})
+        if "soft_correct" in sums:
+            for key, suffix in (("soft", ""), ("hard", "_hard")):
+                accuracy = torch.stack(sums[f"{key}_correct"]).sum() / torch.stack(sums[f"{key}_count"]).sum()
+                self.log(f"{stage}/pref_acc{suffix}", accuracy)
+        if "predicted_returns" in sums:
+            rho = spearman(torch.cat(sums["predicted_returns"]), torch.cat(sums["true_returns"]))
+            self.log(f"{stage}/return_spearman", rho)
+
+    def validation_step(self, batch: dict[str, torch.Tensor], batch_idx: int, dataloader_idx: int = 0) -> None:
+        """Accumulate validation loss, soft/hard preference accuracy and trajectory returns."""
+        self._eval_step(batch, "val")
+
+    def on_validation_epoch_end(self) -> None:
+        """Log ``val/pref_acc``, ``val/pref_acc_hard`` and ``val/return_spearman``."""
+        self._eval_epoch_end("val")
+
+    def test_step(self, batch: dict[str, torch.Tensor], batch_idx: int, dataloader_idx: int = 0) -> None:
+        """Accumulate the same quantities on the test split."""
+        self._eval_step(batch, "test")
+
+    def on_test_epoch_end(self) -> None:
+        """Log the ``test/*`` metrics."""
+        self._eval_epoch_end("test")
+
+    def predict_step(self, batch: dict[str, torch.Tensor], batch_idx: int, dataloader_idx: int = 0) -> dict:
+        """Per-step soft and hard rewards ``[B, T]`` (zero on padding) of a trajectory batch."""
+        mask = batch["mask"]
+        return {
+            "soft_reward": self(batch["states"], lead_dims=2) * mask,
+            "hard_reward": self(batch["states"], lead_dims=2, hard=True) * mask,
+            "mask": mask,
+        }
+
+    def configure_optimizers(self) -> torch.optim.Optimizer:
+        """Adam with the configured learning rate and weight decay."""
+        return torch.optim.Adam(self.parameters(), lr=self.hparams.lr, weight_decay=self.hparams.weight_decay)

@@ -1,0 +1,89 @@
+"""MLflow tracking: a logger with an explicit store and a config-saving callback that works with it."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Any, Literal
+
+from lightning.pytorch import LightningModule, Trainer
+from lightning.pytorch.cli import SaveConfigCallback
+from lightning.pytorch.loggers import MLFlowLogger as _LightningMLFlowLogger
+
+DEFAULT_TRACKING_URI = "sqlite:///mlruns/mlflow.db"
+DEFAULT_ARTIFACT_ROOT = "mlruns"
+
+
+def resolve_tracking_uri(tracking_uri: str | None) -> str:
+    """``MLFLOW_TRACKING_URI`` if set, else the configured URI, else the SQLite store under ``mlruns/``."""
+    return os.environ.get("MLFLOW_TRACKING_URI") or tracking_uri or DEFAULT_TRACKING_URI
+
+
+class MLFlowLogger(_LightningMLFlowLogger):
+    """Lightning's MLFlowLogger, never falling back to the legacy ``./mlruns`` file store.
+
+    The URI is resolved when the logger is built (not when Lightning is imported):
+    ``MLFLOW_TRACKING_URI`` wins over ``tracking_uri``, which defaults to
+    ``sqlite:///mlruns/mlflow.db``.  For a local SQLite store the database folder is
+    created, and new experiments keep their artifacts under ``artifact_location``
+    (default ``mlruns/``, made absolute so runs from any folder land in one place).
+    """
+
+    def __init__(
+        self,
+        experiment_name: str = "ddt_lightning",
+        run_name: str | None = None,
+        tracking_uri: str | None = DEFAULT_TRACKING_URI,
+        tags: dict[str, Any] | None = None,
+        log_model: Literal[True, False, "all"] = True,
+        prefix: str = "",
+        artifact_location: str | None = None,
+        run_id: str | None = None,
+    ) -> None:
+        uri = resolve_tracking_uri(tracking_uri)
+        if uri.startswith("sqlite:///"):
+            database = Path(uri[len("sqlite:///"):])
+            database.parent.mkdir(parents=True, exist_ok=True)
+            self._local_root: str | None = str(database.parent)
+            if artifact_location is None:
+                artifact_location = (database.parent.resolve() / experiment_name).as_uri()
+        else:
+            self._local_root = None
+        super().__init__(
+            experiment_name=experiment_name, run_name=run_name, tracking_uri=uri, tags=tags, log_model=log_model,
+            prefix=prefix, artifact_location=artifact_location, run_id=run_id,
+        )
+
+    @property
+    def name(self) -> str | None:
+        """The experiment's name, so local checkpoints sit beside its artifacts in ``mlruns/<name>/<run_id>/``."""
+        return self._experiment_name if self._local_root else super().name
+
+    @property
+    def save_dir(self) -> str | None:
+        """Local folder for checkpoints: the SQLite store's folder (``mlruns/``), else Lightning's default."""
+        return self._local_root or super().save_dir
+
+
+class LogConfigToRun(SaveConfigCallback):
+    """Save the resolved config as the run's ``config.yaml`` artifact instead of into ``trainer.log_dir``.
+
+    The stock callback asserts that ``trainer.log_dir`` exists, which fails for an
+    SQLite or HTTP MLflow store.  With another logger it behaves as the stock one.
+    """
+
+    def setup(self, trainer: Trainer, pl_module: LightningModule, stage: str) -> None:
+        """Log the config once, to MLflow when that is the logger."""
+        if isinstance(trainer.logger, _LightningMLFlowLogger):
+            if not self.already_saved and trainer.is_global_zero:
+                self.save_config(trainer, pl_module, stage)
+                self.already_saved = True
+            return
+        super().setup(trainer, pl_module, stage)
+
+    def save_config(self, trainer: Trainer, pl_module: LightningModule, stage: str) -> None:
+        """Upload the config text to the MLflow run."""
+        logger = trainer.logger
+        if isinstance(logger, _LightningMLFlowLogger):
+            text = self.parser.dump(self.config, skip_none=False)
+            logger.experiment.log_text(logger.run_id, text, self.config_filename)

@@ -1,0 +1,171 @@
+"""The differentiable (soft) decision tree reward model, in plain torch.
+
+Internal nodes are numbered breadth-first: node ``i`` has children ``2i+1`` (left)
+and ``2i+2`` (right); leaves are numbered left to right.  Node ``i`` sends a state
+left with probability ``sigmoid(beta * (x . w_i + b_i))``.  Leaf ``l`` holds a
+softmax ``Q^l`` over ``C`` reward classes with values ``R``; the soft reward is
+``sum_l P^l(x) * (Q^l . R)``, with ``P^l`` the product of routing probabilities on
+the path to leaf ``l``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from ddt_lightning.checks import require, require_int_at_least, require_positive
+
+
+def reward_class_values(
+    num_classes: int, reward_range: Sequence[float] = (0.0, 1.0), reward_values: Sequence[float] | None = None
+) -> torch.Tensor:
+    """Return the reward value of each class: ``reward_values`` if given, else evenly spaced over the range."""
+    if reward_values is not None:
+        values = [float(v) for v in reward_values]
+        require(len(values) >= 2, "reward_values", "a list of at least 2 numbers", list(reward_values))
+        require(all(math.isfinite(v) for v in values), "reward_values", "finite numbers", list(reward_values))
+        return torch.tensor(values, dtype=torch.float32)
+    require_int_at_least(num_classes, "num_classes", 2)
+    require(len(reward_range) == 2, "reward_range", "a pair [r_min, r_max]", list(reward_range))
+    r_min, r_max = float(reward_range[0]), float(reward_range[1])
+    require(r_min < r_max, "reward_range", "[r_min, r_max] with r_min < r_max", [r_min, r_max])
+    return torch.linspace(r_min, r_max, num_classes)
+
+
+class SoftDecisionTree(nn.Module):
+    """A complete binary soft decision tree of ``depth`` whose leaves are distributions over reward classes.
+
+    Args:
+        input_dim: number of input features ``D`` (images are flattened by the caller).
+        depth: tree depth ``d >= 1``; the tree has ``2^d - 1`` internal nodes and ``2^d`` leaves.
+        num_classes: number of reward classes ``C`` (ignored when ``reward_values`` is given).
+        reward_range: ``[r_min, r_max]``; class values are ``C`` evenly spaced values over it.
+        reward_values: explicit class values, overriding ``num_classes`` and ``reward_range``.
+        beta: routing inverse temperature, ``> 0``.
+        learn_beta: learn ``beta`` (kept positive through a log parametrisation) instead of fixing it.
+    """
+
+    def __init__(
+        self,
+        input_dim: int,
+        depth: int = 2,
+        num_classes: int = 2,
+        reward_range: Sequence[float] = (0.0, 1.0),
+        reward_values: Sequence[float] | None = None,
+        beta: float = 1.0,
+        learn_beta: bool = False,
+    ) -> None:
+        super().__init__()
+        require_int_at_least(input_dim, "input_dim", 1)
+        require_int_at_least(depth, "depth", 1)
+        require_positive(beta, "beta")
+        values = reward_class_values(num_classes, reward_range, reward_values)
+        self.input_dim = input_dim
+        self.depth = depth
+        self.num_internal = 2**depth - 1
+        self.num_leaves = 2**depth
+        self.register_buffer("class_values", values)
+        # All node logits in one matmul: row i of the weight is node i's w_i.
+        self.nodes = nn.Linear(input_dim, self.num_internal)
+        self.leaf_logits = nn.Parameter(0.01 * torch.randn(self.num_leaves, values.numel()))
+        log_beta = torch.tensor(math.log(beta), dtype=torch.float32)
+        if learn_beta:
+            self.log_beta = nn.Parameter(log_beta)
+        else:
+            self.register_buffer("log_beta", log_beta)
+        # Depth of each internal node, for the balance penalty's 2^-depth weights.
+        node_depth = torch.floor(torch.log2(torch.arange(1, self.num_internal + 1, dtype=torch.float32)))
+        self.register_buffer("node_depth", node_depth)
+
+    @property
+    def num_classes(self) -> int:
+        """Number of reward classes ``C``."""
+        return self.class_values.numel()
+
+    @property
+    def beta(self) -> torch.Tensor:
+        """The (positive) routing inverse temperature."""
+        return self.log_beta.exp()
+
+    @property
+    def learn_beta(self) -> bool:
+        """Whether ``beta`` is a learnable parameter."""
+        return isinstance(self.log_beta, nn.Parameter)
+
+    def node_logits(self, x: torch.Tensor) -> torch.Tensor:
+        """Routing logits ``beta * (x . w_i + b_i)``: ``[..., D] -> [..., num_internal]``."""
+        require(x.shape[-1] == self.input_dim, "x.shape[-1]", f"input_dim={self.input_dim}", tuple(x.shape))
+        return self.beta * self.nodes(x)
+
+    def routing_probs(self, x: torch.Tensor) -> torch.Tensor:
+        """Probability of going left at each internal node: ``[..., D] -> [..., num_internal]``."""
+        return torch.sigmoid(self.node_logits(x))
+
+    def path_log_probs(self, x: torch.Tensor) -> torch.Tensor:
+        """Log-probability of reaching each leaf: ``[..., D] -> [..., num_leaves]``.
+
+        Accumulated level by level in log space (``logsigmoid`` of the logits), so
+        deep trees do not underflow the way a plain product of probabilities does.
+        """
+        logits = self.node_logits(x)
+        log_left, log_right = F.logsigmoid(logits), F.logsigmoid(-logits)
+        path = torch.zeros_like(logits[..., :1])
+        for level in range(self.depth):
+            first, last = 2**level - 1, 2 ** (level + 1) - 1
+            # Interleave (left, right) so child positions are 2p and 2p+1 on the next level.
+            path = torch.stack((path + log_left[..., first:last], path + log_right[..., first:last]), dim=-1)
+            path = path.flatten(-2)
+        return path
+
+    def path_probs(self, x: torch.Tensor) -> torch.Tensor:
+        """Probability of reaching each leaf: ``[..., D] -> [..., num_leaves]``; sums to 1 over leaves."""
+        return self.path_log_probs(x).exp()
+
+    def leaf_distributions(self) -> torch.Tensor:
+        """Each leaf's class distribution ``Q^l``: ``[num_leaves, C]``."""
+        return torch.softmax(self.leaf_logits, dim=-1)
+
+    def leaf_rewards(self) -> torch.Tensor:
+        """Each leaf's expected reward ``Q^l . R``: ``[num_leaves]``."""
+        return self.leaf_distributions() @ self.class_values
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """Soft reward ``sum_l P^l(x) (Q^l . R)``: ``[..., D] -> [...]``."""
+        return self.path_probs(x) @ self.leaf_rewards()
+
+    def hard_reward(self, x: torch.Tensor) -> torch.Tensor:
+        """Value of the most probable class of the most probable leaf: ``[..., D] -> [...]``."""
+        leaf = self.path_log_probs(x).argmax(dim=-1)
+        leaf_class_value = self.class_values[self.leaf_logits.argmax(dim=-1)]
+        return leaf_class_value[leaf]
+
+    def balance_penalty(self, x: torch.Tensor) -> torch.Tensor:
+        """Frosst & Hinton's penalty ``-sum_i 2^-depth_i * 0.5 (log a_i + log(1 - a_i))`` over a batch ``[N, D]``.
+
+        ``a_i`` is the path-probability-weighted mean of node ``i``'s left-routing
+        probability; it is clamped away from 0 and 1 so the logs stay finite.
+        """
+        x = x.reshape(-1, self.input_dim)
+        logits = self.node_logits(x)
+        path = self.path_log_probs(x).exp()  # [N, L]
+        # Probability of reaching node i is the sum of its leaves' path probabilities.
+        reach = self._node_reach(path)  # [N, num_internal]
+        left = torch.sigmoid(logits)
+        alpha = (reach * left).sum(0) / reach.sum(0).clamp_min(1e-12)
+        alpha = alpha.clamp(1e-6, 1 - 1e-6)
+        weights = torch.pow(2.0, -self.node_depth)
+        return -(weights * 0.5 * (alpha.log() + (1 - alpha).log())).sum()
+
+    def _node_reach(self, leaf_probs: torch.Tensor) -> torch.Tensor:
+        """Probability of reaching each internal node from the leaf path probabilities ``[N, L]``."""
+        reaches = []
+        level_probs = leaf_probs
+        for _ in range(self.depth):
+            level_probs = level_probs.unflatten(-1, (-1, 2)).sum(-1)
+            reaches.append(level_probs)
+        # reaches[k] holds level depth-1-k; concatenate root first for breadth-first order.
+        return torch.cat(reaches[::-1], dim=-1)

@@ -9,10 +9,14 @@ from typing import Any
 import torch
 
 
+class ConfigError(ValueError):
+    """A user's setting or input file is invalid; the CLI prints its one-line message and exits non-zero."""
+
+
 def require(condition: bool, arg: str, rule: str, value: Any) -> None:
-    """Raise ``ValueError("<arg> must be <rule> but got <value>.")`` unless ``condition`` holds."""
+    """Raise ``ConfigError("<arg> must be <rule> but got <value>.")`` unless ``condition`` holds."""
     if not condition:
-        raise ValueError(f"{arg} must be {rule} but got {value!r}.")
+        raise ConfigError(f"{arg} must be {rule} but got {value!r}.")
 
 
 def require_int_at_least(value: Any, arg: str, minimum: int) -> None:
@@ -53,4 +57,4 @@ def require_finite(tensor: torch.Tensor, arg: str) -> None:
     """Require every entry of a tensor to be finite (no NaN or inf)."""
     if tensor.is_floating_point() and not bool(torch.isfinite(tensor).all()):
         bad = int((~torch.isfinite(tensor)).sum())
-        raise ValueError(f"{arg} must be finite (no NaN or inf) but got {bad} non-finite values.")
+        raise ConfigError(f"{arg} must be finite (no NaN or inf) but got {bad} non-finite values.")

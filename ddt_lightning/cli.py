@@ -8,6 +8,7 @@ import warnings
 
 from lightning.pytorch.cli import LightningArgumentParser, LightningCLI
 
+from ddt_lightning.checks import ConfigError
 from ddt_lightning.data.datamodules import PreferenceDataModule
 from ddt_lightning.module import DDTRewardModel
 from ddt_lightning.tracking import LogConfigToRun
@@ -53,10 +54,19 @@ EXTRA_COMMANDS: dict[str, str] = {}
 
 
 def main() -> None:
-    """Console-script entry point: an extra command by name, else the LightningCLI."""
+    """Console-script entry point: an extra command by name, else the LightningCLI.
+
+    A :class:`ConfigError` (an invalid setting or input file) prints one line and
+    exits with status 2 instead of a traceback; any other exception is a bug and
+    keeps its traceback.
+    """
     command = sys.argv[1] if len(sys.argv) > 1 else ""
-    if command in EXTRA_COMMANDS:
-        module_name, function_name = EXTRA_COMMANDS[command].split(":")
-        module = importlib.import_module(module_name)
-        sys.exit(getattr(module, function_name)(sys.argv[2:]))
-    cli_main()
+    try:
+        if command in EXTRA_COMMANDS:
+            module_name, function_name = EXTRA_COMMANDS[command].split(":")
+            module = importlib.import_module(module_name)
+            sys.exit(getattr(module, function_name)(sys.argv[2:]))
+        cli_main()
+    except ConfigError as error:
+        print(f"error: {error}", file=sys.stderr)
+        sys.exit(2)

@@ -8,7 +8,7 @@ import gymnasium as gym
 import numpy as np
 import torch
 
-from ddt_lightning.checks import require
+from ddt_lightning.checks import ConfigError, require
 
 
 def make_env(env_id: str, horizon: int) -> gym.Env:
@@ -16,7 +16,7 @@ def make_env(env_id: str, horizon: int) -> gym.Env:
     try:
         return gym.make(env_id, max_episode_steps=horizon)
     except gym.error.Error as error:
-        raise ValueError(f"env_id must be a registered gymnasium environment id but got {env_id!r}.") from error
+        raise ConfigError(f"env_id must be a registered gymnasium environment id but got {env_id!r}.") from error
 
 
 def observation_size(env_id: str) -> int:

@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from ddt_lightning.checks import require
+from ddt_lightning.checks import ConfigError, require
 from ddt_lightning.data.trajectories import PreferencePairs, TrajectorySet
 
 SPLIT_CODES = {"train": 0, "val": 1, "test": 2}
@@ -67,7 +67,7 @@ def load_preferences_npz(path: str | Path) -> tuple[TrajectorySet, PreferencePai
         with np.load(path, allow_pickle=False) as archive:
             arrays = {key: archive[key] for key in archive.files}
     except (zipfile.BadZipFile, ValueError, OSError, EOFError) as error:
-        raise ValueError(f"path must be a readable .npz preference file but got {str(path)!r} ({error}).") from None
+        raise ConfigError(f"path must be a readable .npz preference file but got {str(path)!r} ({error}).") from None
     for key in ("pairs", "labels"):
         require(key in arrays, f"{path.name}", f"an .npz file with a '{key}' array", sorted(arrays))
     require("obs" in arrays or {"states", "state_index"} <= set(arrays), f"{path.name}",

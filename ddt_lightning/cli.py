@@ -56,9 +56,9 @@ EXTRA_COMMANDS: dict[str, str] = {}
 def main() -> None:
     """Console-script entry point: an extra command by name, else the LightningCLI.
 
-    A :class:`ConfigError` (an invalid setting or input file) prints one line and
-    exits with status 2 instead of a traceback; any other exception is a bug and
-    keeps its traceback.
+    A :class:`ConfigError` (an invalid setting or input file), even when wrapped by
+    jsonargparse, prints one line and exits with status 2 instead of a traceback;
+    any other exception is a bug and keeps its traceback.
     """
     command = sys.argv[1] if len(sys.argv) > 1 else ""
     try:
@@ -67,6 +67,21 @@ def main() -> None:
             module = importlib.import_module(module_name)
             sys.exit(getattr(module, function_name)(sys.argv[2:]))
         cli_main()
-    except ConfigError as error:
-        print(f"error: {error}", file=sys.stderr)
+    except Exception as error:
+        config_error = find_config_error(error)
+        if config_error is None:
+            raise
+        print(f"error: {config_error}", file=sys.stderr)
         sys.exit(2)
+
+
+def find_config_error(error: BaseException) -> ConfigError | None:
+    """The :class:`ConfigError` behind ``error``, if any (jsonargparse wraps errors raised while instantiating)."""
+    seen: set[int] = set()
+    current: BaseException | None = error
+    while current is not None and id(current) not in seen:
+        if isinstance(current, ConfigError):
+            return current
+        seen.add(id(current))
+        current = current.__cause__ or current.__context__
+    return None

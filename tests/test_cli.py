@@ -1,0 +1,129 @@
+"""End-to-end: the CLI trains a tiny CartPole tree and MLflow can read the run back."""
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from mlflow import MlflowClient
+
+from ddt_lightning.cli import cli_main, main
+
+REPO = Path(__file__).resolve().parents[1]
+CARTPOLE = str(REPO / "configs" / "cartpole.yaml")
+TINY = [
+    "--trainer.max_epochs", "2", "--trainer.enable_progress_bar", "false",
+    "--data.init_args.num_trajectories", "12", "--data.init_args.horizon", "30",
+    "--data.init_args.snippet_length", "5", "--data.init_args.num_train_pairs", "60",
+    "--data.init_args.num_val_pairs", "20", "--data.init_args.num_test_pairs", "20",
+    "--data.init_args.val_fraction", "0.25", "--data.init_args.test_fraction", "0.25",
+]
+
+
+def tiny_fit(tmp_path: Path, *extra: str) -> str:
+    """Run a tiny fit in-process and return its MLflow run id."""
+    cli = cli_main([
+        "fit", "--config", CARTPOLE, *TINY, "--data.init_args.cache_dir", str(tmp_path / "cache"),
+        "--trainer.logger.init_args.tracking_uri", f"sqlite:///{tmp_path}/mlruns/mlflow.db", *extra,
+    ])
+    return cli.trainer.logger.run_id
+
+
+@pytest.mark.slow
+def test_fit_logs_params_metrics_config_and_checkpoint(in_tmp_path):
+    run_id = tiny_fit(in_tmp_path)
+    client = MlflowClient(f"sqlite:///{in_tmp_path}/mlruns/mlflow.db")
+    run = client.get_run(run_id)
+    assert run.info.status == "FINISHED"
+    assert run.data.params["depth"] == "2" and run.data.params["lr"] == "0.001"
+    assert run.data.params["num_train_pairs"] == "60"
+    for key in ("train/loss", "val/loss", "val/pref_acc", "val/pref_acc_hard", "val/return_spearman",
+                "test/pref_acc", "test/pref_acc_hard", "test/return_spearman"):
+        assert key in run.data.metrics, key
+    assert 0.0 <= run.data.metrics["test/pref_acc"] <= 1.0
+    # One val/pref_acc per epoch.
+    assert len(client.get_metric_history(run_id, "val/pref_acc")) == 2
+    artifacts = {a.path for a in client.list_artifacts(run_id)}
+    assert "config.yaml" in artifacts and "last" in artifacts
+    config = client.download_artifacts(run_id, "config.yaml", str(in_tmp_path))
+    text = Path(config).read_text()
+    assert "depth: 2" in text and "num_train_pairs: 60" in text
+    # Artifacts live under mlruns/, next to the database.
+    assert run.info.artifact_uri.startswith((in_tmp_path / "mlruns").resolve().as_uri())
+
+
+@pytest.mark.slow
+def test_same_seed_gives_same_metrics(in_tmp_path):
+    first = MlflowClient(f"sqlite:///{in_tmp_path}/mlruns/mlflow.db").get_run(tiny_fit(in_tmp_path)).data.metrics
+    second = MlflowClient(f"sqlite:///{in_tmp_path}/mlruns/mlflow.db").get_run(tiny_fit(in_tmp_path)).data.metrics
+    for key in ("train/loss", "val/loss", "test/pref_acc", "test/return_spearman"):
+        assert first[key] == second[key], key
+
+
+@pytest.mark.slow
+def test_test_after_fit_can_be_switched_off(in_tmp_path):
+    run_id = tiny_fit(in_tmp_path, "--test_after_fit", "false")
+    metrics = MlflowClient(f"sqlite:///{in_tmp_path}/mlruns/mlflow.db").get_run(run_id).data.metrics
+    assert "val/pref_acc" in metrics and "test/pref_acc" not in metrics
+
+
+@pytest.mark.slow
+def test_tracking_uri_environment_variable_wins(in_tmp_path, monkeypatch):
+    monkeypatch.setenv("MLFLOW_TRACKING_URI", f"sqlite:///{in_tmp_path}/elsewhere/mlflow.db")
+    run_id = tiny_fit(in_tmp_path, "--test_after_fit", "false", "--trainer.max_epochs", "1")
+    assert MlflowClient(f"sqlite:///{in_tmp_path}/elsewhere/mlflow.db").get_run(run_id).info.status == "FINISHED"
+
+
+@pytest.mark.slow
+def test_validate_test_and_predict_from_a_checkpoint(in_tmp_path):
+    run_id = tiny_fit(in_tmp_path, "--test_after_fit", "false")
+    checkpoint = next((in_tmp_path / "mlruns").glob(f"*/{run_id}/checkpoints/last.ckpt"))
+    common = ["--config", CARTPOLE, *TINY, "--data.init_args.cache_dir", str(in_tmp_path / "cache"),
+              "--trainer.logger", "false", "--ckpt_path", str(checkpoint)]
+    validated = cli_main(["validate", *common]).trainer.callback_metrics
+    tested = cli_main(["test", *common]).trainer.callback_metrics
+    assert 0.0 <= float(validated["val/pref_acc"]) <= 1.0 and 0.0 <= float(tested["test/pref_acc"]) <= 1.0
+    predictions = cli_main(["predict", *common, "--return_predictions", "true"]).trainer.predict_loop.predictions
+    batch = predictions[0]
+    # Rewards of a two-class (0, 1) tree lie in [0, 1]; hard rewards are class values.
+    assert batch["soft_reward"].shape == batch["mask"].shape
+    assert float(batch["soft_reward"].min()) >= 0.0 and float(batch["soft_reward"].max()) <= 1.0
+    assert set(batch["hard_reward"].unique().tolist()) <= {0.0, 1.0}
+
+
+BAD_SETTINGS = [
+    (["--model.depth", "0"], "error: depth must be an integer >= 1 but got 0."),
+    (["--model.num_classes", "1"], "error: num_classes must be an integer >= 2 but got 1."),
+    (["--model.reward_range", "[1.0, 0.0]"],
+     "error: reward_range must be [r_min, r_max] with r_min < r_max but got [1.0, 0.0]."),
+    (["--model.beta", "0"], "error: beta must be a finite number > 0 but got 0.0."),
+    (["--data.init_args.env_id", "Nope-v0"],
+     "error: env_id must be a registered gymnasium environment id but got 'Nope-v0'."),
+    (["--data.init_args.features", "[0, 9]"], "error: features must be indices in [0, 4) for CartPole-v1 but got [0, 9]."),
+    (["--data.init_args.snippet_length", "31"], "error: snippet_length must be <= horizon (30) but got 31."),
+    (["--data.init_args.val_fraction", "0.0"],
+     "error: the val split must be non-empty (at least one of 12 trajectories) but got '0 trajectories'."),
+]
+
+
+@pytest.mark.parametrize(("override", "message"), BAD_SETTINGS)
+def test_bad_settings_exit_non_zero_with_one_line(in_tmp_path, monkeypatch, capsys, override, message):
+    monkeypatch.setattr(sys, "argv", ["ddt-lightning", "fit", "--config", CARTPOLE, *TINY,
+                                      "--data.init_args.cache_dir", str(in_tmp_path), *override])
+    with pytest.raises(SystemExit) as exit_info:
+        main()
+    assert exit_info.value.code == 2
+    stderr = capsys.readouterr().err
+    assert stderr.strip().splitlines()[-1] == message
+    assert "Traceback" not in stderr
+
+
+@pytest.mark.slow
+def test_python_dash_m_runs_the_same_cli_and_fails_cleanly(in_tmp_path):
+    result = subprocess.run([sys.executable, "-m", "ddt_lightning", "fit", "--help"], capture_output=True, text=True,
+                            timeout=300)
+    assert result.returncode == 0 and "--model.depth" in result.stdout and "--test_after_fit" in result.stdout
+    result = subprocess.run([sys.executable, "-m", "ddt_lightning", "fit", "--config", CARTPOLE, "--model.depth", "0"],
+                            capture_output=True, text=True, timeout=300)
+    assert result.returncode == 2
+    assert result.stderr.strip().splitlines()[-1] == "error: depth must be an integer >= 1 but got 0."

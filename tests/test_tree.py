@@ -1,0 +1,134 @@
+"""Tree maths on tiny trees with hand-set weights."""
+
+import math
+
+import pytest
+import torch
+
+from ddt_lightning.tree import SoftDecisionTree, reward_class_values
+
+
+def hand_set_depth2_tree() -> SoftDecisionTree:
+    """Depth 2 over 2 features: root splits on x0, left child on x1, right child on -x1."""
+    tree = SoftDecisionTree(input_dim=2, depth=2, num_classes=2, reward_range=(0.0, 1.0), beta=1.0)
+    with torch.no_grad():
+        tree.nodes.weight.copy_(torch.tensor([[1.0, 0.0], [0.0, 2.0], [0.0, -1.0]]))
+        tree.nodes.bias.copy_(torch.tensor([0.5, 0.0, 1.0]))
+        # Leaf class logits; leaf l's distribution is softmax of its row.
+        tree.leaf_logits.copy_(torch.tensor([[0.0, 0.0], [2.0, 0.0], [0.0, 3.0], [-1.0, 1.0]]))
+    return tree
+
+
+def sigmoid(z: float) -> float:
+    return 1 / (1 + math.exp(-z))
+
+
+def test_path_probabilities_sum_to_one():
+    tree = SoftDecisionTree(input_dim=3, depth=4, num_classes=3)
+    x = torch.randn(64, 3) * 5
+    # Every state is routed somewhere: the leaf probabilities form a distribution.
+    torch.testing.assert_close(tree.path_probs(x).sum(-1), torch.ones(64))
+
+
+def test_soft_reward_matches_hand_computation():
+    tree = hand_set_depth2_tree()
+    x = [0.3, -0.7]
+    p_root = sigmoid(1.0 * x[0] + 0.5)
+    p_left = sigmoid(2.0 * x[1])
+    p_right = sigmoid(-1.0 * x[1] + 1.0)
+    paths = [p_root * p_left, p_root * (1 - p_left), (1 - p_root) * p_right, (1 - p_root) * (1 - p_right)]
+    # Expected reward of a two-class leaf with values (0, 1) is the probability of class 1.
+    leaf_logits = [[0.0, 0.0], [2.0, 0.0], [0.0, 3.0], [-1.0, 1.0]]
+    leaf_values = [math.exp(b) / (math.exp(a) + math.exp(b)) for a, b in leaf_logits]
+    expected = sum(p * v for p, v in zip(paths, leaf_values))
+    got = tree(torch.tensor([x]))
+    assert got.item() == pytest.approx(expected, abs=1e-6)
+    torch.testing.assert_close(tree.path_probs(torch.tensor([x]))[0], torch.tensor(paths))
+
+
+def test_hard_reward_uses_the_most_probable_leaf_and_class():
+    tree = hand_set_depth2_tree()
+    # x0 = 10 sends the root left; x1 = -10 sends node 1 right: leaf 1, whose most probable class is 0.
+    # x0 = -10 goes right; x1 = -10 sends node 2 left: leaf 2, most probable class 1.
+    x = torch.tensor([[10.0, -10.0], [-10.0, -10.0]])
+    assert tree.path_probs(x).argmax(-1).tolist() == [1, 2]
+    assert tree.hard_reward(x).tolist() == [0.0, 1.0]
+
+
+def test_large_beta_gives_near_hard_routing():
+    tree = hand_set_depth2_tree()
+    x = torch.randn(200, 2)
+    soft = SoftDecisionTree(input_dim=2, depth=2, beta=1e4)
+    soft.load_state_dict({**tree.state_dict(), "log_beta": torch.tensor(math.log(1e4))})
+    # With beta huge, each state's path mass sits on one leaf.
+    assert soft.path_probs(x).max(-1).values.min() > 0.999
+    assert tree.path_probs(x).max(-1).values.min() < 0.999
+
+
+def test_log_space_routing_matches_the_plain_product_at_depth_10():
+    torch.manual_seed(0)
+    tree = SoftDecisionTree(input_dim=4, depth=10, beta=0.5).double()
+    x = torch.randn(16, 4, dtype=torch.float64)
+    left = tree.routing_probs(x)
+    # Independent reference: walk each leaf's path and multiply the routing probabilities.
+    expected = torch.ones(16, tree.num_leaves, dtype=torch.float64)
+    for leaf in range(tree.num_leaves):
+        node = leaf + tree.num_internal
+        while node > 0:
+            parent = (node - 1) // 2
+            went_left = node == 2 * parent + 1
+            expected[:, leaf] *= left[:, parent] if went_left else 1 - left[:, parent]
+            node = parent
+    torch.testing.assert_close(tree.path_probs(x), expected, rtol=1e-10, atol=1e-300)
+
+
+def test_gradients_reach_every_parameter():
+    tree = SoftDecisionTree(input_dim=3, depth=3, num_classes=4, learn_beta=True)
+    tree(torch.randn(32, 3)).sum().backward()
+    for name, parameter in tree.named_parameters():
+        assert parameter.grad is not None and parameter.grad.abs().sum() > 0, name
+
+
+def test_batched_input_shapes():
+    tree = SoftDecisionTree(input_dim=5, depth=2)
+    x = torch.randn(4, 2, 7, 5)
+    assert tree(x).shape == (4, 2, 7)
+    torch.testing.assert_close(tree(x), tree(x.reshape(-1, 5)).reshape(4, 2, 7))
+
+
+def test_reward_class_values():
+    torch.testing.assert_close(reward_class_values(3, (0.0, 1.0)), torch.tensor([0.0, 0.5, 1.0]))
+    torch.testing.assert_close(reward_class_values(2, (0, 1), [2.0, -1.0]), torch.tensor([2.0, -1.0]))
+
+
+def test_learnable_beta_stays_positive():
+    tree = SoftDecisionTree(input_dim=1, depth=1, beta=2.0, learn_beta=True)
+    with torch.no_grad():
+        tree.log_beta.fill_(-50.0)
+    assert tree.beta.item() > 0 and tree.learn_beta
+
+
+def test_balance_penalty_matches_hand_computation():
+    tree = SoftDecisionTree(input_dim=1, depth=1)
+    with torch.no_grad():
+        tree.nodes.weight.fill_(1.0)
+        tree.nodes.bias.fill_(0.0)
+    x = torch.tensor([[0.0], [2.0]])
+    alpha = (sigmoid(0.0) + sigmoid(2.0)) / 2  # root reach is 1 for every state
+    expected = -(1.0 * 0.5 * (math.log(alpha) + math.log(1 - alpha)))
+    assert tree.balance_penalty(x).item() == pytest.approx(expected, rel=1e-6)
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "message"),
+    [
+        ({"depth": 0}, "depth must be an integer >= 1 but got 0."),
+        ({"num_classes": 1}, "num_classes must be an integer >= 2 but got 1."),
+        ({"reward_range": (1.0, 1.0)}, r"reward_range must be \[r_min, r_max\] with r_min < r_max but got \[1.0, 1.0\]."),
+        ({"beta": 0.0}, "beta must be a finite number > 0 but got 0.0."),
+        ({"beta": -1.0}, "beta must be a finite number > 0 but got -1.0."),
+    ],
+)
+def test_bad_tree_settings_fail_with_one_clear_message(kwargs, message):
+    with pytest.raises(ValueError, match=f"^{message}$"):
+        SoftDecisionTree(input_dim=2, **kwargs)

@@ -5,13 +5,15 @@ from __future__ import annotations
 import importlib
 import sys
 import warnings
+from pathlib import Path
 
 from lightning.pytorch.cli import LightningArgumentParser, LightningCLI
 
+from ddt_lightning.checkpoints import load_checkpoint
 from ddt_lightning.checks import ConfigError
 from ddt_lightning.data.datamodules import PreferenceDataModule
 from ddt_lightning.module import DDTRewardModel
-from ddt_lightning.tracking import LogConfigToRun
+from ddt_lightning.tracking import LogConfigToRun, MLFlowLogger
 
 
 class DDTLightningCLI(LightningCLI):
@@ -25,13 +27,53 @@ class DDTLightningCLI(LightningCLI):
             help="After fit, evaluate the best checkpoint on the test split and log test/* to the same run.",
         )
 
+    def _parse_ckpt_path(self) -> None:
+        # Check the checkpoint with our safe loader first, so a bad file fails in one line.
+        subcommand = self.config.get("subcommand")
+        ckpt_path = self.config[subcommand].get("ckpt_path") if subcommand else None
+        if ckpt_path and ckpt_path not in ("last", "best", "hpc", "registry"):
+            load_checkpoint(ckpt_path)
+        super()._parse_ckpt_path()
+
+    def _load_weights_only(self) -> None:
+        # Trainer methods default to weights_only=None; loading a checkpoint must never run code from it.
+        kwargs = self.config_init[self.subcommand]
+        if kwargs.get("weights_only") is None:
+            kwargs["weights_only"] = True
+
+    def before_validate(self) -> None:
+        """Load checkpoints with ``weights_only=True``."""
+        self._load_weights_only()
+
+    def before_test(self) -> None:
+        """Load checkpoints with ``weights_only=True``."""
+        self._load_weights_only()
+
+    def before_predict(self) -> None:
+        """Load checkpoints with ``weights_only=True``."""
+        self._load_weights_only()
+
+    def before_fit(self) -> None:
+        """Load with ``weights_only=True``; turn ``--ckpt_path last`` into the newest interrupted run's checkpoint."""
+        self._load_weights_only()
+        kwargs = self.config_init[self.subcommand]
+        logger = self.trainer.logger
+        if kwargs.get("ckpt_path") != "last" or not isinstance(logger, MLFlowLogger):
+            return
+        run_id = logger.latest_unfinished_run()
+        if run_id is None:
+            return  # nothing to resume: Lightning warns and trains from scratch
+        logger.resume_run(run_id)
+        kwargs["ckpt_path"] = str(Path(logger.save_dir) / logger.name / run_id / "checkpoints" / "last.ckpt")
+
     def after_fit(self) -> None:
         """Evaluate the best checkpoint (or the final weights without one) on the test split."""
         if not self.config[self.subcommand].get("test_after_fit", True):
             return
         checkpoint = self.trainer.checkpoint_callback
         has_best = checkpoint is not None and getattr(checkpoint, "best_model_path", "")
-        self.trainer.test(self.model, datamodule=self.datamodule, ckpt_path="best" if has_best else None)
+        self.trainer.test(self.model, datamodule=self.datamodule, ckpt_path="best" if has_best else None,
+                          weights_only=True)
 
 
 def cli_main(args: list[str] | None = None) -> DDTLightningCLI:

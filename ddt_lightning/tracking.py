@@ -3,12 +3,18 @@
 from __future__ import annotations
 
 import os
+import sys
+import urllib.error
+import urllib.request
 from pathlib import Path
 from typing import Any, Literal
 
 from lightning.pytorch import LightningModule, Trainer
+from mlflow import MlflowClient
 from lightning.pytorch.cli import SaveConfigCallback
 from lightning.pytorch.loggers import MLFlowLogger as _LightningMLFlowLogger
+
+from ddt_lightning.checks import ConfigError
 
 DEFAULT_TRACKING_URI = "sqlite:///mlruns/mlflow.db"
 DEFAULT_ARTIFACT_ROOT = "mlruns"
@@ -17,6 +23,21 @@ DEFAULT_ARTIFACT_ROOT = "mlruns"
 def resolve_tracking_uri(tracking_uri: str | None) -> str:
     """``MLFLOW_TRACKING_URI`` if set, else the configured URI, else the SQLite store under ``mlruns/``."""
     return os.environ.get("MLFLOW_TRACKING_URI") or tracking_uri or DEFAULT_TRACKING_URI
+
+
+def check_tracking_server(uri: str, timeout_s: float = 5.0) -> None:
+    """Fail at start-up, in one line naming the URI, when an HTTP tracking server does not answer."""
+    if not uri.startswith(("http://", "https://")):
+        return
+    try:
+        with urllib.request.urlopen(f"{uri.rstrip('/')}/health", timeout=timeout_s) as response:
+            response.read()
+    except (urllib.error.URLError, OSError) as error:
+        reason = getattr(error, "reason", error)
+        raise ConfigError(
+            f"tracking_uri must be a reachable MLflow tracking server but got {uri!r} ({reason}); "
+            "start the server or set MLFLOW_TRACKING_URI to another store."
+        ) from None
 
 
 class MLFlowLogger(_LightningMLFlowLogger):
@@ -41,6 +62,7 @@ class MLFlowLogger(_LightningMLFlowLogger):
         run_id: str | None = None,
     ) -> None:
         uri = resolve_tracking_uri(tracking_uri)
+        check_tracking_server(uri)
         if uri.startswith("sqlite:///"):
             database = Path(uri[len("sqlite:///"):])
             database.parent.mkdir(parents=True, exist_ok=True)
@@ -53,6 +75,47 @@ class MLFlowLogger(_LightningMLFlowLogger):
             experiment_name=experiment_name, run_name=run_name, tracking_uri=uri, tags=tags, log_model=log_model,
             prefix=prefix, artifact_location=artifact_location, run_id=run_id,
         )
+
+    @property
+    def experiment(self) -> MlflowClient:
+        """The MLflow client, with the run created on first use."""
+        if self._initialized:
+            return self._mlflow_client
+        # mlflow.set_tracking_uri (called by Lightning here) exports MLFLOW_TRACKING_URI, which would then
+        # override the configured URI of every later logger and subprocess; keep the user's value instead.
+        user_value = os.environ.get("MLFLOW_TRACKING_URI")
+        try:
+            return super().experiment
+        finally:
+            if user_value is None:
+                os.environ.pop("MLFLOW_TRACKING_URI", None)
+            else:
+                os.environ["MLFLOW_TRACKING_URI"] = user_value
+
+    def finalize(self, status: str = "success") -> None:
+        """Close the run; a Ctrl-C (KeyboardInterrupt) marks it KILLED rather than FAILED."""
+        if status == "failed" and isinstance(sys.exc_info()[1], KeyboardInterrupt):
+            status = "KILLED"
+        super().finalize(status)
+
+    def resume_run(self, run_id: str) -> None:
+        """Log into an existing run (e.g. an interrupted one) and mark it RUNNING again."""
+        self._run_id = run_id
+        self._initialized = False
+        self.experiment.update_run(run_id, status="RUNNING")
+
+    def latest_unfinished_run(self) -> str | None:
+        """Id of this experiment's newest run that did not finish and has a local ``last.ckpt``, if any."""
+        experiment = self._mlflow_client.get_experiment_by_name(self._experiment_name)
+        if experiment is None or self.save_dir is None:
+            return None
+        runs = self._mlflow_client.search_runs(
+            [experiment.experiment_id], "attributes.status != 'FINISHED'", order_by=["attributes.start_time DESC"]
+        )
+        for run in runs:
+            if (Path(self.save_dir) / self._experiment_name / run.info.run_id / "checkpoints" / "last.ckpt").is_file():
+                return run.info.run_id
+        return None
 
     @property
     def name(self) -> str | None:

@@ -2,10 +2,11 @@
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+import math
+from collections.abc import Iterator, Sequence
 
 import torch
-from torch.utils.data import BatchSampler, DataLoader, Dataset, RandomSampler, SequentialSampler
+from torch.utils.data import BatchSampler, DataLoader, Dataset, Sampler, SequentialSampler
 
 from ddt_lightning.data.trajectories import PreferencePairs, TrajectorySet
 
@@ -55,7 +56,32 @@ class TrajectoryBatches(Dataset):
         return batch
 
 
-def whole_batch_loader(dataset: Dataset, batch_size: int, shuffle: bool) -> DataLoader:
-    """A DataLoader that hands the dataset a list of indices per batch and passes the result through."""
-    sampler = RandomSampler(dataset) if shuffle else SequentialSampler(dataset)
-    return DataLoader(dataset, batch_size=None, sampler=BatchSampler(sampler, batch_size, drop_last=False))
+class ShuffledIndexBatches(Sampler[torch.Tensor]):
+    """Yields index batches of a fresh permutation each epoch, seeded by ``(seed, epoch)``.
+
+    Lightning calls :meth:`set_epoch` before every epoch, so the order of epoch ``e``
+    is the same whether or not training was interrupted and resumed before it.
+    """
+
+    def __init__(self, num_items: int, batch_size: int, seed: int) -> None:
+        self.num_items, self.batch_size, self.seed, self.epoch = num_items, batch_size, seed, 0
+
+    def set_epoch(self, epoch: int) -> None:
+        """Select the permutation of ``epoch``."""
+        self.epoch = epoch
+
+    def __iter__(self) -> Iterator[torch.Tensor]:
+        generator = torch.Generator().manual_seed((self.seed * 1_000_003 + self.epoch) % 2**63)
+        yield from torch.randperm(self.num_items, generator=generator).split(self.batch_size)
+
+    def __len__(self) -> int:
+        return math.ceil(self.num_items / self.batch_size)
+
+
+def whole_batch_loader(dataset: Dataset, batch_size: int, shuffle: bool, seed: int = 0) -> DataLoader:
+    """A DataLoader that hands the dataset one index batch at a time and passes the result through."""
+    if shuffle:
+        sampler: Sampler = ShuffledIndexBatches(len(dataset), batch_size, seed)
+    else:
+        sampler = BatchSampler(SequentialSampler(dataset), batch_size, drop_last=False)
+    return DataLoader(dataset, batch_size=None, sampler=sampler)

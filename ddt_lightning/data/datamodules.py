@@ -99,8 +99,9 @@ class PreferenceDataModule(pl.LightningDataModule):
         self._data()
 
     def train_dataloader(self) -> DataLoader:
-        """Shuffled batches of training pairs."""
-        return whole_batch_loader(PairBatches(self.trajectories, self.split_pairs("train")), self.batch_size, True)
+        """Shuffled batches of training pairs, in an order fixed by the global seed and the epoch."""
+        pairs = PairBatches(self.trajectories, self.split_pairs("train"))
+        return whole_batch_loader(pairs, self.batch_size, shuffle=True, seed=torch.initial_seed())
 
     def _eval_loaders(self, name: str) -> list[DataLoader]:
         # Loader 0 scores pairs; loader 1, when the true reward is known, scores whole trajectories.

@@ -1,0 +1,123 @@
+"""Interrupted fits: resume into the same MLflow run with the same results; Ctrl-C marks the run KILLED."""
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import torch
+from mlflow import MlflowClient
+
+from ddt_lightning.checkpoints import load_checkpoint
+from ddt_lightning.checks import ConfigError
+from ddt_lightning.cli import cli_main
+
+REPO = Path(__file__).resolve().parents[1]
+CARTPOLE = str(REPO / "configs" / "cartpole.yaml")
+EPOCHS = 12
+
+
+def fit_args(folder: Path, *extra: str) -> list[str]:
+    return [
+        "fit", "--config", CARTPOLE, "--trainer.max_epochs", str(EPOCHS), "--trainer.enable_progress_bar", "false",
+        "--data.init_args.num_trajectories", "30", "--data.init_args.horizon", "40",
+        "--data.init_args.num_train_pairs", "1500", "--data.init_args.num_val_pairs", "100",
+        "--data.init_args.num_test_pairs", "100", "--data.init_args.batch_size", "8",
+        "--data.init_args.cache_dir", str(folder / "cache"),
+        "--trainer.logger.init_args.tracking_uri", f"sqlite:///{folder}/mlruns/mlflow.db", *extra,
+    ]
+
+
+def start_fit_and_wait_for_checkpoint(folder: Path) -> tuple[subprocess.Popen, Path]:
+    """Start a fit in a subprocess and return once its first last.ckpt exists."""
+    process = subprocess.Popen([sys.executable, "-m", "ddt_lightning", *fit_args(folder)], cwd=folder,
+                               stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 240
+    while time.monotonic() < deadline:
+        found = list((folder / "mlruns").glob("cartpole/*/checkpoints/last.ckpt"))
+        if found:
+            return process, found[0]
+        assert process.poll() is None, process.stderr.read()
+        time.sleep(0.05)
+    process.kill()
+    raise AssertionError("no checkpoint appeared")
+
+
+@pytest.mark.slow
+def test_killed_fit_resumes_into_the_same_run_with_the_same_metrics(tmp_path, monkeypatch):
+    monkeypatch.delenv("MLFLOW_TRACKING_URI", raising=False)
+    reference_dir, resumed_dir = tmp_path / "reference", tmp_path / "resumed"
+    reference_dir.mkdir(), resumed_dir.mkdir()
+    monkeypatch.chdir(reference_dir)
+    reference = cli_main(fit_args(reference_dir))
+    reference_metrics = MlflowClient(f"sqlite:///{reference_dir}/mlruns/mlflow.db").get_run(
+        reference.trainer.logger.run_id).data.metrics
+
+    process, checkpoint = start_fit_and_wait_for_checkpoint(resumed_dir)
+    process.kill()  # SIGKILL mid-training: no clean-up runs, the MLflow run stays RUNNING
+    process.wait()
+    killed_run_id = checkpoint.parent.parent.name
+    killed_epoch = load_checkpoint(checkpoint)["epoch"]
+    assert killed_epoch < EPOCHS - 1
+
+    monkeypatch.chdir(resumed_dir)
+    resumed = cli_main(fit_args(resumed_dir, "--ckpt_path", "last"))
+    client = MlflowClient(f"sqlite:///{resumed_dir}/mlruns/mlflow.db")
+    # The resumed fit logged into the killed run, and that is the only run.
+    assert resumed.trainer.logger.run_id == killed_run_id
+    runs = client.search_runs([client.get_experiment_by_name("cartpole").experiment_id])
+    assert [run.info.run_id for run in runs] == [killed_run_id]
+    run = client.get_run(killed_run_id)
+    assert run.info.status == "FINISHED"
+    for key in ("train/loss", "val/loss", "val/pref_acc", "test/pref_acc", "test/loss", "test/return_spearman"):
+        assert run.data.metrics[key] == pytest.approx(reference_metrics[key], abs=1e-6), key
+    # Every epoch has exactly one val/pref_acc, before and after the interruption.
+    history = client.get_metric_history(killed_run_id, "val/pref_acc")
+    assert sorted({m.step for m in history}) == sorted(m.step for m in history)
+
+
+@pytest.mark.slow
+def test_ctrl_c_marks_the_run_killed_and_keeps_the_last_checkpoint(tmp_path):
+    env = {k: v for k, v in os.environ.items() if k != "MLFLOW_TRACKING_URI"}
+    os.environ.update(env)
+    process, checkpoint = start_fit_and_wait_for_checkpoint(tmp_path)
+    process.send_signal(signal.SIGINT)
+    _, stderr = process.communicate(timeout=120)
+    assert process.returncode != 0
+    run = MlflowClient(f"sqlite:///{tmp_path}/mlruns/mlflow.db").get_run(checkpoint.parent.parent.name)
+    assert run.info.status == "KILLED", stderr[-2000:]
+    assert checkpoint.is_file() and load_checkpoint(checkpoint)["epoch"] >= 0
+
+
+def test_checkpoint_with_pickled_code_is_refused_without_running_it(tmp_path):
+    marker = tmp_path / "ran"
+
+    class Payload:
+        def __reduce__(self):
+            return (os.system, (f"touch {marker}",))
+
+    path = tmp_path / "evil.ckpt"
+    torch.save({"state_dict": {}, "payload": Payload()}, path)
+    with pytest.raises(ConfigError, match=r"^ckpt_path must be a checkpoint of tensors and plain containers .*"
+                                          r"unsupported GLOBAL posix.system"):
+        load_checkpoint(path)
+    assert not marker.exists()
+
+
+def test_corrupted_and_foreign_checkpoints_are_refused(tmp_path):
+    good = tmp_path / "good.ckpt"
+    torch.save({"state_dict": {"w": torch.ones(2)}}, good)
+    assert torch.equal(load_checkpoint(good)["state_dict"]["w"], torch.ones(2))
+    corrupt = tmp_path / "corrupt.ckpt"
+    corrupt.write_bytes(good.read_bytes()[:64])
+    with pytest.raises(ConfigError, match=r"^ckpt_path must be a readable checkpoint file but got '.*corrupt.ckpt'"):
+        load_checkpoint(corrupt)
+    foreign = tmp_path / "foreign.ckpt"
+    torch.save({"weights": torch.ones(2)}, foreign)
+    with pytest.raises(ConfigError, match=r"^ckpt_path must be a Lightning checkpoint \(a dict with a 'state_dict'\)"):
+        load_checkpoint(foreign)
+    with pytest.raises(ConfigError, match=r"^ckpt_path must be an existing checkpoint file but got"):
+        load_checkpoint(tmp_path / "missing.ckpt")

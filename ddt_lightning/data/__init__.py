@@ -1,6 +1,7 @@
 """Data: environments -> trajectories -> snippet pairs -> batches."""
 
 from ddt_lightning.data.datamodules import GymPreferenceDataModule, NpzPreferenceDataModule, PreferenceDataModule
+from ddt_lightning.data.mnist import MNISTPreferenceDataModule
 from ddt_lightning.data.npz import load_preferences_npz, save_preferences_npz
 from ddt_lightning.data.pairs import label_preferences, sample_preference_pairs
 from ddt_lightning.data.rewards import CartPoleUprightReward, EnvReward, TrueReward
@@ -10,6 +11,7 @@ __all__ = [
     "CartPoleUprightReward",
     "EnvReward",
     "GymPreferenceDataModule",
+    "MNISTPreferenceDataModule",
     "NpzPreferenceDataModule",
     "PreferenceDataModule",
     "PreferencePairs",

@@ -143,6 +143,28 @@ def split_trajectories(num_trajectories: int, val_fraction: float, test_fraction
     return codes[torch.randperm(num_trajectories, generator=torch.Generator().manual_seed(seed))]
 
 
+def sample_pairs_per_split(
+    trajectories: TrajectorySet,
+    split: torch.Tensor,
+    num_pairs: dict[str, int],
+    snippet_length: int | None,
+    temperature: float,
+    flip_rate: float,
+    ties: str,
+    generator: torch.Generator,
+) -> PreferencePairs:
+    """Labelled pairs drawn within each split (``num_pairs[name]`` each, train then val then test), concatenated."""
+    pairs = [
+        sample_preference_pairs(
+            trajectories, torch.nonzero(split == code).flatten(), num_pairs[name], snippet_length,
+            temperature, flip_rate, ties, generator, split_name=name,
+        )
+        for name, code in SPLIT_CODES.items()
+    ]
+    return PreferencePairs(*(torch.cat([getattr(p, f) for p in pairs]) for f in
+                             ("trajectory", "start", "length", "labels")))
+
+
 class GymPreferenceDataModule(PreferenceDataModule):
     """Preferences over snippets of seeded random-policy rollouts of a gymnasium env (the paper's setup).
 
@@ -256,16 +278,10 @@ class GymPreferenceDataModule(PreferenceDataModule):
             obs[..., self.features], true_rewards=self.true_reward(obs, env_reward), feature_names=self.names
         )
         split = self._planned_split
-        generator = torch.Generator().manual_seed(self.seed)
-        pairs = [
-            sample_preference_pairs(
-                trajectories, torch.nonzero(split == code).flatten(), self.num_pairs[name], self.snippet_length,
-                self.temperature, self.flip_rate, self.ties, generator, split_name=name,
-            )
-            for name, code in SPLIT_CODES.items()
-        ]
-        all_pairs = PreferencePairs(*(torch.cat([getattr(p, f) for p in pairs]) for f in
-                                      ("trajectory", "start", "length", "labels")))
+        all_pairs = sample_pairs_per_split(
+            trajectories, split, self.num_pairs, self.snippet_length, self.temperature, self.flip_rate, self.ties,
+            torch.Generator().manual_seed(self.seed),
+        )
         if cache_path is not None:
             save_preferences_npz(cache_path, trajectories, all_pairs, split)
         return trajectories, all_pairs, split

@@ -1,0 +1,35 @@
+"""Reading MNIST through torchvision, once, into plain tensors (no per-sample PIL transforms)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import torch
+from torchvision.datasets import MNIST
+
+from ddt_lightning.checks import require
+
+RAW_FILES = ("train-images-idx3-ubyte", "train-labels-idx1-ubyte", "t10k-images-idx3-ubyte", "t10k-labels-idx1-ubyte")
+
+
+def load_mnist(root: str | Path, train: bool, download: bool = True) -> tuple[torch.Tensor, torch.Tensor]:
+    """Images ``[S, 28, 28]`` uint8 and labels ``[S]`` long of MNIST's train (or test) split under ``root``.
+
+    Raises:
+        ValueError: in one line naming the folder the four raw files must be in, when they are
+            missing and ``download`` is off.
+    """
+    try:
+        dataset = MNIST(str(root), train=train, download=download)
+    except RuntimeError as error:
+        if "Dataset not found" not in str(error):
+            raise
+        raw = Path(root) / "MNIST" / "raw"
+        require(False, "root", f"a folder whose MNIST/raw holds the four raw MNIST files ({', '.join(RAW_FILES)}) "
+                f"as {raw}/<name>, or set download: true", str(root))
+    return dataset.data, dataset.targets.long()
+
+
+def normalise_images(images: torch.Tensor) -> torch.Tensor:
+    """uint8 images ``[S, 28, 28]`` -> float32 ``[S, 1, 28, 28]`` in [0, 1]."""
+    return images.unsqueeze(1).float().div_(255.0)

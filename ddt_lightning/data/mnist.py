@@ -204,7 +204,7 @@ class MNISTPreferenceDataModule(PreferenceDataModule):
         self.image_split = torch.cat([torch.full((labels.numel(),), SPLIT_CODES[name]) for name, (_, labels, _)
                                       in pools.items()])
         self.image_source = torch.cat([source for _, _, source in pools.values()])
-        states = normalise_images(torch.cat([images for images, _, _ in pools.values()]))
+        states = normalise_images([images for images, _, _ in pools.values()])
         lengths = torch.tensor([len(episode) for episode in episodes])
         state_index = torch.zeros(len(episodes), int(lengths.max()), dtype=torch.long)
         for n, episode in enumerate(episodes):

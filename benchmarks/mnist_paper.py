@@ -33,6 +33,7 @@ def main() -> int:
     parser.add_argument("--max-seconds", type=float, default=180.0, help="target for the fit's wall time")
     parser.add_argument("cli_args", nargs="*", help="extra CLI arguments (after --)")
     args = parser.parse_args()
+    sys.argv = sys.argv[:1]  # the CLI reads only the arguments handed to it
 
     start = time.perf_counter()
     cli = cli_main(["fit", "--config", args.config, "--trainer.enable_progress_bar", "false", *args.cli_args])

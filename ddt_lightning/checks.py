@@ -51,6 +51,8 @@ def require_choice(value: Any, arg: str, choices: Iterable[str]) -> None:
 
 def require_finite(tensor: torch.Tensor, arg: str) -> None:
     """Require every entry of a tensor to be finite (no NaN or inf)."""
-    if tensor.is_floating_point() and not bool(torch.isfinite(tensor).all()):
+    # A finite sum proves every entry finite without isfinite's tensor-sized temporaries (MNIST states are 200 MB).
+    finite = not tensor.is_floating_point() or bool(torch.isfinite(tensor.sum())) or bool(torch.isfinite(tensor).all())
+    if not finite:
         bad = int((~torch.isfinite(tensor)).sum())
         raise ValueError(f"{arg} must be finite (no NaN or inf) but got {bad} non-finite values.")

@@ -13,6 +13,7 @@ import torch
 from gymnasium.utils.env_checker import check_env
 
 import ddt_lightning  # noqa: F401  (registers the env)
+from ddt_lightning.checks import require_finite
 from ddt_lightning.data.mnist import MNISTPreferenceDataModule
 from ddt_lightning.data.npz import SPLIT_CODES
 from ddt_lightning.envs import MNIST_GRIDWORLD_ID, MNISTGridworldEnv
@@ -207,9 +208,9 @@ def test_bad_settings_fail_with_one_line(mnist_root, tmp_path):
     with pytest.raises(ValueError, match=re.escape(
             "snippet_length must be <= the shortest train trajectory (4 steps) but got 5.")):
         data.setup("fit")
-    missing = re.escape(f"root must be a folder whose MNIST/raw holds the four raw MNIST files (train-images-idx3-ubyte, "
-                        f"train-labels-idx1-ubyte, t10k-images-idx3-ubyte, t10k-labels-idx1-ubyte) as "
-                        f"{tmp_path}/MNIST/raw/<name>, or set download: true but got '{tmp_path}'.")
+    missing = re.escape(f"root must be a folder whose MNIST/raw holds the four raw MNIST files "
+                        f"(train-images-idx3-ubyte, train-labels-idx1-ubyte, t10k-images-idx3-ubyte, "
+                        f"t10k-labels-idx1-ubyte) as {tmp_path}/MNIST/raw/<name>, or set download: true but got '{tmp_path}'.")
     with pytest.raises(ValueError, match=missing) as error:
         small_data(tmp_path).setup("fit")
     assert "\n" not in str(error.value)
@@ -217,8 +218,21 @@ def test_bad_settings_fail_with_one_line(mnist_root, tmp_path):
         MNISTGridworldEnv(root=tmp_path, download=False)
 
 
+@pytest.mark.parametrize(("values", "bad"), [([1.0, float("nan")], 1), ([float("inf"), -float("inf")], 2),
+                                             ([6e4, 6e4, float("inf")], 1)])
+def test_require_finite_still_counts_non_finite_values_after_its_sum_shortcut(values, bad):
+    # The sum shortcut spares MNIST's 200 MB states a same-sized temporary; inf - inf and overflowing
+    # float16 sums must not fool it either way.
+    require_finite(torch.tensor([6e4, 6e4], dtype=torch.float16), "states")  # sum overflows, entries finite
+    message = f"states must be finite (no NaN or inf) but got {bad} non-finite values."
+    with pytest.raises(ValueError, match=re.escape(message)):
+        require_finite(torch.tensor(values, dtype=torch.float16), "states")
+
+
 @pytest.mark.slow
-def test_cli_fit_on_tiny_idx_files_logs_a_run(mnist_root, tmp_path, monkeypatch):
+@pytest.mark.parametrize(("config", "experiment_name"),
+                         [("mnist.yaml", "mnist"), ("mnist_digits.yaml", "mnist_digits")])
+def test_cli_fit_on_tiny_idx_files_logs_a_run(mnist_root, tmp_path, monkeypatch, config, experiment_name):
     from mlflow.tracking import MlflowClient
 
     from ddt_lightning.cli import cli_main
@@ -228,7 +242,7 @@ def test_cli_fit_on_tiny_idx_files_logs_a_run(mnist_root, tmp_path, monkeypatch)
     monkeypatch.delenv("MLFLOW_TRACKING_URI", raising=False)
     uri = f"sqlite:///{tmp_path}/mlflow.db"
     cli_main([
-        "fit", "--config", str(REPO / "configs" / "mnist.yaml"),
+        "fit", "--config", str(REPO / "configs" / config),
         "--trainer.max_epochs", "2", "--trainer.enable_progress_bar", "false",
         "--trainer.logger.init_args.tracking_uri", uri,
         "--data.init_args.root", str(root), "--data.init_args.download", "false",
@@ -238,7 +252,7 @@ def test_cli_fit_on_tiny_idx_files_logs_a_run(mnist_root, tmp_path, monkeypatch)
         "--data.init_args.num_test_pairs", "20",
     ])
     client = MlflowClient(tracking_uri=uri)
-    experiment = client.get_experiment_by_name("mnist")
+    experiment = client.get_experiment_by_name(experiment_name)
     (run,) = client.search_runs([experiment.experiment_id])
     assert run.info.status == "FINISHED"
     for key in ("train/loss", "val/pref_acc", "test/pref_acc", "test/pref_acc_hard", "test/return_spearman"):

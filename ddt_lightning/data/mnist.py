@@ -144,7 +144,8 @@ class MNISTPreferenceDataModule(PreferenceDataModule):
             require_int_at_least(self.num_trajectories[name], f"num_{name}_trajectories", 2)
             require_int_at_least(self.num_pairs[name], f"num_{name}_pairs", 1)
         self.root, self.download, self.digit_rewards = root, download, digit_rewards
-        self.mode, self.grid_size, self.max_steps, self.policy, self.epsilon = mode, grid_size, max_steps, policy, epsilon
+        self.mode, self.grid_size, self.max_steps = mode, grid_size, max_steps
+        self.policy, self.epsilon = policy, epsilon
         self.min_length, self.max_length = min_length, max_length
         self.val_image_fraction, self.snippet_length = val_image_fraction, snippet_length
         self.temperature, self.flip_rate, self.ties, self.seed = temperature, flip_rate, ties, seed

@@ -149,9 +149,7 @@ class MNISTPreferenceDataModule(PreferenceDataModule):
         self.min_length, self.max_length = min_length, max_length
         self.val_image_fraction, self.snippet_length = val_image_fraction, snippet_length
         self.temperature, self.flip_rate, self.ties, self.seed = temperature, flip_rate, ties, seed
-        self.image_labels: torch.Tensor | None = None
-        self.image_split: torch.Tensor | None = None
-        self.image_source: torch.Tensor | None = None
+        self._images: dict[str, torch.Tensor] = {}
 
     @property
     def input_dim(self) -> int:
@@ -162,6 +160,24 @@ class MNISTPreferenceDataModule(PreferenceDataModule):
     def feature_names(self) -> tuple[str, ...]:
         """``pixel_<row>_<column>`` for each pixel."""
         return PIXEL_NAMES
+
+    @property
+    def image_labels(self) -> torch.Tensor:
+        """Digit label of each state image ``[S]``."""
+        self._data()
+        return self._images["labels"]
+
+    @property
+    def image_split(self) -> torch.Tensor:
+        """Split code of each state image ``[S]``: 0 train, 1 val (MNIST train images), 2 test (MNIST test images)."""
+        self._data()
+        return self._images["split"]
+
+    @property
+    def image_source(self) -> torch.Tensor:
+        """Index of each state image ``[S]`` in its MNIST file (train for codes 0 and 1, test for 2)."""
+        self._data()
+        return self._images["source"]
 
     def image_pools(self) -> dict[str, tuple[torch.Tensor, torch.Tensor, torch.Tensor]]:
         """Per split: images ``[S_k, 28, 28]`` uint8, labels ``[S_k]`` and indices into the MNIST split file."""
@@ -201,17 +217,20 @@ class MNISTPreferenceDataModule(PreferenceDataModule):
             episodes += [[offset + i for i in episode] for episode in pool_episodes]
             episode_split += [SPLIT_CODES[name]] * len(pool_episodes)
             offset += labels.numel()
-        self.image_labels = torch.cat([labels for _, labels, _ in pools.values()])
-        self.image_split = torch.cat([torch.full((labels.numel(),), SPLIT_CODES[name]) for name, (_, labels, _)
-                                      in pools.items()])
-        self.image_source = torch.cat([source for _, _, source in pools.values()])
+        image_labels = torch.cat([labels for _, labels, _ in pools.values()])
+        self._images = {
+            "labels": image_labels,
+            "split": torch.cat([torch.full((labels.numel(),), SPLIT_CODES[name])
+                                for name, (_, labels, _) in pools.items()]),
+            "source": torch.cat([source for _, _, source in pools.values()]),
+        }
         states = normalise_images([images for images, _, _ in pools.values()])
         lengths = torch.tensor([len(episode) for episode in episodes])
         state_index = torch.zeros(len(episodes), int(lengths.max()), dtype=torch.long)
         for n, episode in enumerate(episodes):
             state_index[n, : len(episode)] = torch.tensor(episode)
         valid = torch.arange(state_index.shape[1]) < lengths[:, None]
-        true_rewards = torch.where(valid, self.reward_table[self.image_labels[state_index]], 0.0)
+        true_rewards = torch.where(valid, self.reward_table[image_labels[state_index]], 0.0)
         trajectories = TrajectorySet(states, state_index, lengths, true_rewards, PIXEL_NAMES)
         split = torch.tensor(episode_split)
         pairs = sample_pairs_per_split(trajectories, split, self.num_pairs, self.snippet_length, self.temperature,

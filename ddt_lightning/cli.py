@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import importlib
+import inspect
 import sys
 import warnings
 from pathlib import Path
@@ -10,7 +11,7 @@ from pathlib import Path
 from lightning.pytorch.cli import LightningArgumentParser, LightningCLI
 
 from ddt_lightning.checkpoints import load_checkpoint
-from ddt_lightning.checks import ConfigError
+from ddt_lightning.checks import ConfigError, require
 from ddt_lightning.data.datamodules import PreferenceDataModule
 from ddt_lightning.module import DDTRewardModel
 from ddt_lightning.tracking import LogConfigToRun, MLFlowLogger
@@ -32,7 +33,11 @@ class DDTLightningCLI(LightningCLI):
         subcommand = self.config.get("subcommand")
         ckpt_path = self.config[subcommand].get("ckpt_path") if subcommand else None
         if ckpt_path and ckpt_path not in ("last", "best", "hpc", "registry"):
-            load_checkpoint(ckpt_path)
+            hyper_parameters = load_checkpoint(ckpt_path).get("hyper_parameters", {})
+            accepted = set(inspect.signature(DDTRewardModel.__init__).parameters) | {"_instantiator"}
+            unknown = sorted(set(hyper_parameters) - accepted)
+            require(not unknown, "ckpt_path", f"a checkpoint of a DDTRewardModel (unknown hyperparameters {unknown})",
+                    ckpt_path)
         super()._parse_ckpt_path()
 
     def _load_weights_only(self) -> None:

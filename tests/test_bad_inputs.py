@@ -1,0 +1,129 @@
+"""Bad input, tried systematically: every public entry point answers with a clear message and a non-zero exit.
+
+Each case runs the real console entry point (``ddt_lightning.cli.main``) in-process and checks the exit
+status, that the message names the problem, and that no traceback reaches the user.
+"""
+
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from ddt_lightning.cli import main
+
+REPO = Path(__file__).resolve().parents[1]
+CARTPOLE = str(REPO / "configs" / "cartpole.yaml")
+TINY = [
+    "--trainer.max_epochs", "1", "--trainer.enable_progress_bar", "false", "--trainer.logger", "false",
+    "--data.init_args.num_trajectories", "12", "--data.init_args.horizon", "30",
+    "--data.init_args.snippet_length", "5", "--data.init_args.num_train_pairs", "60",
+    "--data.init_args.num_val_pairs", "20", "--data.init_args.num_test_pairs", "20",
+    "--data.init_args.val_fraction", "0.25", "--data.init_args.test_fraction", "0.25",
+]
+GOOD_NPZ = dict(obs=np.zeros((4, 5, 2), np.float32), pairs=np.array([[0, 1], [2, 3]]),
+                labels=np.array([1.0, 0.0], np.float32), split=np.array([0, 0, 1, 2]))
+
+
+def write_files(folder: Path) -> None:
+    """The bad files the cases below point at, all inside ``folder``."""
+    (folder / "empty.yaml").write_text("")
+    (folder / "unknown_key.yaml").write_text("model:\n  depht: 3\n")
+    (folder / "wrong_type.yaml").write_text("model:\n  depth: two\n")
+    (folder / "malformed.yaml").write_text("model: [unclosed\n")
+    (folder / "missing_data.yaml").write_text("model:\n  depth: 2\n")
+    (folder / "empty.npz").write_bytes(b"")
+    np.savez(folder / "good.npz", **GOOD_NPZ)
+    (folder / "truncated.npz").write_bytes((folder / "good.npz").read_bytes()[:120])
+    np.savez(folder / "rank.npz", **{**GOOD_NPZ, "obs": np.zeros((4, 5), np.float32)})
+    np.savez(folder / "nan.npz", **{**GOOD_NPZ, "obs": np.full((4, 5, 2), np.inf, np.float32)})
+    np.savez(folder / "labels.npz", **{**GOOD_NPZ, "labels": np.array([2.0, -1.0], np.float32)})
+    np.savez(folder / "nolabels.npz", **{k: v for k, v in GOOD_NPZ.items() if k != "labels"})
+    np.savez(folder / "pickled.npz", **{**GOOD_NPZ, "labels": np.array([1.0, 0.0], dtype=object)})
+    torch.save({"state_dict": {"w": torch.ones(1)}}, folder / "good.ckpt")
+    (folder / "corrupt.ckpt").write_bytes((folder / "good.ckpt").read_bytes()[:80])
+    torch.save({"state_dict": {}, "code": Exploit()}, folder / "pickled.ckpt")
+    torch.save({"state_dict": {"encoder.weight": torch.ones(3, 3)}, "pytorch-lightning_version": "1.0.0",
+                "hyper_parameters": {"hidden_size": 7}}, folder / "other_model.ckpt")
+
+
+class Exploit:
+    def __reduce__(self):
+        return (print, ("this must never run",))
+
+
+def fit(*extra: str) -> list[str]:
+    return ["fit", "--config", CARTPOLE, *TINY, *extra]
+
+
+NPZ = ["--data", "ddt_lightning.data.NpzPreferenceDataModule", "--data.path"]
+
+# (case id, argv, text the last line of stderr must contain)
+CASES = [
+    # CLI flags: wrong types, out-of-range values, unknown keys.
+    ("flag-wrong-type", fit("--model.depth", "abc"), "Expected a <class 'int'>. Got value: abc"),
+    ("flag-depth-zero", fit("--model.depth", "0"), "depth must be an integer >= 1 but got 0."),
+    ("flag-lr-negative", fit("--model.lr", "-1"), "lr must be a finite number > 0 but got -1.0."),
+    ("flag-weight-decay", fit("--model.weight_decay", "-0.1"), "weight_decay must be a number >= 0 but got -0.1."),
+    ("flag-flip-rate", fit("--data.init_args.flip_rate", "1.0"), "flip_rate must be in [0, 1) but got 1.0."),
+    ("flag-temperature", fit("--data.init_args.temperature", "-1"), "temperature must be a number >= 0 but got -1.0."),
+    ("flag-pairs-zero", fit("--data.init_args.num_val_pairs", "0"), "num_val_pairs must be an integer >= 1 but got 0."),
+    ("flag-unknown", fit("--model.nonexistent", "3"), "unrecognized arguments: --model.nonexistent 3"),
+    ("flag-reward-values", fit("--model.reward_values", "[1.0]"),
+     "reward_values must be a list of at least 2 numbers but got [1.0]."),
+    # Config files: empty, unknown keys, wrong types, malformed YAML, missing keys, missing file.
+    ("config-empty", ["fit", "--config", "empty.yaml"], "Unexpected config"),
+    ("config-unknown-key", ["fit", "--config", CARTPOLE, "--config", "unknown_key.yaml", *TINY],
+     "does not accept option 'model.depht'"),
+    ("config-wrong-type", ["fit", "--config", CARTPOLE, "--config", "wrong_type.yaml", *TINY],
+     "Expected a <class 'int'>. Got value: two"),
+    ("config-malformed", ["fit", "--config", "malformed.yaml"], "line 2, column 1"),
+    ("config-missing-key", ["fit", "--config", "missing_data.yaml"], "the following arguments are required: fit.data"),
+    ("config-missing-file", ["fit", "--config", "nope.yaml"], "File does not exist"),
+    # The .npz preference file.
+    ("npz-empty", fit(*NPZ, "empty.npz"), "path must be a readable .npz preference file but got 'empty.npz'"),
+    ("npz-truncated", fit(*NPZ, "truncated.npz"), "path must be a readable .npz preference file but got 'truncated.npz'"),
+    ("npz-wrong-rank", fit(*NPZ, "rank.npz"), "obs must be an array [N, T, *state_shape] but got (4, 5)."),
+    ("npz-inf", fit(*NPZ, "nan.npz"), "observations must be finite (no NaN or inf) but got 40 non-finite values."),
+    ("npz-labels-range", fit(*NPZ, "labels.npz"), "labels must be in [0, 1]"),
+    ("npz-missing-key", fit(*NPZ, "nolabels.npz"), "nolabels.npz must be an .npz file with a 'labels' array"),
+    ("npz-pickled", fit(*NPZ, "pickled.npz"), "path must be a readable .npz preference file but got 'pickled.npz'"),
+    ("npz-missing-file", fit(*NPZ, "missing.npz"), "path must be an existing .npz file but got 'missing.npz'."),
+    # Checkpoints.
+    ("ckpt-corrupt", ["test", "--config", CARTPOLE, *TINY, "--ckpt_path", "corrupt.ckpt"],
+     "ckpt_path must be a readable checkpoint file but got 'corrupt.ckpt'"),
+    ("ckpt-pickled-code", ["test", "--config", CARTPOLE, *TINY, "--ckpt_path", "pickled.ckpt"],
+     "ckpt_path must be a checkpoint of tensors and plain containers"),
+    ("ckpt-other-model", ["test", "--config", CARTPOLE, *TINY, "--ckpt_path", "other_model.ckpt"],
+     "ckpt_path must be a checkpoint of a DDTRewardModel"),
+    ("ckpt-missing", ["test", "--config", CARTPOLE, *TINY, "--ckpt_path", "missing.ckpt"],
+     "ckpt_path must be an existing checkpoint file but got 'missing.ckpt'."),
+]
+
+
+@pytest.fixture(scope="module")
+def bad_files(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("bad_inputs")
+    write_files(folder)
+    return folder
+
+
+@pytest.mark.parametrize(("argv", "expected"), [case[1:] for case in CASES], ids=[case[0] for case in CASES])
+def test_bad_input_gives_a_clear_error_and_non_zero_exit(bad_files, monkeypatch, capsys, argv, expected):
+    monkeypatch.chdir(bad_files)
+    monkeypatch.delenv("MLFLOW_TRACKING_URI", raising=False)
+    monkeypatch.setattr(sys, "argv", ["ddt-lightning", *argv])
+    with pytest.raises(SystemExit) as exit_info:
+        main()
+    captured = capsys.readouterr()
+    assert exit_info.value.code not in (0, None)
+    assert "Traceback" not in captured.err
+    assert "this must never run" not in captured.out + captured.err
+    lines = [line for line in captured.err.splitlines() if line.strip()]
+    assert lines and expected in lines[-1], captured.err[-1500:]
+
+
+def test_the_table_covers_at_least_twenty_cases_across_the_entry_points():
+    kinds = {case[0].split("-")[0] for case in CASES}
+    assert len(CASES) >= 20 and {"flag", "config", "npz", "ckpt"} <= kinds

@@ -112,13 +112,15 @@ class SoftDecisionTree(nn.Module):
         deep trees do not underflow the way a plain product of probabilities does.
         """
         logits = self.node_logits(x)
-        log_left, log_right = F.logsigmoid(logits), F.logsigmoid(-logits)
+        # One split into levels, not a slice per level: each slice's backward would fill a zero
+        # gradient the size of all nodes, making the backward pass O(depth * nodes) per state.
+        level_sizes = [2**level for level in range(self.depth)]
+        log_left = F.logsigmoid(logits).split(level_sizes, dim=-1)
+        log_right = F.logsigmoid(-logits).split(level_sizes, dim=-1)
         path = torch.zeros_like(logits[..., :1])
-        for level in range(self.depth):
-            first, last = 2**level - 1, 2 ** (level + 1) - 1
+        for level_left, level_right in zip(log_left, log_right):
             # Interleave (left, right) so child positions are 2p and 2p+1 on the next level.
-            path = torch.stack((path + log_left[..., first:last], path + log_right[..., first:last]), dim=-1)
-            path = path.flatten(-2)
+            path = torch.stack((path + level_left, path + level_right), dim=-1).flatten(-2)
         return path
 
     def path_probs(self, x: torch.Tensor) -> torch.Tensor:

@@ -54,6 +54,7 @@ class DDTRewardModel(pl.LightningModule):
             input_dim, depth, num_classes, tuple(reward_range), reward_values, beta, learn_beta
         )
         self._epoch_sums: dict[str, dict[str, list[torch.Tensor]]] = {}
+        self._train_loss_sum, self._train_loss_count = torch.zeros(()), 0
 
     def forward(self, states: torch.Tensor, lead_dims: int, hard: bool = False) -> torch.Tensor:
         """Per-state reward of ``states [*lead, *state_shape]`` with ``lead_dims`` leading dims: ``-> [*lead]``."""
@@ -71,9 +72,21 @@ class DDTRewardModel(pl.LightningModule):
         if self.hparams.balance_penalty > 0:
             states = batch["states"].flatten(start_dim=3)[batch["mask"]]
             loss = loss + self.hparams.balance_penalty * self.tree.balance_penalty(states)
-        # Per-epoch logging only: per-step logging costs more than the tiny model's step.
-        self.log("train/loss", loss, on_step=False, on_epoch=True, batch_size=returns.shape[0])
+        # Accumulate on the device and log once per epoch: a per-step self.log costs more than the
+        # tiny model's whole step (see the README's Performance section).
+        batch_size = returns.shape[0]
+        self._train_loss_sum.add_(loss.detach() * batch_size)  # in place: no Module.__setattr__ per step
+        self._train_loss_count += batch_size
         return loss
+
+    def on_train_epoch_start(self) -> None:
+        """Reset the epoch's running training-loss sum."""
+        self._train_loss_sum, self._train_loss_count = torch.zeros((), device=self.device), 0
+
+    def on_train_epoch_end(self) -> None:
+        """Log ``train/loss``, the pair-weighted mean over the epoch's batches."""
+        if self._train_loss_count:
+            self.log("train/loss", self._train_loss_sum / self._train_loss_count)
 
     def _eval_step(self, batch: dict[str, torch.Tensor], stage: str) -> None:
         sums = self._epoch_sums.setdefault(stage, {})

@@ -21,6 +21,9 @@ trainer:
         mode: max
         save_last: true
         filename: "best-{epoch}"
+    - class_path: ddt_lightning.threads.TorchThreads
+      init_args:
+        num_threads: 1        # tiny batches: more threads only add barrier waits (README, Performance)
 model:
   depth: 2
   num_classes: 2

@@ -21,6 +21,9 @@ trainer:
         mode: max
         save_last: true
         filename: "best-{epoch}"
+    - class_path: lightning.pytorch.callbacks.TQDMProgressBar
+      init_args:
+        refresh_rate: 20      # redrawing every step cost ~10% of the tiny model's step time
     - class_path: ddt_lightning.threads.TorchThreads
       init_args:
         num_threads: 1        # tiny batches: more threads only add barrier waits (README, Performance)

@@ -1,0 +1,1 @@
+"""Rerunnable performance benchmarks: ``python -m benchmarks.run [--quick]``."""

@@ -1,0 +1,94 @@
+"""The benchmark code stays runnable and correct: tiny settings, correctness only, never timing."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import pytest
+import torch
+
+from benchmarks.kernel import (
+    RecursiveReferenceTree, bench_kernel_case, check_match, kernel_inputs, kernel_targets, make_models, matched_mlp,
+    parameter_count,
+)
+from benchmarks.memory import skip_reason
+from benchmarks.run import format_table, main
+from benchmarks.scaling import growth_exponent
+from ddt_lightning.tree import SoftDecisionTree
+
+
+@pytest.mark.parametrize(("input_dim", "depth"), [(2, 1), (2, 3), (784, 2), (5, 6)])
+def test_tree_matches_recursive_reference_with_same_parameters(input_dim: int, depth: int) -> None:
+    tree, reference, _ = make_models(input_dim, depth, seed=1)
+    x = kernel_inputs(input_dim, 256, seed=2)
+    diffs = check_match(tree, reference, x)
+    assert max(diffs.values()) <= 1e-5
+    # The check has teeth: the rewards vary across states, so equal outputs are not a constant coincidence.
+    assert float(reference(x).std()) > 1e-3
+
+
+def test_reference_computes_the_hand_worked_depth_one_reward() -> None:
+    tree = SoftDecisionTree(2, depth=1, reward_values=[0.0, 1.0])
+    with torch.no_grad():
+        tree.nodes.weight.copy_(torch.tensor([[2.0, 0.0]]))
+        tree.nodes.bias.zero_()
+        tree.leaf_logits.copy_(torch.tensor([[0.0, 100.0], [100.0, 0.0]]))  # left leaf reward 1, right 0
+    reference = RecursiveReferenceTree(2, 1, tree.class_values).load_from(tree)
+    x = torch.tensor([[0.5, 3.0], [-1.0, 0.0]])
+    expected = torch.sigmoid(torch.tensor([1.0, -2.0]))  # P(left) * 1 + P(right) * 0
+    torch.testing.assert_close(reference(x), expected)
+    torch.testing.assert_close(tree(x), expected)
+
+
+def test_check_match_raises_when_the_parameters_differ() -> None:
+    tree, reference, _ = make_models(3, 2)
+    with torch.no_grad():
+        reference.node_layers[1].bias.add_(0.5)
+    with pytest.raises(AssertionError, match="tree and recursive reference differ"):
+        check_match(tree, reference, kernel_inputs(3, 64))
+
+
+def test_mlp_has_about_the_trees_parameter_count() -> None:
+    for input_dim, depth in ((2, 6), (784, 6), (784, 10)):
+        tree = SoftDecisionTree(input_dim, depth)
+        tree_params, mlp_params = parameter_count(tree), parameter_count(matched_mlp(tree))
+        assert abs(mlp_params - tree_params) <= input_dim + 2  # within one hidden unit
+
+
+def test_kernel_case_and_targets_have_the_expected_keys() -> None:
+    case = bench_kernel_case(2, 2, batch=64, repeats=1)
+    assert set(case["states_per_s"]) == {"tree", "reference", "mlp"}
+    assert case["speedup_vs_reference"] > 0 and case["max_abs_reward_diff"] <= 1e-5
+    targets = kernel_targets([case])
+    assert targets["matches_reference_1e-5"] is True
+    assert targets["depth6_D784_speedup_ge_6x"] is None  # not measured
+
+
+def test_growth_exponent_recovers_a_known_power() -> None:
+    sizes = [1000, 4000, 16000]
+    assert math.isclose(growth_exponent(sizes, [2e-4 * s for s in sizes]), 1.0, abs_tol=1e-9)
+    assert math.isclose(growth_exponent(sizes, [3.0 * s**1.5 for s in sizes]), 1.5, abs_tol=1e-9)
+
+
+def test_format_table_aligns_columns() -> None:
+    table = format_table(["a", "long name"], [[1, 0.123456], [None, 12345.0]]).splitlines()
+    assert table == ["a  long name", "1      0.123", "-   1.23e+04"]
+
+
+def test_memory_benchmark_skips_without_its_config(tmp_path) -> None:
+    assert "does not exist" in skip_reason(tmp_path / "missing.yaml") or "not in this checkout" in skip_reason(
+        tmp_path / "missing.yaml")
+
+
+def test_run_writes_results_with_machine_details(tmp_path, monkeypatch) -> None:
+    monkeypatch.setattr("benchmarks.run.run_kernel", lambda quick, compiled=False: [bench_kernel_case(2, 1, 32, 1)])
+    monkeypatch.setattr("benchmarks.run.thread_study", lambda d, depth, batch, repeats: {
+        "input_dim": d, "depth": depth, "batch": batch, "median_s_by_threads": {"1": 1.0}})
+    output = tmp_path / "results.json"
+    assert main(["--quick", "--only", "kernel", "memory", "--mnist-config", str(tmp_path / "none.yaml"),
+                 "--output", str(output)]) == 0
+    results = json.loads(output.read_text())
+    assert {"cpu_count", "torch_version", "torch_threads", "platform"} <= set(results["machine"])
+    assert results["kernel"]["cases"][0]["depth"] == 1
+    assert "skipped" in results["memory"]

@@ -206,8 +206,11 @@ def kernel_targets(cases: list[dict]) -> dict[str, object]:
         targets[f"depth6_D{dim}_speedup_ge_{wanted:g}x"] = None if value is None else value >= wanted
     for dim in (2, 784):
         series = [c["speedup_vs_reference"] for c in sorted(cases, key=lambda c: c["depth"]) if c["input_dim"] == dim]
-        # Widening: the deepest speed-up beats the shallowest one (noise can dent single neighbours).
-        targets[f"gap_widens_with_depth_D{dim}"] = series[-1] > series[0] if len(series) >= 2 else None
+        # Widening: every deeper speed-up at least 90% of the one before (10% allowance for noise).
+        targets[f"gap_widens_with_depth_D{dim}"] = (
+            all(b >= 0.9 * a for a, b in zip(series, series[1:])) and series[-1] > series[0]
+            if len(series) >= 2 else None
+        )
     within = [c["slowdown_vs_mlp"] <= 2.0 for c in cases if c["input_dim"] == 784 and c["depth"] <= 8]
     targets["D784_within_2x_of_mlp_depth_le_8"] = all(within) if within else None
     targets["matches_reference_1e-5"] = all(

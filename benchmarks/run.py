@@ -62,10 +62,11 @@ def kernel_table(cases: list[dict]) -> str:
 
 def training_table(result: dict) -> str:
     """One row of training throughput, time to accuracy and the step split."""
-    headers = ["config", "pairs/s", "batch-1 pairs/s", "speed-up", "s to 0.95", "epochs to 0.95", "data %",
-               "compute %", "framework %"]
+    headers = ["config", "pairs/s", "batch-1 pairs/s", "speed-up", "speed-up (batching only)", "s to 0.95",
+               "epochs to 0.95", "data %", "compute %", "framework %"]
     row = [Path(result["config"]).name, result["pairs_per_s"], result["batch1_pairs_per_s"],
-           result["speedup_vs_batch1"], result["seconds_to_val_acc_0.95"], result["epochs_to_val_acc_0.95"],
+           result["speedup_vs_batch1"], result["speedup_vs_batch1_whole_batch_gather"],
+           result["seconds_to_val_acc_0.95"], result["epochs_to_val_acc_0.95"],
            100 * result["data_fraction_of_step"], 100 * result["compute_fraction_of_step"],
            100 * result["framework_fraction_of_step"]]
     return format_table(headers, [row])
@@ -121,6 +122,10 @@ def main(argv: list[str] | None = None) -> int:
     if "training" in args.only:
         results["training"] = {}
         for name, config in (("cartpole", args.cartpole_config), ("mnist", args.mnist_config)):
+            if args.quick and name == "mnist":
+                results["training"][name] = {"skipped": "not in --quick (run the full benchmark)"}
+                print(f"\n== Training: {name} skipped in --quick ==")
+                continue
             if not Path(config).is_file():
                 results["training"][name] = {"skipped": f"{config} does not exist"}
                 print(f"\n== Training: {name} skipped: {config} does not exist ==")
@@ -139,7 +144,7 @@ def main(argv: list[str] | None = None) -> int:
         print(scaling_table(results["scaling"]))
 
     if "memory" in args.only:
-        results["memory"] = run_memory(args.mnist_config)
+        results["memory"] = {"skipped": "not in --quick"} if args.quick else run_memory(args.mnist_config)
         print("\n== Memory: MNIST 10,000-pair build and one epoch ==")
         if "skipped" in results["memory"]:
             print("skipped:", results["memory"]["skipped"])

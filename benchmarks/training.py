@@ -1,14 +1,17 @@
 """Training benchmark: pairs/s, time to ``val/pref_acc >= 0.95``, the data/compute split, and batch size 1.
 
 The model, data and trainer settings come from a config file (``configs/cartpole.yaml``), read through the
-project's own CLI, so the benchmark trains exactly what ``ddt-lightning fit --config`` would train; only the
-logger is replaced (no MLflow run is written) and checkpoints go to a temporary folder.
+project's own CLI, so the benchmark trains exactly what ``ddt-lightning fit --config`` would train, progress bar
+and checkpointing included; only the logger is off (no MLflow run is written), checkpoints go to a temporary
+folder and the progress bar draws into a buffer.
 """
 
 from __future__ import annotations
 
 import contextlib
 import copy
+import itertools
+import io
 import statistics
 import sys
 import tempfile
@@ -19,6 +22,7 @@ from pathlib import Path
 import lightning.pytorch as pl
 import torch
 from lightning.pytorch.callbacks import Callback
+from torch.utils.data import DataLoader, Dataset
 
 from benchmarks.timing import median_seconds
 from ddt_lightning.cli import DDTLightningCLI
@@ -109,8 +113,9 @@ def train_config(config: str | Path, extra_args: Sequence[str] = ()) -> tuple[di
         cli = build_from_config(config, workdir, extra_args)
         cli.datamodule.setup("fit")  # data generation or cache loading is not training time
         clock = TrainingClock()
-        cli.trainer.callbacks.append(clock)
-        cli.trainer.fit(cli.model, datamodule=cli.datamodule)
+        cli.trainer.callbacks.insert(0, clock)  # first: its epoch end comes before checkpoint saving
+        with contextlib.redirect_stdout(io.StringIO()):  # the config's progress bar still renders, off screen
+            cli.trainer.fit(cli.model, datamodule=cli.datamodule)
     num_pairs = len(cli.datamodule.split_pairs("train"))
     steady = clock.train_epoch_seconds[1:] or clock.train_epoch_seconds  # epoch 0 pays the warm-up
     epoch_seconds = statistics.median(steady)
@@ -128,8 +133,7 @@ def train_config(config: str | Path, extra_args: Sequence[str] = ()) -> tuple[di
     return summary, clock, cli
 
 
-THROUGHPUT_ARGS = ("--trainer.limit_val_batches=0", "--trainer.num_sanity_val_steps=0", "--trainer.max_epochs=3",
-                   "--trainer.enable_progress_bar=false")
+THROUGHPUT_ARGS = ("--trainer.limit_val_batches=0", "--trainer.num_sanity_val_steps=0", "--trainer.max_epochs=3")
 
 
 def lightning_pairs_per_s(config: str | Path, extra_args: Sequence[str] = ()) -> float:
@@ -167,37 +171,66 @@ def pair_loss(model: DDTRewardModel, batch: dict[str, torch.Tensor]) -> torch.Te
     return bradley_terry_loss(returns[:, 0], returns[:, 1], batch["labels"])
 
 
-def batch_size_one_pairs_per_s(cli: DDTLightningCLI, num_pairs: int, seed: int = 0) -> float:
-    """Pairs/s of the public-code style: a plain loop, one pair per step, fetched by per-item indexing.
+class PerItemPairs(Dataset):
+    """One pair per ``__getitem__``, as public DDT code serves them (then collated by the DataLoader)."""
 
-    The same model, optimizer and data as ``cli``; no Lightning, so the reference pays no framework overhead.
+    def __init__(self, pairs: PairBatches) -> None:
+        self.pairs = pairs
+
+    def __len__(self) -> int:
+        return len(self.pairs)
+
+    def __getitem__(self, index: int) -> dict[str, torch.Tensor]:
+        return {key: value[0] for key, value in self.pairs[[index]].items()}
+
+
+def batch_size_one_pairs_per_s(
+    cli: DDTLightningCLI, num_pairs: int, per_item_loader: bool, seed: int = 0, max_seconds: float = 5.0
+) -> float:
+    """Pairs/s of the public-code style: a plain loop, one pair per optimizer step, no Lightning.
+
+    With ``per_item_loader`` the pairs come through a ``DataLoader(batch_size=1, shuffle=True)`` over
+    :class:`PerItemPairs` (per-item ``__getitem__`` plus default collate, the usual public data path);
+    without it, straight from this project's whole-batch gather, which isolates the effect of batching.
+    The model, optimizer and data are the config's. Stops after ``num_pairs`` pairs or ``max_seconds``.
     """
-    dataset = PairBatches(cli.datamodule.trajectories, cli.datamodule.split_pairs("train"))
+    pairs = PairBatches(cli.datamodule.trajectories, cli.datamodule.split_pairs("train"))
     hparams = {key: value for key, value in cli.model.hparams.items() if not key.startswith("_")}
     model = DDTRewardModel(**hparams)
     optimizer = model.configure_optimizers()
-    order = torch.randperm(len(dataset), generator=torch.Generator().manual_seed(seed))[:num_pairs].tolist()
+    generator = torch.Generator().manual_seed(seed)
+    if per_item_loader:
+        batches = itertools.islice(DataLoader(PerItemPairs(pairs), batch_size=1, shuffle=True, generator=generator),
+                                   num_pairs)
+    else:
+        order = torch.randperm(len(pairs), generator=generator)[:num_pairs].tolist()
+        batches = (pairs[[index]] for index in order)
     start = time.perf_counter()
-    for index in order:
-        loss = pair_loss(model, dataset[[index]])
+    count = 0
+    for batch in batches:
+        loss = pair_loss(model, batch)
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
         optimizer.step()
-    return len(order) / (time.perf_counter() - start)
+        count += 1
+        if time.perf_counter() - start > max_seconds:
+            break
+    return count / (time.perf_counter() - start)
 
 
 def run_training(config: str | Path, quick: bool) -> dict:
     """Time-to-accuracy, then interleaved rounds of Lightning pairs/s against batch size 1, and the step split."""
-    epochs = ["--trainer.max_epochs=12"] if quick else []
-    summary, clock, cli = train_config(config, ["--trainer.enable_progress_bar=false", *epochs])
+    epochs = ["--trainer.max_epochs=12"] if quick else []  # CartPole passes 0.95 by epoch ~9
+    summary, clock, cli = train_config(config, epochs)
     rounds, reference_pairs = (1, 150) if quick else (3, 600)
     threads = config_threads(cli)
-    ours, reference = [], []
+    ours, reference, reference_gather = [], [], []
     for _ in range(rounds):
-        # Alternate the two so a change in machine load hits both.
+        # Alternate them so a change in machine load hits all alike.
         ours.append(lightning_pairs_per_s(config))
         with torch_threads(threads):
-            reference.append(batch_size_one_pairs_per_s(cli, reference_pairs))
+            reference.append(batch_size_one_pairs_per_s(cli, reference_pairs, per_item_loader=True))
+            reference_gather.append(batch_size_one_pairs_per_s(cli, reference_pairs, per_item_loader=False))
     with torch_threads(threads):
         split = step_split(cli, repeats=3 if quick else 5)
     ours_median, reference_median = statistics.median(ours), statistics.median(reference)
@@ -211,6 +244,9 @@ def run_training(config: str | Path, quick: bool) -> dict:
         "batch1_pairs_per_s": reference_median,
         "batch1_pairs_per_s_rounds": reference,
         "speedup_vs_batch1": ours_median / reference_median,
+        "batch1_whole_batch_gather_pairs_per_s": statistics.median(reference_gather),
+        "batch1_whole_batch_gather_pairs_per_s_rounds": reference_gather,
+        "speedup_vs_batch1_whole_batch_gather": ours_median / statistics.median(reference_gather),
         **split,
         "data_fraction_of_step": split["data_seconds_per_epoch"] / epoch_seconds,
         "compute_fraction_of_step": split["compute_seconds_per_epoch"] / epoch_seconds,

@@ -92,3 +92,14 @@ def test_run_writes_results_with_machine_details(tmp_path, monkeypatch) -> None:
     assert {"cpu_count", "torch_version", "torch_threads", "platform"} <= set(results["machine"])
     assert results["kernel"]["cases"][0]["depth"] == 1
     assert "skipped" in results["memory"]
+
+
+def test_peak_rss_sees_a_fresh_allocation_after_a_reset() -> None:
+    from benchmarks.memory import peak_rss_mb, reset_peak_rss
+
+    if not reset_peak_rss():
+        pytest.skip("no /proc/self/clear_refs here")
+    before = peak_rss_mb()
+    block = torch.ones(64 * 2**20 // 4)  # 64 MB, touched
+    assert peak_rss_mb() - before >= 48
+    del block

@@ -8,6 +8,10 @@ import sys
 import warnings
 from pathlib import Path
 
+from typing import Any
+
+from lightning.pytorch import Trainer
+from lightning.pytorch.callbacks import ProgressBar
 from lightning.pytorch.cli import LightningArgumentParser, LightningCLI
 
 from ddt_lightning.checkpoints import load_checkpoint
@@ -27,6 +31,14 @@ class DDTLightningCLI(LightningCLI):
             "--test_after_fit", type=bool, default=True,
             help="After fit, evaluate the best checkpoint on the test split and log test/* to the same run.",
         )
+
+    def instantiate_trainer(self, **kwargs: Any) -> Trainer:
+        """Build the Trainer; ``trainer.enable_progress_bar: false`` also drops a progress bar configured as callback."""
+        config = self.config_init[self.subcommand] if self.subcommand else self.config_init
+        trainer_config = config["trainer"]
+        if trainer_config.get("enable_progress_bar") is False and trainer_config.get("callbacks"):
+            trainer_config["callbacks"] = [c for c in trainer_config["callbacks"] if not isinstance(c, ProgressBar)]
+        return super().instantiate_trainer(**kwargs)
 
     def _parse_ckpt_path(self) -> None:
         # Check the checkpoint with our safe loader first, so a bad file fails in one line.

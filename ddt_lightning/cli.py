@@ -49,7 +49,9 @@ def cli_main(args: list[str] | None = None) -> DDTLightningCLI:
 
 
 # Commands beyond LightningCLI's, as "module:function", imported only when used.
-EXTRA_COMMANDS: dict[str, str] = {}
+EXTRA_COMMANDS: dict[str, str] = {
+    "explain": "ddt_lightning.explain:main",
+}
 
 
 def main() -> None:

@@ -72,6 +72,15 @@ class PreferenceDataModule(pl.LightningDataModule):
         names = self.trajectories.feature_names
         return names or tuple(f"x{i}" for i in range(self.input_dim))
 
+    @property
+    def state_labels(self) -> torch.Tensor | None:
+        """A class label per state ``[S]`` (e.g. the digit of an image) for per-class diagnostics, or ``None``."""
+        return None
+
+    def true_state_reward(self, states: torch.Tensor) -> torch.Tensor | None:
+        """The true reward of any states ``[..., *state_shape] -> [...]``, or ``None`` when it is not a function of them."""
+        return None
+
     def _data(self) -> tuple[TrajectorySet, PreferencePairs, torch.Tensor]:
         if self._built is None:
             trajectories, pairs, split = self.build()
@@ -232,6 +241,18 @@ class GymPreferenceDataModule(PreferenceDataModule):
     def feature_names(self) -> tuple[str, ...]:
         """Names of the selected features."""
         return self.names
+
+    def true_state_reward(self, states: torch.Tensor) -> torch.Tensor | None:
+        """The true reward of feature states ``[..., D]``, when it reads only the selected features (else ``None``).
+
+        The selected features are put back at their raw observation indices; the rest stay 0 and are unread.
+        """
+        indices = self.true_reward.observation_indices()
+        if indices is None or not set(indices) <= set(self.features):
+            return None
+        raw = states.new_zeros(*states.shape[:-1], observation_size(self.env_id))
+        raw[..., self.features] = states
+        return self.true_reward(raw, states.new_zeros(states.shape[:-1]))
 
     def cache_key(self) -> str:
         """A hash of every setting that changes the generated data."""

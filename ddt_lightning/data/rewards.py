@@ -15,6 +15,10 @@ class TrueReward(ABC):
     def __call__(self, obs: torch.Tensor, env_reward: torch.Tensor) -> torch.Tensor:
         """Reward ``[N, T]`` from raw observations ``[N, T, F_raw]`` and the env's own rewards ``[N, T]``."""
 
+    def observation_indices(self) -> tuple[int, ...] | None:
+        """Raw observation indices the reward reads, or ``None`` when unknown or it needs the env's reward."""
+        return None
+
     def __repr__(self) -> str:
         settings = ", ".join(f"{key}={value!r}" for key, value in vars(self).items())
         return f"{type(self).__name__}({settings})"
@@ -45,6 +49,10 @@ class CartPoleUprightReward(TrueReward):
         self.angle_limit = math.radians(angle_limit_deg)
         self.position_index = position_index
         self.angle_index = angle_index
+
+    def observation_indices(self) -> tuple[int, ...]:
+        """The cart position and pole angle indices."""
+        return (self.position_index, self.angle_index)
 
     def __call__(self, obs: torch.Tensor, env_reward: torch.Tensor) -> torch.Tensor:
         """Return 1.0 where the cart and pole are within their limits."""

@@ -1,0 +1,62 @@
+"""What each internal node responds to: pixel-toggle and weight maps for images, routing grids for low-dim inputs."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import torch
+
+from ddt_lightning.checks import require
+from ddt_lightning.tree import SoftDecisionTree
+
+
+@torch.no_grad()
+def pixel_toggle_maps(tree: SoftDecisionTree, baseline: torch.Tensor, on_value: float = 1.0,
+                      off_value: float = 0.0) -> torch.Tensor:
+    """Per node, P(left) with each pixel on minus with it off, on ``baseline [C, H, W]``: ``[num_internal, H, W]``.
+
+    A pixel is all ``C`` channels at one position; the rest of the image stays at the baseline.
+    """
+    require(baseline.dim() == 3, "baseline", "an image [C, H, W]", tuple(baseline.shape))
+    channels, height, width = baseline.shape
+    pixels = height * width
+    # One image per pixel: the baseline with that pixel's channels set to the on (off) value.
+    toggle = torch.eye(pixels, dtype=torch.bool).reshape(pixels, 1, height, width).expand(-1, channels, -1, -1)
+    images = baseline.expand(pixels, -1, -1, -1)
+    on = torch.where(toggle, torch.tensor(on_value, dtype=baseline.dtype), images)
+    off = torch.where(toggle, torch.tensor(off_value, dtype=baseline.dtype), images)
+    difference = tree.routing_probs(on.flatten(1)) - tree.routing_probs(off.flatten(1))  # [pixels, nodes]
+    return difference.T.reshape(tree.num_internal, height, width)
+
+
+def weight_maps(tree: SoftDecisionTree, state_shape: Sequence[int]) -> torch.Tensor:
+    """Each node's weights laid out as the image, summed over channels: ``[num_internal, H, W]``."""
+    require(len(state_shape) == 3, "state_shape", "an image shape (C, H, W)", tuple(state_shape))
+    return tree.nodes.weight.detach().reshape(tree.num_internal, *state_shape).sum(1)
+
+
+def feature_grid(states: torch.Tensor, features: tuple[int, int], resolution: int = 100,
+                 margin: float = 0.05) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """A grid over two features spanning the range ``states [N, D]`` covers, the rest at their median.
+
+    Returns the grid axes ``[resolution]`` for each feature and the grid states ``[resolution, resolution, D]``
+    (row = second feature, column = first).
+    """
+    require(states.dim() == 2 and states.shape[1] >= 2, "states", "a tensor [N, D] with D >= 2",
+            tuple(states.shape))
+    first, second = features
+    axes = []
+    for feature in (first, second):
+        low, high = float(states[:, feature].min()), float(states[:, feature].max())
+        pad = margin * (high - low) if high > low else 0.5
+        axes.append(torch.linspace(low - pad, high + pad, resolution, dtype=states.dtype))
+    grid = states.median(0).values.expand(resolution, resolution, -1).clone()
+    grid[..., first] = axes[0][None, :]
+    grid[..., second] = axes[1][:, None]
+    return axes[0], axes[1], grid
+
+
+@torch.no_grad()
+def routing_grids(tree: SoftDecisionTree, grid: torch.Tensor) -> torch.Tensor:
+    """P(left) of each node over grid states ``[R1, R2, D]``: ``[num_internal, R1, R2]``."""
+    return tree.routing_probs(grid).permute(2, 0, 1)

@@ -1,0 +1,134 @@
+"""Figures of a trained reward: per-node maps, reward maps, per-class rewards and the returns scatter."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import torch
+from matplotlib.figure import Figure
+
+from ddt_lightning.checks import require
+from ddt_lightning.metrics import spearman
+
+
+def _grid_shape(count: int) -> tuple[int, int]:
+    columns = min(count, 4)
+    return math.ceil(count / columns), columns
+
+
+def plot_node_maps(
+    maps: torch.Tensor,
+    title: str,
+    colorbar_label: str,
+    cmap: str = "RdBu_r",
+    symmetric: bool = True,
+    value_range: tuple[float, float] | None = None,
+    extent: Sequence[float] | None = None,
+    axis_labels: tuple[str, str] | None = None,
+    points: torch.Tensor | None = None,
+) -> Figure:
+    """One heatmap per node from ``maps [K, H, W]``, each with a colour bar; ``points [N, 2]`` are overlaid."""
+    require(maps.dim() == 3, "maps", "a tensor [num_nodes, H, W]", tuple(maps.shape))
+    rows, columns = _grid_shape(maps.shape[0])
+    figure = Figure(figsize=(4.2 * columns, 3.6 * rows + 0.4), layout="constrained")
+    figure.suptitle(title)
+    grid = figure.subplots(rows, columns, squeeze=False)
+    for node in range(rows * columns):
+        axes = grid[node // columns][node % columns]
+        if node >= maps.shape[0]:
+            axes.set_axis_off()
+            continue
+        values = maps[node].detach()
+        if value_range is not None:
+            low, high = value_range
+        elif symmetric:
+            bound = float(values.abs().max()) or 1.0
+            low, high = -bound, bound
+        else:
+            low, high = float(values.min()), float(values.max())
+        image = axes.imshow(values.numpy(), origin="lower" if extent is not None else "upper", aspect="auto",
+                            cmap=cmap, vmin=low, vmax=high, extent=tuple(extent) if extent is not None else None)
+        if points is not None:
+            axes.scatter(points[:, 0].numpy(), points[:, 1].numpy(), s=2, c="white", edgecolors="black",
+                         linewidths=0.2, alpha=0.5, label="training states")
+        if axis_labels is not None:
+            axes.set_xlabel(axis_labels[0])
+            axes.set_ylabel(axis_labels[1])
+        else:
+            axes.set_xticks([])
+            axes.set_yticks([])
+        axes.set_title(f"node {node}")
+        figure.colorbar(image, ax=axes, label=colorbar_label)
+    return figure
+
+
+def plot_pixel_toggle_maps(maps: torch.Tensor, baseline: str = "the mean training image") -> Figure:
+    """The paper's pixel-toggle heatmap per node ``[K, H, W]``: P(left | pixel on) − P(left | pixel off)."""
+    return plot_node_maps(maps, f"Pixel toggle per node, on {baseline}", "P(left | on) − P(left | off)")
+
+
+def plot_weight_maps(maps: torch.Tensor) -> Figure:
+    """Each node's signed weights laid out as the image ``[K, H, W]``, on a diverging colour map."""
+    return plot_node_maps(maps, "Signed node weights (left when weights · x + bias > 0)", "weight")
+
+
+def plot_routing_maps(maps: torch.Tensor, x_axis: torch.Tensor, y_axis: torch.Tensor,
+                      feature_names: tuple[str, str], points: torch.Tensor | None = None) -> Figure:
+    """P(left) of each node over a grid of two features ``[K, len(y), len(x)]``, training states overlaid."""
+    extent = (float(x_axis[0]), float(x_axis[-1]), float(y_axis[0]), float(y_axis[-1]))
+    return plot_node_maps(maps, "Routing probability per node (other features at their median)", "P(go left)",
+                          cmap="viridis", value_range=(0.0, 1.0), extent=extent, axis_labels=feature_names,
+                          points=points)
+
+
+def plot_reward_maps(soft: torch.Tensor, hard: torch.Tensor, true: torch.Tensor | None, x_axis: torch.Tensor,
+                     y_axis: torch.Tensor, feature_names: tuple[str, str],
+                     value_range: tuple[float, float]) -> Figure:
+    """Learned soft, learned hard and true reward over the same grid ``[len(y), len(x)]``, side by side."""
+    panels = [("learned soft reward", soft), ("learned hard reward", hard)]
+    if true is not None:
+        panels.append(("true reward", true))
+    figure = Figure(figsize=(4.6 * len(panels), 4.0), layout="constrained")
+    figure.suptitle("Reward over the range the data covers (other features at their median)")
+    extent = (float(x_axis[0]), float(x_axis[-1]), float(y_axis[0]), float(y_axis[-1]))
+    for axes, (title, values) in zip(figure.subplots(1, len(panels), squeeze=False)[0], panels):
+        image = axes.imshow(values.detach().numpy(), origin="lower", aspect="auto", extent=extent, cmap="magma",
+                            vmin=value_range[0], vmax=value_range[1])
+        axes.set_title(title)
+        axes.set_xlabel(feature_names[0])
+        axes.set_ylabel(feature_names[1])
+        figure.colorbar(image, ax=axes, label="reward")
+    return figure
+
+
+def plot_class_rewards(labels: torch.Tensor, learned: torch.Tensor, true: torch.Tensor | None = None) -> Figure:
+    """Mean learned reward per class (e.g. digit) of states ``[S]``, beside the mean true reward."""
+    classes = torch.unique(labels)
+    learned_means = torch.stack([learned[labels == c].double().mean() for c in classes])
+    figure = Figure(figsize=(max(5.0, 0.7 * len(classes) + 2), 3.8), layout="constrained")
+    axes = figure.subplots()
+    positions = torch.arange(len(classes)).double()
+    width = 0.4 if true is not None else 0.7
+    axes.bar((positions - (width / 2 if true is not None else 0)).numpy(), learned_means.numpy(), width,
+             label="learned (mean)")
+    if true is not None:
+        true_means = torch.stack([true[labels == c].double().mean() for c in classes])
+        axes.bar((positions + width / 2).numpy(), true_means.numpy(), width, label="true (mean)")
+    axes.set_xticks(positions.numpy(), [str(int(c)) for c in classes])
+    axes.set_xlabel("class")
+    axes.set_ylabel("mean reward")
+    axes.set_title("Mean learned reward per class")
+    axes.legend()
+    return figure
+
+
+def plot_returns_scatter(predicted: torch.Tensor, true: torch.Tensor) -> Figure:
+    """Predicted against true returns of held-out trajectories ``[N]``, Spearman's rho in the title."""
+    figure = Figure(figsize=(5.0, 4.4), layout="constrained")
+    axes = figure.subplots()
+    axes.scatter(true.double().numpy(), predicted.double().numpy(), s=12, alpha=0.7)
+    axes.set_xlabel("true return")
+    axes.set_ylabel("predicted return")
+    axes.set_title(f"Held-out returns: Spearman ρ = {spearman(predicted, true):.3f}")
+    return figure

@@ -1,0 +1,125 @@
+"""``ddt-lightning explain --ckpt PATH``: print a checkpoint's rules and write (and log) all its diagnostics."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import torch
+import yaml
+
+from ddt_lightning.checks import require
+from ddt_lightning.tracking import resolve_tracking_uri
+from ddt_lightning.tree import SoftDecisionTree
+
+# Constructor arguments of SoftDecisionTree among the model's saved hyperparameters.
+_TREE_ARGUMENTS = ("input_dim", "depth", "num_classes", "reward_range", "reward_values", "beta", "learn_beta")
+
+
+def tree_from_checkpoint(checkpoint: dict[str, Any]) -> SoftDecisionTree:
+    """The trained tree of a :class:`~ddt_lightning.module.DDTRewardModel` checkpoint."""
+    hparams = checkpoint.get("hyper_parameters", {})
+    require("input_dim" in hparams, "the checkpoint", "a DDTRewardModel checkpoint with hyper_parameters",
+            sorted(hparams))
+    arguments = {key: hparams[key] for key in _TREE_ARGUMENTS if key in hparams}
+    arguments["reward_range"] = tuple(arguments.get("reward_range", (0.0, 1.0)))
+    tree = SoftDecisionTree(**arguments)
+    state = checkpoint["state_dict"]
+    tree.load_state_dict({key[len("tree."):]: value for key, value in state.items() if key.startswith("tree.")})
+    return tree
+
+
+def _data_section(text_or_path: str) -> dict[str, Any]:
+    """A ``{class_path, init_args}`` data section from a YAML file or string (a whole run config also works)."""
+    path = Path(text_or_path)
+    loaded = yaml.safe_load(path.read_text() if path.is_file() else text_or_path)
+    section = loaded.get("data", loaded) if isinstance(loaded, dict) else loaded
+    require(isinstance(section, dict) and "class_path" in section, "--data",
+            "a YAML file or string with class_path (and init_args)", text_or_path)
+    return section
+
+
+def datamodule_from(checkpoint: dict[str, Any], data: str | None):
+    """The datamodule given by ``--data``/``--config``, else the one saved in the checkpoint by LightningCLI."""
+    from lightning.pytorch.cli import instantiate_module
+
+    from ddt_lightning.data.datamodules import PreferenceDataModule
+
+    if data is not None:
+        section = _data_section(data)
+        settings = {"_class_path": section["class_path"], **(section.get("init_args") or {})}
+    else:
+        settings = dict(checkpoint.get("datamodule_hyper_parameters") or {})
+        require("_class_path" in settings, "the checkpoint", "saved by `ddt-lightning fit` (datamodule settings "
+                "with _class_path), or pass --config/--data", sorted(settings))
+    settings.pop("_instantiator", None)
+    return instantiate_module(PreferenceDataModule, settings)
+
+
+def run_id_of(checkpoint_path: Path) -> str | None:
+    """The MLflow run id in a local checkpoint path (``.../<run_id>/checkpoints/x.ckpt`` or ``.../<run_id>/artifacts/...``)."""
+    parts = checkpoint_path.resolve().parts
+    for marker in ("checkpoints", "artifacts"):
+        if marker in parts:
+            index = len(parts) - 1 - parts[::-1].index(marker)
+            return parts[index - 1] if index >= 1 else None
+    return None
+
+
+def _log_to_run(run_id: str | None, tracking_uri: str | None, out: Path, diagnostics) -> str:
+    from mlflow.tracking import MlflowClient
+
+    from ddt_lightning.diagnostics.callback import log_diagnostics
+
+    if run_id is None:
+        return "not logged to MLflow: no run id in the checkpoint path (pass --run-id)"
+    client = MlflowClient(tracking_uri=resolve_tracking_uri(tracking_uri))
+    try:
+        client.get_run(run_id)
+    except Exception as error:  # noqa: BLE001 - any store error means we cannot log here
+        return f"not logged to MLflow: run {run_id} not found ({type(error).__name__})"
+    log_diagnostics(client, run_id, out, diagnostics)
+    return f"logged to MLflow run {run_id}"
+
+
+def main(argv: list[str]) -> int:
+    """Entry point of ``ddt-lightning explain``."""
+    parser = argparse.ArgumentParser(prog="ddt-lightning explain", description=__doc__)
+    parser.add_argument("--ckpt", required=True, help="checkpoint written by `ddt-lightning fit`")
+    source = parser.add_mutually_exclusive_group()
+    source.add_argument("--config", help="the run's config YAML; its data section rebuilds the datamodule")
+    source.add_argument("--data", help="a data section (YAML file or string with class_path and init_args)")
+    parser.add_argument("--out", default="explain", help="folder for every file (default: ./explain)")
+    parser.add_argument("--map-features", type=int, nargs=2, default=(0, 1), metavar=("X", "Y"),
+                        help="the two features of the 2-D maps (low-dimensional inputs)")
+    parser.add_argument("--run-id", help="MLflow run to log to (default: taken from the checkpoint path)")
+    parser.add_argument("--tracking-uri", help="MLflow store (default: MLFLOW_TRACKING_URI, else mlruns/mlflow.db)")
+    parser.add_argument("--no-log", action="store_true", help="do not log to MLflow")
+    args = parser.parse_args(argv)
+    started = time.perf_counter()
+    path = Path(args.ckpt)
+    require(path.is_file(), "--ckpt", "an existing checkpoint file", args.ckpt)
+    checkpoint = torch.load(path, map_location="cpu", weights_only=True)
+
+    from ddt_lightning.diagnostics.outputs import write_diagnostics
+
+    tree = tree_from_checkpoint(checkpoint)
+    datamodule = datamodule_from(checkpoint, args.config or args.data)
+    out = Path(args.out)
+    diagnostics = write_diagnostics(tree, datamodule, out, tuple(args.map_features))
+    print(diagnostics.rules)
+    for finding in diagnostics.report.get("feature_reliance", {}).get("findings", []):
+        print(f"- {finding}")
+    print("\n".join(f"{key} = {value:.4f}" for key, value in diagnostics.metrics.items()))
+    print(f"wrote {len(diagnostics.files)} files to {out}/: {', '.join(diagnostics.files)}")
+    if not args.no_log:
+        print(_log_to_run(args.run_id or run_id_of(path), args.tracking_uri, out, diagnostics))
+    print(f"explain took {time.perf_counter() - started:.1f} s")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))

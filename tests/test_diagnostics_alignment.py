@@ -1,0 +1,94 @@
+"""EPIC distance, feature reliance and the alignment report."""
+
+import math
+
+import pytest
+import torch
+
+from ddt_lightning.diagnostics.epic import canonicalize, epic_distance, state_reward_as_transition
+from ddt_lightning.diagnostics.reliance import feature_reliance, reliance_findings
+from ddt_lightning.metrics import pearson
+from ddt_lightning.tree import SoftDecisionTree
+
+GAMMA = 0.9
+
+
+def transition_reward(states, next_states):
+    return states @ torch.tensor([1.0, -2.0, 0.5], dtype=torch.float64) + torch.tanh(next_states @ torch.tensor([0.3, 1.0, -1.0], dtype=torch.float64)) + (
+        states * next_states
+    ).sum(-1)
+
+
+@pytest.fixture
+def transitions():
+    generator = torch.Generator().manual_seed(0)
+    states = torch.randn(400, 3, generator=generator, dtype=torch.float64)
+    next_states = states + 0.3 * torch.randn(400, 3, generator=generator, dtype=torch.float64)
+    coverage = torch.randn(150, 3, generator=generator, dtype=torch.float64)
+    return states, next_states, coverage
+
+
+def test_epic_of_a_positive_affine_transform_is_zero(transitions):
+    affine = lambda s, n: 2.5 * transition_reward(s, n) + 3.0  # noqa: E731
+    assert epic_distance(transition_reward, affine, *transitions, gamma=GAMMA) < 1e-6
+
+
+def test_epic_of_a_potential_shaped_copy_is_zero(transitions):
+    potential = lambda s: 3.0 * (torch.sin(s).sum(-1) + s[:, 0] ** 2)  # noqa: E731
+    shaped = lambda s, n: transition_reward(s, n) + GAMMA * potential(n) - potential(s)  # noqa: E731
+    assert pearson(transition_reward(*transitions[:2]), shaped(*transitions[:2])) < 0.9  # shaping does change R
+    assert epic_distance(transition_reward, shaped, *transitions, gamma=GAMMA) < 1e-6
+
+
+def test_epic_of_the_negation_is_one(transitions):
+    negated = lambda s, n: -transition_reward(s, n)  # noqa: E731
+    assert abs(epic_distance(transition_reward, negated, *transitions, gamma=GAMMA) - 1.0) < 1e-6
+
+
+def test_epic_of_state_rewards_is_the_pearson_distance_over_next_states(transitions):
+    # For R(s, s') = r(s) the canonical reward is gamma * (r(s') - E r): hand-derived from the definition.
+    states, next_states, coverage = transitions
+    first, second = (lambda s: s[:, 0] + s[:, 1] ** 2), (lambda s: s[:, 0] - s[:, 2])
+    canonical = canonicalize(state_reward_as_transition(first), states, next_states, coverage, GAMMA)
+    assert torch.allclose(canonical, GAMMA * (first(next_states) - first(coverage).mean()))
+    expected = math.sqrt((1 - pearson(first(next_states), second(next_states))) / 2)
+    distance = epic_distance(state_reward_as_transition(first), state_reward_as_transition(second), *transitions,
+                             gamma=GAMMA)
+    assert abs(distance - expected) < 1e-9
+    assert 0.2 < distance < 0.8
+
+
+def test_reliance_shares_sum_to_one_and_follow_the_slopes():
+    states = torch.randn(300, 3, generator=torch.Generator().manual_seed(0))
+    linear = lambda x: 2.0 * x[:, 0] + x[:, 1]  # noqa: E731
+    spread = torch.tensor([1.0, 1.0, 2.0])
+    for step in (None, 0.1):
+        shares = feature_reliance(linear, states, spread, finite_difference=step)
+        assert abs(float(shares.sum()) - 1.0) < 1e-9
+        assert torch.allclose(shares, torch.tensor([2 / 3, 1 / 3, 0.0], dtype=shares.dtype), atol=1e-5)
+    # The spread weights the slope: feature 1 twice as spread counts as much as feature 0.
+    shares = feature_reliance(linear, states, torch.tensor([1.0, 2.0, 1.0]))
+    assert torch.allclose(shares, torch.tensor([0.5, 0.5, 0.0], dtype=shares.dtype), atol=1e-6)
+
+
+def test_a_tree_that_uses_only_feature_zero_relies_on_it():
+    torch.manual_seed(0)
+    tree = SoftDecisionTree(3, depth=2)
+    with torch.no_grad():
+        tree.nodes.weight.copy_(torch.tensor([[3.0, 0.0, 0.0], [-1.0, 0.0, 0.0], [2.0, 0.0, 0.0]]))
+        tree.leaf_logits.normal_()
+    states = torch.randn(500, 3)
+    shares = feature_reliance(tree, states, states.std(0))
+    assert abs(float(shares.sum()) - 1.0) < 1e-9
+    assert float(shares[0]) > 0.99
+
+
+def test_reliance_findings_flag_what_the_learned_reward_ignores():
+    names = ("cart_position", "pole_angle")
+    findings = reliance_findings(names, torch.tensor([0.02, 0.98]), torch.tensor([0.4, 0.6]))
+    assert findings[0] == "The learned reward relies most on pole_angle (share 0.98)."
+    assert "It largely ignores cart_position (share 0.02, 49.0x less than pole_angle)." in findings
+    assert ("The learned reward ignores cart_position, which the true reward uses (share 0.02 against 0.40)."
+            in findings)
+    balanced = reliance_findings(names, torch.tensor([0.45, 0.55]), torch.tensor([0.5, 0.5]))
+    assert balanced == ["The learned reward relies most on pole_angle (share 0.55)."]

@@ -81,9 +81,15 @@ def _subsample(ids: torch.Tensor, count: int, seed: int) -> torch.Tensor:
     return ids[torch.randperm(ids.numel(), generator=torch.Generator().manual_seed(seed))[:count]]
 
 
-def _correlations(predicted: torch.Tensor, true: torch.Tensor) -> dict[str, float]:
-    return {"pearson": pearson(predicted, true), "spearman": spearman(predicted, true),
-            "kendall": kendall_tau(predicted, true)}
+def _finite_or_none(value: float) -> float | None:
+    # JSON has no NaN: an undefined number (constant rewards) is written as null.
+    return value if math.isfinite(value) else None
+
+
+def _correlations(predicted: torch.Tensor, true: torch.Tensor) -> dict[str, float | None]:
+    return {"pearson": _finite_or_none(pearson(predicted, true)),
+            "spearman": _finite_or_none(spearman(predicted, true)),
+            "kendall": _finite_or_none(kendall_tau(predicted, true))}
 
 
 def nearest_class_value(tree: SoftDecisionTree, rewards: torch.Tensor) -> torch.Tensor:
@@ -135,8 +141,8 @@ def alignment_report(
         epic = {}
         for name, reward in (("soft", tree), ("hard", tree.hard_reward)):
             learned_of_ids = lambda ids, next_ids, reward=reward: reward(flat[ids])  # noqa: E731
-            epic[name] = epic_distance(learned_of_ids, true_of_ids, data.transitions[:, 0], data.transitions[:, 1],
-                                       coverage, gamma)
+            epic[name] = _finite_or_none(epic_distance(learned_of_ids, true_of_ids, data.transitions[:, 0],
+                                                       data.transitions[:, 1], coverage, gamma))
         report["epic_distance"] = {**epic, "gamma": gamma, "coverage_states": int(coverage.numel()),
                                    "transitions": int(data.transitions.shape[0])}
 
@@ -202,10 +208,12 @@ def headline_metrics(report: dict[str, Any], prefix: str = "test/") -> dict[str,
     reliance = report.get("feature_reliance", {}).get("held_out_states", {})
     for name, share in (reliance.get("learned") or {}).items():
         metrics[f"reliance_{name}"] = share
-    return {f"{prefix}{key}": float(value) for key, value in metrics.items() if math.isfinite(value)}
+    return {f"{prefix}{key}": float(value) for key, value in metrics.items() if value is not None}
 
 
 def _fmt(value: Any) -> str:
+    if value is None:
+        return "undefined"
     return f"{value:.3f}" if isinstance(value, float) else str(value)
 
 

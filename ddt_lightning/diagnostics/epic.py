@@ -55,10 +55,12 @@ def canonicalize(reward: TransitionReward, states: torch.Tensor, next_states: to
 
 
 def pearson_distance(x: torch.Tensor, y: torch.Tensor) -> float:
-    """``sqrt((1 - rho) / 2)`` for the Pearson correlation ``rho`` of two vectors; 0 same, 1 opposite."""
+    """``sqrt((1 - rho) / 2)`` for the Pearson correlation ``rho`` of two vectors; 0 same, 1 opposite.
+
+    NaN when either vector is constant (a constant reward has no direction to compare).
+    """
     rho = pearson(x, y)
-    require(math.isfinite(rho), "the canonical rewards", "non-constant (EPIC needs varying rewards)", rho)
-    return math.sqrt(max(0.0, (1.0 - rho) / 2.0))
+    return math.sqrt(max(0.0, (1.0 - rho) / 2.0)) if math.isfinite(rho) else float("nan")
 
 
 def epic_distance(reward_a: TransitionReward, reward_b: TransitionReward, states: torch.Tensor,

@@ -1,0 +1,156 @@
+"""Figures render without a display and carry the expected axes, titles and values."""
+
+import os
+import subprocess
+import sys
+
+import pytest
+import torch
+from matplotlib.figure import Figure
+
+from ddt_lightning.diagnostics.node_maps import feature_grid, pixel_toggle_maps, routing_grids, weight_maps
+from ddt_lightning.diagnostics.plots import (
+    plot_class_rewards,
+    plot_pixel_toggle_maps,
+    plot_returns_scatter,
+    plot_reward_maps,
+    plot_routing_maps,
+    plot_weight_maps,
+)
+from ddt_lightning.diagnostics.tree_diagram import plot_tree, plot_tree_pages
+from ddt_lightning.tree import SoftDecisionTree
+
+
+def render(figure: Figure, tmp_path) -> None:
+    # savefig goes through the Agg canvas: no display, no pyplot.
+    figure.savefig(tmp_path / "figure.png")
+    assert (tmp_path / "figure.png").stat().st_size > 0
+
+
+def titles(figure: Figure) -> list[str]:
+    return [axes.get_title() for axes in figure.axes]
+
+
+RENDER_WITHOUT_BACKEND = """
+import torch
+from ddt_lightning.diagnostics.tree_diagram import plot_tree
+from ddt_lightning.tree import SoftDecisionTree
+tree = SoftDecisionTree(2, depth=2)
+plot_tree(tree, torch.rand(3, 5, 5)).savefig(OUT)
+print("rendered")
+import matplotlib.pyplot
+matplotlib.pyplot.figure()
+"""
+
+
+def test_figures_render_without_any_display_backend(tmp_path):
+    # With an unusable backend pyplot cannot make a figure, but ours are plain Figures on the Agg canvas.
+    code = RENDER_WITHOUT_BACKEND.replace("OUT", repr(str(tmp_path / "tree.png")))
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                            env={**os.environ, "MPLBACKEND": "module://no_such_backend", "DISPLAY": ""})
+    assert result.stdout.strip() == "rendered" and (tmp_path / "tree.png").stat().st_size > 0
+    assert "No module named 'no_such_backend'" in result.stderr  # pyplot did need the backend
+
+
+def test_tree_diagram_draws_nodes_leaves_and_marked_edges(tmp_path):
+    torch.manual_seed(0)
+    tree = SoftDecisionTree(2, depth=2, reward_values=[-1.0, 0.5, 2.0])
+    figure = plot_tree(tree, torch.rand(3, 10, 12), extent=(0, 1, 0, 1), axis_labels=("x", "theta"))
+    render(figure, tmp_path)
+    rewards = tree.leaf_rewards().tolist()
+    assert titles(figure)[:7] == ["node 0", "node 1", "node 2"] + [
+        f"leaf {l}\nE[r] = {rewards[l]:.3f}" for l in range(4)
+    ]
+    assert len(figure.axes) == 8  # 3 nodes, 4 leaves, 1 colour bar
+    assert figure.axes[-1].get_ylabel() == "P(go left)"
+    leaf = figure.axes[3]
+    assert [label.get_text() for label in leaf.get_xticklabels()] == ["-1", "0.5", "2"]
+    heights = [patch.get_height() for patch in leaf.patches]
+    assert heights == pytest.approx(tree.leaf_distributions()[0].tolist())
+    assert figure.axes[0].get_xlabel() == "x" and figure.axes[0].get_ylabel() == "theta"
+    edge_labels = [text.get_text() for text in figure.texts]
+    assert edge_labels.count("L") == 3 and edge_labels.count("R") == 3
+
+
+def test_trees_deeper_than_four_get_one_page_per_subtree():
+    tree = SoftDecisionTree(2, depth=5)
+    pages = plot_tree_pages(tree, torch.rand(tree.num_internal, 4, 4))
+    rewards = tree.leaf_rewards().detach()
+    assert len(pages) == 1 + 16
+    first = titles(pages[0])
+    assert first[:15] == [f"node {i}" for i in range(15)] and not any(t.startswith("leaf") for t in first)
+    assert titles(pages[1])[:3] == ["node 15", "leaf 0\nE[r] = " + f"{float(rewards[0]):.3f}",
+                                    "leaf 1\nE[r] = " + f"{float(rewards[1]):.3f}"]
+    assert titles(pages[16])[0] == "node 30"
+    assert pages[16]._suptitle.get_text() == "Reward tree (subtree under node 30)"
+
+
+def test_pixel_toggle_maps_match_a_hand_computation():
+    tree = SoftDecisionTree(2 * 3 * 4, depth=1)
+    with torch.no_grad():
+        tree.nodes.weight.copy_(torch.linspace(-1, 1, 24)[None])
+        tree.nodes.bias.fill_(0.2)
+    baseline = torch.full((2, 3, 4), 0.3)
+    maps = pixel_toggle_maps(tree, baseline)
+    assert maps.shape == (1, 3, 4)
+    # Pixel (1, 2) spans flat features 6 (channel 0) and 18 (channel 1).
+    on, off = baseline.clone(), baseline.clone()
+    on[:, 1, 2], off[:, 1, 2] = 1.0, 0.0
+    expected = (tree.routing_probs(on.flatten()) - tree.routing_probs(off.flatten())).detach()
+    assert float(maps[0, 1, 2]) == pytest.approx(float(expected[0]), abs=1e-6)
+    assert torch.allclose(weight_maps(tree, (2, 3, 4))[0], tree.nodes.weight.detach().reshape(2, 3, 4).sum(0))
+
+
+def test_image_figures_have_one_titled_map_and_colour_bar_per_node(tmp_path):
+    tree = SoftDecisionTree(1 * 5 * 6, depth=2)
+    toggle = plot_pixel_toggle_maps(pixel_toggle_maps(tree, torch.rand(1, 5, 6)))
+    weights = plot_weight_maps(weight_maps(tree, (1, 5, 6)))
+    for figure in (toggle, weights):
+        render(figure, tmp_path)
+        assert [t for t in titles(figure) if t] == ["node 0", "node 1", "node 2"]
+        images = [axes.images[0] for axes in figure.axes if axes.images]
+        assert len(images) == 3 and images[0].get_array().shape == (5, 6)
+        low, high = images[0].get_clim()
+        assert low == pytest.approx(-high)  # diverging map centred on 0
+        assert images[0].get_cmap().name == "RdBu_r"
+    assert toggle.axes[-1].get_ylabel() == "P(left | on) − P(left | off)"
+    assert toggle._suptitle.get_text() == "Pixel toggle per node, on the mean training image"
+
+
+def test_routing_and_reward_maps_cover_the_range_of_the_data(tmp_path):
+    states = torch.stack((torch.linspace(-3, 5, 50), torch.linspace(-14, 15, 50), torch.zeros(50)), dim=-1)
+    x_axis, y_axis, grid = feature_grid(states, (0, 1), resolution=20, margin=0.0)
+    assert (float(x_axis[0]), float(x_axis[-1]), float(y_axis[0]), float(y_axis[-1])) == (-3, 5, -14, 15)
+    assert torch.equal(grid[..., 2], torch.zeros(20, 20)) and torch.equal(grid[3, :, 0], x_axis)
+    tree = SoftDecisionTree(3, depth=1)
+    maps = routing_grids(tree, grid)
+    assert torch.allclose(maps[0, 4, 7], tree.routing_probs(grid[4, 7])[0])
+    figure = plot_routing_maps(maps, x_axis, y_axis, ("cart_position", "pole_angle"), states[:, :2])
+    render(figure, tmp_path)
+    axes = figure.axes[0]
+    assert axes.get_title() == "node 0" and axes.get_xlabel() == "cart_position"
+    assert axes.images[0].get_extent() == [-3.0, 5.0, -14.0, 15.0]
+    assert len(axes.collections) == 1  # the training states
+    rewards = plot_reward_maps(tree(grid), tree.hard_reward(grid), torch.zeros(20, 20), x_axis, y_axis,
+                               ("cart_position", "pole_angle"), (0.0, 1.0))
+    render(rewards, tmp_path)
+    assert [t for t in titles(rewards) if t] == ["learned soft reward", "learned hard reward", "true reward"]
+    assert all(axes.images[0].get_clim() == (0.0, 1.0) for axes in rewards.axes if axes.images)
+    no_truth = plot_reward_maps(tree(grid), tree.hard_reward(grid), None, x_axis, y_axis, ("a", "b"), (0.0, 1.0))
+    assert [t for t in titles(no_truth) if t] == ["learned soft reward", "learned hard reward"]
+
+
+def test_returns_scatter_and_class_rewards(tmp_path):
+    true = torch.tensor([1.0, 2.0, 3.0, 4.0])
+    scatter = plot_returns_scatter(torch.tensor([0.1, 0.4, 0.3, 0.9]), true)
+    render(scatter, tmp_path)
+    assert scatter.axes[0].get_title() == "Held-out returns: Spearman ρ = 0.800"
+    assert scatter.axes[0].get_xlabel() == "true return"
+    labels = torch.tensor([0, 0, 1, 1, 7])
+    figure = plot_class_rewards(labels, torch.tensor([0.2, 0.4, 0.9, 0.7, 0.5]), torch.tensor([0.0, 0, 1, 1, 0]))
+    render(figure, tmp_path)
+    axes = figure.axes[0]
+    assert [label.get_text() for label in axes.get_xticklabels()] == ["0", "1", "7"]
+    learned_bars = [patch.get_height() for patch in axes.containers[0]]
+    assert learned_bars == pytest.approx([0.3, 0.8, 0.5])
+    assert [patch.get_height() for patch in axes.containers[1]] == pytest.approx([0.0, 1.0, 0.0])

@@ -1,0 +1,133 @@
+"""Every diagnostic file gets written, for vector and image inputs, by the callback and by `explain`."""
+
+import json
+
+import pytest
+import torch
+
+from ddt_lightning.data.datamodules import GymPreferenceDataModule, PreferenceDataModule
+from ddt_lightning.data.pairs import sample_preference_pairs
+from ddt_lightning.data.rewards import CartPoleUprightReward
+from ddt_lightning.data.trajectories import PreferencePairs, TrajectorySet
+from ddt_lightning.diagnostics.outputs import write_diagnostics
+from ddt_lightning.diagnostics.rules import load_tree_json
+from ddt_lightning.explain import main as explain_main
+from ddt_lightning.explain import run_id_of
+from ddt_lightning.module import DDTRewardModel
+
+VECTOR_FILES = {"tree.txt", "tree.json", "figures/tree.png", "figures/routing_maps.png", "figures/reward_maps.png",
+                "figures/returns_scatter.png", "alignment/report.json", "alignment/report.md"}
+GYM_SETTINGS = dict(env_id="CartPole-v1", features=[0, 2], num_trajectories=10, horizon=20, snippet_length=5,
+                    num_train_pairs=30, num_val_pairs=10, num_test_pairs=10, seed=0)
+
+
+class TinyImages(PreferenceDataModule):
+    """Trajectories of random 1x4x5 images whose true reward is their class (0 or 1)."""
+
+    def __init__(self) -> None:
+        super().__init__(batch_size=8, eval_batch_size=64)
+        generator = torch.Generator().manual_seed(0)
+        self.labels = torch.randint(0, 2, (6 * 8,), generator=generator)
+        self.images = torch.rand(6 * 8, 1, 4, 5, generator=generator) + self.labels[:, None, None, None]
+
+    @property
+    def state_labels(self) -> torch.Tensor:
+        return self.labels
+
+    def build(self):
+        trajectories = TrajectorySet.from_padded(self.images.reshape(6, 8, 1, 4, 5),
+                                                 true_rewards=self.labels.reshape(6, 8).float())
+        split = torch.tensor([0, 0, 1, 1, 2, 2])
+        generator = torch.Generator().manual_seed(0)
+        pairs = [sample_preference_pairs(trajectories, torch.nonzero(split == code).flatten(), 6, 3,
+                                         generator=generator) for code in range(3)]
+        return trajectories, PreferencePairs(*(torch.cat([getattr(p, f) for p in pairs]) for f in
+                                               ("trajectory", "start", "length", "labels"))), split
+
+
+def test_vector_inputs_get_every_file_and_a_consistent_report(tmp_path):
+    datamodule = GymPreferenceDataModule(**GYM_SETTINGS, cache_dir=None)
+    model = DDTRewardModel(input_dim=2, depth=2)
+    diagnostics = write_diagnostics(model.tree, datamodule, tmp_path)
+    assert set(diagnostics.files) == VECTOR_FILES
+    assert all((tmp_path / name).stat().st_size > 0 for name in diagnostics.files)
+    report = json.loads((tmp_path / "alignment/report.json").read_text())
+    shares = report["feature_reliance"]["held_out_states"]["learned"]
+    assert set(shares) == {"cart_position", "pole_angle"} and sum(shares.values()) == pytest.approx(1.0)
+    assert set(report["feature_reliance"]["held_out_states"]["true"]) == {"cart_position", "pole_angle"}
+    assert 0 <= report["epic_distance"]["soft"] <= 1
+    assert diagnostics.metrics["test/epic_distance"] == report["epic_distance"]["soft"]
+    assert diagnostics.metrics["test/reliance_pole_angle"] == shares["pole_angle"]
+    assert "| preference accuracy |" in (tmp_path / "alignment/report.md").read_text()
+    rebuilt = load_tree_json(tmp_path / "tree.json")
+    assert torch.equal(rebuilt.nodes.weight, model.tree.nodes.weight.detach())
+
+
+def test_gym_true_state_reward_reads_the_selected_features():
+    datamodule = GymPreferenceDataModule(**GYM_SETTINGS, cache_dir=None)
+    # (cart_position, pole_angle): upright only inside both limits.
+    states = torch.tensor([[0.0, 0.0], [2.5, 0.0], [0.0, 0.3], [-2.3, -0.2]])
+    assert datamodule.true_state_reward(states).tolist() == [1.0, 0.0, 0.0, 1.0]
+    unseen = GymPreferenceDataModule(**{**GYM_SETTINGS, "features": [0, 1]}, cache_dir=None)
+    assert unseen.true_state_reward(states) is None  # the pole angle is not among the tree's features
+
+
+def test_image_inputs_get_pixel_maps_and_class_rewards(tmp_path):
+    tree = DDTRewardModel(input_dim=20, depth=1).tree
+    diagnostics = write_diagnostics(tree, TinyImages(), tmp_path)
+    assert set(diagnostics.files) == {"tree.txt", "tree.json", "figures/tree.png", "figures/pixel_toggle.png",
+                                      "figures/weight_maps.png", "figures/class_rewards.png",
+                                      "figures/returns_scatter.png", "alignment/report.json", "alignment/report.md"}
+    assert "feature_reliance" not in diagnostics.report  # pixels are summarised by the heatmaps
+    assert "x19" in (tmp_path / "tree.txt").read_text() or "smaller terms" in (tmp_path / "tree.txt").read_text()
+
+
+def fake_fit_checkpoint(path, cache_dir):
+    """A checkpoint laid out as `ddt-lightning fit` saves it (LightningCLI's datamodule settings included)."""
+    model = DDTRewardModel(input_dim=2, depth=2)
+    true_reward = {"class_path": "ddt_lightning.data.CartPoleUprightReward",
+                   "init_args": {"x_limit": 2.4, "angle_limit_deg": 12.0, "position_index": 0, "angle_index": 2}}
+    torch.save({
+        "state_dict": model.state_dict(),
+        "hyper_parameters": {**model.hparams, "_instantiator": "lightning.pytorch.cli.instantiate_module"},
+        "datamodule_hyper_parameters": {"_class_path": "ddt_lightning.data.GymPreferenceDataModule", **GYM_SETTINGS,
+                                        "true_reward": true_reward, "cache_dir": str(cache_dir),
+                                        "_instantiator": "lightning.pytorch.cli.instantiate_module"},
+    }, path)
+    return model
+
+
+def test_explain_on_a_saved_checkpoint_writes_every_file(tmp_path, capsys):
+    run_folder = tmp_path / "mlruns/cartpole/0123abcd/checkpoints"
+    run_folder.mkdir(parents=True)
+    model = fake_fit_checkpoint(run_folder / "best.ckpt", tmp_path / "cache")
+    assert explain_main(["--ckpt", str(run_folder / "best.ckpt"), "--out", str(tmp_path / "out"),
+                         "--tracking-uri", f"sqlite:///{tmp_path}/mlflow.db"]) == 0
+    written = {str(p.relative_to(tmp_path / "out")) for p in (tmp_path / "out").rglob("*") if p.is_file()}
+    assert written == VECTOR_FILES
+    printed = capsys.readouterr().out
+    assert printed.startswith((tmp_path / "out/tree.txt").read_text())
+    assert "not logged to MLflow: run 0123abcd not found" in printed
+    assert torch.equal(load_tree_json(tmp_path / "out/tree.json").nodes.weight, model.tree.nodes.weight.detach())
+
+
+def test_explain_takes_the_data_from_a_config(tmp_path):
+    fake_fit_checkpoint(tmp_path / "x.ckpt", tmp_path / "unused")
+    config = tmp_path / "config.yaml"
+    settings = "\n".join(f"    {key}: {value}" for key, value in GYM_SETTINGS.items())
+    config.write_text(f"data:\n  class_path: ddt_lightning.data.GymPreferenceDataModule\n  init_args:\n{settings}\n"
+                      f"    cache_dir: {tmp_path / 'from_config'}\n")
+    assert explain_main(["--ckpt", str(tmp_path / "x.ckpt"), "--config", str(config), "--out", str(tmp_path / "o"),
+                         "--no-log"]) == 0
+    assert (tmp_path / "from_config").is_dir() and not (tmp_path / "unused").exists()
+
+
+def test_explain_refuses_a_missing_checkpoint(tmp_path):
+    with pytest.raises(ValueError, match=r"--ckpt must be an existing checkpoint file but got 'nope.ckpt'\."):
+        explain_main(["--ckpt", "nope.ckpt"])
+
+
+def test_run_id_of_a_checkpoint_path(tmp_path):
+    assert run_id_of(tmp_path / "mlruns/exp/abc123/checkpoints/best-epoch=3.ckpt") == "abc123"
+    assert run_id_of(tmp_path / "mlruns/exp/abc123/artifacts/last/last.ckpt") == "abc123"
+    assert run_id_of(tmp_path / "model.ckpt") is None

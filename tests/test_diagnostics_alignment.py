@@ -49,8 +49,10 @@ def test_epic_of_state_rewards_is_the_pearson_distance_over_next_states(transiti
     # For R(s, s') = r(s) the canonical reward is gamma * (r(s') - E r): hand-derived from the definition.
     states, next_states, coverage = transitions
     first, second = (lambda s: s[:, 0] + s[:, 1] ** 2), (lambda s: s[:, 0] - s[:, 2])
-    canonical = canonicalize(state_reward_as_transition(first), states, next_states, coverage, GAMMA)
-    assert torch.allclose(canonical, GAMMA * (first(next_states) - first(coverage).mean()))
+    generic = canonicalize(lambda s, n: first(s), states, next_states, coverage, GAMMA)
+    assert torch.allclose(generic, GAMMA * (first(next_states) - first(coverage).mean()))
+    closed_form = canonicalize(state_reward_as_transition(first), states, next_states, coverage, GAMMA)
+    assert torch.allclose(closed_form, generic)
     expected = math.sqrt((1 - pearson(first(next_states), second(next_states))) / 2)
     distance = epic_distance(state_reward_as_transition(first), state_reward_as_transition(second), *transitions,
                              gamma=GAMMA)

@@ -11,7 +11,7 @@ import torch
 
 from ddt_lightning.data.batches import PairBatches, TrajectoryBatches
 from ddt_lightning.data.trajectories import PreferencePairs, TrajectorySet
-from ddt_lightning.diagnostics.epic import epic_distance
+from ddt_lightning.diagnostics.epic import StateReward, epic_distance
 from ddt_lightning.diagnostics.reliance import feature_reliance, reliance_findings
 from ddt_lightning.metrics import kendall_tau, pearson, spearman
 from ddt_lightning.preference import preference_scores, snippet_returns
@@ -137,10 +137,11 @@ def alignment_report(
         sample = _subsample(data.test_states, MAX_CORRELATION_STATES, seed)
         report["state_rewards"] = _correlations(tree(flat[sample]), data.state_true_reward[sample])
         coverage = _subsample(data.test_states, EPIC_COVERAGE_STATES, seed + 1)
-        true_of_ids = lambda ids, next_ids: data.state_true_reward[ids]  # noqa: E731
+        # Both rewards are functions of the state, looked up by state id.
+        true_of_ids = StateReward(lambda ids: data.state_true_reward[ids])
         epic = {}
         for name, reward in (("soft", tree), ("hard", tree.hard_reward)):
-            learned_of_ids = lambda ids, next_ids, reward=reward: reward(flat[ids])  # noqa: E731
+            learned_of_ids = StateReward(lambda ids, reward=reward: reward(flat[ids]))
             epic[name] = _finite_or_none(epic_distance(learned_of_ids, true_of_ids, data.transitions[:, 0],
                                                        data.transitions[:, 1], coverage, gamma))
         report["epic_distance"] = {**epic, "gamma": gamma, "coverage_states": int(coverage.numel()),

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
+from dataclasses import dataclass
 
 import torch
 
@@ -20,9 +21,20 @@ from ddt_lightning.metrics import pearson
 TransitionReward = Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
 
 
-def state_reward_as_transition(reward: Callable[[torch.Tensor], torch.Tensor]) -> TransitionReward:
+@dataclass(frozen=True)
+class StateReward:
+    """The transition reward ``R(s, s') = r(s)`` of a per-state reward ``r``; EPIC canonicalises it in closed form."""
+
+    reward: Callable[[torch.Tensor], torch.Tensor]
+
+    def __call__(self, states: torch.Tensor, next_states: torch.Tensor) -> torch.Tensor:
+        """``r(states)``: ``[N]``."""
+        return self.reward(states)
+
+
+def state_reward_as_transition(reward: Callable[[torch.Tensor], torch.Tensor]) -> StateReward:
     """Wrap a per-state reward ``r(s)`` as the transition reward ``R(s, s') = r(s)``."""
-    return lambda states, next_states: reward(states)
+    return StateReward(reward)
 
 
 def _mean_over_coverage(reward: TransitionReward, first: torch.Tensor, coverage: torch.Tensor,
@@ -47,6 +59,9 @@ def canonicalize(reward: TransitionReward, states: torch.Tensor, next_states: to
     both makes the shaping terms cancel exactly, not just in expectation.
     """
     require_fraction(gamma, "gamma")
+    if isinstance(reward, StateReward):
+        # R(s, s') = r(s) makes the definition collapse to gamma * (r(s') - E r): no pairwise means needed.
+        return gamma * (reward.reward(next_states).double() - reward.reward(coverage).double().mean())
     value = reward(states, next_states).double()
     from_next = _mean_over_coverage(reward, next_states, coverage, chunk_size)
     from_state = _mean_over_coverage(reward, states, coverage, chunk_size)

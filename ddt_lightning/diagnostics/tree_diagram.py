@@ -59,11 +59,11 @@ def plot_tree(
     image = None
     for row in range(rows):
         count = 2**row
-        width = min(0.78 / count, 0.2)
+        width = min(0.6 * 0.82 / count, 0.2)
         height = row_height * 0.6
         top = 0.9 - row * row_height
         for position in range(count):
-            centre_x = 0.01 + (position + 0.5) / count * 0.86
+            centre_x = 0.05 + (position + 0.5) / count * 0.82
             axes = figure.add_axes((centre_x - width / 2, top - height, width, height))
             centres[(row, position)] = (centre_x, top, top - height)
             absolute = root_position * count + position
@@ -97,7 +97,8 @@ def plot_tree(
             parent_x, _, parent_bottom = centres[(row, position)]
             for side, child in (("L", 2 * position), ("R", 2 * position + 1)):
                 child_x, child_top, _ = centres[(row + 1, child)]
-                start_y, end_y = parent_bottom - 0.035, child_top + 0.04
+                start_y = parent_bottom - 0.035
+                end_y = child_top + (0.06 if shows_leaves and row + 1 == rows - 1 else 0.04)
                 figure.add_artist(Line2D([parent_x, child_x], [start_y, end_y], transform=figure.transFigure,
                                          color="0.4", linewidth=1))
                 figure.text((parent_x + child_x) / 2, (start_y + end_y) / 2, side, fontsize=9, ha="center",

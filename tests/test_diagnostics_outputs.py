@@ -1,6 +1,7 @@
 """Every diagnostic file gets written, for vector and image inputs, by the callback and by `explain`."""
 
 import json
+from pathlib import Path
 
 import pytest
 import torch
@@ -131,3 +132,30 @@ def test_run_id_of_a_checkpoint_path(tmp_path):
     assert run_id_of(tmp_path / "mlruns/exp/abc123/checkpoints/best-epoch=3.ckpt") == "abc123"
     assert run_id_of(tmp_path / "mlruns/exp/abc123/artifacts/last/last.ckpt") == "abc123"
     assert run_id_of(tmp_path / "model.ckpt") is None
+
+
+@pytest.mark.slow
+def test_fit_logs_the_diagnostics_and_explain_adds_to_the_same_run(in_tmp_path, capsys):
+    from mlflow import MlflowClient
+    from test_cli import tiny_fit
+
+    run_id = tiny_fit(in_tmp_path)
+    client = MlflowClient(f"sqlite:///{in_tmp_path}/mlruns/mlflow.db")
+    top = {a.path for a in client.list_artifacts(run_id)}
+    assert {"tree.txt", "tree.json", "figures", "alignment"} <= top
+    assert {a.path for a in client.list_artifacts(run_id, "alignment")} == {"alignment/report.json",
+                                                                             "alignment/report.md"}
+    assert {a.path for a in client.list_artifacts(run_id, "figures")} == {
+        f"figures/{name}.png" for name in ("tree", "routing_maps", "reward_maps", "returns_scatter")}
+    metrics = client.get_run(run_id).data.metrics
+    assert 0.0 <= metrics["test/epic_distance"] <= 1.0 and "test/reliance_pole_angle" in metrics
+    report = json.loads(Path(client.download_artifacts(run_id, "alignment/report.json", str(in_tmp_path))).read_text())
+    assert report["epic_distance"]["soft"] == pytest.approx(metrics["test/epic_distance"])
+
+    checkpoint = next((in_tmp_path / "mlruns").glob(f"*/{run_id}/checkpoints/best*.ckpt"))
+    capsys.readouterr()
+    assert explain_main(["--ckpt", str(checkpoint), "--out", str(in_tmp_path / "explained")]) == 0
+    assert f"logged to MLflow run {run_id}" in capsys.readouterr().out
+    # The fit's callback described the best checkpoint, so explain on it reproduces the same report.
+    explained = json.loads((in_tmp_path / "explained/alignment/report.json").read_text())
+    assert explained == report

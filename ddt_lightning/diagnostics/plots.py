@@ -31,7 +31,7 @@ def plot_node_maps(
     """One heatmap per node from ``maps [K, H, W]``, each with a colour bar; ``points [N, 2]`` are overlaid."""
     require(maps.dim() == 3, "maps", "a tensor [num_nodes, H, W]", tuple(maps.shape))
     rows, columns = _grid_shape(maps.shape[0])
-    figure = Figure(figsize=(4.2 * columns, 3.6 * rows + 0.4), layout="constrained")
+    figure = Figure(figsize=(max(4.2 * columns, 6.5), 3.6 * rows + 0.4), layout="constrained")
     figure.suptitle(title)
     grid = figure.subplots(rows, columns, squeeze=False)
     for node in range(rows * columns):

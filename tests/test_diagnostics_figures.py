@@ -68,6 +68,7 @@ def test_tree_diagram_draws_nodes_leaves_and_marked_edges(tmp_path):
     heights = [patch.get_height() for patch in leaf.patches]
     assert heights == pytest.approx(tree.leaf_distributions()[0].tolist())
     assert figure.axes[0].get_xlabel() == "x" and figure.axes[0].get_ylabel() == "theta"
+    assert figure.axes[0].images[0].origin == "lower"  # a feature grid grows upwards
     edge_labels = [text.get_text() for text in figure.texts]
     assert edge_labels.count("L") == 3 and edge_labels.count("R") == 3
 
@@ -82,6 +83,7 @@ def test_trees_deeper_than_four_get_one_page_per_subtree():
     assert titles(pages[1])[:3] == ["node 15", "leaf 0\nE[r] = " + f"{float(rewards[0]):.3f}",
                                     "leaf 1\nE[r] = " + f"{float(rewards[1]):.3f}"]
     assert titles(pages[16])[0] == "node 30"
+    assert pages[0].axes[0].images[0].origin == "upper"  # without an extent the maps are images, row 0 on top
     assert pages[16]._suptitle.get_text() == "Reward tree (subtree under node 30)"
 
 

@@ -50,7 +50,8 @@ class MnistZeroOne(PreferenceDataModule):
         """The digit of each image."""
         return self.digits
 
-    def build(self):
+    def build(self) -> tuple[TrajectorySet, PreferencePairs, torch.Tensor]:
+        """Random image trajectories, labelled pairs in each split, and the split codes."""
         num_trajectories, length, num_pairs, seed = self.settings
         generator = torch.Generator().manual_seed(seed)
         state_index = torch.randint(0, self.images.shape[0], (num_trajectories, length), generator=generator)
@@ -67,6 +68,7 @@ class MnistZeroOne(PreferenceDataModule):
 
 
 def main() -> None:
+    """Train, write the diagnostics, and print the root map's correlation with the mean-image difference."""
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--root", required=True, help="folder holding MNIST/raw")
     parser.add_argument("--out", default="mnist01_diagnostics")

@@ -60,7 +60,7 @@ def datamodule_from(checkpoint: dict[str, Any], data: str | None):
 
 
 def run_id_of(checkpoint_path: Path) -> str | None:
-    """The MLflow run id in a local checkpoint path (``.../<run_id>/checkpoints/x.ckpt`` or ``.../<run_id>/artifacts/...``)."""
+    """The MLflow run id in a checkpoint path ``.../<run_id>/checkpoints/x.ckpt`` (or ``.../<run_id>/artifacts/``)."""
     parts = checkpoint_path.resolve().parts
     for marker in ("checkpoints", "artifacts"):
         if marker in parts:

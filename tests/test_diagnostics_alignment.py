@@ -14,9 +14,9 @@ GAMMA = 0.9
 
 
 def transition_reward(states, next_states):
-    return states @ torch.tensor([1.0, -2.0, 0.5], dtype=torch.float64) + torch.tanh(next_states @ torch.tensor([0.3, 1.0, -1.0], dtype=torch.float64)) + (
-        states * next_states
-    ).sum(-1)
+    weights = torch.tensor([1.0, -2.0, 0.5], dtype=torch.float64)
+    next_weights = torch.tensor([0.3, 1.0, -1.0], dtype=torch.float64)
+    return states @ weights + torch.tanh(next_states @ next_weights) + (states * next_states).sum(-1)
 
 
 @pytest.fixture

@@ -8,7 +8,6 @@ import torch
 
 from ddt_lightning.data.datamodules import GymPreferenceDataModule, PreferenceDataModule
 from ddt_lightning.data.pairs import sample_preference_pairs
-from ddt_lightning.data.rewards import CartPoleUprightReward
 from ddt_lightning.data.trajectories import PreferencePairs, TrajectorySet
 from ddt_lightning.diagnostics.outputs import write_diagnostics
 from ddt_lightning.diagnostics.rules import load_tree_json
@@ -81,6 +80,28 @@ def test_image_inputs_get_pixel_maps_and_class_rewards(tmp_path):
                                       "figures/returns_scatter.png", "alignment/report.json", "alignment/report.md"}
     assert "feature_reliance" not in diagnostics.report  # pixels are summarised by the heatmaps
     assert "x19" in (tmp_path / "tree.txt").read_text() or "smaller terms" in (tmp_path / "tree.txt").read_text()
+
+
+class UnknownTruth(PreferenceDataModule):
+    """Human-like preferences: 3-feature states with no known true reward."""
+
+    def build(self):
+        states = torch.randn(6, 10, 3, generator=torch.Generator().manual_seed(0))
+        trajectories = TrajectorySet.from_padded(states, feature_names=("a", "b", "c"))
+        pairs = PreferencePairs(torch.tensor([[0, 1], [2, 3], [4, 5]]), torch.zeros(3, 2, dtype=torch.long),
+                                torch.full((3, 2), 10), torch.tensor([1.0, 0.0, 1.0]))
+        return trajectories, pairs, torch.tensor([0, 0, 1, 1, 2, 2])
+
+
+def test_without_a_true_reward_the_report_keeps_what_needs_none(tmp_path):
+    tree = DDTRewardModel(input_dim=3, depth=2).tree
+    diagnostics = write_diagnostics(tree, UnknownTruth(), tmp_path)
+    assert "figures/returns_scatter.png" not in diagnostics.files and "figures/reward_maps.png" in diagnostics.files
+    report = diagnostics.report
+    assert "epic_distance" not in report and "returns" not in report
+    assert set(report["pref_acc"]) == {"soft", "hard"} and report["feature_reliance"]["held_out_states"]["true"] is None
+    assert sum(report["feature_reliance"]["held_out_states"]["learned"].values()) == pytest.approx(1.0)
+    assert "| feature | learned (held-out) |" in (tmp_path / "alignment/report.md").read_text()
 
 
 def fake_fit_checkpoint(path, cache_dir):

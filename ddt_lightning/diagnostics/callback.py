@@ -10,6 +10,7 @@ from pathlib import Path
 import lightning.pytorch as pl
 import torch
 from lightning.pytorch.loggers import MLFlowLogger
+from mlflow.tracking import MlflowClient
 
 from ddt_lightning.diagnostics.outputs import Diagnostics, write_diagnostics
 from ddt_lightning.tree import SoftDecisionTree
@@ -26,7 +27,9 @@ def best_tree(trainer: pl.Trainer, pl_module: pl.LightningModule) -> SoftDecisio
     return tree
 
 
-def log_diagnostics(experiment, run_id: str, folder: Path, diagnostics: Diagnostics, step: int = 0) -> None:
+def log_diagnostics(
+    experiment: MlflowClient, run_id: str, folder: Path, diagnostics: Diagnostics, step: int = 0
+) -> None:
     """Upload the written files as run artifacts (same folders) and the headline numbers as metrics."""
     experiment.log_artifacts(run_id, str(folder))
     for key, value in diagnostics.metrics.items():

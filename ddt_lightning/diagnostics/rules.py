@@ -23,7 +23,7 @@ def child_name(tree: SoftDecisionTree, child: int) -> str:
 def scaled_node_weights(
     tree: SoftDecisionTree, feature_mean: torch.Tensor, feature_std: torch.Tensor
 ) -> tuple[torch.Tensor, torch.Tensor]:
-    """Node weights and biases over standardised features ``z = (x - mean) / std``: ``[num_internal, D]``, ``[num_internal]``.
+    """Node weights ``[num_internal, D]`` and biases ``[num_internal]`` over standardised ``z = (x - mean) / std``.
 
     ``w . x + b = (w * std) . z + (b + w . mean)``, so each weight is scaled by its feature's spread
     and the rule takes the same decision as the raw one.

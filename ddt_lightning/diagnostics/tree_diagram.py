@@ -60,7 +60,7 @@ def plot_tree(
     for row in range(rows):
         count = 2**row
         width = min(0.6 * 0.82 / count, 0.2)
-        height = row_height * 0.6
+        height = row_height * 0.55
         top = 0.9 - row * row_height
         for position in range(count):
             centre_x = 0.05 + (position + 0.5) / count * 0.82
@@ -99,8 +99,9 @@ def plot_tree(
             parent_x, _, parent_bottom = centres[(row, position)]
             for side, child in (("L", 2 * position), ("R", 2 * position + 1)):
                 child_x, child_top, _ = centres[(row + 1, child)]
-                start_y = parent_bottom - 0.035
-                end_y = child_top + (0.06 if shows_leaves and row + 1 == rows - 1 else 0.04)
+                gap = row_height * 0.45  # between a row's axes and the next row's
+                start_y = parent_bottom - 0.35 * gap  # below the parent's axis label
+                end_y = child_top + (0.3 if shows_leaves and row + 1 == rows - 1 else 0.2) * gap  # above the title
                 figure.add_artist(Line2D([parent_x, child_x], [start_y, end_y], transform=figure.transFigure,
                                          color="0.4", linewidth=1))
                 figure.text((parent_x + child_x) / 2, (start_y + end_y) / 2, side, fontsize=9, ha="center",

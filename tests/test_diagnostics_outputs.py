@@ -1,6 +1,9 @@
 """Every diagnostic file gets written, for vector and image inputs, by the callback and by `explain`."""
 
 import json
+import os
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -147,6 +150,15 @@ def test_explain_takes_the_data_from_a_config(tmp_path):
 def test_explain_refuses_a_missing_checkpoint(tmp_path):
     with pytest.raises(ValueError, match=r"--ckpt must be an existing checkpoint file but got 'nope.ckpt'\."):
         explain_main(["--ckpt", "nope.ckpt"])
+
+
+def test_the_explain_command_fails_with_one_line(in_tmp_path):
+    # Through the console entry point: a bad input is one line on stderr and exit status 2, as for `fit`.
+    result = subprocess.run([sys.executable, "-m", "ddt_lightning", "explain", "--ckpt", "nope.ckpt"],
+                            capture_output=True, text=True,
+                            env={**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[1])})
+    assert result.returncode == 2
+    assert result.stderr.strip() == "error: --ckpt must be an existing checkpoint file but got 'nope.ckpt'."
 
 
 def test_run_id_of_a_checkpoint_path(tmp_path):

@@ -23,6 +23,7 @@ trainer:
         mode: max
         save_last: true
         filename: "best-{epoch}"
+    - class_path: ddt_lightning.diagnostics.callback.WriteDiagnostics   # figures/, alignment/, tree.txt/json
 model:
   depth: 1
   num_classes: 2

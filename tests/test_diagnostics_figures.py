@@ -115,6 +115,7 @@ def test_image_figures_have_one_titled_map_and_colour_bar_per_node(tmp_path):
         low, high = images[0].get_clim()
         assert low == pytest.approx(-high)  # diverging map centred on 0
         assert images[0].get_cmap().name == "RdBu_r"
+        assert images[0].origin == "upper" and images[0].axes.get_aspect() == 1.0  # square pixels, row 0 on top
     assert toggle.axes[-1].get_ylabel() == "P(left | on) − P(left | off)"
     assert toggle._suptitle.get_text() == "Pixel toggle per node, on the mean training image"
 

@@ -168,6 +168,11 @@ class MNISTPreferenceDataModule(PreferenceDataModule):
         return self._images["labels"]
 
     @property
+    def state_labels(self) -> torch.Tensor:
+        """The digit of each state image ``[S]``, for the per-class diagnostics."""
+        return self.image_labels
+
+    @property
     def image_split(self) -> torch.Tensor:
         """Split code of each state image ``[S]``: 0 train, 1 val (MNIST train images), 2 test (MNIST test images)."""
         self._data()

@@ -47,7 +47,9 @@ def plot_node_maps(
             low, high = -bound, bound
         else:
             low, high = float(values.min()), float(values.max())
-        image = axes.imshow(values.numpy(), origin="lower" if extent is not None else "upper", aspect="auto",
+        # Feature grids fill the panel (origin bottom); images keep square pixels with row 0 on top.
+        image = axes.imshow(values.numpy(), origin="lower" if extent is not None else "upper",
+                            aspect="auto" if extent is not None else "equal",
                             cmap=cmap, vmin=low, vmax=high, extent=tuple(extent) if extent is not None else None)
         if points is not None:
             axes.scatter(points[:, 0].numpy(), points[:, 1].numpy(), s=2, c="white", edgecolors="black",

@@ -71,7 +71,7 @@ def plot_tree(
                 node = 2 ** (root_level + row) - 1 + absolute
                 # A grid over features has its origin at the bottom; an image has row 0 at the top.
                 image = axes.imshow(node_maps[node].detach().numpy(), origin="lower" if extent is not None else "upper",
-                                    aspect="auto", cmap=cmap,
+                                    aspect="auto" if extent is not None else "equal", cmap=cmap,
                                     vmin=low, vmax=high, extent=tuple(extent) if extent is not None else None)
                 axes.set_title(f"node {node}", fontsize=9)
                 if axis_labels is not None and (count <= 4 or position == 0):

@@ -12,6 +12,7 @@ import torch
 import yaml
 
 from ddt_lightning.checks import require
+from ddt_lightning.diagnostics.callback import tree_weights
 from ddt_lightning.tracking import resolve_tracking_uri
 from ddt_lightning.tree import SoftDecisionTree
 
@@ -27,8 +28,7 @@ def tree_from_checkpoint(checkpoint: dict[str, Any]) -> SoftDecisionTree:
     arguments = {key: hparams[key] for key in _TREE_ARGUMENTS if key in hparams}
     arguments["reward_range"] = tuple(arguments.get("reward_range", (0.0, 1.0)))
     tree = SoftDecisionTree(**arguments)
-    state = checkpoint["state_dict"]
-    tree.load_state_dict({key[len("tree."):]: value for key, value in state.items() if key.startswith("tree.")})
+    tree.load_state_dict(tree_weights(checkpoint["state_dict"]))
     return tree
 
 

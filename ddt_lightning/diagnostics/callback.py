@@ -16,6 +16,11 @@ from ddt_lightning.diagnostics.outputs import Diagnostics, write_diagnostics
 from ddt_lightning.tree import SoftDecisionTree
 
 
+def tree_weights(state_dict: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+    """The ``SoftDecisionTree`` entries of a ``DDTRewardModel`` state dict, without the ``tree.`` prefix."""
+    return {key[len("tree."):]: value for key, value in state_dict.items() if key.startswith("tree.")}
+
+
 def best_tree(trainer: pl.Trainer, pl_module: pl.LightningModule) -> SoftDecisionTree:
     """A copy of the module's tree with the best checkpoint's weights (the final weights without one)."""
     tree = copy.deepcopy(pl_module.tree).cpu()
@@ -23,7 +28,7 @@ def best_tree(trainer: pl.Trainer, pl_module: pl.LightningModule) -> SoftDecisio
     path = getattr(checkpoint, "best_model_path", "") if checkpoint is not None else ""
     if path and Path(path).is_file():
         state = torch.load(path, map_location="cpu", weights_only=True)["state_dict"]
-        tree.load_state_dict({key[len("tree."):]: value for key, value in state.items() if key.startswith("tree.")})
+        tree.load_state_dict(tree_weights(state))
     return tree
 
 

@@ -27,6 +27,7 @@ trainer:
     - class_path: ddt_lightning.threads.TorchThreads
       init_args:
         num_threads: 1        # tiny batches: more threads only add barrier waits (README, Performance)
+    - class_path: ddt_lightning.diagnostics.callback.WriteDiagnostics   # figures/, alignment/, tree.txt/json
 model:
   depth: 2
   num_classes: 2

@@ -33,8 +33,8 @@ class DDTLightningCLI(LightningCLI):
         self.trainer.test(self.model, datamodule=self.datamodule, ckpt_path="best" if has_best else None)
 
 
-def cli_main(args: list[str] | None = None) -> DDTLightningCLI:
-    """Run the CLI on ``args`` (default: ``sys.argv[1:]``)."""
+def cli_main(args: list[str] | None = None, trainer_defaults: dict | None = None) -> DDTLightningCLI:
+    """Run the CLI on ``args`` (default: ``sys.argv[1:]``); ``trainer_defaults["callbacks"]`` adds callbacks."""
     # Our loaders hand over whole batches in the main process, so worker processes would only add overhead.
     warnings.filterwarnings("ignore", message=r".*does not have many workers.*")
     return DDTLightningCLI(
@@ -45,11 +45,14 @@ def cli_main(args: list[str] | None = None) -> DDTLightningCLI:
         save_config_kwargs={"overwrite": True},
         args=args,
         auto_configure_optimizers=False,
+        trainer_defaults=trainer_defaults,
     )
 
 
 # Commands beyond LightningCLI's, as "module:function", imported only when used.
-EXTRA_COMMANDS: dict[str, str] = {}
+EXTRA_COMMANDS: dict[str, str] = {
+    "sweep": "ddt_lightning.sweep.command:main",
+}
 
 
 def main() -> None:

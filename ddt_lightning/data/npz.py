@@ -16,6 +16,7 @@ Keys (``N`` trajectories of padded length ``T``, ``M`` pairs):
 
 from __future__ import annotations
 
+import os
 import zipfile
 from pathlib import Path
 
@@ -49,8 +50,9 @@ def save_preferences_npz(
         arrays["feature_names"] = np.array(trajectories.feature_names, dtype=str)
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    # Write beside and rename, so a crash never leaves a truncated cache file behind.
-    partial = path.with_name(path.name + ".partial.npz")
+    # Write beside and rename, so a crash never leaves a truncated cache file behind; the pid keeps
+    # processes that build the same cache at once (parallel sweep workers) off each other's partial file.
+    partial = path.with_name(f"{path.name}.{os.getpid()}.partial.npz")
     np.savez(partial, **arrays)
     partial.replace(path)
 

@@ -1,0 +1,1 @@
+"""Optuna sweeps over fit configs, logged to MLflow as one parent run per study and one child run per trial."""

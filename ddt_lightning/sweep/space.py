@@ -1,0 +1,91 @@
+"""The search space: dotted config keys mapped to Optuna distributions, checked against the base config."""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import optuna
+
+from ddt_lightning.checks import require, require_choice
+
+PARAM_TYPES = ("int", "float", "categorical")
+
+
+@dataclass(frozen=True)
+class SearchParam:
+    """One searched config key: ``type`` int/float over ``[low, high]`` (optionally log or stepped), or categorical."""
+
+    key: str
+    type: str
+    low: float | None = None
+    high: float | None = None
+    log: bool = False
+    step: float | None = None
+    choices: tuple[Any, ...] = ()
+
+    def suggest(self, trial: optuna.Trial) -> Any:
+        """Sample this key's value in ``trial`` (an enqueued retry gets its fixed value back)."""
+        if self.type == "int":
+            return trial.suggest_int(self.key, int(self.low), int(self.high), step=int(self.step or 1), log=self.log)
+        if self.type == "float":
+            return trial.suggest_float(self.key, self.low, self.high, step=self.step, log=self.log)
+        return trial.suggest_categorical(self.key, list(self.choices))
+
+
+def _is_number(value: Any) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+
+
+def parse_search_param(key: str, spec: Any) -> SearchParam:
+    """Check one ``search_space`` entry (``{type, low, high, log, step}`` or ``{type: categorical, choices}``)."""
+    arg = f"search_space[{key!r}]"
+    require(isinstance(spec, dict), arg, "a mapping with a 'type'", spec)
+    require_choice(spec.get("type"), f"{arg}.type", PARAM_TYPES)
+    allowed = {"type", "choices"} if spec["type"] == "categorical" else {"type", "low", "high", "log", "step"}
+    unknown = sorted(set(spec) - allowed)
+    require(not unknown, arg, f"a mapping with keys among {sorted(allowed)}", unknown)
+    if spec["type"] == "categorical":
+        choices = spec.get("choices")
+        require(isinstance(choices, list) and len(choices) >= 1, f"{arg}.choices", "a non-empty list", choices)
+        return SearchParam(key, "categorical", choices=tuple(choices))
+    low, high, log, step = spec.get("low"), spec.get("high"), bool(spec.get("log", False)), spec.get("step")
+    for name, value in (("low", low), ("high", high)):
+        require(_is_number(value), f"{arg}.{name}", "a finite number", value)
+        if spec["type"] == "int":
+            require(float(value).is_integer(), f"{arg}.{name}", "an integer", value)
+    require(low <= high, arg, "a non-empty range (low <= high)", [low, high])
+    if log:
+        require(low > 0, f"{arg}.low", "> 0 for a log range", low)
+        require(step is None, f"{arg}.step", "unset for a log range", step)
+    if step is not None:
+        require(_is_number(step) and step > 0, f"{arg}.step", "a finite number > 0", step)
+    return SearchParam(key, spec["type"], float(low), float(high), log, step)
+
+
+def parse_search_space(spec: Any) -> tuple[SearchParam, ...]:
+    """Check the whole ``search_space`` mapping: at least one key, each a valid :class:`SearchParam`."""
+    require(isinstance(spec, dict) and len(spec) >= 1, "search_space", "a non-empty mapping of dotted config keys",
+            spec)
+    return tuple(parse_search_param(key, value) for key, value in spec.items())
+
+
+def config_has_key(config: dict, key: str) -> bool:
+    """Whether a dotted key names an entry of a (merged) config, stepping into ``init_args`` as the CLI does."""
+    node: Any = config
+    for part in key.split("."):
+        if not isinstance(node, dict):
+            return False
+        if part not in node and isinstance(node.get("init_args"), dict):
+            node = node["init_args"]
+        if part not in node:
+            return False
+        node = node[part]
+    return True
+
+
+def override_args(values: dict[str, Any]) -> list[str]:
+    """``--key=value`` command-line overrides for the CLI (values JSON-encoded so types survive)."""
+    return [f"--{key}={value if isinstance(value, str) else json.dumps(value)}" for key, value in values.items()]

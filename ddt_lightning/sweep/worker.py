@@ -7,6 +7,8 @@ the study, and raising ``--n-trials`` runs only the difference.
 
 from __future__ import annotations
 
+import os
+import socket
 import time
 from dataclasses import dataclass
 
@@ -23,6 +25,7 @@ from ddt_lightning.sweep.storage import (
     describe_url, fail_stale_trials, heartbeat, open_storage, record_heartbeat, storage_location, study_lock,
 )
 
+WORKER_ATTR = "worker"  # host:pid of the process that runs the trial
 FINISHED_STATES = (TrialState.COMPLETE, TrialState.PRUNED)
 # How often an idle worker looks again while other workers' trials run (one may die and need a retry).
 POLL_SECONDS = 1.0
@@ -85,6 +88,7 @@ def _next_trial(session: Session) -> tuple[optuna.Trial | None, bool]:
         trial = study.ask()
         # Beat before releasing the lock: a retry inherits its dead original's last (stale) heartbeat.
         record_heartbeat(study._storage, trial._trial_id)
+        trial.set_user_attr(WORKER_ATTR, f"{socket.gethostname()}:{os.getpid()}")
         return trial, False
 
 

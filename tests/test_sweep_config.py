@@ -1,0 +1,168 @@
+"""Fast sweep checks without training: sweep-file validation, search space, ranking, stale-trial retries."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import optuna
+import pytest
+import yaml
+from optuna.distributions import FloatDistribution, IntDistribution
+from optuna.trial import TrialState
+
+from ddt_lightning.sweep.command import main
+from ddt_lightning.sweep.config import StorageSettings, load_sweep_config, merge_configs
+from ddt_lightning.sweep.objective import EpochMetrics
+from ddt_lightning.sweep.runs import TIE_BREAK_ATTR, rank_trials
+from ddt_lightning.sweep.space import config_has_key, override_args, parse_search_param
+from ddt_lightning.sweep.storage import JOURNAL_HEARTBEAT_ATTR, fail_stale_trials, open_storage
+
+BASE = {
+    "trainer": {"max_epochs": 1, "logger": {"class_path": "ddt_lightning.tracking.MLFlowLogger",
+                                            "init_args": {"tracking_uri": "sqlite:///mlruns/mlflow.db"}}},
+    "model": {"depth": 2, "lr": 0.001, "learn_beta": False},
+    "data": {"class_path": "ddt_lightning.data.GymPreferenceDataModule", "init_args": {"num_train_pairs": 40}},
+}
+SWEEP = {
+    "base_configs": ["base.yaml"],
+    "study_name": "unit",
+    "n_trials": 2,
+    "search_space": {"model.depth": {"type": "int", "low": 1, "high": 3}},
+    "sampler": {"name": "tpe", "seed": 0, "n_startup_trials": 1, "multivariate": True, "constant_liar": True},
+    "pruner": {"name": "none"},
+}
+
+
+def write_sweep(folder: Path, **changes: object) -> Path:
+    """Write ``base.yaml`` and a sweep file with ``changes`` applied to :data:`SWEEP`; return its path."""
+    (folder / "base.yaml").write_text(yaml.safe_dump(BASE))
+    path = folder / "sweep.yaml"
+    path.write_text(yaml.safe_dump({**SWEEP, **changes}))
+    return path
+
+
+@pytest.mark.parametrize(
+    ("changes", "message"),
+    [
+        ({"search_space": {"model.dpeth": {"type": "int", "low": 1, "high": 3}}},
+         "error: search_space key 'model.dpeth' must be a key of the base config but got 'model.dpeth'."),
+        ({"search_space": {"model.depth": {"type": "int", "low": 3, "high": 1}}},
+         r"error: search_space['model.depth'] must be a non-empty range (low <= high) but got [3, 1]."),
+        ({"search_space": {"model.lr": {"type": "float", "low": 0.0, "high": 0.1, "log": True}}},
+         "error: search_space['model.lr'].low must be > 0 for a log range but got 0.0."),
+        ({"search_space": {"model.learn_beta": {"type": "categorical", "choices": []}}},
+         "error: search_space['model.learn_beta'].choices must be a non-empty list but got []."),
+        ({"sampler": {"name": "cmaes", "seed": 0}},
+         "error: sampler.name must be one of {'tpe', 'random'} but got 'cmaes'."),
+        ({"sampler": {"name": "tpe", "seed": 0, "n_startup_trials": 1, "constant_liar": True}},
+         "error: sampler.multivariate must be set explicitly for tpe (Optuna 5 changed its default) but got None."),
+        ({"pruner": {"name": "asha"}},
+         "error: pruner.name must be one of {'none', 'median', 'percentile', 'threshold', 'successive_halving', "
+         "'hyperband'} but got 'asha'."),
+    ],
+)
+def test_bad_sweep_file_is_one_error_line_before_any_trial(tmp_path, monkeypatch, capsys, changes, message):
+    monkeypatch.chdir(tmp_path)
+    code = main(["--config", str(write_sweep(tmp_path, **changes))])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2
+    assert err == [message]
+    assert not (tmp_path / "mlruns").exists()  # no study, no run
+
+
+def test_unreachable_storage_is_one_error_line_with_the_password_hidden(tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
+    url = "postgresql+psycopg://ddt:secret@127.0.0.1:1/nothing"
+    code = main(["--config", str(write_sweep(tmp_path)), "--storage", url])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2
+    assert len(err) == 1
+    assert err[0].startswith(
+        "error: --storage must be a reachable database URL but got 'postgresql+psycopg://ddt:***@127.0.0.1:1/nothing'")
+    assert "secret" not in err[0]
+    assert not (tmp_path / "mlruns").exists()
+
+
+def test_sqlite_is_refused_for_parallel_workers(tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
+    code = main(["--config", str(write_sweep(tmp_path)), "--storage", "sqlite:///optuna.db", "--workers", "2"])
+    assert code == 2
+    assert capsys.readouterr().err.strip() == (
+        "error: --storage must be a journal file or a server database for --workers 2 but got 'sqlite:///optuna.db'.")
+
+
+def test_command_line_values_replace_the_sweep_files(tmp_path):
+    sweep = load_sweep_config(write_sweep(tmp_path), n_trials=7, storage="x.journal", study_name="other")
+    assert (sweep.n_trials, sweep.storage.url, sweep.study_name) == (7, "x.journal", "other")
+    assert sweep.base_configs == ((tmp_path / "base.yaml").resolve(),)
+    assert sweep.objective.metric == "val/pref_acc" and sweep.objective.direction == "maximize"
+    assert sweep.objective.tie_break_metric == "val/loss"
+
+
+def test_config_keys_step_into_init_args_like_the_cli():
+    assert config_has_key(BASE, "model.depth")
+    assert config_has_key(BASE, "data.num_train_pairs")  # the CLI's shorthand for data.init_args.num_train_pairs
+    assert config_has_key(BASE, "data.init_args.num_train_pairs")
+    assert not config_has_key(BASE, "data.num_val_pairs")
+    assert not config_has_key(BASE, "model.depth.x")
+
+
+def test_merge_configs_overrides_key_by_key():
+    merged = merge_configs([{"model": {"depth": 2, "lr": 1.0}}, {"model": {"depth": 3}, "seed": 1}])
+    assert merged == {"model": {"depth": 3, "lr": 1.0}, "seed": 1}
+
+
+def test_override_args_keep_types_for_the_cli():
+    assert override_args({"model.depth": 3, "model.learn_beta": True, "model.lr": 0.5, "x.name": "a",
+                          "model.reward_range": [0.0, 2.0]}) == [
+        "--model.depth=3", "--model.learn_beta=true", "--model.lr=0.5", "--x.name=a", "--model.reward_range=[0.0, 2.0]"]
+
+
+def test_search_params_sample_inside_their_ranges():
+    depth = parse_search_param("model.depth", {"type": "int", "low": 1, "high": 4})
+    lr = parse_search_param("model.lr", {"type": "float", "low": 1e-4, "high": 1e-1, "log": True})
+    study = optuna.create_study(sampler=optuna.samplers.RandomSampler(seed=0))
+    for _ in range(20):
+        trial = study.ask()
+        assert 1 <= depth.suggest(trial) <= 4
+        assert 1e-4 <= lr.suggest(trial) <= 1e-1
+    assert trial.distributions["model.lr"] == FloatDistribution(1e-4, 1e-1, log=True)
+    assert trial.distributions["model.depth"] == IntDistribution(1, 4)
+
+
+def test_best_epoch_breaks_ties_on_the_tie_break_metric(tmp_path):
+    sweep = load_sweep_config(write_sweep(tmp_path))
+    epochs = EpochMetrics(sweep.objective)
+    epochs.history = [(0.8, 0.5), (0.9, 0.6), (0.9, 0.4), (0.7, 0.1)]
+    assert epochs.best() == (0.9, 0.4)
+
+
+def test_trials_rank_by_value_then_tie_break_then_number(tmp_path):
+    sweep = load_sweep_config(write_sweep(tmp_path))
+    study = optuna.create_study(direction="maximize")
+    distribution = {"model.depth": IntDistribution(1, 3)}
+    for number, (value, tie) in enumerate([(0.9, 0.5), (0.95, 0.7), (0.95, 0.3), (None, None)]):
+        state = TrialState.COMPLETE if value is not None else TrialState.PRUNED
+        study.add_trial(optuna.create_trial(state=state, value=value, params={"model.depth": 1 + number % 3},
+                                            distributions=distribution,
+                                            user_attrs={} if tie is None else {TIE_BREAK_ATTR: tie}))
+    assert [t.number for t in rank_trials(study, sweep)] == [2, 1, 0, 3]
+
+
+def test_journal_trial_with_a_stale_heartbeat_is_failed_and_retried_with_its_params(tmp_path):
+    settings = StorageSettings(url=str(tmp_path / "study.journal"), heartbeat_interval=1, grace_period=2)
+    study = optuna.create_study(storage=open_storage(settings, "stale"), study_name="stale")
+    alive, dead = study.ask(), study.ask()
+    for trial in (alive, dead):
+        trial.suggest_int("model.depth", 1, 3)
+    study._storage.set_trial_system_attr(alive._trial_id, JOURNAL_HEARTBEAT_ATTR, time.time())
+    study._storage.set_trial_system_attr(dead._trial_id, JOURNAL_HEARTBEAT_ATTR, time.time() - 10)
+    seen = []
+    assert fail_stale_trials(study, settings, on_failed=lambda t: seen.append(t.number)) == [dead.number]
+    assert seen == [dead.number]
+    trials = study.get_trials()
+    assert [t.state for t in trials] == [TrialState.RUNNING, TrialState.FAIL, TrialState.WAITING]
+    assert trials[2].params == trials[1].params
+    assert trials[2].system_attrs["failed_trial"] == dead.number
+

@@ -1,0 +1,234 @@
+"""End-to-end sweeps of a tiny CartPole config: MLflow parent/child runs, pruning, resume, workers, dead workers."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import time
+import uuid
+from pathlib import Path
+
+import optuna
+import pytest
+import yaml
+from mlflow.tracking import MlflowClient
+from optuna.trial import TrialState
+
+from ddt_lightning.sweep.command import main
+from ddt_lightning.sweep.config import StorageSettings
+from ddt_lightning.sweep.storage import open_storage
+
+pytestmark = pytest.mark.slow
+REPO = Path(__file__).resolve().parents[1]
+FINISHED = (TrialState.COMPLETE, TrialState.PRUNED)
+
+
+def tiny_config(folder: Path, max_epochs: int = 2) -> dict:
+    """A fit config small enough that a trial takes a few seconds: 15 short rollouts, 40 training pairs."""
+    return {
+        "seed_everything": 0,
+        "test_after_fit": False,
+        "trainer": {
+            "max_epochs": max_epochs, "accelerator": "cpu", "deterministic": True, "log_every_n_steps": 1,
+            "enable_model_summary": False,
+            "logger": {"class_path": "ddt_lightning.tracking.MLFlowLogger",
+                       "init_args": {"experiment_name": "tiny", "tracking_uri": f"sqlite:///{folder}/mlruns/mlflow.db",
+                                     "log_model": True}},
+            "callbacks": [{"class_path": "lightning.pytorch.callbacks.ModelCheckpoint",
+                           "init_args": {"monitor": "val/pref_acc", "mode": "max", "filename": "best-{epoch}"}}],
+        },
+        "model": {"depth": 1, "num_classes": 2, "reward_range": [0.0, 1.0], "beta": 1.0, "learn_beta": False,
+                  "lr": 0.01, "weight_decay": 0.0},
+        "data": {"class_path": "ddt_lightning.data.GymPreferenceDataModule", "init_args": {
+            "env_id": "CartPole-v1", "features": [0, 2], "num_trajectories": 15, "horizon": 40,
+            "snippet_length": 10, "num_train_pairs": 40, "num_val_pairs": 20, "num_test_pairs": 20, "seed": 0,
+            "cache_dir": str(folder / "cache"), "batch_size": 20}},
+    }
+
+
+def write_sweep(folder: Path, study: str, n_trials: int, pruner: dict | None = None, max_epochs: int = 2,
+                grace_period: int = 30) -> Path:
+    """A tiny config and a sweep over depth, lr and learn_beta; return the sweep file."""
+    (folder / "tiny.yaml").write_text(yaml.safe_dump(tiny_config(folder, max_epochs)))
+    path = folder / f"{study}.yaml"
+    path.write_text(yaml.safe_dump({
+        "base_configs": ["tiny.yaml"], "study_name": study, "n_trials": n_trials,
+        "search_space": {"model.depth": {"type": "int", "low": 1, "high": 3},
+                         "model.lr": {"type": "float", "low": 1e-3, "high": 1e-1, "log": True},
+                         "model.learn_beta": {"type": "categorical", "choices": [False, True]}},
+        "sampler": {"name": "tpe", "seed": 0, "n_startup_trials": 2, "multivariate": True, "constant_liar": True},
+        "pruner": pruner or {"name": "none"},
+        "storage": {"heartbeat_interval": 1, "grace_period": grace_period},
+        "mlflow": {"experiment_name": f"{study}-sweep"},
+    }))
+    return path
+
+
+@pytest.fixture
+def folder(tmp_path, monkeypatch):
+    """A fresh working folder; spawned workers import this checkout."""
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.delenv("MLFLOW_TRACKING_URI", raising=False)
+    monkeypatch.setenv("PYTHONPATH", f"{REPO}{os.pathsep}{os.environ.get('PYTHONPATH', '')}")
+    return tmp_path
+
+
+def load_study(folder: Path, study: str, url: str | None = None) -> optuna.Study:
+    storage = open_storage(StorageSettings(url=url or str(folder / "mlruns/optuna" / f"{study}.journal")), study)
+    return optuna.load_study(study_name=study, storage=storage)
+
+
+def sweep_runs(folder: Path, study: str) -> tuple[MlflowClient, list, list]:
+    """The MLflow client, the parent runs and the child runs of a study's experiment."""
+    client = MlflowClient(f"sqlite:///{folder}/mlruns/mlflow.db")
+    experiment = client.get_experiment_by_name(f"{study}-sweep")
+    runs = client.search_runs([experiment.experiment_id])
+    parents = [r for r in runs if r.data.tags.get("ddt_sweep.role") == "parent"]
+    children = [r for r in runs if r.data.tags.get("ddt_sweep.role") == "trial"]
+    return client, parents, children
+
+
+def postgres_url() -> str:
+    """The test database from ``.ci/run``; required in CI, else the test is skipped."""
+    url = os.environ.get("DDT_TEST_POSTGRES_URL")
+    if not url:
+        if os.environ.get("CI") == "true":
+            pytest.fail("DDT_TEST_POSTGRES_URL must be set in CI (.ci/run starts PostgreSQL and exports it).")
+        pytest.skip("DDT_TEST_POSTGRES_URL is unset: start PostgreSQL and export its URL to run this test.")
+    return url
+
+
+def test_four_trials_make_one_parent_and_four_children_with_params_metrics_and_figures(folder, capsys):
+    assert main(["--config", str(write_sweep(folder, "four", 4))]) == 0
+    study = load_study(folder, "four")
+    trials = study.get_trials()
+    assert [t.state for t in trials] == [TrialState.COMPLETE] * 4
+    client, parents, children = sweep_runs(folder, "four")
+    assert len(parents) == 1 and len(children) == 4
+    parent = parents[0]
+    by_number = {int(r.data.tags["optuna.trial_number"]): r for r in children}
+    for trial in trials:
+        run = by_number[trial.number]
+        assert run.info.run_id == trial.user_attrs["mlflow_run_id"]
+        assert run.data.tags["mlflow.parentRunId"] == parent.info.run_id
+        assert run.data.tags["optuna.trial_state"] == "COMPLETE" and run.info.status == "FINISHED"
+        # The sampled values reached the fit: the model's own hparams equal the trial's params.
+        assert int(run.data.params["depth"]) == trial.params["model.depth"]
+        assert float(run.data.params["lr"]) == pytest.approx(trial.params["model.lr"])
+        assert run.data.params["learn_beta"] == str(trial.params["model.learn_beta"])
+        history = [m.value for m in client.get_metric_history(run.info.run_id, "val/pref_acc")]
+        assert len(history) == 2  # one per epoch
+        assert trial.value == pytest.approx(max(history))  # a trial scores its best epoch
+        artifacts = {a.path for a in client.list_artifacts(run.info.run_id)}
+        assert "config.yaml" in artifacts and any(p.startswith("best-epoch=") for p in artifacts)
+    # Every child has the same param and metric names, so MLflow's compare view lines them up.
+    assert len({tuple(sorted(r.data.params)) for r in children}) == 1
+    assert len({tuple(sorted(r.data.metrics)) for r in children}) == 1
+    figures = {a.path for a in client.list_artifacts(parent.info.run_id, "figures")}
+    assert figures == {f"figures/{name}.png" for name in
+                       ("optimization_history", "param_importances", "parallel_coordinate", "slice")}
+    best_value = max(t.value for t in trials)
+    best = min((t for t in trials if t.value == best_value), key=lambda t: (t.user_attrs["tie_break_value"], t.number))
+    assert parent.data.tags["best_run_id"] == best.user_attrs["mlflow_run_id"]
+    assert json.loads(parent.data.tags["best_params"]) == best.params
+    assert parent.data.metrics["best_value"] == pytest.approx(best_value)
+    table = capsys.readouterr().out
+    assert f"study 'four': 4 COMPLETE; parent run {parent.info.run_id}" in table
+    assert table.splitlines()[3].split()[0] == str(best.number)  # best trial first
+
+
+def test_aggressive_pruner_marks_trials_pruned_in_optuna_and_mlflow(folder):
+    # No val/pref_acc reaches 1.01, so every trial is pruned at its first epoch.
+    pruner = {"name": "threshold", "lower": 1.01, "n_warmup_steps": 0}
+    assert main(["--config", str(write_sweep(folder, "pruned", 2, pruner=pruner, max_epochs=3))]) == 0
+    trials = load_study(folder, "pruned").get_trials()
+    assert [t.state for t in trials] == [TrialState.PRUNED] * 2
+    assert [sorted(t.intermediate_values) for t in trials] == [[0], [0]]
+    client, parents, children = sweep_runs(folder, "pruned")
+    assert len(children) == 2
+    for run in children:
+        assert run.data.tags["optuna.trial_state"] == "PRUNED"
+        assert run.info.status == "KILLED"
+        assert len(client.get_metric_history(run.info.run_id, "val/pref_acc")) == 1
+
+
+def test_rerunning_resumes_the_study_with_one_parent(folder):
+    sweep = str(write_sweep(folder, "resume", 3))
+    assert main(["--config", sweep]) == 0
+    first = [(t.number, t.datetime_start) for t in load_study(folder, "resume").get_trials()]
+    assert main(["--config", sweep, "--n-trials", "5"]) == 0
+    trials = load_study(folder, "resume").get_trials()
+    assert [t.number for t in trials] == [0, 1, 2, 3, 4]
+    assert all(t.state == TrialState.COMPLETE for t in trials)
+    assert [(t.number, t.datetime_start) for t in trials[:3]] == first  # not rerun
+    _, parents, children = sweep_runs(folder, "resume")
+    assert len(parents) == 1 and len(children) == 5
+
+
+def _check_two_workers(folder: Path, study_name: str, url: str | None) -> None:
+    storage = ["--storage", url] if url else []
+    assert main(["--config", str(write_sweep(folder, study_name, 4)), "--workers", "2", *storage]) == 0
+    trials = load_study(folder, study_name, url).get_trials()
+    assert len(trials) == 4
+    assert sorted(t.number for t in trials) == [0, 1, 2, 3]
+    assert all(t.state in FINISHED for t in trials)
+    assert len({t.user_attrs["worker"] for t in trials}) == 2  # both workers ran trials
+    _, parents, children = sweep_runs(folder, study_name)
+    assert len(parents) == 1
+    assert sorted(int(r.data.tags["optuna.trial_number"]) for r in children) == [0, 1, 2, 3]
+
+
+def test_two_workers_on_one_journal_file_share_the_study(folder):
+    _check_two_workers(folder, "journal2", None)
+
+
+def test_two_workers_on_postgresql_share_the_study(folder):
+    _check_two_workers(folder, f"pg2-{uuid.uuid4().hex[:8]}", postgres_url())
+
+
+def _worker(sweep: Path, url: str | None) -> subprocess.Popen:
+    storage = ["--storage", url] if url else []
+    return subprocess.Popen([sys.executable, "-m", "ddt_lightning", "sweep", "--config", str(sweep), "--no-summary",
+                             *storage], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+
+
+def _check_killed_worker(folder: Path, study_name: str, url: str | None) -> None:
+    n_trials = 3
+    sweep = write_sweep(folder, study_name, n_trials, max_epochs=4, grace_period=3)
+    victim, survivor = _worker(sweep, url), _worker(sweep, url)
+    deadline = time.monotonic() + 120
+    killed = None
+    while killed is None and time.monotonic() < deadline:
+        time.sleep(0.2)
+        try:
+            running = load_study(folder, study_name, url).get_trials(states=(TrialState.RUNNING,))
+        except KeyError:  # the study is not created yet
+            continue
+        mine = [t for t in running if t.user_attrs.get("worker", "").endswith(f":{victim.pid}")]
+        if mine:
+            victim.kill()
+            killed = mine[0].number
+    assert killed is not None, "the victim worker never started a trial"
+    victim.wait()
+    assert survivor.wait(timeout=300) == 0
+    trials = load_study(folder, study_name, url).get_trials()
+    failed = [t for t in trials if t.state == TrialState.FAIL]
+    assert [t.number for t in failed] == [killed]
+    retries = [t for t in trials if t.system_attrs.get("failed_trial") == killed]
+    assert len(retries) == 1 and retries[0].state in FINISHED
+    assert retries[0].params == failed[0].params
+    assert sum(t.state in FINISHED for t in trials) == n_trials
+    assert not [t for t in trials if t.state == TrialState.RUNNING]
+    client, _, children = sweep_runs(folder, study_name)
+    killed_run = client.get_run(failed[0].user_attrs["mlflow_run_id"])
+    assert killed_run.info.status == "FAILED" and killed_run.data.tags["optuna.trial_state"] == "FAIL"
+
+
+def test_a_killed_workers_trial_is_failed_and_retried_on_journal(folder):
+    _check_killed_worker(folder, "killed", None)
+
+
+def test_a_killed_workers_trial_is_failed_and_retried_on_postgresql(folder):
+    _check_killed_worker(folder, f"pgkill-{uuid.uuid4().hex[:8]}", postgres_url())

@@ -206,7 +206,9 @@ def _check_killed_worker(folder: Path, study_name: str, url: str | None) -> None
             running = load_study(folder, study_name, url).get_trials(states=(TrialState.RUNNING,))
         except KeyError:  # the study is not created yet
             continue
-        mine = [t for t in running if t.user_attrs.get("worker", "").endswith(f":{victim.pid}")]
+        # Kill once the victim's trial has its MLflow run, i.e. its fit is under way.
+        mine = [t for t in running if t.user_attrs.get("worker", "").endswith(f":{victim.pid}")
+                and "mlflow_run_id" in t.user_attrs]
         if mine:
             victim.kill()
             killed = mine[0].number

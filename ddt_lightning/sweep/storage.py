@@ -50,6 +50,12 @@ def describe_url(url: str) -> str:
         return url
 
 
+def database_backend(storage: BaseStorage) -> RDBStorage | None:
+    """The RDB storage under Optuna's cache wrapper, or None for a journal storage."""
+    backend = getattr(storage, "_backend", storage)
+    return backend if isinstance(backend, RDBStorage) else None
+
+
 def check_parallel_storage(url: str, workers: int) -> None:
     """Refuse SQLite for parallel workers: its file locking makes concurrent trials fail."""
     if workers > 1 and url.startswith("sqlite"):
@@ -96,12 +102,13 @@ def study_lock(storage: BaseStorage, settings: StorageSettings, study_name: str)
             finally:
                 fcntl.flock(handle, fcntl.LOCK_UN)
         return
-    assert isinstance(storage, RDBStorage)
+    database = database_backend(storage)
+    assert database is not None, "a database URL opens an RDB storage"
     from sqlalchemy import text
 
     key = int.from_bytes(hashlib.sha256(study_name.encode()).digest()[:8], "big", signed=True)
-    dialect = storage.engine.dialect.name
-    with storage.engine.connect() as connection:
+    dialect = database.engine.dialect.name
+    with database.engine.connect() as connection:
         if dialect == "postgresql":
             connection.execute(text("SELECT pg_advisory_lock(:key)"), {"key": key})
             release = text("SELECT pg_advisory_unlock(:key)")
@@ -118,8 +125,9 @@ def study_lock(storage: BaseStorage, settings: StorageSettings, study_name: str)
 
 def record_heartbeat(storage: BaseStorage, trial_id: int) -> None:
     """Tell the storage this trial's worker is alive."""
-    if isinstance(storage, RDBStorage):
-        storage.record_heartbeat(trial_id)
+    database = database_backend(storage)
+    if database is not None:
+        database.record_heartbeat(trial_id)
     else:
         storage.set_trial_system_attr(trial_id, JOURNAL_HEARTBEAT_ATTR, time.time())
 
@@ -150,7 +158,7 @@ def fail_stale_trials(
     if not running:
         return []
     storage = study._storage
-    if isinstance(getattr(storage, "_backend", storage), RDBStorage):
+    if database_backend(storage) is not None:
         optuna.storages.fail_stale_trials(study)
     else:
         retry = RetryHeartbeatStaleTrialCallback(max_retry=settings.max_retry)

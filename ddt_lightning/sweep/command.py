@@ -73,7 +73,7 @@ def run(sweep: SweepConfig, workers: int, argv: list[str]) -> Session:
     # Join first, so the study and the parent run exist (and the storage is known reachable) before any worker.
     session = join_study(sweep)
     if workers == 1:
-        return run_worker(sweep)
+        return run_worker(sweep, session)
     processes = [subprocess.Popen(_worker_command(argv)) for _ in range(workers)]
     codes = [process.wait() for process in processes]
     failed = [code for code in codes if code != 0]

@@ -92,10 +92,10 @@ def _next_trial(session: Session) -> tuple[optuna.Trial | None, bool]:
         return trial, False
 
 
-def run_worker(sweep: SweepConfig) -> Session:
+def run_worker(sweep: SweepConfig, session: Session | None = None) -> Session:
     """Run trials until the study is done (or ``sweep.timeout`` seconds pass); return the session."""
     torch.set_num_threads(sweep.torch_threads)
-    session = join_study(sweep)
+    session = session or join_study(sweep)
     started = time.monotonic()
     while sweep.timeout is None or time.monotonic() - started < sweep.timeout:
         trial, done = _next_trial(session)

@@ -186,6 +186,8 @@ def load_sweep_config(
     require(isinstance(overrides, dict), "overrides", "a mapping of dotted config keys to values", overrides)
     base = merge_configs(base_dicts)
     space = parse_search_space(spec.get("search_space"))
+    both = sorted({p.key for p in space} & set(overrides))
+    require(not both, "overrides", "keys that are not also searched", both)
     for key in [p.key for p in space] + list(overrides):
         require(config_has_key(base, key), f"search_space key {key!r}" if key not in overrides else
                 f"overrides key {key!r}", "a key of the base config", key)

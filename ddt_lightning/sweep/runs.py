@@ -96,14 +96,14 @@ def rank_trials(study: optuna.Study, sweep: SweepConfig) -> list[FrozenTrial]:
 def _log_study_figures(tracking: MlflowClient, run_id: str, study: optuna.Study) -> list[str]:
     logged = []
     for name, plot in STUDY_FIGURES.items():
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")  # the plots are marked experimental
-            try:
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")  # the plots are marked experimental
                 axes = plot(study)
-            except (ValueError, RuntimeError, ZeroDivisionError) as error:
-                # Importances need two complete trials with varied params; the others need one.
-                warnings.warn(f"study figure {name} skipped: {error}", stacklevel=2)
-                continue
+        except (ValueError, RuntimeError, ZeroDivisionError) as error:
+            # Importances need two complete trials with varied params; the others need one.
+            warnings.warn(f"study figure {name} skipped: {error}", stacklevel=2)
+            continue
         figure = (axes.flat[0] if hasattr(axes, "flat") else axes).figure
         tracking.log_figure(run_id, figure, f"figures/{name}.png")
         plt.close(figure)

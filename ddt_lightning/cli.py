@@ -8,6 +8,7 @@ import warnings
 
 from lightning.pytorch.cli import LightningArgumentParser, LightningCLI
 
+from ddt_lightning.checks import ConfigError
 from ddt_lightning.data.datamodules import PreferenceDataModule
 from ddt_lightning.module import DDTRewardModel
 from ddt_lightning.tracking import LogConfigToRun
@@ -56,10 +57,34 @@ EXTRA_COMMANDS: dict[str, str] = {
 
 
 def main() -> None:
-    """Console-script entry point: an extra command by name, else the LightningCLI."""
+    """Console-script entry point: an extra command by name, else the LightningCLI.
+
+    A :class:`ConfigError` (an invalid setting or input file), even when wrapped by
+    jsonargparse, prints one line and exits with status 2 instead of a traceback;
+    any other exception is a bug and keeps its traceback.
+    """
     command = sys.argv[1] if len(sys.argv) > 1 else ""
-    if command in EXTRA_COMMANDS:
-        module_name, function_name = EXTRA_COMMANDS[command].split(":")
-        module = importlib.import_module(module_name)
-        sys.exit(getattr(module, function_name)(sys.argv[2:]))
-    cli_main()
+    try:
+        if command in EXTRA_COMMANDS:
+            module_name, function_name = EXTRA_COMMANDS[command].split(":")
+            module = importlib.import_module(module_name)
+            sys.exit(getattr(module, function_name)(sys.argv[2:]))
+        cli_main()
+    except Exception as error:
+        config_error = find_config_error(error)
+        if config_error is None:
+            raise
+        print(f"error: {config_error}", file=sys.stderr)
+        sys.exit(2)
+
+
+def find_config_error(error: BaseException) -> ConfigError | None:
+    """The :class:`ConfigError` behind ``error``, if any (jsonargparse wraps errors raised while instantiating)."""
+    seen: set[int] = set()
+    current: BaseException | None = error
+    while current is not None and id(current) not in seen:
+        if isinstance(current, ConfigError):
+            return current
+        seen.add(id(current))
+        current = current.__cause__ or current.__context__
+    return None

@@ -9,6 +9,7 @@ import warnings
 
 import optuna
 
+from ddt_lightning.checks import ConfigError
 from ddt_lightning.sweep.config import SweepConfig, load_sweep_config
 from ddt_lightning.sweep.runs import CHILD_RUN_ATTR, TIE_BREAK_ATTR, rank_trials
 from ddt_lightning.sweep.storage import check_parallel_storage, storage_location
@@ -91,11 +92,11 @@ def main(argv: list[str]) -> int:
     warnings.filterwarnings("ignore", message=r".*args parameter is intended to run from within Python.*")
     try:
         if args.workers < 1:
-            raise ValueError(f"--workers must be an integer >= 1 but got {args.workers!r}.")
+            raise ConfigError(f"--workers must be an integer >= 1 but got {args.workers!r}.")
         sweep = load_sweep_config(args.config, args.n_trials, args.timeout, args.storage, args.study_name)
         check_parallel_storage(storage_location(sweep.storage, sweep.study_name), args.workers)
         session = run(sweep, args.workers, argv)
-    except ValueError as error:
+    except ConfigError as error:
         print(f"error: {error}", file=sys.stderr)
         return 2
     figures = finish_study(session)

@@ -10,7 +10,7 @@ from typing import Any
 import optuna
 import yaml
 
-from ddt_lightning.checks import require, require_choice, require_int_at_least, require_positive
+from ddt_lightning.checks import ConfigError, require, require_choice, require_int_at_least, require_positive
 from ddt_lightning.sweep.space import SearchParam, config_has_key, parse_search_space
 from ddt_lightning.tracking import resolve_tracking_uri
 
@@ -100,7 +100,7 @@ def _read_yaml(path: Path, arg: str) -> Any:
     try:
         return yaml.safe_load(path.read_text())
     except yaml.YAMLError as error:
-        raise ValueError(f"{arg} must be valid YAML but got {str(path)!r} ({type(error).__name__}).") from None
+        raise ConfigError(f"{arg} must be valid YAML but got {str(path)!r} ({type(error).__name__}).") from None
 
 
 def _check_options(name: str, options: dict, factory: type, arg: str) -> None:
@@ -108,7 +108,7 @@ def _check_options(name: str, options: dict, factory: type, arg: str) -> None:
     try:
         factory(**{k: v for k, v in options.items() if k != "name"})
     except (TypeError, ValueError) as error:
-        raise ValueError(f"{arg} must be valid options of {factory.__name__} but got {options!r} ({error}).") from None
+        raise ConfigError(f"{arg} must be valid options of {factory.__name__} but got {options!r} ({error}).") from None
 
 
 def parse_sampler(spec: Any) -> dict[str, Any]:

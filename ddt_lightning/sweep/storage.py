@@ -22,6 +22,7 @@ from optuna.storages import BaseStorage, RDBStorage, RetryHeartbeatStaleTrialCal
 from optuna.storages.journal import JournalFileBackend, JournalFileOpenLock, JournalStorage
 from optuna.trial import FrozenTrial, TrialState
 
+from ddt_lightning.checks import ConfigError
 from ddt_lightning.sweep.config import StorageSettings
 
 JOURNAL_HEARTBEAT_ATTR = "ddt_sweep:heartbeat"
@@ -59,7 +60,7 @@ def database_backend(storage: BaseStorage) -> RDBStorage | None:
 def check_parallel_storage(url: str, workers: int) -> None:
     """Refuse SQLite for parallel workers: its file locking makes concurrent trials fail."""
     if workers > 1 and url.startswith("sqlite"):
-        raise ValueError(
+        raise ConfigError(
             f"--storage must be a journal file or a server database for --workers {workers} but got {url!r}."
         )
 
@@ -79,7 +80,7 @@ def open_storage(settings: StorageSettings, study_name: str) -> BaseStorage:
         )
     except Exception as error:  # noqa: BLE001 - any driver's connection error becomes one line
         reason = str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__
-        raise ValueError(
+        raise ConfigError(
             f"--storage must be a reachable database URL but got {describe_url(url)!r} ({reason[:200]})."
         ) from None
 
@@ -116,7 +117,7 @@ def study_lock(storage: BaseStorage, settings: StorageSettings, study_name: str)
             connection.execute(text("SELECT GET_LOCK(:key, -1)"), {"key": f"ddt_sweep:{key}"})
             release = text("SELECT RELEASE_LOCK(:key)")
         else:
-            raise ValueError(f"--storage must be PostgreSQL, MySQL, SQLite or a journal file but got {dialect!r}.")
+            raise ConfigError(f"--storage must be PostgreSQL, MySQL, SQLite or a journal file but got {dialect!r}.")
         try:
             yield
         finally:

@@ -16,6 +16,7 @@ import optuna
 import torch
 from optuna.trial import FrozenTrial, TrialState
 
+from ddt_lightning.checks import ConfigError
 from ddt_lightning.sweep.config import SweepConfig
 from ddt_lightning.sweep.objective import run_trial
 from ddt_lightning.sweep.runs import (
@@ -50,7 +51,7 @@ def join_study(sweep: SweepConfig) -> Session:
         )
         existing = study.direction.name.lower()
         if existing != sweep.objective.direction:
-            raise ValueError(f"objective.direction must be {existing!r} (the stored study's) "
+            raise ConfigError(f"objective.direction must be {existing!r} (the stored study's) "
                              f"but got {sweep.objective.direction!r}.")
         parent_run_id = study.user_attrs.get(PARENT_RUN_ATTR)
         if parent_run_id is None:

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import resource
 import shutil
 import subprocess
 import sys
@@ -32,11 +33,19 @@ def _environment(folder: Path) -> dict[str, str]:
     return env
 
 
+def _cpu_seconds() -> float:
+    usage = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return usage.ru_utime + usage.ru_stime
+
+
 def _timed(command: list[str], env: dict[str, str], log: Path) -> float:
-    started = time.perf_counter()
+    started, cpu = time.perf_counter(), _cpu_seconds()
     with open(log, "w") as handle:
         subprocess.run(command, env=env, stdout=handle, stderr=subprocess.STDOUT, check=True)
-    return time.perf_counter() - started
+    seconds = time.perf_counter() - started
+    # CPU over wall time shows how many cores the run kept busy (about 1 per worker on a quiet machine).
+    print(f"  {' '.join(command[3:])}: {seconds:.0f} s wall, {_cpu_seconds() - cpu:.0f} s CPU", flush=True)
+    return seconds
 
 
 def _sweep(folder: Path, study: str, trials: int, workers: int) -> float:

@@ -223,7 +223,8 @@ def _check_killed_worker(folder: Path, study_name: str, url: str | None) -> None
     assert retries[0].params == failed[0].params
     assert sum(t.state in FINISHED for t in trials) == n_trials
     assert not [t for t in trials if t.state == TrialState.RUNNING]
-    client, _, children = sweep_runs(folder, study_name)
+    client, parents, _ = sweep_runs(folder, study_name)
+    assert len(parents) == 1  # the two workers started together, without a launcher, and made one parent
     killed_run = client.get_run(failed[0].user_attrs["mlflow_run_id"])
     assert killed_run.info.status == "FAILED" and killed_run.data.tags["optuna.trial_state"] == "FAIL"
 

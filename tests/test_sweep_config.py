@@ -18,6 +18,7 @@ from ddt_lightning.sweep.runs import TIE_BREAK_ATTR, rank_trials
 from ddt_lightning.sweep.space import config_has_key, override_args, parse_search_param
 from ddt_lightning.sweep.storage import JOURNAL_HEARTBEAT_ATTR, fail_stale_trials, open_storage
 
+REPO = Path(__file__).resolve().parents[1]
 BASE = {
     "trainer": {"max_epochs": 1, "logger": {"class_path": "ddt_lightning.tracking.MLFlowLogger",
                                             "init_args": {"tracking_uri": "sqlite:///mlruns/mlflow.db"}}},
@@ -166,3 +167,21 @@ def test_journal_trial_with_a_stale_heartbeat_is_failed_and_retried_with_its_par
     assert trials[2].params == trials[1].params
     assert trials[2].system_attrs["failed_trial"] == dead.number
 
+
+
+def test_the_shipped_cartpole_sweep_file_is_valid():
+    sweep = load_sweep_config(REPO / "sweeps/cartpole.yaml")
+    assert sweep.base_configs == ((REPO / "configs/cartpole.yaml").resolve(),)
+    assert [p.key for p in sweep.space] == ["model.depth", "model.beta", "model.learn_beta", "model.num_classes",
+                                            "model.weight_decay", "model.lr"]
+    assert sweep.n_trials == 20 and sweep.objective.metric == "val/pref_acc"
+    assert isinstance(sweep.make_sampler(), optuna.samplers.TPESampler)
+    assert isinstance(sweep.make_pruner(), optuna.pruners.MedianPruner)
+
+
+def test_the_shipped_mnist_sweep_file_is_valid():
+    if not (REPO / "configs/mnist.yaml").is_file():
+        pytest.skip("configs/mnist.yaml comes with the MNIST data module (issue 3), not on this branch yet.")
+    sweep = load_sweep_config(REPO / "sweeps/mnist.yaml")
+    assert sweep.base_configs == ((REPO / "configs/mnist.yaml").resolve(),)
+    assert "model.num_classes" in [p.key for p in sweep.space]

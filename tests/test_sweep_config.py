@@ -63,8 +63,8 @@ def write_sweep(folder: Path, **changes: object) -> Path:
          "'hyperband'} but got 'asha'."),
     ],
 )
-def test_bad_sweep_file_is_one_error_line_before_any_trial(tmp_path, monkeypatch, capsys, changes, message):
-    monkeypatch.chdir(tmp_path)
+@pytest.mark.usefixtures("in_tmp_path")  # cwd = tmp_path, no inherited MLflow URI
+def test_bad_sweep_file_is_one_error_line_before_any_trial(tmp_path, capsys, changes, message):
     code = main(["--config", str(write_sweep(tmp_path, **changes))])
     err = capsys.readouterr().err.strip().splitlines()
     assert code == 2
@@ -72,8 +72,8 @@ def test_bad_sweep_file_is_one_error_line_before_any_trial(tmp_path, monkeypatch
     assert not (tmp_path / "mlruns").exists()  # no study, no run
 
 
-def test_unreachable_storage_is_one_error_line_with_the_password_hidden(tmp_path, monkeypatch, capsys):
-    monkeypatch.chdir(tmp_path)
+@pytest.mark.usefixtures("in_tmp_path")  # cwd = tmp_path, no inherited MLflow URI
+def test_unreachable_storage_is_one_error_line_with_the_password_hidden(tmp_path, capsys):
     url = "postgresql+psycopg://ddt:secret@127.0.0.1:1/nothing"
     code = main(["--config", str(write_sweep(tmp_path)), "--storage", url])
     err = capsys.readouterr().err.strip().splitlines()
@@ -85,8 +85,8 @@ def test_unreachable_storage_is_one_error_line_with_the_password_hidden(tmp_path
     assert not (tmp_path / "mlruns").exists()
 
 
-def test_sqlite_is_refused_for_parallel_workers(tmp_path, monkeypatch, capsys):
-    monkeypatch.chdir(tmp_path)
+@pytest.mark.usefixtures("in_tmp_path")  # cwd = tmp_path, no inherited MLflow URI
+def test_sqlite_is_refused_for_parallel_workers(tmp_path, capsys):
     code = main(["--config", str(write_sweep(tmp_path)), "--storage", "sqlite:///optuna.db", "--workers", "2"])
     assert code == 2
     assert capsys.readouterr().err.strip() == (

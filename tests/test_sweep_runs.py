@@ -67,12 +67,10 @@ def write_sweep(folder: Path, study: str, n_trials: int, pruner: dict | None = N
 
 
 @pytest.fixture
-def folder(tmp_path, monkeypatch):
-    """A fresh working folder; spawned workers import this checkout."""
-    monkeypatch.chdir(tmp_path)
-    monkeypatch.delenv("MLFLOW_TRACKING_URI", raising=False)
+def folder(in_tmp_path, monkeypatch):
+    """A fresh working folder (see conftest); spawned workers import this checkout."""
     monkeypatch.setenv("PYTHONPATH", f"{REPO}{os.pathsep}{os.environ.get('PYTHONPATH', '')}")
-    return tmp_path
+    return in_tmp_path
 
 
 def load_study(folder: Path, study: str, url: str | None = None) -> optuna.Study:

@@ -3,14 +3,19 @@
 from __future__ import annotations
 
 import importlib
+import inspect
 import sys
 import warnings
 from pathlib import Path
 
+from typing import Any
+
+from lightning.pytorch import Trainer
+from lightning.pytorch.callbacks import ProgressBar
 from lightning.pytorch.cli import LightningArgumentParser, LightningCLI
 
 from ddt_lightning.checkpoints import load_checkpoint
-from ddt_lightning.checks import ConfigError
+from ddt_lightning.checks import ConfigError, require
 from ddt_lightning.data.datamodules import PreferenceDataModule
 from ddt_lightning.module import DDTRewardModel
 from ddt_lightning.tracking import LogConfigToRun, MLFlowLogger
@@ -27,12 +32,24 @@ class DDTLightningCLI(LightningCLI):
             help="After fit, evaluate the best checkpoint on the test split and log test/* to the same run.",
         )
 
+    def instantiate_trainer(self, **kwargs: Any) -> Trainer:
+        """Build the Trainer; ``trainer.enable_progress_bar: false`` also drops a progress bar configured as callback."""
+        config = self.config_init[self.subcommand] if self.subcommand else self.config_init
+        trainer_config = config["trainer"]
+        if trainer_config.get("enable_progress_bar") is False and trainer_config.get("callbacks"):
+            trainer_config["callbacks"] = [c for c in trainer_config["callbacks"] if not isinstance(c, ProgressBar)]
+        return super().instantiate_trainer(**kwargs)
+
     def _parse_ckpt_path(self) -> None:
         # Check the checkpoint with our safe loader first, so a bad file fails in one line.
         subcommand = self.config.get("subcommand")
         ckpt_path = self.config[subcommand].get("ckpt_path") if subcommand else None
         if ckpt_path and ckpt_path not in ("last", "best", "hpc", "registry"):
-            load_checkpoint(ckpt_path)
+            hyper_parameters = load_checkpoint(ckpt_path).get("hyper_parameters", {})
+            accepted = set(inspect.signature(DDTRewardModel.__init__).parameters) | {"_instantiator"}
+            unknown = sorted(set(hyper_parameters) - accepted)
+            require(not unknown, "ckpt_path", f"a checkpoint of a DDTRewardModel (unknown hyperparameters {unknown})",
+                    ckpt_path)
         super()._parse_ckpt_path()
 
     def _load_weights_only(self) -> None:

@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import os
+import secrets
 import sys
+import time
 import urllib.error
 import urllib.request
 from pathlib import Path
@@ -63,6 +65,10 @@ class MLFlowLogger(_LightningMLFlowLogger):
     ) -> None:
         uri = resolve_tracking_uri(tracking_uri)
         check_tracking_server(uri)
+        if run_name is None and run_id is None:
+            # MLflow names runs with the global `random`, which seed_everything has just seeded:
+            # every run with the same seed would get the same name.  A clock-based name stays unique.
+            run_name = f"{experiment_name}-{time.strftime('%Y%m%d-%H%M%S')}-{secrets.token_hex(2)}"
         if uri.startswith("sqlite:///"):
             database = Path(uri[len("sqlite:///"):])
             database.parent.mkdir(parents=True, exist_ok=True)

@@ -102,6 +102,11 @@ def start_server(folder: Path, uri: str) -> tuple[subprocess.Popen, str]:
     raise AssertionError("mlflow server did not come up")
 
 
+def run_name_cell(page, name: str):
+    """The runs table's name cell for ``name`` (names also appear in breadcrumbs and menus)."""
+    return page.locator('[id^="cell-attributes.`Run Name`"]').get_by_text(name, exact=True)
+
+
 def test_compare_sweep_trials_and_find_the_tree_figure(tmp_path, monkeypatch):
     chromium = chromium_path()
     from playwright.sync_api import expect, sync_playwright
@@ -128,16 +133,16 @@ def test_compare_sweep_trials_and_find_the_tree_figure(tmp_path, monkeypatch):
             page.goto(f"{base}/#/experiments/{cartpole.experiment_id}/runs")
             page.get_by_text("Model training", exact=True).first.click()
             for run in client.search_runs([cartpole.experiment_id]):
-                expect(page.get_by_text(run.info.run_name, exact=True)).to_be_visible()
+                expect(run_name_cell(page, run.info.run_name)).to_be_visible()
             page.screenshot(path=SCREENSHOTS / "1-fits.png")
 
             # The sweep's experiment: the parent, and its children once expanded.
             page.goto(f"{base}/#/experiments/{sweep.experiment_id}/runs")
-            expect(page.get_by_text(parent.info.run_name, exact=True)).to_be_visible()
+            expect(run_name_cell(page, parent.info.run_name)).to_be_visible()
             parent_row = page.get_by_role("row").filter(has_text=parent.info.run_name)
             parent_row.get_by_role("button").first.click()
             for child in children:
-                expect(page.get_by_text(child.info.run_name, exact=True)).to_be_visible()
+                expect(run_name_cell(page, child.info.run_name)).to_be_visible()
             page.screenshot(path=SCREENSHOTS / "2-sweep-children.png")
 
             # Select two trials and compare them.
@@ -146,12 +151,23 @@ def test_compare_sweep_trials_and_find_the_tree_figure(tmp_path, monkeypatch):
                 row.get_by_role("checkbox").first.click(force=True)
             page.get_by_role("button", name="Compare").first.click()
             expect(page.get_by_text("Comparing 2 Runs")).to_be_visible()
-            expect(page.get_by_text("val/pref_acc", exact=True).first).to_be_visible()
+            page.wait_for_timeout(1000)
+            page.screenshot(path=SCREENSHOTS / "3-compare.png")
+            # The params and metrics tables render as they scroll into view.
+            metric = page.get_by_text("val/pref_acc", exact=True)
+            for _ in range(20):
+                if metric.count():
+                    break
+                page.mouse.move(600, 600)
+                page.mouse.wheel(0, 600)
+                page.wait_for_timeout(300)
+            expect(metric.first).to_be_visible()
             swept = [key for key in children[0].data.params if key.startswith("sweep.")]
             assert swept, children[0].data.params
             for key in swept:
                 expect(page.get_by_text(key, exact=True).first).to_be_attached()
-            page.screenshot(path=SCREENSHOTS / "3-compare.png", full_page=True)
+            metric.first.scroll_into_view_if_needed()
+            page.screenshot(path=SCREENSHOTS / "3-compare-metrics.png")
 
             # One trial's artifacts list the tree figure.
             child = children[0]

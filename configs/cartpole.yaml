@@ -3,7 +3,7 @@
 seed_everything: 0
 test_after_fit: true          # evaluate the best checkpoint on the test split after fit
 trainer:
-  max_epochs: 30
+  max_epochs: 40
   accelerator: cpu
   deterministic: true
   log_every_n_steps: 50
@@ -34,7 +34,7 @@ model:
   reward_range: [0.0, 1.0]
   reward_values: null
   beta: 1.0
-  learn_beta: false           # beta is fixed at 1.0
+  learn_beta: true            # beta starts at 1.0 and is learned (kept positive); sharper routing, lower EPIC
   lr: 0.001
   weight_decay: 0.001
   balance_penalty: 0.0        # Frosst & Hinton penalty off

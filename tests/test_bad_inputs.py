@@ -11,17 +11,11 @@ import numpy as np
 import pytest
 import torch
 
+from cartpole_cli import CARTPOLE
+from cartpole_cli import TINY as TINY_FIT
 from ddt_lightning.cli import main
 
-REPO = Path(__file__).resolve().parents[1]
-CARTPOLE = str(REPO / "configs" / "cartpole.yaml")
-TINY = [
-    "--trainer.max_epochs", "1", "--trainer.enable_progress_bar", "false", "--trainer.logger", "false",
-    "--data.init_args.num_trajectories", "12", "--data.init_args.horizon", "30",
-    "--data.init_args.snippet_length", "5", "--data.init_args.num_train_pairs", "60",
-    "--data.init_args.num_val_pairs", "20", "--data.init_args.num_test_pairs", "20",
-    "--data.init_args.val_fraction", "0.25", "--data.init_args.test_fraction", "0.25",
-]
+TINY = [*TINY_FIT, "--trainer.max_epochs", "1", "--trainer.logger", "false"]
 GOOD_NPZ = dict(obs=np.zeros((4, 5, 2), np.float32), pairs=np.array([[0, 1], [2, 3]]),
                 labels=np.array([1.0, 0.0], np.float32), split=np.array([0, 0, 1, 2]))
 

@@ -7,17 +7,9 @@ from pathlib import Path
 import pytest
 from mlflow import MlflowClient
 
+from cartpole_cli import CARTPOLE, TINY
 from ddt_lightning.cli import cli_main, main
 
-REPO = Path(__file__).resolve().parents[1]
-CARTPOLE = str(REPO / "configs" / "cartpole.yaml")
-TINY = [
-    "--trainer.max_epochs", "2", "--trainer.enable_progress_bar", "false",
-    "--data.init_args.num_trajectories", "12", "--data.init_args.horizon", "30",
-    "--data.init_args.snippet_length", "5", "--data.init_args.num_train_pairs", "60",
-    "--data.init_args.num_val_pairs", "20", "--data.init_args.num_test_pairs", "20",
-    "--data.init_args.val_fraction", "0.25", "--data.init_args.test_fraction", "0.25",
-]
 
 
 def tiny_fit(tmp_path: Path, *extra: str) -> str:

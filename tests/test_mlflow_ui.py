@@ -20,19 +20,11 @@ import pytest
 import yaml
 from mlflow import MlflowClient
 
+from cartpole_cli import CARTPOLE, REPO, TINY
 from ddt_lightning.cli import cli_main
 
 pytestmark = pytest.mark.slow
-REPO = Path(__file__).resolve().parents[1]
-CARTPOLE = str(REPO / "configs" / "cartpole.yaml")
 SCREENSHOTS = Path(os.environ.get("DDT_TEST_ARTIFACTS", REPO / "test-artifacts")) / "mlflow-ui"
-TINY = [
-    "--trainer.max_epochs", "2", "--trainer.enable_progress_bar", "false",
-    "--data.init_args.num_trajectories", "12", "--data.init_args.horizon", "30",
-    "--data.init_args.snippet_length", "5", "--data.init_args.num_train_pairs", "60",
-    "--data.init_args.num_val_pairs", "20", "--data.init_args.num_test_pairs", "20",
-    "--data.init_args.val_fraction", "0.25", "--data.init_args.test_fraction", "0.25",
-]
 BROWSER_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
                 "--disable-background-networking", "--disable-component-update", "--disable-sync"]
 

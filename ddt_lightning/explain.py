@@ -8,9 +8,9 @@ import time
 from pathlib import Path
 from typing import Any
 
-import torch
 import yaml
 
+from ddt_lightning.checkpoints import load_checkpoint
 from ddt_lightning.checks import require
 from ddt_lightning.diagnostics.callback import tree_weights
 from ddt_lightning.tracking import resolve_tracking_uri
@@ -101,8 +101,7 @@ def main(argv: list[str]) -> int:
     args = parser.parse_args(argv)
     started = time.perf_counter()
     path = Path(args.ckpt)
-    require(path.is_file(), "--ckpt", "an existing checkpoint file", args.ckpt)
-    checkpoint = torch.load(path, map_location="cpu", weights_only=True)
+    checkpoint = load_checkpoint(path, arg="--ckpt")
 
     from ddt_lightning.diagnostics.outputs import write_diagnostics
 

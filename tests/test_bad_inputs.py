@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+import yaml
 
 from cartpole_cli import CARTPOLE
 from cartpole_cli import TINY as TINY_FIT
@@ -40,6 +41,23 @@ def write_files(folder: Path) -> None:
     torch.save({"state_dict": {}, "code": Exploit()}, folder / "pickled.ckpt")
     torch.save({"state_dict": {"encoder.weight": torch.ones(3, 3)}, "pytorch-lightning_version": "1.0.0",
                 "hyper_parameters": {"hidden_size": 7}}, folder / "other_model.ckpt")
+
+
+def write_sweeps(folder: Path) -> None:
+    """Sweep files that each break one rule of the sweep format."""
+    good = {"base_configs": [CARTPOLE], "study_name": "bad", "n_trials": 1,
+            "search_space": {"model.depth": {"type": "int", "low": 1, "high": 3}},
+            "sampler": {"name": "tpe", "seed": 0, "n_startup_trials": 2, "multivariate": True, "constant_liar": True},
+            "pruner": {"name": "none"}}
+    variants = {
+        "sweep_typo.yaml": {**good, "search_space": {"model.dpeth": {"type": "int", "low": 1, "high": 3}}},
+        "sweep_range.yaml": {**good, "search_space": {"model.depth": {"type": "int", "low": 4, "high": 2}}},
+        "sweep_sampler.yaml": {**good, "sampler": {"name": "annealing", "seed": 0}},
+        "sweep_pruner.yaml": {**good, "pruner": {"name": "sometimes"}},
+    }
+    for name, content in variants.items():
+        (folder / name).write_text(yaml.safe_dump(content))
+    (folder / "sweep_empty.yaml").write_text("")
 
 
 class Exploit:
@@ -93,6 +111,23 @@ CASES = [
      "ckpt_path must be a checkpoint of a DDTRewardModel"),
     ("ckpt-missing", ["test", "--config", CARTPOLE, *TINY, "--ckpt_path", "missing.ckpt"],
      "ckpt_path must be an existing checkpoint file but got 'missing.ckpt'."),
+    # The checkpoint given to explain.
+    ("explain-corrupt", ["explain", "--ckpt", "corrupt.ckpt", "--no-log"],
+     "--ckpt must be a readable checkpoint file but got 'corrupt.ckpt'"),
+    ("explain-pickled-code", ["explain", "--ckpt", "pickled.ckpt", "--no-log"],
+     "--ckpt must be a checkpoint of tensors and plain containers"),
+    ("explain-other-model", ["explain", "--ckpt", "other_model.ckpt", "--no-log"],
+     "the checkpoint must be a DDTRewardModel checkpoint with hyper_parameters"),
+    ("explain-missing", ["explain", "--ckpt", "missing.ckpt", "--no-log"],
+     "--ckpt must be an existing checkpoint file but got 'missing.ckpt'."),
+    # The sweep file.
+    ("sweep-key-not-in-config", ["sweep", "--config", "sweep_typo.yaml"],
+     "search_space key 'model.dpeth' must be a key of the base config"),
+    ("sweep-empty-range", ["sweep", "--config", "sweep_range.yaml"], "model.depth"),
+    ("sweep-unknown-sampler", ["sweep", "--config", "sweep_sampler.yaml"], "annealing"),
+    ("sweep-unknown-pruner", ["sweep", "--config", "sweep_pruner.yaml"], "sometimes"),
+    ("sweep-empty-file", ["sweep", "--config", "sweep_empty.yaml"], "sweep_empty.yaml"),
+    ("sweep-missing-file", ["sweep", "--config", "nope_sweep.yaml"], "nope_sweep.yaml"),
 ]
 
 
@@ -100,6 +135,7 @@ CASES = [
 def bad_files(tmp_path_factory):
     folder = tmp_path_factory.mktemp("bad_inputs")
     write_files(folder)
+    write_sweeps(folder)
     return folder
 
 
@@ -120,4 +156,4 @@ def test_bad_input_gives_a_clear_error_and_non_zero_exit(bad_files, monkeypatch,
 
 def test_the_table_covers_at_least_twenty_cases_across_the_entry_points():
     kinds = {case[0].split("-")[0] for case in CASES}
-    assert len(CASES) >= 20 and {"flag", "config", "npz", "ckpt"} <= kinds
+    assert len(CASES) >= 20 and {"flag", "config", "npz", "ckpt", "explain", "sweep"} <= kinds

@@ -119,6 +119,8 @@ def test_compare_sweep_trials_and_find_the_tree_figure(tmp_path, monkeypatch):
             browser = playwright.chromium.launch(executable_path=chromium, args=BROWSER_ARGS)
             page = browser.new_page(viewport={"width": 1500, "height": 1000})
             page.set_default_timeout(60_000)
+            # The first page load builds the UI's caches; give every expectation the same minute.
+            expect.set_options(timeout=60_000)
 
             # The fits' experiment lists both runs.
             cartpole = client.get_experiment_by_name("cartpole")

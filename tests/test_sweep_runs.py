@@ -194,7 +194,8 @@ def _worker(sweep: Path, url: str | None) -> subprocess.Popen:
 
 def _check_killed_worker(folder: Path, study_name: str, url: str | None) -> None:
     n_trials = 3
-    sweep = write_sweep(folder, study_name, n_trials, max_epochs=4, grace_period=3)
+    # Trials long enough (25 short epochs) that the victim is still inside its trial when it is killed.
+    sweep = write_sweep(folder, study_name, n_trials, max_epochs=25, grace_period=3)
     victim, survivor = _worker(sweep, url), _worker(sweep, url)
     deadline = time.monotonic() + 120
     killed = None
@@ -215,7 +216,7 @@ def _check_killed_worker(folder: Path, study_name: str, url: str | None) -> None
     assert survivor.wait(timeout=300) == 0
     trials = load_study(folder, study_name, url).get_trials()
     failed = [t for t in trials if t.state == TrialState.FAIL]
-    assert [t.number for t in failed] == [killed]
+    assert [t.number for t in failed] == [killed], [(t.number, t.state, t.user_attrs, t.system_attrs) for t in trials]
     retries = [t for t in trials if t.system_attrs.get("failed_trial") == killed]
     assert len(retries) == 1 and retries[0].state in FINISHED
     assert retries[0].params == failed[0].params

@@ -31,6 +31,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--top", type=int, default=10, help="trials in the summary table")
     parser.add_argument("--summary", action=argparse.BooleanOptionalAction, default=True,
                         help="print the summary table at the end (spawned workers run with --no-summary)")
+    # Set by the launcher for the workers it spawns: it updates the parent run itself once they are all done,
+    # so the study figures are drawn once rather than once per worker.
+    parser.add_argument("--spawned", action="store_true", help=argparse.SUPPRESS)
     return parser
 
 
@@ -66,7 +69,7 @@ def _format_value(value: object) -> str:
 
 
 def _worker_command(argv: list[str]) -> list[str]:
-    return [sys.executable, "-m", "ddt_lightning", "sweep", *argv, "--workers", "1", "--no-summary"]
+    return [sys.executable, "-m", "ddt_lightning", "sweep", *argv, "--workers", "1", "--no-summary", "--spawned"]
 
 
 def run(sweep: SweepConfig, workers: int, argv: list[str]) -> Session:
@@ -99,6 +102,8 @@ def main(argv: list[str]) -> int:
     except ConfigError as error:
         print(f"error: {error}", file=sys.stderr)
         return 2
+    if args.spawned:
+        return 0
     figures = finish_study(session)
     if args.summary:
         print(summary_table(session, args.top))

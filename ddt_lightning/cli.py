@@ -6,7 +6,6 @@ import importlib
 import inspect
 import sys
 import warnings
-from pathlib import Path
 
 from typing import Any
 
@@ -81,7 +80,7 @@ class DDTLightningCLI(LightningCLI):
         if run_id is None:
             return  # nothing to resume: Lightning warns and trains from scratch
         logger.resume_run(run_id)
-        kwargs["ckpt_path"] = str(Path(logger.save_dir) / logger.name / run_id / "checkpoints" / "last.ckpt")
+        kwargs["ckpt_path"] = str(logger.last_checkpoint(run_id))
 
     def after_fit(self) -> None:
         """Evaluate the best checkpoint (or the final weights without one) on the test split."""

@@ -110,6 +110,10 @@ class MLFlowLogger(_LightningMLFlowLogger):
         self._initialized = False
         self.experiment.update_run(run_id, status="RUNNING")
 
+    def last_checkpoint(self, run_id: str) -> Path:
+        """Where a run's local ``last.ckpt`` lives: ``<save_dir>/<experiment>/<run_id>/checkpoints/last.ckpt``."""
+        return Path(self.save_dir) / self._experiment_name / run_id / "checkpoints" / "last.ckpt"
+
     def latest_unfinished_run(self) -> str | None:
         """Id of this experiment's newest run that did not finish and has a local ``last.ckpt``, if any."""
         experiment = self._mlflow_client.get_experiment_by_name(self._experiment_name)
@@ -119,7 +123,7 @@ class MLFlowLogger(_LightningMLFlowLogger):
             [experiment.experiment_id], "attributes.status != 'FINISHED'", order_by=["attributes.start_time DESC"]
         )
         for run in runs:
-            if (Path(self.save_dir) / self._experiment_name / run.info.run_id / "checkpoints" / "last.ckpt").is_file():
+            if self.last_checkpoint(run.info.run_id).is_file():
                 return run.info.run_id
         return None
 

@@ -12,6 +12,7 @@ import torch
 from lightning.pytorch.loggers import MLFlowLogger
 from mlflow.tracking import MlflowClient
 
+from ddt_lightning.checkpoints import load_checkpoint
 from ddt_lightning.diagnostics.outputs import Diagnostics, write_diagnostics
 from ddt_lightning.tree import SoftDecisionTree
 
@@ -27,7 +28,7 @@ def best_tree(trainer: pl.Trainer, pl_module: pl.LightningModule) -> SoftDecisio
     checkpoint = trainer.checkpoint_callback
     path = getattr(checkpoint, "best_model_path", "") if checkpoint is not None else ""
     if path and Path(path).is_file():
-        state = torch.load(path, map_location="cpu", weights_only=True)["state_dict"]
+        state = load_checkpoint(path)["state_dict"]
         tree.load_state_dict(tree_weights(state))
     return tree
 

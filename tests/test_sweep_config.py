@@ -17,6 +17,7 @@ from ddt_lightning.sweep.objective import EpochMetrics
 from ddt_lightning.sweep.runs import TIE_BREAK_ATTR, rank_trials
 from ddt_lightning.sweep.space import config_has_key, override_args, parse_search_param
 from ddt_lightning.sweep.storage import JOURNAL_HEARTBEAT_ATTR, fail_stale_trials, open_storage
+from ddt_lightning.sweep.worker import Session, _next_trial
 
 REPO = Path(__file__).resolve().parents[1]
 BASE = {
@@ -169,6 +170,34 @@ def test_journal_trial_with_a_stale_heartbeat_is_failed_and_retried_with_its_par
 
 
 
+@pytest.mark.usefixtures("in_tmp_path")
+def test_workers_on_one_study_draw_distinct_reproducible_params(tmp_path):
+    space = {"model.depth": {"type": "int", "low": 1, "high": 1000},
+             "model.lr": {"type": "float", "low": 1e-4, "high": 1e-1, "log": True}}
+    sweep = load_sweep_config(write_sweep(tmp_path, search_space=space, n_trials=3,
+                                          storage={"url": str(tmp_path / "unit.journal")}))
+
+    def worker_study() -> optuna.Study:
+        # Each worker process builds its own sampler from the same sweep file (same seed).
+        return optuna.create_study(storage=open_storage(sweep.storage, "unit"), study_name="unit",
+                                   sampler=sweep.make_sampler(), load_if_exists=True)
+
+    def draw(studies: list[optuna.Study]) -> list[dict]:
+        drawn = []
+        for study in studies:
+            trial, _ = _next_trial(Session(sweep, study, "no-parent"))
+            drawn.append({param.key: param.suggest(trial) for param in sweep.space})
+        return drawn
+
+    first, second = worker_study(), worker_study()
+    drawn = draw([first, second, first])
+    assert drawn[0] != drawn[1] != drawn[2] != drawn[0]
+    # The same asks in a fresh study, from one worker, draw the same params: the study stays reproducible.
+    (tmp_path / "unit.journal").unlink()
+    again = worker_study()
+    assert draw([again, again, again]) == drawn
+
+
 def test_the_shipped_cartpole_sweep_file_is_valid():
     sweep = load_sweep_config(REPO / "sweeps/cartpole.yaml")
     assert sweep.base_configs == ((REPO / "configs/cartpole.yaml").resolve(),)
@@ -180,8 +209,6 @@ def test_the_shipped_cartpole_sweep_file_is_valid():
 
 
 def test_the_shipped_mnist_sweep_file_is_valid():
-    if not (REPO / "configs/mnist.yaml").is_file():
-        pytest.skip("configs/mnist.yaml comes with the MNIST data module (issue 3), not on this branch yet.")
     sweep = load_sweep_config(REPO / "sweeps/mnist.yaml")
     assert sweep.base_configs == ((REPO / "configs/mnist.yaml").resolve(),)
     assert "model.num_classes" in [p.key for p in sweep.space]

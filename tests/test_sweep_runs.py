@@ -167,12 +167,17 @@ def test_rerunning_resumes_the_study_with_one_parent(folder):
 
 def _check_two_workers(folder: Path, study_name: str, url: str | None) -> None:
     storage = ["--storage", url] if url else []
-    assert main(["--config", str(write_sweep(folder, study_name, 4)), "--workers", "2", *storage]) == 0
+    # The launcher runs trials at once while its spawned worker still imports (~10 s here): trials of about
+    # 7 s (150 short epochs) leave the spawned worker at least one of the four.
+    sweep = write_sweep(folder, study_name, 4, max_epochs=150)
+    assert main(["--config", str(sweep), "--workers", "2", *storage]) == 0
     trials = load_study(folder, study_name, url).get_trials()
     assert len(trials) == 4
     assert sorted(t.number for t in trials) == [0, 1, 2, 3]
     assert all(t.state in FINISHED for t in trials)
     assert len({t.user_attrs["worker"] for t in trials}) == 2  # both workers ran trials
+    # Both workers seed their samplers from the same sweep file, yet no two trials drew the same params.
+    assert len({tuple(sorted(t.params.items())) for t in trials}) == 4
     _, parents, children = sweep_runs(folder, study_name)
     assert len(parents) == 1
     assert sorted(int(r.data.tags["optuna.trial_number"]) for r in children) == [0, 1, 2, 3]

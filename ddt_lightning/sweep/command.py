@@ -73,12 +73,17 @@ def _worker_command(argv: list[str]) -> list[str]:
 
 
 def run(sweep: SweepConfig, workers: int, argv: list[str]) -> Session:
-    """Run the sweep in this process, or in ``workers`` child processes sharing the study storage."""
+    """Run the sweep in this process and ``workers - 1`` child processes, all sharing the study storage."""
     # Join first, so the study and the parent run exist (and the storage is known reachable) before any worker.
     session = join_study(sweep)
-    if workers == 1:
-        return run_worker(sweep, session)
-    processes = [subprocess.Popen(_worker_command(argv)) for _ in range(workers)]
+    # This process is one of the workers: it has paid for its imports already, a spawned one has not.
+    processes = [subprocess.Popen(_worker_command(argv)) for _ in range(workers - 1)]
+    try:
+        run_worker(sweep, session)
+    except BaseException:
+        for process in processes:
+            process.terminate()
+        raise
     codes = [process.wait() for process in processes]
     failed = [code for code in codes if code != 0]
     if failed:

@@ -7,6 +7,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import optuna
 import yaml
 
@@ -72,9 +73,13 @@ class SweepConfig:
     torch_threads: int = 1
     timeout: float | None = None
 
-    def make_sampler(self) -> optuna.samplers.BaseSampler:
-        """The configured sampler."""
+    def make_sampler(self, draw: int | None = None) -> optuna.samplers.BaseSampler:
+        """The configured sampler; for the study's ``draw``-th ask, seeded from ``(seed, draw)``."""
         options = {k: v for k, v in self.sampler.items() if k != "name"}
+        if draw is not None and options.get("seed") is not None:
+            # Workers each build their own sampler; one shared seed would make them all draw the same random
+            # params. Seeding each ask by its index keeps a study reproducible and its workers' draws distinct.
+            options["seed"] = int(np.random.SeedSequence([options["seed"], draw]).generate_state(1)[0])
         return SAMPLERS[self.sampler["name"]](**options)
 
     def make_pruner(self) -> optuna.pruners.BasePruner:

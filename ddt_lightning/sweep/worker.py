@@ -85,6 +85,9 @@ def _next_trial(session: Session) -> tuple[optuna.Trial | None, bool]:
             return None, True
         if finished + count_trials(study, (TrialState.RUNNING,)) >= sweep.n_trials:
             return None, False
+        # Every ask turns one trial from absent or WAITING into RUNNING, so this count numbers the asks.
+        study.sampler = sweep.make_sampler(draw=len(study.get_trials(deepcopy=False)) - count_trials(
+            study, (TrialState.WAITING,)))
         # ask() takes a WAITING retry of a failed trial first, else samples a new one.
         trial = study.ask()
         # Beat before releasing the lock: a retry inherits its dead original's last (stale) heartbeat.

@@ -16,6 +16,7 @@ import yaml
 from mlflow.tracking import MlflowClient
 from optuna.trial import TrialState
 
+from ddt_lightning.sweep import command
 from ddt_lightning.sweep.command import main
 from ddt_lightning.sweep.config import StorageSettings
 from ddt_lightning.sweep.storage import open_storage
@@ -165,11 +166,9 @@ def test_rerunning_resumes_the_study_with_one_parent(folder):
     assert len(parents) == 1 and len(children) == 5
 
 
-def _check_two_workers(folder: Path, study_name: str, url: str | None) -> None:
+def _check_two_workers(folder: Path, study_name: str, url: str | None, max_epochs: int) -> None:
     storage = ["--storage", url] if url else []
-    # The launcher runs trials at once while its spawned worker still imports (~10 s here): trials of about
-    # 7 s (150 short epochs) leave the spawned worker at least one of the four.
-    sweep = write_sweep(folder, study_name, 4, max_epochs=150)
+    sweep = write_sweep(folder, study_name, 4, max_epochs=max_epochs)
     assert main(["--config", str(sweep), "--workers", "2", *storage]) == 0
     trials = load_study(folder, study_name, url).get_trials()
     assert len(trials) == 4
@@ -183,12 +182,16 @@ def _check_two_workers(folder: Path, study_name: str, url: str | None) -> None:
     assert sorted(int(r.data.tags["optuna.trial_number"]) for r in children) == [0, 1, 2, 3]
 
 
-def test_two_workers_on_one_journal_file_share_the_study(folder):
-    _check_two_workers(folder, "journal2", None)
+# The launcher starts trials at once. A forked worker joins within a second, so 2 s trials (30 short epochs)
+# leave it some; a spawned one first imports everything (~10 s here), so it needs trials of ~7 s (150 epochs).
+@pytest.mark.parametrize(("start_method", "max_epochs"), [("fork", 30), ("spawn", 150)])
+def test_two_workers_on_one_journal_file_share_the_study(folder, monkeypatch, start_method, max_epochs):
+    monkeypatch.setattr(command, "START_METHOD", start_method)
+    _check_two_workers(folder, f"journal2-{start_method}", None, max_epochs)
 
 
 def test_two_workers_on_postgresql_share_the_study(folder):
-    _check_two_workers(folder, f"pg2-{uuid.uuid4().hex[:8]}", postgres_url())
+    _check_two_workers(folder, f"pg2-{uuid.uuid4().hex[:8]}", postgres_url(), 30)
 
 
 def _worker(sweep: Path, url: str | None) -> subprocess.Popen:

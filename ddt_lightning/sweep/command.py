@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 import argparse
-import subprocess
+import contextlib
+import multiprocessing
 import sys
 import warnings
+from multiprocessing.connection import Connection
 
 import optuna
 
@@ -30,10 +32,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--workers", type=int, default=1, help="worker processes on this host")
     parser.add_argument("--top", type=int, default=10, help="trials in the summary table")
     parser.add_argument("--summary", action=argparse.BooleanOptionalAction, default=True,
-                        help="print the summary table at the end (spawned workers run with --no-summary)")
-    # Set by the launcher for the workers it spawns: it updates the parent run itself once they are all done,
-    # so the study figures are drawn once rather than once per worker.
-    parser.add_argument("--spawned", action="store_true", help=argparse.SUPPRESS)
+                        help="print the summary table at the end")
     return parser
 
 
@@ -68,24 +67,57 @@ def _format_value(value: object) -> str:
     return "" if value is None else str(value)
 
 
-def _worker_command(argv: list[str]) -> list[str]:
-    return [sys.executable, "-m", "ddt_lightning", "sweep", *argv, "--workers", "1", "--no-summary", "--spawned"]
+# Forked workers inherit this process's imports, about 10 s of start-up each on a 2-core machine. Where fork is
+# not the platform's safe default (macOS, Windows) they start as fresh interpreters instead.
+START_METHOD = "fork" if sys.platform == "linux" else "spawn"
 
 
-def run(sweep: SweepConfig, workers: int, argv: list[str]) -> Session:
-    """Run the sweep in this process and ``workers - 1`` child processes, all sharing the study storage."""
-    # Join first, so the study and the parent run exist (and the storage is known reachable) before any worker.
-    session = join_study(sweep)
-    # This process is one of the workers: it has paid for its imports already, a spawned one has not.
-    processes = [subprocess.Popen(_worker_command(argv)) for _ in range(workers - 1)]
+def _quiet_libraries() -> None:
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    warnings.filterwarnings("ignore", category=optuna.exceptions.ExperimentalWarning)
+    # Trials call the CLI with explicit args while sys.argv holds the sweep's own; that is intended here.
+    warnings.filterwarnings("ignore", message=r".*args parameter is intended to run from within Python.*")
+
+
+def _worker_process(sweep: SweepConfig, start: Connection) -> None:
+    """A launched worker: wait until the launcher has joined the study, then run trials."""
+    if not start.recv():
+        return
+    _quiet_libraries()
     try:
+        run_worker(sweep)
+    except ConfigError as error:
+        print(f"error: {error}", file=sys.stderr)
+        sys.exit(2)
+
+
+def run(sweep: SweepConfig, workers: int) -> Session:
+    """Run the sweep in this process and ``workers - 1`` child processes, all sharing the study storage."""
+    context = multiprocessing.get_context(START_METHOD)
+    gates, processes = [], []
+    # Start the children before this process opens any database connection, which a forked child must not share.
+    for number in range(1, workers):
+        receive, send = context.Pipe(duplex=False)
+        process = context.Process(target=_worker_process, args=(sweep, receive), name=f"sweep-worker-{number}")
+        process.start()
+        gates.append(send)
+        processes.append(process)
+    try:
+        # Join first, so the study and the parent run exist (and the storage is known reachable) before any child.
+        session = join_study(sweep)
+        for gate in gates:
+            gate.send(True)
         run_worker(sweep, session)
     except BaseException:
-        for process in processes:
+        for gate, process in zip(gates, processes):
+            with contextlib.suppress(OSError):  # the child may be gone already
+                gate.send(False)  # a child still waiting leaves quietly; one already running is stopped
             process.terminate()
+            process.join()
         raise
-    codes = [process.wait() for process in processes]
-    failed = [code for code in codes if code != 0]
+    for process in processes:
+        process.join()
+    failed = [process.exitcode for process in processes if process.exitcode != 0]
     if failed:
         raise RuntimeError(f"{len(failed)} of {workers} sweep workers failed (exit codes {failed}).")
     return session
@@ -94,21 +126,16 @@ def run(sweep: SweepConfig, workers: int, argv: list[str]) -> Session:
 def main(argv: list[str]) -> int:
     """Run ``ddt-lightning sweep``; a bad sweep file or storage is one ``error:`` line and exit code 2."""
     args = build_parser().parse_args(argv)
-    optuna.logging.set_verbosity(optuna.logging.WARNING)
-    warnings.filterwarnings("ignore", category=optuna.exceptions.ExperimentalWarning)
-    # Trials call the CLI with explicit args while sys.argv holds the sweep's own; that is intended here.
-    warnings.filterwarnings("ignore", message=r".*args parameter is intended to run from within Python.*")
+    _quiet_libraries()
     try:
         if args.workers < 1:
             raise ConfigError(f"--workers must be an integer >= 1 but got {args.workers!r}.")
         sweep = load_sweep_config(args.config, args.n_trials, args.timeout, args.storage, args.study_name)
         check_parallel_storage(storage_location(sweep.storage, sweep.study_name), args.workers)
-        session = run(sweep, args.workers, argv)
+        session = run(sweep, args.workers)
     except ConfigError as error:
         print(f"error: {error}", file=sys.stderr)
         return 2
-    if args.spawned:
-        return 0
     figures = finish_study(session)
     if args.summary:
         print(summary_table(session, args.top))

@@ -7,7 +7,7 @@ Run from the repository root (each part in its own fresh folder under ``--out``)
     python benchmarks/sweep_bench.py --part workers  # 12 trials with 1 worker, then with 2; prints the ratio
 
 Targets: the 20-trial sweep in under 600 s with a best val/pref_acc >= the paper config's, and
-2 workers in at most 0.65x the wall time of 1 worker.
+2 workers in at most 0.65x the wall time of 1 worker (the median ratio over ``--repeats`` side-by-side runs).
 """
 
 from __future__ import annotations
@@ -16,6 +16,7 @@ import argparse
 import os
 import resource
 import shutil
+import statistics
 import subprocess
 import sys
 import time
@@ -76,27 +77,34 @@ def budget(out: Path) -> None:
           f"(target >= {paper:.4f}): {'met' if seconds < 600 and best >= paper else 'MISSED'}")
 
 
-def workers(out: Path) -> None:
-    """Wall time of a 12-trial study with 1 worker and with 2, and their ratio."""
+def workers(out: Path, repeats: int) -> None:
+    """Wall time of a 12-trial study with 1 worker and with 2, side by side ``repeats`` times; the median ratio."""
     folder = out / "workers"
     shutil.rmtree(folder, ignore_errors=True)
-    one = _sweep(folder, "bench-12-w1", 12, 1)
-    two = _sweep(folder, "bench-12-w2", 12, 2)
-    print(f"12-trial study: 1 worker {one:.0f} s, 2 workers {two:.0f} s, ratio {two / one:.2f} "
-          f"(target <= 0.65): {'met' if two / one <= 0.65 else 'MISSED'}")
+    ratios = []
+    for repeat in range(repeats):
+        one = _sweep(folder, f"bench-12-w1-r{repeat}", 12, 1)
+        two = _sweep(folder, f"bench-12-w2-r{repeat}", 12, 2)
+        ratios.append(two / one)
+        print(f"12-trial study, repeat {repeat}: 1 worker {one:.0f} s, 2 workers {two:.0f} s, ratio {two / one:.2f}",
+              flush=True)
+    median = statistics.median(ratios)
+    print(f"12-trial study: median ratio over {repeats} repeats {median:.2f} (target <= 0.65): "
+          f"{'met' if median <= 0.65 else 'MISSED'}")
 
 
 def main() -> None:
     """Run the chosen parts."""
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--part", choices=("budget", "workers", "all"), default="all")
+    parser.add_argument("--repeats", type=int, default=3, help="side-by-side repeats of the workers part")
     parser.add_argument("--out", default="mlruns/benchmarks/sweep", help="folder for the benchmark's stores")
     args = parser.parse_args()
     out = Path(args.out)
     if args.part in ("budget", "all"):
         budget(out)
     if args.part in ("workers", "all"):
-        workers(out)
+        workers(out, args.repeats)
 
 
 if __name__ == "__main__":

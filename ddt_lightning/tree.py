@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from typing import Any
 
 import torch
 import torch.nn.functional as F
@@ -34,6 +35,28 @@ def reward_class_values(
     r_min, r_max = float(reward_range[0]), float(reward_range[1])
     require(r_min < r_max, "reward_range", "[r_min, r_max] with r_min < r_max", [r_min, r_max])
     return torch.linspace(r_min, r_max, num_classes)
+
+
+class _NodeAffine(torch.autograd.Function):
+    """``x @ weight.T + bias`` as ``nn.Linear`` computes it, with the weight gradient taken in its wide orientation.
+
+    ``nn.Linear`` always forms the weight gradient as ``grad.T @ x``, a ``[nodes, D]`` product. When D is much
+    smaller than the node count (CartPole: D = 2, a depth-10 tree: 1,023 nodes), that output is two columns wide
+    and BLAS runs it ~10x slower than ``(x.T @ grad).T``, the same numbers as a ``[D, nodes]`` product. This picks
+    whichever of the two has the wider output (README, Performance).
+    """
+
+    @staticmethod
+    def forward(ctx: Any, x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor) -> torch.Tensor:
+        ctx.save_for_backward(x, weight)
+        return torch.addmm(bias, x, weight.t())
+
+    @staticmethod
+    def backward(ctx: Any, grad: torch.Tensor) -> tuple[torch.Tensor | None, torch.Tensor, torch.Tensor]:
+        x, weight = ctx.saved_tensors
+        grad_x = grad @ weight if ctx.needs_input_grad[0] else None
+        grad_weight = grad.t() @ x if weight.shape[0] <= weight.shape[1] else (x.t() @ grad).t()
+        return grad_x, grad_weight, grad.sum(0)
 
 
 class SoftDecisionTree(nn.Module):
@@ -68,6 +91,7 @@ class SoftDecisionTree(nn.Module):
         self.depth = depth
         self.num_internal = 2**depth - 1
         self.num_leaves = 2**depth
+        self.level_sizes = [2**level for level in range(depth)]
         self.register_buffer("class_values", values)
         # All node logits in one matmul: row i of the weight is node i's w_i.
         self.nodes = nn.Linear(input_dim, self.num_internal)
@@ -99,7 +123,9 @@ class SoftDecisionTree(nn.Module):
     def node_logits(self, x: torch.Tensor) -> torch.Tensor:
         """Routing logits ``beta * (x . w_i + b_i)``: ``[..., D] -> [..., num_internal]``."""
         require(x.shape[-1] == self.input_dim, "x.shape[-1]", f"input_dim={self.input_dim}", tuple(x.shape))
-        return self.beta * self.nodes(x)
+        flat = x.reshape(-1, self.input_dim)
+        logits = _NodeAffine.apply(flat, self.nodes.weight, self.nodes.bias)
+        return self.beta * logits.reshape(*x.shape[:-1], self.num_internal)
 
     def routing_probs(self, x: torch.Tensor) -> torch.Tensor:
         """Probability of going left at each internal node: ``[..., D] -> [..., num_internal]``."""
@@ -114,9 +140,8 @@ class SoftDecisionTree(nn.Module):
         logits = self.node_logits(x)
         # One split into levels, not a slice per level: each slice's backward would fill a zero
         # gradient the size of all nodes, making the backward pass O(depth * nodes) per state.
-        level_sizes = [2**level for level in range(self.depth)]
-        log_left = F.logsigmoid(logits).split(level_sizes, dim=-1)
-        log_right = F.logsigmoid(-logits).split(level_sizes, dim=-1)
+        log_left = F.logsigmoid(logits).split(self.level_sizes, dim=-1)
+        log_right = F.logsigmoid(-logits).split(self.level_sizes, dim=-1)
         path = torch.zeros_like(logits[..., :1])
         for level_left, level_right in zip(log_left, log_right):
             # Interleave (left, right) so child positions are 2p and 2p+1 on the next level.
@@ -137,7 +162,14 @@ class SoftDecisionTree(nn.Module):
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """Soft reward ``sum_l P^l(x) (Q^l . R)``: ``[..., D] -> [...]``."""
-        return self.path_probs(x) @ self.leaf_rewards()
+        # Bottom-up: a node's value is its children's values mixed by its routing probability, and the
+        # reward is the root's value. That is the same sum, without the [..., num_leaves] path tensor or
+        # any exp/log: about half the memory traffic of path_probs(x) @ leaf_rewards() (README, Performance).
+        value = self.leaf_rewards()
+        for level_left in reversed(self.routing_probs(x).split(self.level_sizes, dim=-1)):
+            left_value, right_value = value.unflatten(-1, (-1, 2)).unbind(-1)
+            value = right_value + level_left * (left_value - right_value)
+        return value.squeeze(-1)
 
     def hard_reward(self, x: torch.Tensor) -> torch.Tensor:
         """Value of the most probable class of the most probable leaf: ``[..., D] -> [...]``."""

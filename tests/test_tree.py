@@ -132,3 +132,19 @@ def test_balance_penalty_matches_hand_computation():
 def test_bad_tree_settings_fail_with_one_clear_message(kwargs, message):
     with pytest.raises(ValueError, match=f"^{message}$"):
         SoftDecisionTree(input_dim=2, **kwargs)
+
+
+@pytest.mark.parametrize(("input_dim", "depth"), [(2, 4), (20, 2)])  # more nodes than inputs, and fewer
+def test_node_logit_gradients_match_nn_linear(input_dim, depth):
+    # node_logits takes the weight gradient in whichever orientation BLAS runs faster; the values must be
+    # nn.Linear's, for the input, the weight and the bias alike.
+    torch.manual_seed(0)
+    tree = SoftDecisionTree(input_dim, depth, beta=1.7).double()
+    states = torch.randn(3, 5, input_dim, dtype=torch.float64, requires_grad=True)
+    upstream = torch.randn(3, 5, tree.num_internal, dtype=torch.float64)
+    inputs = (states, tree.nodes.weight, tree.nodes.bias)
+    ours = torch.autograd.grad(tree.node_logits(states), inputs, upstream)
+    linear = torch.autograd.grad(tree.beta * torch.nn.functional.linear(states, tree.nodes.weight, tree.nodes.bias),
+                                 inputs, upstream)
+    for got, expected in zip(ours, linear):
+        torch.testing.assert_close(got, expected, rtol=1e-12, atol=1e-12)

@@ -57,3 +57,14 @@ def test_hard_reward_is_one_of_the_class_values(case):
     tree, states = case
     hard = tree.hard_reward(states)
     assert bool(torch.isin(hard, tree.class_values).all())
+
+
+@settings(max_examples=100, deadline=None)
+@given(trees_and_states())
+def test_bottom_up_reward_equals_the_path_weighted_sum_of_leaf_rewards(case):
+    # forward() mixes children's values bottom-up; path_probs() builds the leaf probabilities top-down in
+    # log space. Both are the model's one definition of the reward, so they must agree everywhere.
+    tree, states = case
+    path_weighted = tree.path_probs(states) @ tree.leaf_rewards()
+    scale = max(1.0, float(tree.class_values.abs().max()))
+    torch.testing.assert_close(tree(states), path_weighted, atol=1e-5 * scale, rtol=1e-5)

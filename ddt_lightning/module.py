@@ -55,6 +55,10 @@ class DDTRewardModel(pl.LightningModule):
         )
         self._epoch_sums: dict[str, dict[str, list[torch.Tensor]]] = {}
         self._train_loss_sum, self._train_loss_count = torch.zeros(()), 0
+        # One zero_grad/backward/step per batch, written out: Lightning's automatic-optimization closure and
+        # its hooks cost ~8% of this tiny model's step (README, Performance). The Trainer's gradient_clip_val
+        # and accumulate_grad_batches are refused with manual optimization, with Lightning's own error.
+        self.automatic_optimization = False
 
     def forward(self, states: torch.Tensor, lead_dims: int, hard: bool = False) -> torch.Tensor:
         """Per-state reward of ``states [*lead, *state_shape]`` with ``lead_dims`` leading dims: ``-> [*lead]``."""
@@ -66,7 +70,7 @@ class DDTRewardModel(pl.LightningModule):
         return snippet_returns(self(batch["states"], lead_dims=3, hard=hard), batch["mask"])
 
     def training_step(self, batch: dict[str, torch.Tensor], batch_idx: int) -> torch.Tensor:
-        """Bradley-Terry loss (plus the optional balance penalty) on one batch of pairs."""
+        """One Adam step on the Bradley-Terry loss (plus the optional balance penalty) of a batch of pairs."""
         returns = self.pair_returns(batch)
         loss = bradley_terry_loss(returns[:, 0], returns[:, 1], batch["labels"])
         if self.hparams.balance_penalty > 0:
@@ -77,6 +81,10 @@ class DDTRewardModel(pl.LightningModule):
         batch_size = returns.shape[0]
         self._train_loss_sum.add_(loss.detach() * batch_size)  # in place: no Module.__setattr__ per step
         self._train_loss_count += batch_size
+        optimizer = self.optimizers()
+        optimizer.zero_grad(set_to_none=True)
+        self.manual_backward(loss)
+        optimizer.step()
         return loss
 
     def on_train_epoch_start(self) -> None:

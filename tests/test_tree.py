@@ -57,6 +57,7 @@ def test_hard_reward_uses_the_most_probable_leaf_and_class():
 
 def test_large_beta_gives_near_hard_routing():
     tree = hand_set_depth2_tree()
+    torch.manual_seed(0)  # unseeded, some draws put a state within 7e-4 of a split, where beta = 1e4 is still soft
     x = torch.randn(200, 2)
     soft = SoftDecisionTree(input_dim=2, depth=2, beta=1e4)
     soft.load_state_dict({**tree.state_dict(), "log_beta": torch.tensor(math.log(1e4))})

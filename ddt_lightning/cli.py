@@ -70,8 +70,13 @@ class DDTLightningCLI(LightningCLI):
         self._load_weights_only()
 
     def before_fit(self) -> None:
-        """Load with ``weights_only=True``; turn ``--ckpt_path last`` into the newest interrupted run's checkpoint."""
+        """Refuse flags manual optimization cannot honour; load with ``weights_only=True``; resolve ``--ckpt_path last``."""
         self._load_weights_only()
+        # The model steps its own optimizer (manual optimization), so these Trainer flags cannot apply.
+        require(self.trainer.gradient_clip_val is None, "trainer.gradient_clip_val",
+                "null (DDTRewardModel steps its optimizer itself)", self.trainer.gradient_clip_val)
+        require(self.trainer.accumulate_grad_batches == 1, "trainer.accumulate_grad_batches",
+                "1 (DDTRewardModel steps its optimizer itself)", self.trainer.accumulate_grad_batches)
         kwargs = self.config_init[self.subcommand]
         logger = self.trainer.logger
         if kwargs.get("ckpt_path") != "last" or not isinstance(logger, MLFlowLogger):

@@ -82,6 +82,10 @@ CASES = [
     ("flag-temperature", fit("--data.init_args.temperature", "-1"), "temperature must be a number >= 0 but got -1.0."),
     ("flag-pairs-zero", fit("--data.init_args.num_val_pairs", "0"), "num_val_pairs must be an integer >= 1 but got 0."),
     ("flag-unknown", fit("--model.nonexistent", "3"), "unrecognized arguments: --model.nonexistent 3"),
+    ("flag-gradient-clip", fit("--trainer.gradient_clip_val", "1.0"),
+     "trainer.gradient_clip_val must be null (DDTRewardModel steps its optimizer itself) but got 1.0."),
+    ("flag-accumulate", fit("--trainer.accumulate_grad_batches", "2"),
+     "trainer.accumulate_grad_batches must be 1 (DDTRewardModel steps its optimizer itself) but got 2."),
     ("flag-reward-values", fit("--model.reward_values", "[1.0]"),
      "reward_values must be a list of at least 2 numbers but got [1.0]."),
     # Config files: empty, unknown keys, wrong types, malformed YAML, missing keys, missing file.

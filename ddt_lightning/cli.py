@@ -70,7 +70,7 @@ class DDTLightningCLI(LightningCLI):
         self._load_weights_only()
 
     def before_fit(self) -> None:
-        """Refuse flags manual optimization cannot honour; load with ``weights_only=True``; resolve ``--ckpt_path last``."""
+        """Refuse flags the model's own stepping ignores; load ``weights_only``; resolve ``--ckpt_path last``."""
         self._load_weights_only()
         # The model steps its own optimizer (manual optimization), so these Trainer flags cannot apply.
         require(self.trainer.gradient_clip_val is None, "trainer.gradient_clip_val",

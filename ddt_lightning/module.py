@@ -57,7 +57,7 @@ class DDTRewardModel(pl.LightningModule):
         self._train_loss_sum, self._train_loss_count = torch.zeros(()), 0
         # One zero_grad/backward/step per batch, written out: Lightning's automatic-optimization closure and
         # its hooks cost ~8% of this tiny model's step (README, Performance). The Trainer's gradient_clip_val
-        # and accumulate_grad_batches are refused with manual optimization, with Lightning's own error.
+        # and accumulate_grad_batches cannot apply then: the CLI refuses them, a bare Trainer raises.
         self.automatic_optimization = False
 
     def forward(self, states: torch.Tensor, lead_dims: int, hard: bool = False) -> torch.Tensor:

@@ -1,6 +1,6 @@
 """Kernel benchmark: forward + backward states/s of the vectorised tree against the usual implementations.
 
-(a) :class:`~ddt_lightning.tree.SoftDecisionTree`, one matmul for all nodes and a level-by-level path product;
+(a) :class:`~ddt_lightning.tree.SoftDecisionTree`, one matmul for all nodes and a bottom-up mix of leaf rewards;
 (b) :class:`RecursiveReferenceTree`, the style common in public DDT code (one ``nn.Linear(D, 1)`` per node,
 recursive Python traversal, a product of path probabilities);
 (c) an MLP reward net with about the same parameter count, as the dense floor.

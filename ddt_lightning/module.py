@@ -13,6 +13,11 @@ from ddt_lightning.metrics import spearman
 from ddt_lightning.preference import bradley_terry_loss, preference_scores, snippet_returns
 from ddt_lightning.tree import SoftDecisionTree
 
+# Attributes reassigned on every training step that only ever hold a str, an int or None. Lightning sets
+# _current_fx_name around each of the ~16 hook calls of a step; through nn.Module.__setattr__ and its
+# parameter/module/buffer checks that cost ~6% of a CartPole step (README, Performance).
+_PLAIN_ATTRIBUTES = frozenset({"_current_fx_name", "_train_loss_count"})
+
 
 class DDTRewardModel(pl.LightningModule):
     """Learn a tree-shaped reward from pairwise preferences.
@@ -59,6 +64,13 @@ class DDTRewardModel(pl.LightningModule):
         # its hooks cost ~8% of this tiny model's step (README, Performance). The Trainer's gradient_clip_val
         # and accumulate_grad_batches cannot apply then: the CLI refuses them, a bare Trainer raises.
         self.automatic_optimization = False
+
+    def __setattr__(self, name: str, value: object) -> None:
+        """Set ``name``; the per-step bookkeeping attributes skip nn.Module's registration checks."""
+        if name in _PLAIN_ATTRIBUTES:
+            object.__setattr__(self, name, value)
+        else:
+            super().__setattr__(name, value)
 
     def forward(self, states: torch.Tensor, lead_dims: int, hard: bool = False) -> torch.Tensor:
         """Per-state reward of ``states [*lead, *state_shape]`` with ``lead_dims`` leading dims: ``-> [*lead]``."""

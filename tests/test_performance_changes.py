@@ -2,14 +2,24 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import lightning.pytorch as pl
 import pytest
 import torch
+import yaml
 from lightning.pytorch.callbacks import Callback
+from lightning.pytorch.profilers import SimpleProfiler
+from lightning.pytorch.utilities import move_data_to_device
 
+from benchmarks.training import build_from_config
 from ddt_lightning.data import GymPreferenceDataModule
+from ddt_lightning.data.batches import move_batch
 from ddt_lightning.module import DDTRewardModel
+from ddt_lightning.profiler import NullProfiler
 from ddt_lightning.threads import TorchThreads
+
+REPO = Path(__file__).resolve().parents[1]
 
 
 def test_torch_threads_sets_and_restores_the_thread_count() -> None:
@@ -69,3 +79,94 @@ def test_fused_adam_follows_the_plain_adam_trajectory() -> None:
     for a, b in zip(fused.parameters(), plain.parameters()):
         torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-5)
     assert not torch.equal(fused.tree.nodes.weight, DDTRewardModel(input_dim=3, depth=3).tree.nodes.weight)
+
+
+def tiny_cartpole_data(batch_size: int = 16) -> GymPreferenceDataModule:
+    return GymPreferenceDataModule(
+        num_trajectories=30, horizon=20, snippet_length=5, num_train_pairs=96, num_val_pairs=10, num_test_pairs=10,
+        ties="half", cache_dir=None, batch_size=batch_size,
+    )
+
+
+def count_module_setattrs_in_fit(monkeypatch, tmp_path, train_batches: int) -> int:
+    """Calls of ``nn.Module.__setattr__`` on the model during a one-epoch fit of ``train_batches`` batches."""
+    calls = []
+    module_setattr = torch.nn.Module.__setattr__
+
+    def counting_setattr(self, name, value):
+        if isinstance(self, DDTRewardModel):
+            calls.append(name)
+        module_setattr(self, name, value)
+
+    monkeypatch.setattr(torch.nn.Module, "__setattr__", counting_setattr)
+    data = tiny_cartpole_data()
+    model = DDTRewardModel(input_dim=data.input_dim, depth=2)
+    trainer = pl.Trainer(
+        max_epochs=1, limit_train_batches=train_batches, logger=False, enable_checkpointing=False,
+        enable_progress_bar=False, enable_model_summary=False, limit_val_batches=0, num_sanity_val_steps=0,
+        default_root_dir=tmp_path,
+    )
+    trainer.fit(model, datamodule=data)
+    monkeypatch.undo()
+    return len(calls)
+
+
+def test_training_steps_skip_module_setattr(monkeypatch, tmp_path) -> None:
+    # Lightning sets _current_fx_name ~32 times a step; none of those, nor the loss count, may take the slow
+    # nn.Module path, so the count is the same for 2 and 6 steps (it differed by ~130 before the fast path).
+    # If Lightning starts setting another attribute every step, this fails and _PLAIN_ATTRIBUTES needs it.
+    two, six = (count_module_setattrs_in_fit(monkeypatch, tmp_path, n) for n in (2, 6))
+    assert two == six
+    assert two > 0  # the counter sees the model: setup-time assignments still go through nn.Module
+
+
+def test_setattr_fast_path_keeps_module_registration() -> None:
+    model = DDTRewardModel(input_dim=2, depth=1)
+    model._current_fx_name = "training_step"
+    assert vars(model)["_current_fx_name"] == "training_step"
+    model.extra_layer = torch.nn.Linear(2, 1)
+    model.extra_scale = torch.nn.Parameter(torch.ones(()))
+    assert "extra_layer" in dict(model.named_children())
+    assert "extra_scale" in dict(model.named_parameters())
+
+
+@pytest.mark.parametrize("device", ["cpu", "meta"])
+def test_move_batch_matches_lightnings_generic_transfer(device: str) -> None:
+    batch = {
+        "states": torch.randn(4, 2, 5, 2), "mask": torch.rand(4, 2, 5) > 0.3, "labels": torch.rand(4),
+    }
+    moved, expected = move_batch(batch, torch.device(device)), move_data_to_device(batch, torch.device(device))
+    assert moved.keys() == expected.keys()
+    for key in batch:
+        assert (moved[key].device, moved[key].dtype, moved[key].shape) == (
+            expected[key].device, expected[key].dtype, expected[key].shape)
+    if device == "cpu":  # no copy to the same device, as in Lightning's
+        assert all(moved[key] is batch[key] for key in batch)
+
+
+def test_datamodule_moves_its_batches_itself() -> None:
+    data = tiny_cartpole_data()
+    data.setup("fit")
+    batch = next(iter(data.train_dataloader()))
+    moved = data.transfer_batch_to_device(batch, torch.device("meta"), 0)
+    assert {key: value.device.type for key, value in moved.items()} == {key: "meta" for key in batch}
+
+
+def test_null_profiler_hands_out_one_reusable_no_op_context() -> None:
+    profiler = NullProfiler()
+    outer, inner = profiler.profile("[Callback]a.on_train_batch_end"), profiler.profile("[LightningModule].b")
+    assert outer is inner
+    with outer:
+        with inner:  # Lightning nests hook calls
+            pass
+    assert profiler.summary() == ""
+
+
+def test_configs_use_the_null_profiler_and_the_command_line_can_replace_it(tmp_path) -> None:
+    for name in ("mnist", "mnist_digits"):  # their data needs the MNIST files, so read these two as YAML
+        trainer = yaml.safe_load((REPO / "configs" / f"{name}.yaml").read_text())["trainer"]
+        assert trainer["profiler"] == {"class_path": "ddt_lightning.profiler.NullProfiler"}, name
+    cli = build_from_config(REPO / "configs" / "cartpole.yaml", tmp_path)
+    assert type(cli.trainer.profiler) is NullProfiler
+    cli = build_from_config(REPO / "configs" / "cartpole.yaml", tmp_path, ["--trainer.profiler=simple"])
+    assert isinstance(cli.trainer.profiler, SimpleProfiler)

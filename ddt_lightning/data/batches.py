@@ -10,6 +10,9 @@ from torch.utils.data import BatchSampler, DataLoader, Dataset, Sampler, Sequent
 
 from ddt_lightning.data.trajectories import PreferencePairs, TrajectorySet
 
+# Lightning's rule for batch copies: non-blocking, except to these devices.
+_BLOCKING_DEVICE_TYPES = ("cpu", "mps")
+
 
 class PairBatches(Dataset):
     """Batches of snippet pairs gathered from one :class:`TrajectorySet`.
@@ -32,6 +35,12 @@ class PairBatches(Dataset):
             self.pairs.trajectory[indices], self.pairs.start[indices], self.pairs.length[indices], self.max_length
         )
         return {"states": self.trajectories.states[state_ids], "mask": mask, "labels": self.pairs.labels[indices]}
+
+
+def move_batch(batch: dict[str, torch.Tensor], device: torch.device | str) -> dict[str, torch.Tensor]:
+    """The batch with every tensor on ``device`` (non-blocking where Lightning would be)."""
+    non_blocking = torch.device(device).type not in _BLOCKING_DEVICE_TYPES
+    return {key: value.to(device, non_blocking=non_blocking) for key, value in batch.items()}
 
 
 class TrajectoryBatches(Dataset):

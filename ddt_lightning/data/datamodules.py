@@ -11,7 +11,7 @@ import torch
 from torch.utils.data import DataLoader
 
 from ddt_lightning.checks import require, require_fraction, require_int_at_least
-from ddt_lightning.data.batches import PairBatches, TrajectoryBatches, whole_batch_loader
+from ddt_lightning.data.batches import PairBatches, TrajectoryBatches, move_batch, whole_batch_loader
 from ddt_lightning.data.gym import observation_size, random_rollouts
 from ddt_lightning.data.npz import SPLIT_CODES, load_preferences_npz, save_preferences_npz
 from ddt_lightning.data.pairs import check_preference_settings, count_distinct_pairs, sample_preference_pairs
@@ -135,6 +135,13 @@ class PreferenceDataModule(pl.LightningDataModule):
     def predict_dataloader(self) -> DataLoader:
         """Whole test trajectories, for per-step reward predictions."""
         return self._trajectory_loader("test")
+
+    def transfer_batch_to_device(
+        self, batch: dict[str, torch.Tensor], device: torch.device, dataloader_idx: int
+    ) -> dict[str, torch.Tensor]:
+        """Move one of this module's batches (always a flat dict of tensors) to ``device``."""
+        # Lightning's default walks any collection generically: ~2% of a CartPole step for 3 tensors.
+        return move_batch(batch, device)
 
     def save_npz(self, path: str | Path) -> None:
         """Export every split's trajectories, pairs and labels in the documented ``.npz`` format."""

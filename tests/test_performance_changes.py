@@ -1,4 +1,5 @@
-"""The speed-ups keep behaviour: thread setting is scoped, and train/loss is still the epoch's pair-weighted mean."""
+"""The speed-ups keep behaviour: thread setting is scoped, train/loss is the epoch's pair-weighted mean, and the
+per-step shortcuts (attribute setting, profiler, batch transfer) match what they replace."""
 
 from __future__ import annotations
 

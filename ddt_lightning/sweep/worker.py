@@ -10,6 +10,7 @@ from __future__ import annotations
 import os
 import socket
 import time
+from collections import Counter
 from dataclasses import dataclass
 
 import optuna
@@ -80,14 +81,15 @@ def _next_trial(session: Session) -> tuple[optuna.Trial | None, bool]:
     sweep, study = session.sweep, session.study
     with study_lock(study._storage, sweep.storage, sweep.study_name):
         fail_stale_trials(study, sweep.storage, on_failed=lambda t: _mark_run_failed(session, t))
-        finished = count_trials(study, FINISHED_STATES)
+        # One read of the trials for every count below: each get_trials is a storage query, made under the lock.
+        states = Counter(trial.state for trial in study.get_trials(deepcopy=False))
+        finished = sum(states[state] for state in FINISHED_STATES)
         if finished >= sweep.n_trials:
             return None, True
-        if finished + count_trials(study, (TrialState.RUNNING,)) >= sweep.n_trials:
+        if finished + states[TrialState.RUNNING] >= sweep.n_trials:
             return None, False
         # Every ask turns one trial from absent or WAITING into RUNNING, so this count numbers the asks.
-        study.sampler = sweep.make_sampler(draw=len(study.get_trials(deepcopy=False)) - count_trials(
-            study, (TrialState.WAITING,)))
+        study.sampler = sweep.make_sampler(draw=states.total() - states[TrialState.WAITING])
         # ask() takes a WAITING retry of a failed trial first, else samples a new one.
         trial = study.ask()
         # Beat before releasing the lock: a retry inherits its dead original's last (stale) heartbeat.

@@ -37,6 +37,14 @@ def test_torch_threads_rejects_a_count_below_one() -> None:
         TorchThreads(num_threads=0)
 
 
+def tiny_cartpole_data(num_train_pairs: int = 96) -> GymPreferenceDataModule:
+    """A few seconds' CartPole preference data, in batches of 16 pairs."""
+    return GymPreferenceDataModule(
+        num_trajectories=30, horizon=20, snippet_length=5, num_train_pairs=num_train_pairs, num_val_pairs=10,
+        num_test_pairs=10, ties="half", cache_dir=None, batch_size=16,
+    )
+
+
 class RecordLosses(Callback):
     """Keeps each training batch's loss and size, to recompute the epoch mean independently."""
 
@@ -48,11 +56,7 @@ class RecordLosses(Callback):
 
 
 def test_train_loss_is_the_pair_weighted_mean_of_the_epochs_batch_losses(tmp_path) -> None:
-    data = GymPreferenceDataModule(
-        num_trajectories=30, horizon=20, snippet_length=5, num_train_pairs=50, num_val_pairs=10, num_test_pairs=10,
-        ties="half",
-        cache_dir=None, batch_size=16,  # 50 pairs: batches of 16, 16, 16 and 2, so the weighting matters
-    )
+    data = tiny_cartpole_data(num_train_pairs=50)  # batches of 16, 16, 16 and 2, so the weighting matters
     model = DDTRewardModel(input_dim=data.input_dim, depth=2, lr=0.05)
     record = RecordLosses()
     trainer = pl.Trainer(
@@ -81,12 +85,6 @@ def test_fused_adam_follows_the_plain_adam_trajectory() -> None:
         torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-5)
     assert not torch.equal(fused.tree.nodes.weight, DDTRewardModel(input_dim=3, depth=3).tree.nodes.weight)
 
-
-def tiny_cartpole_data(batch_size: int = 16) -> GymPreferenceDataModule:
-    return GymPreferenceDataModule(
-        num_trajectories=30, horizon=20, snippet_length=5, num_train_pairs=96, num_val_pairs=10, num_test_pairs=10,
-        ties="half", cache_dir=None, batch_size=batch_size,
-    )
 
 
 def count_module_setattrs_in_fit(monkeypatch, tmp_path, train_batches: int) -> int:

@@ -19,6 +19,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from ddt_lightning.checks import require, require_int_at_least, require_positive
+from ddt_lightning.reward_nets import RewardNet
 
 
 def reward_class_values(
@@ -59,7 +60,7 @@ class _NodeAffine(torch.autograd.Function):
         return grad_x, grad_weight, grad.sum(0)
 
 
-class SoftDecisionTree(nn.Module):
+class SoftDecisionTree(RewardNet):
     """A complete binary soft decision tree of ``depth`` whose leaves are distributions over reward classes.
 
     Args:
@@ -82,12 +83,10 @@ class SoftDecisionTree(nn.Module):
         beta: float = 1.0,
         learn_beta: bool = False,
     ) -> None:
-        super().__init__()
-        require_int_at_least(input_dim, "input_dim", 1)
+        super().__init__(input_dim)
         require_int_at_least(depth, "depth", 1)
         require_positive(beta, "beta")
         values = reward_class_values(num_classes, reward_range, reward_values)
-        self.input_dim = input_dim
         self.depth = depth
         self.num_internal = 2**depth - 1
         self.num_leaves = 2**depth
@@ -104,6 +103,8 @@ class SoftDecisionTree(nn.Module):
         # Depth of each internal node, for the balance penalty's 2^-depth weights.
         node_depth = torch.floor(torch.log2(torch.arange(1, self.num_internal + 1, dtype=torch.float32)))
         self.register_buffer("node_depth", node_depth)
+
+    has_hard_reward = True
 
     @property
     def num_classes(self) -> int:

@@ -1,4 +1,4 @@
-# CPU image for ddt-lightning: trains the CartPole reward tree by default; see README "Docker".
+# CPU image for ddt-lightning: trains the CartPole reward tree by default; see docs/docker.md.
 FROM python:3.11-slim
 
 ENV PYTHONUNBUFFERED=1 \

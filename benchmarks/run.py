@@ -1,9 +1,11 @@
-"""Run the benchmarks, print a table per benchmark and write ``benchmarks/results.json``.
+"""Run the benchmarks, print a table per benchmark and merge each into ``benchmarks/results.json``.
 
-    PYTHONPATH=$PWD python -m benchmarks.run [--quick] [--only kernel training scaling memory]
+    python -m benchmarks.run [--quick] [--only kernel training scaling memory]
 
 Every comparison is measured side by side in this one process (interleaved where it can be) and quoted
-as a median over repeats and as a ratio, because the machines these run on are shared and noisy.
+as a median over repeats and as a ratio, because the machines these run on are shared and noisy. Each part
+writes its own section (``kernel``, ``training``, ``scaling``, ``memory``) as soon as it finishes, with the
+command, machine and date; the file's other sections stay as they are.
 """
 
 from __future__ import annotations
@@ -21,9 +23,9 @@ import torch
 
 from benchmarks.kernel import kernel_targets, run_kernel, thread_study
 from benchmarks.memory import run_memory
+from benchmarks.results_store import command_line, write_section
 from benchmarks.scaling import run_scaling
-from benchmarks.timing import machine_info
-from benchmarks.training import run_training, torch_threads, training_targets
+from benchmarks.training import run_training, torch_threads
 
 SECTIONS = ("kernel", "training", "scaling", "memory")
 
@@ -88,7 +90,8 @@ def quiet_lightning() -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Run the chosen benchmarks and write the results file."""
+    """Run the chosen benchmarks, merging each one's section into the results file."""
+    argv = sys.argv[1:] if argv is None else argv
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="fewer settings and repeats (under 2 minutes)")
     parser.add_argument("--only", nargs="+", choices=SECTIONS, default=list(SECTIONS), help="benchmarks to run")
@@ -103,61 +106,65 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     quiet_lightning()
     output = Path(args.output or ("benchmarks/results-quick.json" if args.quick else "benchmarks/results.json"))
+    command = command_line("benchmarks.run", argv)
     started = time.perf_counter()
-    results: dict = {"machine": machine_info(), "quick": args.quick, "command": " ".join(sys.argv)}
+
+    def record(name: str, section: dict, part_started: float) -> None:
+        write_section(name, {"quick": args.quick, **section, "seconds": time.perf_counter() - part_started},
+                      command, output)
 
     if "kernel" in args.only:
+        part_started = time.perf_counter()
         with torch_threads(args.threads):
             cases = run_kernel(args.quick, compiled=args.compile)
         threads = [thread_study(d, 6, 4096, 3 if args.quick else 11) for d in (2, 784)]
-        results["kernel"] = {"threads": args.threads, "cases": cases, "targets": kernel_targets(cases),
-                             "thread_study": threads}
+        kernel = {"threads": args.threads, "cases": cases, "targets": kernel_targets(cases), "thread_study": threads}
+        record("kernel", kernel, part_started)
         print(f"\n== Kernel: forward + backward states/s, batch 4096, {args.threads} thread(s) ==")
         print(kernel_table(cases))
-        print("targets:", json.dumps(results["kernel"]["targets"]))
+        print("targets:", json.dumps(kernel["targets"]))
         print("tree fwd+bwd ms at depth 6 by threads:", "; ".join(
             f"D={t['input_dim']}: " + ", ".join(f"{n}: {1e3 * s:.2f}" for n, s in t["median_s_by_threads"].items())
             for t in threads))
 
     if "training" in args.only:
-        results["training"] = {}
+        part_started = time.perf_counter()
+        training: dict = {}
         for name, config in (("cartpole", args.cartpole_config), ("mnist", args.mnist_config)):
             if args.quick and name == "mnist":
-                results["training"][name] = {"skipped": "not in --quick (run the full benchmark)"}
+                training[name] = {"skipped": "not in --quick (run the full benchmark)"}
                 print(f"\n== Training: {name} skipped in --quick ==")
                 continue
             if not Path(config).is_file():
-                results["training"][name] = {"skipped": f"{config} does not exist"}
+                training[name] = {"skipped": f"{config} does not exist"}
                 print(f"\n== Training: {name} skipped: {config} does not exist ==")
                 continue
             result = run_training(config, args.quick)
-            result["targets"] = training_targets(result) if name == "cartpole" else {
-                "data_under_25pct_of_step": result["data_fraction_of_step"] < 0.25}
-            results["training"][name] = result
+            training[name] = result
             print(f"\n== Training: {name} ==")
             print(training_table(result))
-            print("targets:", json.dumps(result["targets"]))
+        record("training", training, part_started)
 
     if "scaling" in args.only:
-        results["scaling"] = run_scaling(args.cartpole_config, args.quick)  # threads: the config's
+        part_started = time.perf_counter()
+        scaling = run_scaling(args.cartpole_config, args.quick)  # threads: the config's
+        record("scaling", scaling, part_started)
         print("\n== Scaling: CartPole training seconds per epoch ==")
-        print(scaling_table(results["scaling"]))
+        print(scaling_table(scaling))
 
     if "memory" in args.only:
-        results["memory"] = {"skipped": "not in --quick"} if args.quick else run_memory(args.mnist_config)
+        part_started = time.perf_counter()
+        memory = {"skipped": "not in --quick"} if args.quick else run_memory(args.mnist_config)
+        record("memory", memory, part_started)
         print("\n== Memory: MNIST 10,000-pair build and one epoch ==")
-        if "skipped" in results["memory"]:
-            print("skipped:", results["memory"]["skipped"])
+        if "skipped" in memory:
+            print("skipped:", memory["skipped"])
         else:
-            memory = results["memory"]
             print(format_table(["stage", "peak RSS MB"], [[k.removeprefix("peak_rss_mb_"), v] for k, v in
                                                           memory.items() if k.startswith("peak_rss_mb_")]))
 
-    results["seconds"] = time.perf_counter() - started
-    output.parent.mkdir(parents=True, exist_ok=True)
-    output.write_text(json.dumps(results, indent=1) + "\n")
-    print(f"\nwrote {output} ({results['seconds']:.0f} s, torch {torch.__version__}, "
-          f"{results['machine']['cpu_count']} CPUs)")
+    print(f"\nmerged {', '.join(args.only)} into {output} ({time.perf_counter() - started:.0f} s, "
+          f"torch {torch.__version__})")
     return 0
 
 

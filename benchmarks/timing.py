@@ -24,7 +24,7 @@ def median_seconds(run: Callable[[], object], repeats: int, warmup: int = 1) -> 
 
 
 def machine_info() -> dict[str, object]:
-    """The details a timing depends on: CPU count, threads, torch version, platform."""
+    """The details a timing depends on: CPU count, threads, torch version, platform, GPU."""
     try:
         load = os.getloadavg()
     except OSError:
@@ -38,4 +38,5 @@ def machine_info() -> dict[str, object]:
         "platform": platform.platform(),
         "processor": platform.processor() or platform.machine(),
         "load_average_at_start": load,
+        "gpu": torch.cuda.get_device_name(0) if torch.cuda.is_available() else None,
     }

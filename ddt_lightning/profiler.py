@@ -15,7 +15,7 @@ class NullProfiler(PassThroughProfiler):
 
     Lightning wraps each of the ~64 hook calls of a training step in ``trainer.profiler.profile(name)``. The
     default ``PassThroughProfiler`` inherits a ``@contextmanager`` there, so each call builds and runs a
-    generator: ~6% of a CartPole step (README, Performance). Set ``trainer.profiler`` to ``simple`` or
+    generator: ~6% of a CartPole step (docs/performance.md). Set ``trainer.profiler`` to ``simple`` or
     ``advanced`` to profile a run instead.
     """
 

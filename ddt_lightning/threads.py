@@ -14,7 +14,7 @@ class TorchThreads(Callback):
 
     Small models (CartPole: a few thousand states per batch) run fastest on one thread: every
     multi-threaded op waits at a barrier for its other threads, which on a shared or 2-core machine
-    can cost a scheduler time slice per op (see the README's Performance section).
+    can cost a scheduler time slice per op (see docs/performance.md).
     """
 
     def __init__(self, num_threads: int = 1) -> None:

@@ -25,7 +25,7 @@ def test_tree_matches_recursive_reference_with_same_parameters(input_dim: int, d
     diffs = check_match(tree, reference, x)
     assert max(diffs.values()) <= 1e-5
     # The check has teeth: the rewards vary across states, so equal outputs are not a constant coincidence.
-    assert float(reference(x).std()) > 1e-3
+    assert float(reference(x).detach().std()) > 1e-3
 
 
 def test_reference_computes_the_hand_worked_depth_one_reward() -> None:
@@ -81,17 +81,26 @@ def test_memory_benchmark_skips_without_its_config(tmp_path) -> None:
         tmp_path / "missing.yaml")
 
 
-def test_run_writes_results_with_machine_details(tmp_path, monkeypatch) -> None:
+def test_run_merges_its_sections_and_keeps_the_others(tmp_path, monkeypatch) -> None:
     monkeypatch.setattr("benchmarks.run.run_kernel", lambda quick, compiled=False: [bench_kernel_case(2, 1, 32, 1)])
     monkeypatch.setattr("benchmarks.run.thread_study", lambda d, depth, batch, repeats: {
         "input_dim": d, "depth": depth, "batch": batch, "median_s_by_threads": {"1": 1.0}})
     output = tmp_path / "results.json"
-    assert main(["--quick", "--only", "kernel", "memory", "--mnist-config", str(tmp_path / "none.yaml"),
-                 "--output", str(output)]) == 0
+    output.write_text(json.dumps({"sweep_budget": {"seconds": 225.0}}))
+    argv = ["--quick", "--only", "kernel", "memory", "--mnist-config", str(tmp_path / "none.yaml"),
+            "--output", str(output)]
+    assert main(argv) == 0
     results = json.loads(output.read_text())
-    assert {"cpu_count", "torch_version", "torch_threads", "platform"} <= set(results["machine"])
-    assert results["kernel"]["cases"][0]["depth"] == 1
+    # A section another benchmark wrote survives untouched.
+    assert results["sweep_budget"] == {"seconds": 225.0}
+    kernel = results["kernel"]
+    # Each section carries the command that reruns it, the machine and the date.
+    assert kernel["command"] == "python -m benchmarks.run " + " ".join(argv)
+    assert {"cpu_count", "torch_version", "torch_threads", "platform"} <= set(kernel["machine"])
+    assert kernel["status"] == "measured" and len(kernel["date"]) == 10
+    assert kernel["cases"][0]["depth"] == 1
     assert "skipped" in results["memory"]
+    assert set(results) == {"sweep_budget", "kernel", "memory"}
 
 
 def test_peak_rss_sees_a_fresh_allocation_after_a_reset() -> None:
@@ -103,3 +112,43 @@ def test_peak_rss_sees_a_fresh_allocation_after_a_reset() -> None:
     block = torch.ones(64 * 2**20 // 4)  # 64 MB, touched
     assert peak_rss_mb() - before >= 48
     del block
+
+
+def test_cartpole_paper_reads_times_and_test_metrics_from_the_run(tmp_path) -> None:
+    from mlflow.tracking import MlflowClient
+
+    from benchmarks.cartpole_paper import summarize_run
+
+    uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
+    client = MlflowClient(uri)
+    run_id = client.create_run(client.create_experiment("cartpole")).info.run_id
+    started = 1_700_000_000.0
+    # One val/pref_acc per epoch, logged 10, 12, 14 and 16 s after the process started.
+    for epoch, (seconds, accuracy) in enumerate([(10, 0.90), (12, 0.94), (14, 0.96), (16, 0.97)]):
+        client.log_metric(run_id, "val/pref_acc", accuracy, timestamp=int(1000 * (started + seconds)), step=epoch)
+    for key, value in {"test/pref_acc": 0.972, "test/epic_distance": 0.25, "test/reliance_pole_angle": 0.9,
+                       "test/reliance_cart_position": 0.1, "val/loss": 0.3}.items():
+        client.log_metric(run_id, key, value)
+    client.set_terminated(run_id)
+
+    summary = summarize_run(uri, started, started + 30.0, train_pairs=2000)
+    # 0.95 is first reached by the third epoch, 14 s after process start.
+    assert summary["seconds_to_val_pref_acc_0.95"] == pytest.approx(14.0)
+    assert summary["epochs_to_val_pref_acc_0.95"] == 3
+    assert summary["fit_seconds"] == pytest.approx(30.0)
+    # Three epochs of 2,000 pairs between the first and the last validation, 6 s apart.
+    assert summary["train_pairs_per_s"] == pytest.approx(1000.0)
+    assert summary["metrics"] == pytest.approx({"test/pref_acc": 0.972, "test/epic_distance": 0.25,
+                                                "test/reliance_pole_angle": 0.9, "test/reliance_cart_position": 0.1})
+    assert summary["reliance_ratio"] == pytest.approx(9.0)
+    assert summary["best_val_pref_acc"] == pytest.approx(0.97) and summary["epochs"] == 4
+
+
+def test_cartpole_paper_counts_training_pairs_from_config_and_flags(tmp_path) -> None:
+    from benchmarks.cartpole_paper import train_pairs_of
+
+    config = tmp_path / "config.yaml"
+    config.write_text("data:\n  init_args:\n    num_train_pairs: 2000\n")
+    assert train_pairs_of(config, []) == 2000
+    assert train_pairs_of(config, ["--data.init_args.num_train_pairs=64"]) == 64
+    assert train_pairs_of(config, ["--data.num_train_pairs", "32"]) == 32

@@ -1,0 +1,553 @@
+"""Render ``benchmarks/results.json`` as ``docs/results.md`` and as the README's headline table.
+
+    python -m benchmarks.results_page            # rewrite docs/results.md and the table in README.md
+    python -m benchmarks.results_page --check    # exit 1 when either committed file differs from the JSON
+
+Each measured number lives once, in ``results.json``, in the section its benchmark wrote. This module holds
+how each known section is shown (labels, formats, the targets the project holds itself to); a section it does
+not know is still shown, as a flat table of its values. The README's table sits between ``README_START`` and
+``README_END`` and links every row to its section of the results page.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import operator
+import re
+import sys
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+ROOT = Path(__file__).resolve().parent.parent
+RESULTS_JSON = ROOT / "benchmarks" / "results.json"
+RESULTS_PAGE = ROOT / "docs" / "results.md"
+README = ROOT / "README.md"
+README_START = "<!-- results:start -->"
+README_END = "<!-- results:end -->"
+NOT_MEASURED = "not measured"
+
+KeyPath = tuple[str, ...]
+
+
+@dataclass(frozen=True)
+class Target:
+    """A level the project holds a measure to: ``value op threshold`` (``op`` one of ``>=``, ``>``, ``<=``, ``<``)."""
+
+    op: str
+    threshold: float
+    unit: str = ""
+
+    _OPS = {">=": operator.ge, ">": operator.gt, "<=": operator.le, "<": operator.lt}
+    _SIGNS = {">=": "≥", ">": ">", "<=": "≤", "<": "<"}
+
+    def met(self, value: float) -> bool:
+        """Whether ``value`` reaches the target."""
+        return bool(self._OPS[self.op](value, self.threshold))
+
+    def __str__(self) -> str:
+        return f"{self._SIGNS[self.op]} {self.threshold:g}{self.unit}"
+
+
+@dataclass(frozen=True)
+class Row:
+    """One measure of a section: where its number is, how to print it, its target and an optional detail.
+
+    ``path`` walks nested keys of the section; ``fmt`` formats the number; ``detail`` returns text shown after
+    the number (for example the parts a ratio was made of), or ``None``.
+    """
+
+    key: str
+    label: str
+    path: KeyPath
+    fmt: str = "{:.3f}"
+    target: Target | None = None
+    detail: Callable[[dict[str, Any]], str | None] | None = None
+
+
+@dataclass(frozen=True)
+class View:
+    """How a section of ``results.json`` is shown: title, what it measures, the command that reruns it, rows."""
+
+    name: str
+    title: str
+    about: str
+    rerun: str
+    rows: Sequence[Row] = ()
+    tables: Callable[[dict[str, Any]], list[str]] | None = None
+
+
+def lookup(section: dict[str, Any], path: KeyPath) -> Any:
+    """The value at ``path`` in ``section``, or ``None`` when any key on the way is missing."""
+    value: Any = section
+    for key in path:
+        if not isinstance(value, dict) or key not in value:
+            return None
+        value = value[key]
+    return value
+
+
+def is_number(value: Any) -> bool:
+    """A finite int or float (``bool`` excluded)."""
+    return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+
+
+def _cell(value: Any, fmt: str = "{:.3g}") -> str:
+    if value is None:
+        return "–"
+    if is_number(value):
+        return fmt.format(value)
+    if isinstance(value, (list, dict)):
+        return "`" + json.dumps(value) + "`"
+    return str(value).replace("|", "\\|")
+
+
+def table(headers: Sequence[str], rows: Sequence[Sequence[str]], align: str | None = None) -> list[str]:
+    """A Markdown table; ``align`` gives one character per column, ``l`` or ``r`` (default: first left, rest right)."""
+    align = align or "l" + "r" * (len(headers) - 1)
+    rule = ["---" if a == "l" else "---:" for a in align]
+    return ["| " + " | ".join(cells) + " |" for cells in (headers, rule, *rows)]
+
+
+# --- what each section shows ------------------------------------------------------------------------------
+
+
+def _reliance_detail(section: dict[str, Any]) -> str | None:
+    metrics = section.get("metrics") or {}
+    angle, position = metrics.get("test/reliance_pole_angle"), metrics.get("test/reliance_cart_position")
+    if not (is_number(angle) and is_number(position)):
+        return None
+    return f"pole_angle {angle:.3f} : cart_position {position:.3f}"
+
+
+def _epoch_detail(key: str) -> Callable[[dict[str, Any]], str | None]:
+    def detail(section: dict[str, Any]) -> str | None:
+        epochs = section.get(key)
+        return f"{epochs} epochs" if is_number(epochs) else None
+    return detail
+
+
+def _digits_detail(section: dict[str, Any]) -> str | None:
+    by_digit = section.get("digit_acc_hard_by_digit") or {}
+    images = section.get("test_images")
+    parts = [f"{digit}s {value:.4f}" for digit, value in by_digit.items() if is_number(value)]
+    if is_number(images):
+        parts.insert(0, f"{images:,} images")
+    return ", ".join(parts) or None
+
+
+def _kernel_tables(section: dict[str, Any]) -> list[str]:
+    cases = section.get("cases") or []
+    dims = sorted({c["input_dim"] for c in cases})
+    depths = sorted({c["depth"] for c in cases})
+    by_case = {(c["input_dim"], c["depth"]): c for c in cases}
+    headers = ["depth"]
+    for dim in dims:
+        headers += [f"D={dim} tree/reference speed-up", f"D={dim} tree time/MLP time"]
+    rows = []
+    for depth in depths:
+        row = [str(depth)]
+        for dim in dims:
+            case = by_case.get((dim, depth), {})
+            row += [_cell(case.get("speedup_vs_reference"), "{:.2f}×"), _cell(case.get("slowdown_vs_mlp"), "{:.2f}")]
+        rows.append(row)
+    lines = ["Forward + backward on 4,096 states, side by side in one process:", ""] if cases else []
+    lines += table(headers, rows) if rows else []
+    study = section.get("thread_study") or []
+    if study:
+        lines += ["", "Depth 6, milliseconds per forward + backward by intra-op threads:", ""]
+        threads = sorted({n for s in study for n in s["median_s_by_threads"]}, key=int)
+        lines += table(["input D", *(f"{n} thread(s)" for n in threads)],
+                       [[str(s["input_dim"]), *(_cell(1e3 * s["median_s_by_threads"][n], "{:.2f}")
+                                                if n in s["median_s_by_threads"] else "–" for n in threads)]
+                        for s in study])
+    return lines
+
+
+def _kernel_case(section: dict[str, Any], dim: int, depth: int, key: str) -> float | None:
+    for case in section.get("cases") or []:
+        if case.get("input_dim") == dim and case.get("depth") == depth:
+            return case.get(key)
+    return None
+
+
+def _scaling_tables(section: dict[str, Any]) -> list[str]:
+    lines: list[str] = []
+    for key, label in (("by_pairs", "pairs"), ("by_depth", "depth")):
+        entries = section.get(key) or []
+        if entries:
+            lines += ["", *table([label, "seconds per training epoch"],
+                                 [[str(e[label]), _cell(e.get("epoch_seconds"), "{:.3f}")] for e in entries])]
+    return lines[1:]
+
+
+def _memory_modes_table(section: dict[str, Any]) -> list[str]:
+    modes = section.get("modes") or {}
+    if not modes:
+        return []
+    target = Target("<", 100.0, " MB")
+    rows = []
+    for mode, result in modes.items():
+        beyond = result.get("rss_added_beyond_images_mb")
+        rows.append([mode, _cell(result.get("train_pairs"), "{:,}"), _cell(result.get("image_tensor_mb"), "{:.1f} MB"),
+                     _cell(beyond, "+{:.1f} MB"), str(target), _status(beyond, target)])
+    return table(["trajectories", "training pairs", "image tensor", "resident memory beyond it", "target", ""], rows,
+                 "lrrrrl")
+
+
+def _training_rows(config: str, label: str) -> list[Row]:
+    return [
+        Row(f"{config}_pairs_per_s", f"{label}: steady-state training pairs/s", (config, "pairs_per_s"), "{:,.0f}"),
+        Row(f"{config}_batch1", f"{label}: batch-size-1 plain loop, pairs/s", (config, "batch1_pairs_per_s"),
+            "{:,.0f}"),
+        Row(f"{config}_ratio", f"{label}: ratio to batch size 1 (reported, not a target)",
+            (config, "speedup_vs_batch1"), "{:.1f}×"),
+        Row(f"{config}_seconds_to_095", f"{label}: seconds of training to val/pref_acc ≥ 0.95",
+            (config, "seconds_to_val_acc_0.95"), "{:.2f} s", detail=lambda s, c=config: _epoch_detail(
+                "epochs_to_val_acc_0.95")(s.get(c) or {})),
+        Row(f"{config}_data_share", f"{label}: data path share of a step", (config, "data_fraction_of_step"),
+            "{:.1%}"),
+    ]
+
+
+VIEWS: tuple[View, ...] = (
+    View(
+        "cartpole_fit", "CartPole paper config, end to end",
+        "`ddt-lightning fit --config configs/cartpole.yaml` in a fresh process and working folder (data generation, "
+        "training, the test of the best checkpoint and the diagnostics included), then `ddt-lightning explain` on "
+        "its best checkpoint. Times count from process start.",
+        "python -m benchmarks.cartpole_paper",
+        rows=(
+            Row("test_pref_acc", "held-out preference accuracy `test/pref_acc`", ("metrics", "test/pref_acc"),
+                target=Target(">=", 0.95)),
+            Row("test_pref_acc_hard", "the same with the hard reward `test/pref_acc_hard`",
+                ("metrics", "test/pref_acc_hard")),
+            Row("return_spearman", "Spearman of predicted and true test returns", ("metrics", "test/return_spearman")),
+            Row("epic", "EPIC distance to the true reward (soft)", ("metrics", "test/epic_distance"),
+                target=Target("<", 0.3)),
+            Row("epic_hard", "EPIC distance to the true reward (hard)", ("metrics", "test/epic_distance_hard")),
+            Row("reliance", "reliance on pole angle over cart position", ("reliance_ratio",), "{:.1f}×",
+                Target(">=", 3.0, "×"), _reliance_detail),
+            Row("seconds_to_095", "process start to the first epoch with val/pref_acc ≥ 0.95",
+                ("seconds_to_val_pref_acc_0.95",), "{:.1f} s", detail=_epoch_detail("epochs_to_val_pref_acc_0.95")),
+            Row("fit_seconds", "process start to the end of fit", ("fit_seconds",), "{:.1f} s",
+                Target("<", 60.0, " s")),
+            Row("train_pairs_per_s", "training pairs/s over the fit's epochs, validation included",
+                ("train_pairs_per_s",), "{:,.0f}"),
+            Row("explain_seconds", "`explain` on the best checkpoint, whole process", ("explain_seconds",),
+                "{:.1f} s", Target("<", 20.0, " s")),
+        ),
+    ),
+    View(
+        "training", "Training throughput",
+        "The config's model, data and trainer built through the CLI and trained as `fit` would, logger off. "
+        "Steady state over 3 epochs without validation (epoch 0 dropped), interleaved with a plain loop that "
+        "trains the same model one pair per step from a per-item `DataLoader`.",
+        "python -m benchmarks.run --only training",
+        rows=(*_training_rows("cartpole", "CartPole"), *_training_rows("mnist", "MNIST {0, 1}")),
+    ),
+    View(
+        "mnist_fit", "MNIST {0, 1}, the paper's visual domain",
+        "`fit --config configs/mnist.yaml` in process, then the best checkpoint's hard reward on every single "
+        "test-split image of the digit set (`test/digit_acc_hard`).",
+        "python -m benchmarks.mnist_paper --config configs/mnist.yaml",
+        rows=(
+            Row("test_pref_acc", "`test/pref_acc` on test-split images", ("metrics", "test/pref_acc"),
+                target=Target(">=", 0.99)),
+            Row("digit_acc_hard", "hard reward on single test images", ("metrics", "test/digit_acc_hard"), "{:.4f}",
+                Target(">=", 0.99), _digits_detail),
+            Row("epic", "EPIC distance to the true reward (soft)", ("metrics", "test/epic_distance")),
+            Row("epic_hard", "EPIC distance to the true reward (hard)", ("metrics", "test/epic_distance_hard")),
+            Row("return_spearman", "Spearman of predicted and true test returns", ("metrics", "test/return_spearman")),
+            Row("fit_seconds", "fit and test, imports excluded", ("fit_seconds",), "{:.1f} s",
+                Target("<", 180.0, " s")),
+        ),
+    ),
+    View(
+        "mnist_digits_fit", "MNIST, all ten digits",
+        "`fit --config configs/mnist_digits.yaml`: reward = digit, depth 4, ten reward classes.",
+        "python -m benchmarks.mnist_paper --config configs/mnist_digits.yaml --min-pref-acc 0 --min-digit-acc 0 "
+        "--min-spearman 0.92 --max-seconds 600",
+        rows=(
+            Row("return_spearman", "Spearman of predicted and true returns of the test trajectories",
+                ("metrics", "test/return_spearman"), target=Target(">=", 0.92)),
+            Row("test_pref_acc", "`test/pref_acc`", ("metrics", "test/pref_acc")),
+            Row("digit_acc_hard", "hard reward equal to the digit on single test images",
+                ("metrics", "test/digit_acc_hard"), "{:.2f}"),
+            Row("fit_seconds", "fit and test, imports excluded", ("fit_seconds",), "{:.1f} s",
+                Target("<", 600.0, " s")),
+        ),
+    ),
+    View(
+        "mnist_pixel_toggle", "MNIST {0, 1}: what the root node looks at",
+        "Pearson |r| between the root's pixel-toggle map (as `figures/pixel_toggle.png` draws it) and the mean "
+        "'1' image minus the mean '0' image.",
+        "python -m benchmarks.mnist01_pixel_toggle --ckpt <best.ckpt of the configs/mnist.yaml fit>",
+        rows=(Row("abs_pearson", "\\|r\\|, root toggle map against mean '1' − mean '0'", ("abs_pearson",),
+                  target=Target(">=", 0.8)),),
+    ),
+    View(
+        "mnist_memory", "MNIST: memory of a 10,000-pair dataset",
+        "The settings of the config with 10,000 training pairs of 20-step snippets, built in a fresh process per "
+        "trajectory mode; resident memory the build adds beyond the decoded image tensor.",
+        "python -m benchmarks.mnist_memory",
+        tables=_memory_modes_table,
+    ),
+    View(
+        "sweep_budget", "A 20-trial CartPole sweep",
+        "`ddt-lightning sweep --config sweeps/cartpole.yaml --n-trials 20`, one worker, against a fit of the paper "
+        "config in the same fresh store.",
+        "python -m benchmarks.sweep_bench --part budget",
+        rows=(
+            Row("seconds", "wall time of the sweep", ("seconds",), "{:.0f} s", Target("<", 600.0, " s")),
+            Row("best", "best trial's best-epoch val/pref_acc", ("best_val_pref_acc",)),
+            Row("paper", "the paper config's best-epoch val/pref_acc", ("paper_best_val_pref_acc",)),
+        ),
+    ),
+    View(
+        "sweep_workers", "Sweep workers: 2 against 1",
+        "A 12-trial study with `--workers 1` and then `--workers 2`, side by side, repeated.",
+        "python -m benchmarks.sweep_bench --part workers",
+        rows=(Row("median_ratio", "wall time of 2 workers over 1 (median over repeats)", ("median_ratio",),
+                  "{:.2f}", Target("<=", 0.65)),),
+    ),
+    View(
+        "kernel", "Tree kernel",
+        "Forward + backward states/s of `SoftDecisionTree` against (a) a per-node recursive reference tree with the "
+        "same parameters (checked to agree to 1e-5 first) and (b) a one-hidden-layer MLP with about the tree's "
+        "parameter count.",
+        "python -m benchmarks.run --only kernel",
+        rows=(
+            Row("d784_depth6", "speed-up over the reference, depth 6, D = 784", (), "{:.2f}×", Target(">=", 6.0, "×")),
+            Row("d2_depth6", "speed-up over the reference, depth 6, D = 2", (), "{:.2f}×", Target(">=", 4.0, "×")),
+        ),
+        tables=_kernel_tables,
+    ),
+    View(
+        "scaling", "Scaling with pairs and depth",
+        "CartPole seconds per training epoch; the exponents are least-squares slopes of log time.",
+        "python -m benchmarks.run --only scaling",
+        rows=(
+            Row("pairs_exponent", "exponent of epoch time in pairs", ("pairs_exponent",), "{:.2f}"),
+            Row("depth_exponent", "exponent of epoch time in leaves (2^depth)", ("depth_exponent_in_leaves",),
+                "{:.2f}"),
+        ),
+        tables=_scaling_tables,
+    ),
+    View(
+        "memory", "MNIST: peak memory of building and training",
+        "Peak resident memory (`VmHWM`, reset after imports) of building the MNIST config's data with 10,000 "
+        "training pairs, and of one training epoch, in a fresh process.",
+        "python -m benchmarks.run --only memory",
+        rows=(
+            Row("build", "peak growth while building the data", ("build_peak_growth_mb",), "{:.0f} MB"),
+            Row("epoch", "peak growth during one training epoch", ("epoch_peak_growth_mb",), "{:.0f} MB"),
+        ),
+    ),
+)
+VIEWS_BY_NAME = {view.name: view for view in VIEWS}
+
+# Rows whose number is computed from the section rather than read at a path.
+_COMPUTED: dict[tuple[str, str], Callable[[dict[str, Any]], Any]] = {
+    ("kernel", "d784_depth6"): lambda s: _kernel_case(s, 784, 6, "speedup_vs_reference"),
+    ("kernel", "d2_depth6"): lambda s: _kernel_case(s, 2, 6, "speedup_vs_reference"),
+}
+
+# The README's table: (section, row key, label in the README).
+HEADLINES: tuple[tuple[str, str, str], ...] = (
+    ("cartpole_fit", "test_pref_acc", "CartPole: held-out preference accuracy"),
+    ("cartpole_fit", "epic", "CartPole: EPIC distance to the true reward"),
+    ("cartpole_fit", "reliance", "CartPole: reliance on pole angle over cart position"),
+    ("cartpole_fit", "seconds_to_095", "CartPole: process start to val/pref_acc ≥ 0.95"),
+    ("cartpole_fit", "fit_seconds", "CartPole: process start to the end of fit"),
+    ("cartpole_fit", "train_pairs_per_s", "CartPole: training pairs/s"),
+    ("mnist_fit", "test_pref_acc", "MNIST {0, 1}: held-out preference accuracy"),
+    ("mnist_digits_fit", "return_spearman", "MNIST ten digits: return Spearman"),
+    ("sweep_workers", "median_ratio", "Sweep: wall time of 2 workers over 1"),
+)
+
+
+# --- rendering ----------------------------------------------------------------------------------------------
+
+
+def anchor(title: str) -> str:
+    """The anchor GitHub gives a Markdown heading: lower case, punctuation dropped, spaces as hyphens."""
+    slug = re.sub(r"[^\w\- ]", "", title.strip().lower())
+    return slug.replace(" ", "-")
+
+
+def row_value(view: View, row: Row, section: dict[str, Any]) -> Any:
+    """The number of ``row`` in ``section`` (``None`` when the section does not hold it)."""
+    compute = _COMPUTED.get((view.name, row.key))
+    value = compute(section) if compute is not None else lookup(section, row.path)
+    return value if is_number(value) else None
+
+
+def _status(value: Any, target: Target | None) -> str:
+    if target is None or not is_number(value):
+        return ""
+    return "met" if target.met(value) else "**missed**"
+
+
+def _value_text(row: Row, value: Any, section: dict[str, Any]) -> str:
+    if value is None:
+        return NOT_MEASURED
+    text = row.fmt.format(value)
+    detail = row.detail(section) if row.detail is not None else None
+    return f"{text} ({detail})" if detail else text
+
+
+def machine_text(machine: Any) -> str:
+    """One line about the machine a section was measured on."""
+    if not isinstance(machine, dict):
+        return _cell(machine)
+    if machine.get("description"):
+        return str(machine["description"])
+    parts = []
+    if machine.get("cpu_count"):
+        parts.append(f"{machine['cpu_count']} CPUs")
+    if machine.get("processor"):
+        parts.append(str(machine["processor"]))
+    parts.append(f"GPU {machine['gpu']}" if machine.get("gpu") else "no GPU")
+    if machine.get("torch_version"):
+        parts.append(f"torch {machine['torch_version']}")
+    load = machine.get("load_average_at_start")
+    if isinstance(load, list) and load and is_number(load[0]):
+        parts.append(f"load average {load[0]:.1f} at start")
+    return ", ".join(parts)
+
+
+def provenance(view: View | None, section: dict[str, Any]) -> list[str]:
+    """How a section's numbers were made: command, machine, date, and whether they were re-measured."""
+    lines = [f"- Command: `{section.get('command', 'unknown')}`",
+             f"- Machine: {machine_text(section.get('machine'))}",
+             f"- Date: {section.get('date', 'unknown')}"]
+    if section.get("status") == "recorded":
+        lines.append("- Status: recorded from an earlier run of that command; not yet re-measured by the rerun below.")
+    if view is not None:
+        lines.append(f"- Rerun: `{view.rerun}`")
+    if section.get("quick"):
+        lines.append("- Quick mode: fewer settings and repeats.")
+    if section.get("note"):
+        lines.append(f"- Note: {section['note']}")
+    return lines
+
+
+_STAMP_KEYS = ("command", "machine", "date", "status", "note", "quick")
+
+
+def flatten(value: Any, prefix: str = "") -> Iterator[tuple[str, Any]]:
+    """Every scalar leaf of nested dicts as ``(dotted.key, value)``; lists are kept whole."""
+    if isinstance(value, dict):
+        for key, item in value.items():
+            yield from flatten(item, f"{prefix}.{key}" if prefix else str(key))
+    else:
+        yield prefix, value
+
+
+def render_section(name: str, section: dict[str, Any]) -> list[str]:
+    """The results page's part for one section of ``results.json``."""
+    view = VIEWS_BY_NAME.get(name)
+    title = view.title if view is not None else name
+    lines = [f"## {title}", ""]
+    if view is not None:
+        lines += [view.about, ""]
+        if view.rows:
+            rows = []
+            for row in view.rows:
+                value = row_value(view, row, section)
+                rows.append([row.label, _value_text(row, value, section), str(row.target or ""),
+                             _status(value, row.target)])
+            lines += table(["measure", "value", "target", ""], rows, "lrrl") + [""]
+        if view.tables is not None:
+            extra = view.tables(section)
+            lines += extra + ([""] if extra else [])
+    else:
+        leaves = [(key, value) for key, value in flatten({k: v for k, v in section.items() if k not in _STAMP_KEYS})]
+        lines += table(["key", "value"], [[f"`{key}`", _cell(value)] for key, value in leaves], "lr") + [""]
+    return lines + provenance(view, section) + [""]
+
+
+def render_page(results: dict[str, Any]) -> str:
+    """The whole of ``docs/results.md``: the known sections in their order, then any others as found."""
+    names = [v.name for v in VIEWS if v.name in results] + [n for n in results if n not in VIEWS_BY_NAME]
+    lines = [
+        "# Results",
+        "",
+        "<!-- Generated by `python -m benchmarks.results_page` from benchmarks/results.json. Do not edit. -->",
+        "",
+        "Every measured number of the project, one section per benchmark. Each benchmark writes its own section "
+        "of `benchmarks/results.json`, with the command, machine and date, and leaves the others alone; "
+        "`python -m benchmarks.results_page` then rewrites this page and the table in the README. A target is the "
+        "level the project holds itself to; benchmarks are not tests, and a missed target is reported, not hidden.",
+        "",
+        *[f"- [{VIEWS_BY_NAME[n].title if n in VIEWS_BY_NAME else n}](#{anchor(VIEWS_BY_NAME[n].title if n in VIEWS_BY_NAME else n)})"
+          for n in names],
+        "",
+    ]
+    for name in names:
+        section = results[name]
+        lines += render_section(name, section if isinstance(section, dict) else {"value": section})
+    return "\n".join(lines).rstrip("\n") + "\n"
+
+
+def render_headlines(results: dict[str, Any], page_link: str = "docs/results.md") -> str:
+    """The README's headline table, each row linked to its section of the results page."""
+    rows = []
+    for name, key, label in HEADLINES:
+        view = VIEWS_BY_NAME[name]
+        row = next(r for r in view.rows if r.key == key)
+        section = results.get(name) if isinstance(results.get(name), dict) else {}
+        value = row_value(view, row, section)
+        text = NOT_MEASURED if value is None else row.fmt.format(value)
+        rows.append([f"[{label}]({page_link}#{anchor(view.title)})", text, str(row.target or "–")])
+    return "\n".join(table(["result", "value", "target"], rows, "lrr")) + "\n"
+
+
+def replace_between_markers(text: str, block: str) -> str:
+    """``text`` with everything between the README markers replaced by ``block``."""
+    start, end = text.find(README_START), text.find(README_END)
+    if start < 0 or end < start:
+        raise ValueError(f"README.md must hold {README_START} followed by {README_END} but they were not found.")
+    head = text[: start + len(README_START)]
+    return f"{head}\n{block}{text[end:]}"
+
+
+def expected_files(results_json: Path, page: Path, readme: Path) -> dict[Path, str]:
+    """What the page and the README should hold for the given results file."""
+    results = json.loads(results_json.read_text(encoding="utf-8"))
+    return {page: render_page(results), readme: replace_between_markers(readme.read_text(encoding="utf-8"),
+                                                                          render_headlines(results))}
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Rewrite (or with ``--check`` compare) the results page and the README table."""
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--check", action="store_true", help="exit 1 when a file differs from what the JSON gives")
+    parser.add_argument("--results", type=Path, default=RESULTS_JSON)
+    parser.add_argument("--page", type=Path, default=RESULTS_PAGE)
+    parser.add_argument("--readme", type=Path, default=README)
+    args = parser.parse_args(argv)
+    try:
+        expected = expected_files(args.results, args.page, args.readme)
+    except ValueError as error:
+        print(f"error: {error}", file=sys.stderr)
+        return 2
+    stale = [path for path, text in expected.items() if not path.is_file() or path.read_text(encoding="utf-8") != text]
+    if args.check:
+        for path in stale:
+            print(f"{path} differs from what {args.results} gives; run `python -m benchmarks.results_page`.",
+                  file=sys.stderr)
+        return 1 if stale else 0
+    for path in stale:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(expected[path], encoding="utf-8")
+        print(f"wrote {path}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,101 @@
+"""The results page and the README's headline table are what the script writes from benchmarks/results.json."""
+
+from __future__ import annotations
+
+import json
+import re
+import shutil
+
+import pytest
+
+from benchmarks.results_page import (
+    README, README_END, README_START, RESULTS_JSON, RESULTS_PAGE, Target, anchor, expected_files, main, render_headlines,
+    render_page,
+)
+from benchmarks.results_store import merge_section
+
+
+def test_committed_page_and_readme_table_match_the_committed_json() -> None:
+    # Numbers are written once: the committed page and table are exactly what the script makes of the JSON.
+    for path, text in expected_files(RESULTS_JSON, RESULTS_PAGE, README).items():
+        assert path.read_text(encoding="utf-8") == text, f"run `python -m benchmarks.results_page` ({path.name})"
+
+
+def test_every_readme_link_names_a_heading_of_the_results_page() -> None:
+    results = json.loads(RESULTS_JSON.read_text())
+    headings = {anchor(line[3:]) for line in render_page(results).splitlines() if line.startswith("## ")}
+    links = re.findall(r"\(docs/results\.md#([^)]+)\)", render_headlines(results))
+    assert links and set(links) <= headings
+
+
+def test_anchor_follows_githubs_heading_rule() -> None:
+    # Lower case, punctuation dropped, each space a hyphen (so ", " leaves one hyphen, "{0, 1}" two).
+    assert anchor("MNIST {0, 1}, the paper's visual domain") == "mnist-0-1-the-papers-visual-domain"
+    assert anchor("Sweep workers: 2 against 1") == "sweep-workers-2-against-1"
+
+
+@pytest.fixture
+def copies(tmp_path):
+    """Copies of the committed JSON, page and README, in a temporary folder."""
+    paths = {"results": tmp_path / "results.json", "page": tmp_path / "results.md", "readme": tmp_path / "README.md"}
+    for source, key in ((RESULTS_JSON, "results"), (RESULTS_PAGE, "page"), (README, "readme")):
+        shutil.copy(source, paths[key])
+    return paths
+
+
+def _args(paths: dict, *extra: str) -> list[str]:
+    return ["--results", str(paths["results"]), "--page", str(paths["page"]), "--readme", str(paths["readme"]),
+            *extra]
+
+
+def test_check_fails_when_the_json_changes_and_passes_after_a_rewrite(copies) -> None:
+    assert main(_args(copies, "--check")) == 0
+    merge_section(copies["results"], "sweep_workers", {"median_ratio": 0.9})
+    # The committed files no longer match the JSON.
+    assert main(_args(copies, "--check")) == 1
+    assert main(_args(copies)) == 0
+    assert main(_args(copies, "--check")) == 0
+    # The new value reached both files, and a ratio of 0.9 misses the <= 0.65 target on the page.
+    assert "| 0.90 | ≤ 0.65 |" in copies["readme"].read_text()
+    assert "| 0.90 | ≤ 0.65 | **missed** |" in copies["page"].read_text()
+
+
+def test_rewrite_touches_only_the_readme_between_its_markers(copies) -> None:
+    before = copies["readme"].read_text()
+    merge_section(copies["results"], "cartpole_fit", {"metrics": {"test/pref_acc": 0.5}})
+    main(_args(copies))
+    after = copies["readme"].read_text()
+    head, tail = before.split(README_START)[0], before.split(README_END)[1]
+    assert after.startswith(head + README_START) and after.endswith(README_END + tail)
+    assert "| 0.500 | ≥ 0.95 |" in after
+
+
+def test_readme_without_markers_fails_in_one_line(copies, capsys) -> None:
+    copies["readme"].write_text("# no table here\n")
+    assert main(_args(copies)) == 2
+    assert capsys.readouterr().err == (f"error: README.md must hold {README_START} followed by {README_END} but they "
+                                       "were not found.\n")
+
+
+def test_missing_values_read_not_measured_and_unknown_sections_are_shown() -> None:
+    page = render_page({"cartpole_fit": {"metrics": {"test/pref_acc": 0.97}},
+                        "new_benchmark": {"command": "python -m benchmarks.new", "speed": {"pairs_per_s": 1234.5}}})
+    assert "| held-out preference accuracy `test/pref_acc` | 0.970 | ≥ 0.95 | met |" in page
+    assert "| process start to the end of fit | not measured | < 60 s |  |" in page
+    # A section the script has no view for is still rendered, as a flat table of its values.
+    assert "## new_benchmark" in page and "| `speed.pairs_per_s` | 1.23e+03 |" in page
+    assert "- Command: `python -m benchmarks.new`" in page
+
+
+def test_target_compares_with_its_operator() -> None:
+    assert Target(">=", 0.95).met(0.95) and not Target(">=", 0.95).met(0.949)
+    assert Target("<", 0.3).met(0.29) and not Target("<", 0.3).met(0.3)
+    assert str(Target(">=", 3.0, "×")) == "≥ 3×"
+
+
+def test_merge_section_replaces_its_own_section_and_keeps_the_others(tmp_path) -> None:
+    path = tmp_path / "results.json"
+    merge_section(path, "a", {"x": 1})  # creates the file
+    merge_section(path, "b", {"y": 2})
+    merge_section(path, "a", {"x": 3})
+    assert json.loads(path.read_text()) == {"a": {"x": 3}, "b": {"y": 2}}

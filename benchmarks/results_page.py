@@ -57,7 +57,8 @@ class Row:
     """One measure of a section: where its number is, how to print it, its target and an optional detail.
 
     ``path`` walks nested keys of the section; ``fmt`` formats the number; ``detail`` returns text shown after
-    the number (for example the parts a ratio was made of), or ``None``.
+    the number (for example the parts a ratio was made of), or ``None``. ``when_null`` is shown when the section
+    holds the key with the value ``null`` (measured, but there is no number); a missing key reads "not measured".
     """
 
     key: str
@@ -66,6 +67,7 @@ class Row:
     fmt: str = "{:.3f}"
     target: Target | None = None
     detail: Callable[[dict[str, Any]], str | None] | None = None
+    when_null: str = "none"
 
 
 @dataclass(frozen=True)
@@ -207,7 +209,7 @@ def _training_rows(config: str, label: str) -> list[Row]:
             (config, "speedup_vs_batch1"), "{:.1f}×"),
         Row(f"{config}_seconds_to_095", f"{label}: seconds of training to val/pref_acc ≥ 0.95",
             (config, "seconds_to_val_acc_0.95"), "{:.2f} s", detail=lambda s, c=config: _epoch_detail(
-                "epochs_to_val_acc_0.95")(s.get(c) or {})),
+                "epochs_to_val_acc_0.95")(s.get(c) or {}), when_null="not reached"),
         Row(f"{config}_data_share", f"{label}: data path share of a step", (config, "data_fraction_of_step"),
             "{:.1%}"),
     ]
@@ -232,7 +234,8 @@ VIEWS: tuple[View, ...] = (
             Row("reliance", "reliance on pole angle over cart position", ("reliance_ratio",), "{:.1f}×",
                 Target(">=", 3.0, "×"), _reliance_detail),
             Row("seconds_to_095", "process start to the first epoch with val/pref_acc ≥ 0.95",
-                ("seconds_to_val_pref_acc_0.95",), "{:.1f} s", detail=_epoch_detail("epochs_to_val_pref_acc_0.95")),
+                ("seconds_to_val_pref_acc_0.95",), "{:.1f} s", detail=_epoch_detail("epochs_to_val_pref_acc_0.95"),
+                when_null="not reached"),
             Row("fit_seconds", "process start to the end of fit", ("fit_seconds",), "{:.1f} s",
                 Target("<", 60.0, " s")),
             Row("train_pairs_per_s", "training pairs/s over the fit's epochs, validation included",
@@ -392,9 +395,15 @@ def _status(value: Any, target: Target | None) -> str:
     return "met" if target.met(value) else "**missed**"
 
 
+def _missing_text(row: Row, section: dict[str, Any]) -> str:
+    parent = lookup(section, row.path[:-1]) if row.path else None
+    held = isinstance(parent, dict) and row.path[-1] in parent and parent[row.path[-1]] is None
+    return row.when_null if held else NOT_MEASURED
+
+
 def _value_text(row: Row, value: Any, section: dict[str, Any]) -> str:
     if value is None:
-        return NOT_MEASURED
+        return _missing_text(row, section)
     text = row.fmt.format(value)
     detail = row.detail(section) if row.detail is not None else None
     return f"{text} ({detail})" if detail else text
@@ -502,7 +511,7 @@ def render_headlines(results: dict[str, Any], page_link: str = "docs/results.md"
         row = next(r for r in view.rows if r.key == key)
         section = results.get(name) if isinstance(results.get(name), dict) else {}
         value = row_value(view, row, section)
-        text = NOT_MEASURED if value is None else row.fmt.format(value)
+        text = _missing_text(row, section) if value is None else row.fmt.format(value)
         rows.append([f"[{label}]({page_link}#{anchor(view.title)})", text, str(row.target or "–")])
     return "\n".join(table(["result", "value", "target"], rows, "lrr")) + "\n"
 

@@ -99,3 +99,10 @@ def test_merge_section_replaces_its_own_section_and_keeps_the_others(tmp_path) -
     merge_section(path, "b", {"y": 2})
     merge_section(path, "a", {"x": 3})
     assert json.loads(path.read_text()) == {"a": {"x": 3}, "b": {"y": 2}}
+
+
+def test_a_measure_held_as_null_reads_differently_from_a_missing_one() -> None:
+    page = render_page({"cartpole_fit": {"seconds_to_val_pref_acc_0.95": None, "epochs": 3}})
+    # The benchmark ran and val/pref_acc never reached 0.95: that is not the same as never measuring it.
+    assert "| process start to the first epoch with val/pref_acc ≥ 0.95 | not reached |  |  |" in page
+    assert "| training pairs/s over the fit's epochs, validation included | not measured |  |  |" in page

@@ -56,14 +56,15 @@ class Target:
 class Row:
     """One measure of a section: where its number is, how to print it, its target and an optional detail.
 
-    ``path`` walks nested keys of the section; ``fmt`` formats the number; ``detail`` returns text shown after
-    the number (for example the parts a ratio was made of), or ``None``. ``when_null`` is shown when the section
-    holds the key with the value ``null`` (measured, but there is no number); a missing key reads "not measured".
+    ``path`` walks nested keys of the section, or is a function computing the number from it; ``fmt`` formats
+    the number; ``detail`` returns text shown after it (for example the parts a ratio was made of), or ``None``.
+    ``when_null`` is shown when the section holds the key with the value ``null`` (measured, but there is no
+    number); a missing key reads "not measured".
     """
 
     key: str
     label: str
-    path: KeyPath
+    path: KeyPath | Callable[[dict[str, Any]], Any]
     fmt: str = "{:.3f}"
     target: Target | None = None
     detail: Callable[[dict[str, Any]], str | None] | None = None
@@ -324,8 +325,10 @@ VIEWS: tuple[View, ...] = (
         "parameter count.",
         "python -m benchmarks.run --only kernel",
         rows=(
-            Row("d784_depth6", "speed-up over the reference, depth 6, D = 784", (), "{:.2f}×", Target(">=", 6.0, "×")),
-            Row("d2_depth6", "speed-up over the reference, depth 6, D = 2", (), "{:.2f}×", Target(">=", 4.0, "×")),
+            Row("d784_depth6", "speed-up over the reference, depth 6, D = 784",
+                lambda s: _kernel_case(s, 784, 6, "speedup_vs_reference"), "{:.2f}×", Target(">=", 6.0, "×")),
+            Row("d2_depth6", "speed-up over the reference, depth 6, D = 2",
+                lambda s: _kernel_case(s, 2, 6, "speedup_vs_reference"), "{:.2f}×", Target(">=", 4.0, "×")),
         ),
         tables=_kernel_tables,
     ),
@@ -353,12 +356,6 @@ VIEWS: tuple[View, ...] = (
 )
 VIEWS_BY_NAME = {view.name: view for view in VIEWS}
 
-# Rows whose number is computed from the section rather than read at a path.
-_COMPUTED: dict[tuple[str, str], Callable[[dict[str, Any]], Any]] = {
-    ("kernel", "d784_depth6"): lambda s: _kernel_case(s, 784, 6, "speedup_vs_reference"),
-    ("kernel", "d2_depth6"): lambda s: _kernel_case(s, 2, 6, "speedup_vs_reference"),
-}
-
 # The README's table: (section, row key, label in the README).
 HEADLINES: tuple[tuple[str, str, str], ...] = (
     ("cartpole_fit", "test_pref_acc", "CartPole: held-out preference accuracy"),
@@ -382,11 +379,16 @@ def anchor(title: str) -> str:
     return slug.replace(" ", "-")
 
 
-def row_value(view: View, row: Row, section: dict[str, Any]) -> Any:
+def row_value(row: Row, section: dict[str, Any]) -> Any:
     """The number of ``row`` in ``section`` (``None`` when the section does not hold it)."""
-    compute = _COMPUTED.get((view.name, row.key))
-    value = compute(section) if compute is not None else lookup(section, row.path)
+    value = row.path(section) if callable(row.path) else lookup(section, row.path)
     return value if is_number(value) else None
+
+
+def title_of(name: str) -> str:
+    """The heading of a section on the results page: its view's title, else its name."""
+    view = VIEWS_BY_NAME.get(name)
+    return view.title if view is not None else name
 
 
 def _status(value: Any, target: Target | None) -> str:
@@ -396,7 +398,9 @@ def _status(value: Any, target: Target | None) -> str:
 
 
 def _missing_text(row: Row, section: dict[str, Any]) -> str:
-    parent = lookup(section, row.path[:-1]) if row.path else None
+    if callable(row.path) or not row.path:
+        return NOT_MEASURED
+    parent = lookup(section, row.path[:-1])
     held = isinstance(parent, dict) and row.path[-1] in parent and parent[row.path[-1]] is None
     return row.when_null if held else NOT_MEASURED
 
@@ -460,14 +464,13 @@ def flatten(value: Any, prefix: str = "") -> Iterator[tuple[str, Any]]:
 def render_section(name: str, section: dict[str, Any]) -> list[str]:
     """The results page's part for one section of ``results.json``."""
     view = VIEWS_BY_NAME.get(name)
-    title = view.title if view is not None else name
-    lines = [f"## {title}", ""]
+    lines = [f"## {title_of(name)}", ""]
     if view is not None:
         lines += [view.about, ""]
         if view.rows:
             rows = []
             for row in view.rows:
-                value = row_value(view, row, section)
+                value = row_value(row, section)
                 rows.append([row.label, _value_text(row, value, section), str(row.target or ""),
                              _status(value, row.target)])
             lines += table(["measure", "value", "target", ""], rows, "lrrl") + [""]
@@ -493,8 +496,7 @@ def render_page(results: dict[str, Any]) -> str:
         "`python -m benchmarks.results_page` then rewrites this page and the table in the README. A target is the "
         "level the project holds itself to; benchmarks are not tests, and a missed target is reported, not hidden.",
         "",
-        *[f"- [{VIEWS_BY_NAME[n].title if n in VIEWS_BY_NAME else n}](#{anchor(VIEWS_BY_NAME[n].title if n in VIEWS_BY_NAME else n)})"
-          for n in names],
+        *[f"- [{title_of(name)}](#{anchor(title_of(name))})" for name in names],
         "",
     ]
     for name in names:
@@ -510,7 +512,7 @@ def render_headlines(results: dict[str, Any], page_link: str = "docs/results.md"
         view = VIEWS_BY_NAME[name]
         row = next(r for r in view.rows if r.key == key)
         section = results.get(name) if isinstance(results.get(name), dict) else {}
-        value = row_value(view, row, section)
+        value = row_value(row, section)
         text = _missing_text(row, section) if value is None else row.fmt.format(value)
         rows.append([f"[{label}]({page_link}#{anchor(view.title)})", text, str(row.target or "–")])
     return "\n".join(table(["result", "value", "target"], rows, "lrr")) + "\n"

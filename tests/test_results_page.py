@@ -9,8 +9,8 @@ import shutil
 import pytest
 
 from benchmarks.results_page import (
-    README, README_END, README_START, RESULTS_JSON, RESULTS_PAGE, Target, anchor, expected_files, main, render_headlines,
-    render_page,
+    README, README_END, README_START, RESULTS_JSON, RESULTS_PAGE, Target, anchor, expected_files, main,
+    render_headlines, render_page,
 )
 from benchmarks.results_store import merge_section
 

@@ -31,6 +31,8 @@ README_END = "<!-- results:end -->"
 NOT_MEASURED = "not measured"
 
 KeyPath = tuple[str, ...]
+_OPERATORS = {">=": operator.ge, ">": operator.gt, "<=": operator.le, "<": operator.lt}
+_SIGNS = {">=": "≥", ">": ">", "<=": "≤", "<": "<"}
 
 
 @dataclass(frozen=True)
@@ -41,15 +43,12 @@ class Target:
     threshold: float
     unit: str = ""
 
-    _OPS = {">=": operator.ge, ">": operator.gt, "<=": operator.le, "<": operator.lt}
-    _SIGNS = {">=": "≥", ">": ">", "<=": "≤", "<": "<"}
-
     def met(self, value: float) -> bool:
         """Whether ``value`` reaches the target."""
-        return bool(self._OPS[self.op](value, self.threshold))
+        return bool(_OPERATORS[self.op](value, self.threshold))
 
     def __str__(self) -> str:
-        return f"{self._SIGNS[self.op]} {self.threshold:g}{self.unit}"
+        return f"{_SIGNS[self.op]} {self.threshold:g}{self.unit}"
 
 
 @dataclass(frozen=True)

@@ -22,9 +22,9 @@ from pathlib import Path
 import torch
 
 from benchmarks.results_store import RESULTS_PATH, command_line, write_section
+from ddt_lightning.checkpoints import load_checkpoint
 from ddt_lightning.cli import cli_main
 from ddt_lightning.data.npz import SPLIT_CODES
-from ddt_lightning.module import DDTRewardModel
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -48,7 +48,8 @@ def main(argv: list[str] | None = None) -> int:
 
     data = cli.datamodule
     best = cli.trainer.checkpoint_callback.best_model_path
-    model = DDTRewardModel.load_from_checkpoint(best, map_location="cpu").eval()
+    model = cli.model.cpu().eval()
+    model.load_state_dict(load_checkpoint(best)["state_dict"])
     test_images = data.image_split == SPLIT_CODES["test"]
     labels = data.image_labels[test_images]
     with torch.no_grad():
@@ -57,6 +58,9 @@ def main(argv: list[str] | None = None) -> int:
     per_digit = {int(d): float((hard[labels == d] == data.reward_table[d]).float().mean()) for d in data.digits}
 
     logger = cli.trainer.logger
+    # The diagnostics callback logs its test/* metrics (EPIC, correlations) straight to the run.
+    logged = logger.experiment.get_run(logger.run_id).data.metrics
+    metrics = {**{key: value for key, value in logged.items() if key.startswith("test/")}, **metrics}
     logger.experiment.log_metric(logger.run_id, "test/digit_acc_hard", metrics["test/digit_acc_hard"])
     logger.experiment.log_metric(logger.run_id, "fit_wall_seconds", wall)
 

@@ -37,8 +37,8 @@ def measure(settings: dict) -> dict:
     """Build the data module with ``settings`` in this process and return the memory figures (MB)."""
     import torch
 
-    from ddt_lightning.data.mnist import MNISTPreferenceDataModule
-    from ddt_lightning.data.mnist_images import load_mnist
+    from ddt_lightning.data import MNISTPreferenceDataModule
+    from ddt_lightning.envs.mnist_images import load_mnist
 
     # Read MNIST once first so imports, file cache and torchvision's one-off allocations are in the baseline.
     for train in (True, False):

@@ -20,7 +20,7 @@ import time
 import torch
 
 from ddt_lightning.cli import cli_main
-from ddt_lightning.data.npz import SPLIT_CODES
+from ddt_lightning.data import SPLIT_CODES
 from ddt_lightning.module import DDTRewardModel
 
 

@@ -27,7 +27,7 @@ from torch.utils.data import DataLoader, Dataset
 from benchmarks.timing import median_seconds
 from ddt_lightning.cli import DDTLightningCLI
 from ddt_lightning.data.batches import PairBatches
-from ddt_lightning.data.datamodules import PreferenceDataModule
+from ddt_lightning.data import PreferenceDataModule
 from ddt_lightning.module import DDTRewardModel
 from ddt_lightning.preference import bradley_terry_loss
 from ddt_lightning.threads import TorchThreads

@@ -15,7 +15,7 @@ from lightning.pytorch.cli import LightningArgumentParser, LightningCLI
 
 from ddt_lightning.checkpoints import load_checkpoint
 from ddt_lightning.checks import ConfigError, require
-from ddt_lightning.data.datamodules import PreferenceDataModule
+from ddt_lightning.data import PreferenceDataModule
 from ddt_lightning.module import DDTRewardModel
 from ddt_lightning.tracking import LogConfigToRun, MLFlowLogger
 

@@ -46,7 +46,7 @@ def datamodule_from(checkpoint: dict[str, Any], data: str | None):
     """The datamodule given by ``--data``/``--config``, else the one saved in the checkpoint by LightningCLI."""
     from lightning.pytorch.cli import instantiate_module
 
-    from ddt_lightning.data.datamodules import PreferenceDataModule
+    from ddt_lightning.data import PreferenceDataModule
 
     if data is not None:
         section = _data_section(data)

@@ -109,45 +109,70 @@ class DDTRewardModel(pl.LightningModule):
             self.log("train/loss", self._train_loss_sum / self._train_loss_count)
 
     def _eval_step(self, batch: dict[str, torch.Tensor], stage: str) -> None:
+        # Sums, not means: _eval_epoch_end adds them up over batches and then over processes.
+        if batch["mask"].shape[0] == 0:
+            return  # this process's share ran out before the others' (see ddt_lightning.data.batches)
         sums = self._epoch_sums.setdefault(stage, {})
         if "labels" in batch:
-            returns, hard_returns = self.pair_returns(batch), self.pair_returns(batch, hard=True)
             labels = batch["labels"]
+            returns = self.pair_returns(batch)
             loss = bradley_terry_loss(returns[:, 0], returns[:, 1], labels)
-            self.log(f"{stage}/loss", loss, batch_size=labels.shape[0], add_dataloader_idx=False)
-            for key, value in zip(("soft", "hard"), (returns, hard_returns)):
-                correct, count = preference_scores(value[:, 0], value[:, 1], labels)
-                sums.setdefault(f"{key}_correct", []).append(correct)
-                sums.setdefault(f"{key}_count", []).append(count)
+            pair_sums = [loss * labels.shape[0], returns.new_tensor(labels.shape[0]),
+                         *preference_scores(returns[:, 0], returns[:, 1], labels)]
+            if self.tree.has_hard_reward:
+                hard_returns = self.pair_returns(batch, hard=True)
+                pair_sums += preference_scores(hard_returns[:, 0], hard_returns[:, 1], labels)
+            sums["pairs"] = sums.get("pairs", 0) + torch.stack(pair_sums)
         else:
             predicted = snippet_returns(self(batch["states"], lead_dims=2), batch["mask"])
-            sums.setdefault("predicted_returns", []).append(predicted)
-            sums.setdefault("true_returns", []).append(batch["true_returns"])
+            sums.setdefault("returns", []).append(torch.stack((predicted, batch["true_returns"]), dim=1))
 
     def _eval_epoch_end(self, stage: str) -> None:
+        # Every process joins each collective below, also one that saw no batch of a kind, or the others would wait.
         sums = self._epoch_sums.pop(stage, {})
-        if "soft_correct" in sums:
-            for key, suffix in (("soft", ""), ("hard", "_hard")):
-                accuracy = torch.stack(sums[f"{key}_correct"]).sum() / torch.stack(sums[f"{key}_count"]).sum()
-                self.log(f"{stage}/pref_acc{suffix}", accuracy)
-        if "predicted_returns" in sums:
-            rho = spearman(torch.cat(sums["predicted_returns"]), torch.cat(sums["true_returns"]))
-            self.log(f"{stage}/return_spearman", rho)
+        num_sums = 6 if self.tree.has_hard_reward else 4
+        pair_sums = sums.get("pairs", torch.zeros(num_sums, device=self.device))
+        loss_sum, num_pairs, correct, decided, *hard = self.trainer.strategy.reduce(pair_sums, reduce_op="sum")
+        if num_pairs > 0:
+            self._log_synced(f"{stage}/loss", loss_sum / num_pairs)
+            self._log_synced(f"{stage}/pref_acc", correct / decided)
+            if hard:
+                self._log_synced(f"{stage}/pref_acc_hard", hard[0] / hard[1])
+        returns = torch.cat(sums.get("returns", [torch.zeros(0, 2, device=self.device)]))
+        returns = self._gather_processes(returns)
+        if returns.shape[0] > 0:
+            self._log_synced(f"{stage}/return_spearman", spearman(returns[:, 0], returns[:, 1]))
 
-    def validation_step(self, batch: dict[str, torch.Tensor], batch_idx: int, dataloader_idx: int = 0) -> None:
+    def _log_synced(self, name: str, value: torch.Tensor | float) -> None:
+        # Every process already holds the same all-process value: the max over processes keeps it exactly (a mean
+        # of copies could round), and sync_dist tells Lightning that the epoch metric is synced.
+        self.log(name, value, sync_dist=True, reduce_fx="max")
+
+    def _gather_processes(self, values: torch.Tensor) -> torch.Tensor:
+        # Every process's values [n_p, ...] concatenated in rank order; processes may hold different n_p.
+        if self.trainer.world_size == 1:
+            return values
+        # all_gather needs one shape on every process: pad to the longest share, then cut each back to its length.
+        lengths = self.all_gather(torch.tensor(values.shape[0], device=self.device))
+        padded = values.new_zeros(int(lengths.max()), *values.shape[1:])
+        padded[: values.shape[0]] = values
+        gathered = self.all_gather(padded)
+        return torch.cat([part[:length] for part, length in zip(gathered, lengths.tolist())])
+
+    def validation_step(self, batch: dict[str, torch.Tensor], batch_idx: int) -> None:
         """Accumulate validation loss, soft/hard preference accuracy and trajectory returns."""
         self._eval_step(batch, "val")
 
     def on_validation_epoch_end(self) -> None:
-        """Log ``val/pref_acc``, ``val/pref_acc_hard`` and ``val/return_spearman``."""
+        """Log ``val/loss``, ``val/pref_acc``, ``val/pref_acc_hard`` and ``val/return_spearman``, over all processes."""
         self._eval_epoch_end("val")
 
-    def test_step(self, batch: dict[str, torch.Tensor], batch_idx: int, dataloader_idx: int = 0) -> None:
+    def test_step(self, batch: dict[str, torch.Tensor], batch_idx: int) -> None:
         """Accumulate the same quantities on the test split."""
         self._eval_step(batch, "test")
 
     def on_test_epoch_end(self) -> None:
-        """Log the ``test/*`` metrics."""
+        """Log the ``test/*`` metrics, over all processes."""
         self._eval_epoch_end("test")
 
     def predict_step(self, batch: dict[str, torch.Tensor], batch_idx: int, dataloader_idx: int = 0) -> dict:

@@ -1,6 +1,7 @@
-"""Trajectories, snippet pairs, labels, the CartPole data module and the .npz preference file."""
+"""Trajectories, snippet pairs, labels, the gym data module, per-process loaders and the .npz preference file."""
 
 import math
+import re
 
 import numpy as np
 import pytest
@@ -8,14 +9,16 @@ import torch
 
 from ddt_lightning.data import (
     CartPoleUprightReward,
+    EnvReward,
     GymPreferenceDataModule,
     NpzPreferenceDataModule,
+    PreferenceData,
     TrajectorySet,
     label_preferences,
     load_preferences_npz,
     sample_preference_pairs,
 )
-from ddt_lightning.data.batches import PairBatches
+from ddt_lightning.data.batches import PairBatches, TrajectoryBatches, eval_loader, train_loader
 
 TINY = dict(num_trajectories=12, horizon=30, snippet_length=5, num_train_pairs=40, num_val_pairs=10,
             num_test_pairs=10, val_fraction=0.25, test_fraction=0.25, features=[0, 2])
@@ -197,3 +200,108 @@ def test_truncated_npz_is_refused(tmp_path):
 def test_bad_data_settings_fail_before_any_rollout(overrides, message):
     with pytest.raises(ValueError, match=message):
         GymPreferenceDataModule(**{**TINY, **overrides}, cache_dir=None)
+
+
+def test_an_env_without_a_default_labeller_must_name_one():
+    # CartPole's upright rule would read Pendulum's cos(theta) as a cart position: no silent default.
+    message = ("true_reward must be set for Pendulum-v1, which has no default labeller: ddt_lightning.data.EnvReward "
+               "(the env's own reward) or a TrueReward subclass of your own but got None.")
+    with pytest.raises(ValueError, match=f"^{re.escape(message)}$"):
+        GymPreferenceDataModule(**{**TINY, "features": None}, env_id="Pendulum-v1", cache_dir=None)
+
+
+def test_cartpole_without_a_labeller_gets_the_papers():
+    data = GymPreferenceDataModule(**TINY, cache_dir=None)
+    assert repr(data.true_reward) == repr(CartPoleUprightReward())
+
+
+def test_pendulum_with_its_own_reward_builds_with_named_features():
+    data = GymPreferenceDataModule(**{**TINY, "features": None}, env_id="Pendulum-v1", true_reward=EnvReward(),
+                                   cache_dir=None)
+    assert data.feature_names == ("cos_theta", "sin_theta", "angular_velocity")
+    trajectories = data.trajectories
+    assert trajectories.feature_names == ("cos_theta", "sin_theta", "angular_velocity")
+    # Pendulum's reward -(theta^2 + 0.1 theta_dot^2 + 0.001 u^2) is never positive, and cos^2 + sin^2 = 1.
+    assert bool((trajectories.true_rewards <= 0).all())
+    torch.testing.assert_close(trajectories.states[:, 0] ** 2 + trajectories.states[:, 1] ** 2,
+                               torch.ones(trajectories.states.shape[0]))
+
+
+@pytest.mark.parametrize(("env_id", "names"), [
+    ("Acrobot-v1", ("cos_theta1", "sin_theta1", "cos_theta2", "sin_theta2", "angular_velocity_1",
+                    "angular_velocity_2")),
+    ("MountainCar-v0", ("position", "velocity")),
+    ("MountainCarContinuous-v0", ("position", "velocity")),
+])
+def test_classic_control_envs_have_feature_names(env_id, names):
+    data = GymPreferenceDataModule(**{**TINY, "features": None}, env_id=env_id, true_reward=EnvReward(),
+                                   cache_dir=None)
+    assert data.feature_names == names
+
+
+def test_the_data_module_builds_named_preference_data():
+    data = GymPreferenceDataModule(**TINY, cache_dir=None)
+    built = data.data
+    assert isinstance(built, PreferenceData)
+    assert built.trajectories is data.trajectories and built.pairs is data.pairs
+    assert torch.equal(built.split, data.trajectory_split)
+
+
+def pair_ids(batch):
+    """(first state of side 0, first state of side 1) of each pair: unique, as toy states are numbered."""
+    return list(zip(batch["states"][:, 0, 0, 0].tolist(), batch["states"][:, 1, 0, 0].tolist()))
+
+
+def toy_pairs(num_pairs, snippet_length):
+    trajectories = toy_trajectories()
+    pairs = sample_preference_pairs(trajectories, torch.arange(3), num_pairs, snippet_length=snippet_length,
+                                    ties="half", generator=torch.Generator().manual_seed(0))
+    # Toy state values are 6 * trajectory + step, so these are the pair ids pair_ids() reads back.
+    first = (pairs.trajectory * 6 + pairs.start).float()
+    return trajectories, pairs, list(zip(first[:, 0].tolist(), first[:, 1].tolist()))
+
+
+@pytest.mark.parametrize("num_processes", [1, 2, 3])
+def test_eval_loader_shards_pairs_then_trajectories_without_repeats(num_processes):
+    trajectories, pairs, expected_pairs = toy_pairs(10, snippet_length=2)
+    parts = [PairBatches(trajectories, pairs), TrajectoryBatches(trajectories, torch.arange(3))]
+    loaders = [eval_loader(parts, 2, num_processes, rank) for rank in range(num_processes)]
+    seen_pairs, seen_trajectories = [], []
+    for loader in loaders:
+        batches = list(loader)
+        # Every process runs as many steps (DDP's forward may hold a collective), each of at most 2 items.
+        assert len(batches) == len(loader) == len(loaders[0])
+        assert all(batch["mask"].shape[0] <= 2 for batch in batches)
+        # One loader: the pair batches ("labels"), then the trajectory batches ("true_returns").
+        kinds = ["pairs" if "labels" in batch else "trajectories" for batch in batches]
+        assert kinds == sorted(kinds) and set(kinds) == {"pairs", "trajectories"}
+        for batch, kind in zip(batches, kinds):
+            if kind == "pairs":
+                seen_pairs += pair_ids(batch)
+            else:
+                seen_trajectories += batch["states"][:, 0, 0].tolist()
+    # Over all processes every pair and every trajectory comes exactly once.
+    assert sorted(seen_pairs) == sorted(expected_pairs)
+    assert sorted(seen_trajectories) == [0.0, 6.0, 12.0]
+
+
+@pytest.mark.parametrize("num_processes", [1, 2, 3])
+def test_train_loader_gives_each_process_as_many_distinct_pairs(num_processes):
+    trajectories, pairs, expected_pairs = toy_pairs(11, snippet_length=1)
+
+    def epoch(rank, processes):
+        loader = train_loader(PairBatches(trajectories, pairs), 3, seed=5, num_replicas=processes, rank=rank)
+        loader.sampler.set_epoch(2)
+        batches = list(loader)
+        assert len(batches) == len(loader)
+        return [pair for batch in batches for pair in pair_ids(batch)]
+
+    order = epoch(0, 1)
+    assert sorted(order) == sorted(expected_pairs)
+    shares = [epoch(rank, num_processes) for rank in range(num_processes)]
+    # 11 pairs over P processes: 11 // P each, the same count everywhere (DDP waits for every process), and
+    # process r takes items r, r + P, ... of the one-process order, so none is seen twice.
+    per_process = 11 // num_processes
+    assert [len(share) for share in shares] == [per_process] * num_processes
+    interleaved = [shares[i % num_processes][i // num_processes] for i in range(per_process * num_processes)]
+    assert interleaved == order[: per_process * num_processes]

@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 import torch
 
-from ddt_lightning.data.datamodules import GymPreferenceDataModule, PreferenceDataModule
+from ddt_lightning.data import GymPreferenceDataModule, PreferenceData, PreferenceDataModule
 from ddt_lightning.data.pairs import sample_preference_pairs
 from ddt_lightning.data.trajectories import PreferencePairs, TrajectorySet
 from ddt_lightning.diagnostics.outputs import write_diagnostics
@@ -44,8 +44,8 @@ class TinyImages(PreferenceDataModule):
         generator = torch.Generator().manual_seed(0)
         pairs = [sample_preference_pairs(trajectories, torch.nonzero(split == code).flatten(), 6, 3,
                                          generator=generator) for code in range(3)]
-        return trajectories, PreferencePairs(*(torch.cat([getattr(p, f) for p in pairs]) for f in
-                                               ("trajectory", "start", "length", "labels"))), split
+        return PreferenceData(trajectories, PreferencePairs(*(torch.cat([getattr(p, f) for p in pairs]) for f in
+                                                              ("trajectory", "start", "length", "labels"))), split)
 
 
 def test_vector_inputs_get_every_file_and_a_consistent_report(tmp_path):
@@ -93,7 +93,7 @@ class UnknownTruth(PreferenceDataModule):
         trajectories = TrajectorySet.from_padded(states, feature_names=("a", "b", "c"))
         pairs = PreferencePairs(torch.tensor([[0, 1], [2, 3], [4, 5]]), torch.zeros(3, 2, dtype=torch.long),
                                 torch.full((3, 2), 10), torch.tensor([1.0, 0.0, 1.0]))
-        return trajectories, pairs, torch.tensor([0, 0, 1, 1, 2, 2])
+        return PreferenceData(trajectories, pairs, torch.tensor([0, 0, 1, 1, 2, 2]))
 
 
 def test_without_a_true_reward_the_report_keeps_what_needs_none(tmp_path):

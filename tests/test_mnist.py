@@ -14,8 +14,7 @@ from gymnasium.utils.env_checker import check_env
 
 import ddt_lightning  # noqa: F401  (registers the env)
 from ddt_lightning.checks import require_finite
-from ddt_lightning.data.mnist import MNISTPreferenceDataModule
-from ddt_lightning.data.npz import SPLIT_CODES
+from ddt_lightning.data import SPLIT_CODES, MNISTPreferenceDataModule
 from ddt_lightning.envs import MNIST_GRIDWORLD_ID, MNISTGridworldEnv
 
 REPO = Path(__file__).resolve().parents[1]

@@ -6,7 +6,7 @@ import math
 from collections.abc import Iterator, Sequence
 
 import torch
-from torch.utils.data import BatchSampler, DataLoader, Dataset, Sampler, SequentialSampler
+from torch.utils.data import DataLoader, Dataset, DistributedSampler
 
 from ddt_lightning.data.trajectories import PreferencePairs, TrajectorySet
 
@@ -65,32 +65,89 @@ class TrajectoryBatches(Dataset):
         return batch
 
 
-class ShuffledIndexBatches(Sampler[torch.Tensor]):
-    """Yields index batches of a fresh permutation each epoch, seeded by ``(seed, epoch)``.
+class ChainedBatches(Dataset):
+    """Several whole-batch datasets as one: ``dataset[(part, indices)]`` is ``parts[part][indices]``."""
 
-    Lightning calls :meth:`set_epoch` before every epoch, so the order of epoch ``e``
-    is the same whether or not training was interrupted and resumed before it.
+    def __init__(self, parts: Sequence[Dataset]) -> None:
+        self.parts = list(parts)
+
+    def __len__(self) -> int:
+        return sum(len(part) for part in self.parts)
+
+    def __getitem__(self, key: tuple[int, torch.Tensor]) -> dict[str, torch.Tensor]:
+        part, indices = key
+        return self.parts[part][indices]
+
+
+# The samplers below subclass DistributedSampler so that Lightning keeps them as they are under DDP
+# (Trainer(use_distributed_sampler=True), the default, replaces any other sampler with a
+# DistributedSamplerWrapper, which pads each rank's share with repeated items). They shard by the
+# rank and world size they are given, and work unchanged outside a distributed run (rank 0 of 1).
+
+
+class ShuffledIndexBatches(DistributedSampler):
+    """Index batches of one rank's share of a fresh permutation each epoch, seeded by ``(seed, epoch)``.
+
+    Every rank takes the same number of items, ``num_items // num_replicas``, so every rank runs the
+    same number of steps (DDP's gradient all-reduce waits for every rank); the fewer than
+    ``num_replicas`` items left over differ each epoch.  Rank ``r`` takes items ``r, r + W, ...`` of the
+    permutation, so batch ``k`` of all ranks together is one contiguous stretch of it.  Lightning calls
+    :meth:`set_epoch` before every epoch, so the order of epoch ``e`` is the same whether or not
+    training was interrupted and resumed before it.
     """
 
-    def __init__(self, num_items: int, batch_size: int, seed: int) -> None:
-        self.num_items, self.batch_size, self.seed, self.epoch = num_items, batch_size, seed, 0
-
-    def set_epoch(self, epoch: int) -> None:
-        """Select the permutation of ``epoch``."""
-        self.epoch = epoch
+    def __init__(self, num_items: int, batch_size: int, seed: int, num_replicas: int = 1, rank: int = 0) -> None:
+        super().__init__(range(num_items), num_replicas=num_replicas, rank=rank, shuffle=True, seed=seed,
+                         drop_last=True)
+        self.num_items, self.batch_size = num_items, batch_size
 
     def __iter__(self) -> Iterator[torch.Tensor]:
         generator = torch.Generator().manual_seed((self.seed * 1_000_003 + self.epoch) % 2**63)
-        yield from torch.randperm(self.num_items, generator=generator).split(self.batch_size)
+        order = torch.randperm(self.num_items, generator=generator)
+        share = order[self.rank: self._per_rank() * self.num_replicas: self.num_replicas]
+        yield from share.split(self.batch_size)
 
     def __len__(self) -> int:
-        return math.ceil(self.num_items / self.batch_size)
+        return math.ceil(self._per_rank() / self.batch_size)
+
+    def _per_rank(self) -> int:
+        return self.num_items // self.num_replicas
 
 
-def whole_batch_loader(dataset: Dataset, batch_size: int, shuffle: bool, seed: int = 0) -> DataLoader:
-    """A DataLoader that hands the dataset one index batch at a time and passes the result through."""
-    if shuffle:
-        sampler: Sampler = ShuffledIndexBatches(len(dataset), batch_size, seed)
-    else:
-        sampler = BatchSampler(SequentialSampler(dataset), batch_size, drop_last=False)
-    return DataLoader(dataset, batch_size=None, sampler=sampler)
+class EvalIndexBatches(DistributedSampler):
+    """``(part, indices)`` batches of one rank's share of each part of a :class:`ChainedBatches`, in order.
+
+    Rank ``r`` takes items ``r, r + W, ...`` of each part, so every item is seen exactly once over all
+    ranks.  Every rank yields the same number of batches per part, each at most ``batch_size``
+    (a rank with one item fewer gets smaller ones, a rank with none empty ones): DDP's forward may
+    broadcast buffers, a collective that every rank must join.
+    """
+
+    def __init__(self, dataset: ChainedBatches, batch_size: int, num_replicas: int = 1, rank: int = 0) -> None:
+        super().__init__(dataset, num_replicas=num_replicas, rank=rank, shuffle=False)
+        self.part_sizes = [len(part) for part in dataset.parts]
+        self.batch_size = batch_size
+
+    def __iter__(self) -> Iterator[tuple[int, torch.Tensor]]:
+        for part, size in enumerate(self.part_sizes):
+            share = torch.arange(self.rank, size, self.num_replicas)
+            for indices in share.tensor_split(self._num_batches(size)):
+                yield part, indices
+
+    def __len__(self) -> int:
+        return sum(self._num_batches(size) for size in self.part_sizes)
+
+    def _num_batches(self, size: int) -> int:
+        return math.ceil(math.ceil(size / self.num_replicas) / self.batch_size)
+
+
+def train_loader(pairs: Dataset, batch_size: int, seed: int, num_replicas: int = 1, rank: int = 0) -> DataLoader:
+    """Shuffled whole batches of one rank's share of ``pairs`` (see :class:`ShuffledIndexBatches`)."""
+    sampler = ShuffledIndexBatches(len(pairs), batch_size, seed, num_replicas, rank)
+    return DataLoader(pairs, batch_size=None, sampler=sampler)
+
+
+def eval_loader(parts: Sequence[Dataset], batch_size: int, num_replicas: int = 1, rank: int = 0) -> DataLoader:
+    """One loader over one rank's share of each dataset in turn, in order (see :class:`EvalIndexBatches`)."""
+    dataset = ChainedBatches(parts)
+    return DataLoader(dataset, batch_size=None, sampler=EvalIndexBatches(dataset, batch_size, num_replicas, rank))

@@ -4,50 +4,19 @@ from __future__ import annotations
 
 from typing import Literal
 
-import numpy as np
 import torch
 
 from ddt_lightning.checks import require, require_choice, require_fraction, require_int_at_least
-from ddt_lightning.data.datamodules import PreferenceDataModule, sample_pairs_per_split
-from ddt_lightning.data.mnist_images import load_mnist, normalise_images
-from ddt_lightning.data.npz import SPLIT_CODES
+from ddt_lightning.data.base import PreferenceDataModule
 from ddt_lightning.data.pairs import check_preference_settings
-from ddt_lightning.data.trajectories import PreferencePairs, TrajectorySet
-from ddt_lightning.envs.mnist_gridworld import (
-    MNISTGridworldEnv,
-    check_digits,
-    digit_reward_table,
-    toward_terminal_actions,
-)
+from ddt_lightning.data.splits import SPLIT_CODES, PreferenceData, sample_pairs_per_split
+from ddt_lightning.data.trajectories import TrajectorySet
+from ddt_lightning.envs.mnist_gridworld import MNISTGridworldEnv, check_digits, digit_reward_table
+from ddt_lightning.envs.mnist_images import load_mnist
+from ddt_lightning.envs.policies import GRIDWORLD_POLICIES, gridworld_rollouts
 
 MODES = ("gridworld", "sequences")
-POLICIES = ("random", "epsilon_greedy")
 PIXEL_NAMES = tuple(f"pixel_{row}_{column}" for row in range(28) for column in range(28))
-
-
-def gridworld_rollouts(
-    env: MNISTGridworldEnv, num_trajectories: int, policy: str, epsilon: float, seed: int
-) -> list[list[int]]:
-    """Image ids (into ``env.images``) of the cells acted in, one list per episode.
-
-    Episode ``n`` resets with a seed drawn from ``seed``, so the data depend on the seed alone.
-    ``epsilon_greedy`` takes a random move with probability ``epsilon``, else a move toward the terminal.
-    """
-    rng = np.random.default_rng(seed)
-    episodes = []
-    for episode_seed in rng.integers(0, 2**31 - 1, size=num_trajectories):
-        _, info = env.reset(seed=int(episode_seed))
-        image_ids, done = [], False
-        while not done:
-            image_ids.append(info["image_id"])
-            if policy == "random" or rng.random() < epsilon:
-                action = int(rng.integers(4))
-            else:
-                action = int(rng.choice(toward_terminal_actions(info["position"], env.grid_size)))
-            _, _, terminated, truncated, info = env.step(action)
-            done = terminated or truncated
-        episodes.append(image_ids)
-    return episodes
 
 
 def random_sequences(
@@ -56,6 +25,20 @@ def random_sequences(
     """Random sequences of image ids in ``[0, pool_size)`` with lengths uniform in ``[min_length, max_length]``."""
     lengths = torch.randint(min_length, max_length + 1, (num_trajectories,), generator=generator)
     return [torch.randint(pool_size, (int(n),), generator=generator).tolist() for n in lengths]
+
+
+def normalise_images(parts: list[torch.Tensor]) -> torch.Tensor:
+    """uint8 image batches ``[S_k, 28, 28]`` -> one float32 tensor ``[sum S_k, 1, 28, 28]`` in [0, 1].
+
+    Each part is converted straight into its slice of one preallocated tensor, so no float copy of a
+    whole MNIST split exists beside the result.
+    """
+    states = torch.empty(sum(part.shape[0] for part in parts), 1, *parts[0].shape[1:])
+    offset = 0
+    for part in parts:
+        states[offset: offset + part.shape[0], 0].copy_(part)
+        offset += part.shape[0]
+    return states.div_(255.0)
 
 
 class MNISTPreferenceDataModule(PreferenceDataModule):
@@ -124,7 +107,7 @@ class MNISTPreferenceDataModule(PreferenceDataModule):
         self.digits = check_digits([0, 1] if digits is None else digits)
         self.reward_table = digit_reward_table(self.digits, digit_rewards)
         require_choice(mode, "mode", MODES)
-        require_choice(policy, "policy", POLICIES)
+        require_choice(policy, "policy", GRIDWORLD_POLICIES)
         require_int_at_least(grid_size, "grid_size", 2)
         require_int_at_least(max_steps, "max_steps", 1)
         require_fraction(epsilon, "epsilon")
@@ -204,7 +187,7 @@ class MNISTPreferenceDataModule(PreferenceDataModule):
                 pools[name] = (images[ids], labels[ids], ids)
         return {name: pools[name] for name in SPLIT_CODES}
 
-    def build(self) -> tuple[TrajectorySet, PreferencePairs, torch.Tensor]:
+    def build(self) -> PreferenceData:
         """Read the images, make trajectories in each split's image pool, and label pairs within each split."""
         pools = self.image_pools()
         generator = torch.Generator().manual_seed(self.seed)
@@ -240,4 +223,4 @@ class MNISTPreferenceDataModule(PreferenceDataModule):
         split = torch.tensor(episode_split)
         pairs = sample_pairs_per_split(trajectories, split, self.num_pairs, self.snippet_length, self.temperature,
                                        self.flip_rate, self.ties, generator)
-        return trajectories, pairs, split
+        return PreferenceData(trajectories, pairs, split)

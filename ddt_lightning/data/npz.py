@@ -26,8 +26,6 @@ import torch
 from ddt_lightning.checks import ConfigError, require
 from ddt_lightning.data.trajectories import PreferencePairs, TrajectorySet
 
-SPLIT_CODES = {"train": 0, "val": 1, "test": 2}
-
 
 def save_preferences_npz(
     path: str | Path, trajectories: TrajectorySet, pairs: PreferencePairs, split: torch.Tensor | None = None

@@ -92,7 +92,7 @@ class MNISTGridworldEnv(gym.Env):
         self.digits = check_digits(digits)
         self.reward_table = digit_reward_table(self.digits, digit_rewards).numpy()
         if images is None:
-            from ddt_lightning.data.mnist_images import load_mnist  # the data layer reads files; import on use
+            from ddt_lightning.envs.mnist_images import load_mnist  # imports torchvision: only when reading files
 
             images, labels = load_mnist(root, train=train, download=download)
         require(labels is not None, "labels", "given with images", None)
@@ -162,12 +162,3 @@ class MNISTGridworldEnv(gym.Env):
                 canvas[top + _FRAME:top + _FRAME + _CELL, left + _FRAME:left + _FRAME + _CELL] = cell
         return canvas
 
-
-def toward_terminal_actions(position: tuple[int, int], grid_size: int) -> list[int]:
-    """The moves that bring ``position`` one step closer to the bottom-right terminal cell."""
-    actions = []
-    if position[0] < grid_size - 1:
-        actions.append(2)
-    if position[1] < grid_size - 1:
-        actions.append(1)
-    return actions

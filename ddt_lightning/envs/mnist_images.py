@@ -29,16 +29,3 @@ def load_mnist(root: str | Path, train: bool, download: bool = True) -> tuple[to
                 f"as {raw}/<name>, or set download: true", str(root))
     return dataset.data, dataset.targets.long()
 
-
-def normalise_images(parts: list[torch.Tensor]) -> torch.Tensor:
-    """uint8 image batches ``[S_k, 28, 28]`` -> one float32 tensor ``[sum S_k, 1, 28, 28]`` in [0, 1].
-
-    Each part is converted straight into its slice of one preallocated tensor, so no float copy of a
-    whole MNIST split exists beside the result.
-    """
-    states = torch.empty(sum(part.shape[0] for part in parts), 1, *parts[0].shape[1:])
-    offset = 0
-    for part in parts:
-        states[offset: offset + part.shape[0], 0].copy_(part)
-        offset += part.shape[0]
-    return states.div_(255.0)

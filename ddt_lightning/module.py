@@ -150,14 +150,18 @@ class DDTRewardModel(pl.LightningModule):
 
     def _gather_processes(self, values: torch.Tensor) -> torch.Tensor:
         # Every process's values [n_p, ...] concatenated in rank order; processes may hold different n_p.
-        if self.trainer.world_size == 1:
+        world_size = self.trainer.world_size
+        if world_size == 1:
             return values
+        # torch.distributed directly: LightningModule.all_gather goes through a deprecated autograd-aware gather.
         # all_gather needs one shape on every process: pad to the longest share, then cut each back to its length.
-        lengths = self.all_gather(torch.tensor(values.shape[0], device=self.device))
-        padded = values.new_zeros(int(lengths.max()), *values.shape[1:])
+        lengths = [torch.zeros((), dtype=torch.long, device=values.device) for _ in range(world_size)]
+        torch.distributed.all_gather(lengths, torch.tensor(values.shape[0], device=values.device))
+        padded = values.new_zeros(int(max(lengths)), *values.shape[1:])
         padded[: values.shape[0]] = values
-        gathered = self.all_gather(padded)
-        return torch.cat([part[:length] for part, length in zip(gathered, lengths.tolist())])
+        parts = [torch.empty_like(padded) for _ in range(world_size)]
+        torch.distributed.all_gather(parts, padded)
+        return torch.cat([part[: int(length)] for part, length in zip(parts, lengths)])
 
     def validation_step(self, batch: dict[str, torch.Tensor], batch_idx: int) -> None:
         """Accumulate validation loss, soft/hard preference accuracy and trajectory returns."""

@@ -2,6 +2,7 @@
 
 import math
 import re
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -305,3 +306,24 @@ def test_train_loader_gives_each_process_as_many_distinct_pairs(num_processes):
     assert [len(share) for share in shares] == [per_process] * num_processes
     interleaved = [shares[i % num_processes][i // num_processes] for i in range(per_process * num_processes)]
     assert interleaved == order[: per_process * num_processes]
+
+
+def test_each_process_of_a_trainer_gets_its_own_share_of_every_loader():
+    data = GymPreferenceDataModule(**TINY, cache_dir=None)
+    seen = {"val": [], "test": [], "predict": [], "train": []}
+    for rank in range(2):
+        # What the data module reads of its Trainer: the number of processes, this one's rank, and a broadcast.
+        data.trainer = SimpleNamespace(world_size=2, global_rank=rank,
+                                       strategy=SimpleNamespace(broadcast=lambda value: value))
+        for name, loader in (("val", data.val_dataloader()), ("test", data.test_dataloader()),
+                             ("predict", data.predict_dataloader()), ("train", data.train_dataloader())):
+            for batch in loader:
+                kind = "labels" if "labels" in batch else "true_returns"
+                seen[name] += [(kind, *row) for row in batch["states"].flatten(start_dim=1).tolist()]
+    data.trainer = None
+    for name in ("val", "test"):
+        # Between them the two processes score each pair and each trajectory of the split exactly once.
+        expected = TINY[f"num_{name}_pairs"] + len(data.split_trajectory_ids(name))
+        assert len(seen[name]) == len(set(seen[name])) == expected
+    assert len(seen["predict"]) == len(set(seen["predict"])) == len(data.split_trajectory_ids("test"))
+    assert len(seen["train"]) == len(set(seen["train"])) == TINY["num_train_pairs"]

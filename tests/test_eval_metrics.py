@@ -46,7 +46,8 @@ def run_cli(args: list[str], cwd: Path) -> str:
 
 @pytest.mark.slow
 def test_ddp_fit_logs_one_run_and_validates_like_one_process(tmp_path):
-    run_cli(["fit", "--config", CARTPOLE, *TINY, *SMALL_EVAL_BATCHES, "--trainer.max_epochs", "1", *DDP], tmp_path)
+    # A high learning rate, so that two tiny epochs learn enough for accuracies away from 0 and 1.
+    run_cli(["fit", "--config", CARTPOLE, *TINY, *SMALL_EVAL_BATCHES, "--model.lr", "0.1", *DDP], tmp_path)
     client = MlflowClient(f"sqlite:///{tmp_path}/mlruns/mlflow.db")
     (run,) = client.search_runs([client.get_experiment_by_name("cartpole").experiment_id])
     assert run.info.status == "FINISHED"

@@ -51,9 +51,10 @@ def test_ddp_fit_logs_one_run_and_validates_like_one_process(tmp_path):
     client = MlflowClient(f"sqlite:///{tmp_path}/mlruns/mlflow.db")
     (run,) = client.search_runs([client.get_experiment_by_name("cartpole").experiment_id])
     assert run.info.status == "FINISHED"
-    # The diagnostics are written once, by the first process: one value of each of their metrics, and their files.
-    for key in ("test/pref_acc", "test/epic_distance", "test/reliance_pole_angle", "val/pref_acc"):
+    # The test and the diagnostics are written once, by the first process: one value of each of their metrics.
+    for key in ("test/pref_acc", "test/epic_distance", "test/reliance_pole_angle"):
         assert len(client.get_metric_history(run.info.run_id, key)) == 1
+    assert len(client.get_metric_history(run.info.run_id, "val/pref_acc")) == 2  # one per epoch
     artifacts = {artifact.path for artifact in client.list_artifacts(run.info.run_id)}
     assert {"figures", "alignment", "tree.txt", "tree.json", "config.yaml"} <= artifacts
 

@@ -262,7 +262,7 @@ def toy_pairs(num_pairs, snippet_length):
     return trajectories, pairs, list(zip(first[:, 0].tolist(), first[:, 1].tolist()))
 
 
-@pytest.mark.parametrize("num_processes", [1, 2, 3, 4])  # with 4, one process has no trajectory to score
+@pytest.mark.parametrize("num_processes", [1, 2, 3, 4, 5])  # with 4 and 5, some have no trajectory to score
 def test_eval_loader_shards_pairs_then_trajectories_without_repeats(num_processes):
     trajectories, pairs, expected_pairs = toy_pairs(10, snippet_length=2)
     parts = [PairBatches(trajectories, pairs), TrajectoryBatches(trajectories, torch.arange(3))]

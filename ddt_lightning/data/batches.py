@@ -117,10 +117,10 @@ class ShuffledIndexBatches(DistributedSampler):
 class EvalIndexBatches(DistributedSampler):
     """``(part, indices)`` batches of one rank's share of each part of a :class:`ChainedBatches`, in order.
 
-    Rank ``r`` takes items ``r, r + W, ...`` of each part, so every item is seen exactly once over all
-    ranks.  Every rank yields the same number of batches per part, each at most ``batch_size``
-    (a rank with one item fewer gets smaller ones, a rank with none empty ones): DDP's forward may
-    broadcast buffers, a collective that every rank must join.
+    Rank ``r`` takes items ``r, r + W, ...`` of each part, in batches of ``batch_size`` (the last one
+    smaller), so every item is seen exactly once over all ranks.  A rank whose share needs fewer
+    batches than the largest share ends the part with empty batches: every rank runs the same number
+    of steps, because DDP's forward may broadcast buffers, a collective that every rank must join.
     """
 
     def __init__(self, dataset: ChainedBatches, batch_size: int, num_replicas: int = 1, rank: int = 0) -> None:
@@ -130,14 +130,17 @@ class EvalIndexBatches(DistributedSampler):
 
     def __iter__(self) -> Iterator[tuple[int, torch.Tensor]]:
         for part, size in enumerate(self.part_sizes):
-            share = torch.arange(self.rank, size, self.num_replicas)
-            for indices in share.tensor_split(self._num_batches(size)):
+            share = torch.arange(size)[self.rank:: self.num_replicas]
+            batches = list(share.split(self.batch_size)) if share.numel() else []
+            batches += [share[:0]] * (self._num_batches(size) - len(batches))
+            for indices in batches:
                 yield part, indices
 
     def __len__(self) -> int:
         return sum(self._num_batches(size) for size in self.part_sizes)
 
     def _num_batches(self, size: int) -> int:
+        # The batches of the largest share, ceil(size / W) items.
         return math.ceil(math.ceil(size / self.num_replicas) / self.batch_size)
 
 

@@ -99,8 +99,8 @@ class PreferenceDataModule(pl.LightningDataModule):
         """Shuffled batches of this process's share of the training pairs, in an order fixed by the seed and epoch."""
         pairs = PairBatches(self.trajectories, self.split_pairs("train"))
         num_processes, rank = self._processes()
-        require(len(pairs) >= num_processes, "num_train_pairs", f">= the {num_processes} training processes",
-                len(pairs))
+        require(len(pairs) >= num_processes, "the number of training pairs",
+                f">= the number of processes ({num_processes})", len(pairs))
         seed = torch.initial_seed()
         if self.trainer is not None:
             # Every process must shuffle alike, or pairs would be skipped and repeated across processes.

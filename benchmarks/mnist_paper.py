@@ -24,7 +24,7 @@ import torch
 from benchmarks.results_store import RESULTS_PATH, command_line, write_section
 from ddt_lightning.checkpoints import load_checkpoint
 from ddt_lightning.cli import cli_main
-from ddt_lightning.data.npz import SPLIT_CODES
+from ddt_lightning.data import SPLIT_CODES
 
 
 def main(argv: list[str] | None = None) -> int:

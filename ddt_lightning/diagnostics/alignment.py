@@ -1,20 +1,25 @@
-"""The alignment report: how closely a trained tree's reward matches the true reward on held-out data."""
+"""The alignment report: how closely a trained reward matches the true reward on held-out data.
+
+:func:`alignment_report` computes the numbers as a plain dict (the layout of ``alignment/report.json``) and
+:func:`headline_metrics` flattens its headline numbers into ``test/*`` metrics. The hard-reward numbers
+(``hard`` accuracy and EPIC, soft against hard) are there only for a network with a hard reward.
+"""
 
 from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass
 from typing import Any
 
 import torch
 
 from ddt_lightning.data.batches import PairBatches, TrajectoryBatches
-from ddt_lightning.data.trajectories import PreferencePairs, TrajectorySet
 from ddt_lightning.diagnostics.epic import StateReward, epic_distance
+from ddt_lightning.diagnostics.held_out import HeldOutData
 from ddt_lightning.diagnostics.reliance import feature_reliance, reliance_findings
 from ddt_lightning.metrics import kendall_tau, pearson, spearman
 from ddt_lightning.preference import preference_scores, snippet_returns
+from ddt_lightning.reward_nets import RewardNet
 from ddt_lightning.tree import SoftDecisionTree
 
 # Kendall's tau is O(N^2) in memory, so per-state correlations use at most this many states.
@@ -23,56 +28,6 @@ MAX_CORRELATION_STATES = 2000
 EPIC_COVERAGE_STATES = 512
 # Finite-difference step for the true reward's sensitivity, as a fraction of each feature's spread.
 TRUE_REWARD_STEP = 0.05
-
-
-@dataclass(frozen=True)
-class HeldOutData:
-    """What the diagnostics read from a datamodule: the trajectories and the ids of each split's parts.
-
-    Attributes:
-        trajectories: every trajectory of every split.
-        train_states: ids ``[Ntr]`` of the training states (valid steps).
-        test_states: ids ``[Nte]`` of the held-out (test) states.
-        test_trajectories: ids of the test trajectories.
-        test_pairs: the test preference pairs.
-        transitions: ``[M, 2]`` state ids of consecutive held-out steps ``(s_t, s_t+1)``.
-        state_true_reward: the stored true reward of each state ``[S]`` (``None`` when unknown).
-        feature_names: one name per flattened input feature.
-    """
-
-    trajectories: TrajectorySet
-    train_states: torch.Tensor
-    test_states: torch.Tensor
-    test_trajectories: torch.Tensor
-    test_pairs: PreferencePairs
-    transitions: torch.Tensor
-    state_true_reward: torch.Tensor | None
-    feature_names: tuple[str, ...]
-
-
-def _valid_state_ids(trajectories: TrajectorySet, trajectory_ids: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """State ids of the valid steps of some trajectories, and ids of their consecutive-step transitions ``[M, 2]``."""
-    index = trajectories.state_index[trajectory_ids]
-    steps = torch.arange(trajectories.horizon)
-    valid = steps < trajectories.lengths[trajectory_ids, None]
-    has_next = steps[:-1] < (trajectories.lengths[trajectory_ids, None] - 1)
-    transitions = torch.stack((index[:, :-1][has_next], index[:, 1:][has_next]), dim=-1)
-    return index[valid], transitions
-
-
-def held_out_data(datamodule: Any) -> HeldOutData:
-    """Collect the training and test parts of a :class:`~ddt_lightning.data.PreferenceDataModule`."""
-    trajectories = datamodule.trajectories
-    train_states, _ = _valid_state_ids(trajectories, datamodule.split_trajectory_ids("train"))
-    test_ids = datamodule.split_trajectory_ids("test")
-    test_states, transitions = _valid_state_ids(trajectories, test_ids)
-    state_true_reward = None
-    if trajectories.true_rewards is not None:
-        valid = torch.arange(trajectories.horizon) < trajectories.lengths[:, None]
-        state_true_reward = torch.zeros(trajectories.states.shape[0])
-        state_true_reward[trajectories.state_index[valid]] = trajectories.true_rewards[valid].float()
-    return HeldOutData(trajectories, train_states, test_states, test_ids, datamodule.split_pairs("test"),
-                       transitions, state_true_reward, tuple(datamodule.feature_names))
 
 
 def _subsample(ids: torch.Tensor, count: int, seed: int) -> torch.Tensor:
@@ -92,74 +47,86 @@ def _correlations(predicted: torch.Tensor, true: torch.Tensor) -> dict[str, floa
             "kendall": _finite_or_none(kendall_tau(predicted, true))}
 
 
-def nearest_class_value(tree: SoftDecisionTree, rewards: torch.Tensor) -> torch.Tensor:
-    """Round each reward ``[N]`` to the nearest of the tree's class values."""
-    return tree.class_values[(rewards[:, None] - tree.class_values[None, :]).abs().argmin(-1)]
+def _rewards(net: RewardNet) -> dict[str, Callable[[torch.Tensor], torch.Tensor]]:
+    """The network's readings of a state: ``soft`` always, ``hard`` where it has one."""
+    return {"soft": net, "hard": net.hard_reward} if net.has_hard_reward else {"soft": net}
+
+
+def round_to_values(rewards: torch.Tensor, values: torch.Tensor) -> torch.Tensor:
+    """Round each reward ``[N]`` to the nearest of ``values [V]``."""
+    return values[(rewards[:, None] - values[None, :]).abs().argmin(-1)]
+
+
+def hard_reward_values(net: RewardNet, hard: torch.Tensor) -> torch.Tensor:
+    """The values a hard reward can take: a tree's class values, else the distinct values seen in ``hard``."""
+    return net.class_values if isinstance(net, SoftDecisionTree) else torch.unique(hard)
 
 
 @torch.no_grad()
-def held_out_returns(tree: SoftDecisionTree, data: HeldOutData) -> tuple[torch.Tensor, torch.Tensor]:
-    """Predicted and true returns ``[N]`` of the held-out trajectories."""
+def held_out_returns(net: RewardNet, data: HeldOutData) -> tuple[torch.Tensor, torch.Tensor]:
+    """Predicted (soft) and true returns ``[N]`` of the held-out trajectories."""
     ids = data.test_trajectories
     batch = TrajectoryBatches(data.trajectories, ids)[torch.arange(ids.numel())]
-    return snippet_returns(tree(batch["states"].flatten(2)), batch["mask"]), batch["true_returns"]
+    return snippet_returns(net(batch["states"].flatten(2)), batch["mask"]), batch["true_returns"]
 
 
 @torch.no_grad()
 def alignment_report(
-    tree: SoftDecisionTree,
+    net: RewardNet,
     data: HeldOutData,
     true_state_reward: Callable[[torch.Tensor], torch.Tensor | None] | None = None,
     gamma: float = 0.99,
     seed: int = 0,
 ) -> dict[str, Any]:
-    """Soft/hard preference accuracy, return and per-state correlations, EPIC, feature reliance, soft vs hard.
+    """Preference accuracy, return and per-state correlations, EPIC, feature reliance, and soft against hard.
 
     ``true_state_reward`` maps states ``[N, *S]`` to the true reward (or ``None``); it is needed only
     for the true reward's feature reliance.  Everything else uses the stored true rewards.
     """
     trajectories = data.trajectories
-    states = trajectories.states
-    flat = states.flatten(1)
-    report: dict[str, Any] = {"held_out": "test split", "num_test_states": int(data.test_states.numel()),
+    flat = trajectories.states.flatten(1)
+    rewards = _rewards(net)
+    report: dict[str, Any] = {"held_out": "test split", "reward_net": type(net).__name__,
+                              "num_test_states": int(data.test_states.numel()),
                               "num_test_trajectories": int(data.test_trajectories.numel())}
 
     pairs = PairBatches(trajectories, data.test_pairs)[torch.arange(len(data.test_pairs))]
     accuracy = {}
-    for name, reward in (("soft", tree), ("hard", tree.hard_reward)):
+    for name, reward in rewards.items():
         returns = snippet_returns(reward(pairs["states"].flatten(3)), pairs["mask"])
         correct, count = preference_scores(returns[:, 0], returns[:, 1], pairs["labels"])
         accuracy[name] = float(correct / count)
     report["pref_acc"] = accuracy
 
     if data.state_true_reward is not None:
-        report["returns"] = _correlations(*held_out_returns(tree, data))
+        report["returns"] = _correlations(*held_out_returns(net, data))
         sample = _subsample(data.test_states, MAX_CORRELATION_STATES, seed)
-        report["state_rewards"] = _correlations(tree(flat[sample]), data.state_true_reward[sample])
+        report["state_rewards"] = _correlations(net(flat[sample]), data.state_true_reward[sample])
         coverage = _subsample(data.test_states, EPIC_COVERAGE_STATES, seed + 1)
         # Both rewards are functions of the state, looked up by state id.
         true_of_ids = StateReward(lambda ids: data.state_true_reward[ids])
         epic = {}
-        for name, reward in (("soft", tree), ("hard", tree.hard_reward)):
+        for name, reward in rewards.items():
             learned_of_ids = StateReward(lambda ids, reward=reward: reward(flat[ids]))
             epic[name] = _finite_or_none(epic_distance(learned_of_ids, true_of_ids, data.transitions[:, 0],
                                                        data.transitions[:, 1], coverage, gamma))
         report["epic_distance"] = {**epic, "gamma": gamma, "coverage_states": int(coverage.numel()),
                                    "transitions": int(data.transitions.shape[0])}
 
-    test_flat = flat[data.test_states]
-    soft, hard = tree(test_flat), tree.hard_reward(test_flat)
-    report["soft_vs_hard"] = {
-        "agreement": float((nearest_class_value(tree, soft) == hard).double().mean()),
-        "mean_gap": float((soft - hard).abs().double().mean()),
-    }
+    if net.has_hard_reward:
+        test_flat = flat[data.test_states]
+        soft, hard = net(test_flat), net.hard_reward(test_flat)
+        report["soft_vs_hard"] = {
+            "agreement": float((round_to_values(soft, hard_reward_values(net, hard)) == hard).double().mean()),
+            "mean_gap": float((soft - hard).abs().double().mean()),
+        }
 
     if len(trajectories.state_shape) == 1:
-        report["feature_reliance"] = _reliance_section(tree, data, true_state_reward)
+        report["feature_reliance"] = _reliance_section(net, data, true_state_reward)
     return report
 
 
-def _reliance_section(tree: SoftDecisionTree, data: HeldOutData,
+def _reliance_section(net: RewardNet, data: HeldOutData,
                       true_state_reward: Callable[[torch.Tensor], torch.Tensor | None] | None) -> dict[str, Any]:
     """Reliance shares of the learned and true reward on held-out states and over the data's range."""
     names = data.feature_names
@@ -170,8 +137,8 @@ def _reliance_section(tree: SoftDecisionTree, data: HeldOutData,
     box = low + torch.rand(held_out.shape, generator=generator, dtype=held_out.dtype) * (high - low)
     section: dict[str, Any] = {"method": "share of mean |dr/dx_f| * std(x_f); true reward by central differences "
                                          f"with step {TRUE_REWARD_STEP} * std(x_f)"}
-    learned = feature_reliance(tree, held_out, spread)
-    learned_box = feature_reliance(tree, box, spread)
+    learned = feature_reliance(net, held_out, spread)
+    learned_box = feature_reliance(net, box, spread)
     true = true_box = None
     if true_state_reward is not None and true_state_reward(held_out[:1]) is not None:
         true = feature_reliance(true_state_reward, held_out, spread, finite_difference=TRUE_REWARD_STEP)
@@ -199,53 +166,16 @@ def headline_metrics(report: dict[str, Any], prefix: str = "test/") -> dict[str,
     metrics = {}
     if "epic_distance" in report:
         metrics["epic_distance"] = report["epic_distance"]["soft"]
-        metrics["epic_distance_hard"] = report["epic_distance"]["hard"]
+        if "hard" in report["epic_distance"]:
+            metrics["epic_distance_hard"] = report["epic_distance"]["hard"]
     for section, name in (("returns", "return"), ("state_rewards", "reward")):
         for key, value in report.get(section, {}).items():
             if not (section == "returns" and key == "spearman"):  # the module logs test/return_spearman
                 metrics[f"{name}_{key}"] = value
-    metrics["soft_hard_agreement"] = report["soft_vs_hard"]["agreement"]
-    metrics["soft_hard_gap"] = report["soft_vs_hard"]["mean_gap"]
+    if "soft_vs_hard" in report:
+        metrics["soft_hard_agreement"] = report["soft_vs_hard"]["agreement"]
+        metrics["soft_hard_gap"] = report["soft_vs_hard"]["mean_gap"]
     reliance = report.get("feature_reliance", {}).get("held_out_states", {})
     for name, share in (reliance.get("learned") or {}).items():
         metrics[f"reliance_{name}"] = share
     return {f"{prefix}{key}": float(value) for key, value in metrics.items() if value is not None}
-
-
-def _fmt(value: Any) -> str:
-    if value is None:
-        return "undefined"
-    return f"{value:.3f}" if isinstance(value, float) else str(value)
-
-
-def report_markdown(report: dict[str, Any], title: str = "Alignment report") -> str:
-    """A short Markdown summary of :func:`alignment_report`."""
-    lines = [f"# {title}", "", f"Held-out data: {report['held_out']} ({report['num_test_trajectories']} "
-             f"trajectories, {report['num_test_states']} states).", "", "| measure | soft | hard |", "|---|---|---|",
-             f"| preference accuracy | {_fmt(report['pref_acc']['soft'])} | {_fmt(report['pref_acc']['hard'])} |"]
-    if "epic_distance" in report:
-        epic = report["epic_distance"]
-        lines.append(f"| EPIC distance to the true reward (0 same, 1 opposite) | {_fmt(epic['soft'])} | "
-                     f"{_fmt(epic['hard'])} |")
-    lines += ["", f"Soft and hard rewards agree (soft rounded to the nearest class) on "
-              f"{report['soft_vs_hard']['agreement']:.1%} of held-out states; mean gap "
-              f"{report['soft_vs_hard']['mean_gap']:.3f}.", ""]
-    if "returns" in report:
-        lines += ["| correlation with the true reward | Pearson | Spearman | Kendall |", "|---|---|---|---|"]
-        for section, label in (("returns", "held-out trajectory returns"), ("state_rewards", "per-state rewards")):
-            values = report[section]
-            lines.append(f"| {label} | {_fmt(values['pearson'])} | {_fmt(values['spearman'])} | "
-                         f"{_fmt(values['kendall'])} |")
-        lines.append("")
-    if "feature_reliance" in report:
-        reliance = report["feature_reliance"]
-        held, box = reliance["held_out_states"], reliance["data_range"]
-        lines += ["## Feature reliance", "", f"Method: {reliance['method']}.", "",
-                  "| feature | learned (held-out) | true (held-out) | learned (data range) | true (data range) |",
-                  "|---|---|---|---|---|"]
-        for name in held["learned"]:
-            row = [held["learned"][name], (held["true"] or {}).get(name, "n/a"), box["learned"][name],
-                   (box["true"] or {}).get(name, "n/a")]
-            lines.append(f"| {name} | " + " | ".join(_fmt(v) for v in row) + " |")
-        lines += ["", *[f"- {finding}" for finding in reliance["findings"]], ""]
-    return "\n".join(lines)

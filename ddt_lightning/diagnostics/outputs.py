@@ -1,8 +1,15 @@
-"""Write every diagnostic of a trained tree to a folder: figures, rules, tree.json and the alignment report."""
+"""Write every diagnostic of a trained reward network to a folder: figures, the alignment report and tree files.
+
+Figures that read the reward itself (reward maps, returns, per-class rewards) are drawn for any
+:class:`~ddt_lightning.reward_nets.RewardNet`. Those that read a tree's nodes (the tree diagram,
+routing, pixel-toggle and weight maps) and the tree files (``tree.txt``, ``tree.json``) need a
+:class:`~ddt_lightning.tree.SoftDecisionTree`; for another network they are skipped with one note.
+"""
 
 from __future__ import annotations
 
 import json
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -11,13 +18,9 @@ import torch
 from matplotlib.figure import Figure
 
 from ddt_lightning.checks import require
-from ddt_lightning.diagnostics.alignment import (
-    alignment_report,
-    headline_metrics,
-    held_out_data,
-    held_out_returns,
-    report_markdown,
-)
+from ddt_lightning.diagnostics.alignment import alignment_report, headline_metrics, held_out_returns
+from ddt_lightning.diagnostics.held_out import HeldOutData, held_out_data
+from ddt_lightning.diagnostics.markdown import report_markdown
 from ddt_lightning.diagnostics.node_maps import feature_grid, pixel_toggle_maps, routing_grids, weight_maps
 from ddt_lightning.diagnostics.plots import (
     plot_class_rewards,
@@ -29,104 +32,159 @@ from ddt_lightning.diagnostics.plots import (
 )
 from ddt_lightning.diagnostics.rules import rules_text, save_tree_json
 from ddt_lightning.diagnostics.tree_diagram import plot_tree_pages
+from ddt_lightning.reward_nets import RewardNet
 from ddt_lightning.tree import SoftDecisionTree
 
 # Training states drawn over the routing maps (more only hide the map).
 MAX_OVERLAY_POINTS = 2000
 
 
+def tree_only_note(net: RewardNet) -> str:
+    """The one line that says which diagnostics a network that is not a tree goes without."""
+    return (f"Tree figures, rules and tree.json need a SoftDecisionTree; {type(net).__name__} is not one, "
+            "so they are skipped.")
+
+
 @dataclass(frozen=True)
 class Diagnostics:
-    """What :func:`write_diagnostics` produced: file paths relative to the folder, headline metrics, the rules."""
+    """What :func:`write_diagnostics` produced.
+
+    Attributes:
+        files: paths of the written files, relative to the folder.
+        metrics: the headline numbers as ``test/*`` metrics.
+        rules: the tree as text (``tree.txt``); empty for a network that is not a tree.
+        report: the alignment report (``alignment/report.json``).
+        notes: one line per diagnostic that was skipped, and why.
+    """
 
     files: list[str]
     metrics: dict[str, float]
     rules: str
     report: dict[str, Any]
+    notes: tuple[str, ...] = ()
 
 
-def _save(figure: Figure, folder: Path, name: str, files: list[str]) -> None:
-    path = folder / name
-    path.parent.mkdir(parents=True, exist_ok=True)
-    figure.savefig(path, dpi=100)
-    files.append(name)
+def _tree_pages(pages: list[Figure]) -> Iterator[tuple[str, Figure]]:
+    for page, figure in enumerate(pages):
+        yield ("figures/tree.png" if page == 0 else f"figures/tree_page{page}.png"), figure
+
+
+@torch.no_grad()
+def _image_figures(net: RewardNet, datamodule: Any, data: HeldOutData) -> Iterator[tuple[str, Figure]]:
+    """Pixel-toggle and weight maps and the tree diagram (a tree only), and the mean reward per class."""
+    states = data.trajectories.states
+    train = states[data.train_states]
+    if isinstance(net, SoftDecisionTree):
+        toggles = pixel_toggle_maps(net, train.mean(0), on_value=float(train.max()), off_value=float(train.min()))
+        yield "figures/pixel_toggle.png", plot_pixel_toggle_maps(toggles)
+        yield "figures/weight_maps.png", plot_weight_maps(weight_maps(net, data.trajectories.state_shape))
+        bound = float(toggles.abs().max()) or 1.0
+        yield from _tree_pages(plot_tree_pages(net, toggles, map_label="P(left | pixel on) − P(left | off)",
+                                               cmap="RdBu_r", value_range=(-bound, bound)))
+    labels = datamodule.state_labels
+    if labels is not None:
+        ids = data.test_states
+        true = data.state_true_reward[ids] if data.state_true_reward is not None else None
+        yield "figures/class_rewards.png", plot_class_rewards(labels[ids], net(states[ids].flatten(1)), true)
+
+
+@torch.no_grad()
+def _map_figures(net: RewardNet, datamodule: Any, data: HeldOutData, map_features: tuple[int, int],
+                 resolution: int) -> Iterator[tuple[str, Figure]]:
+    """Maps over two features: routing maps and the tree diagram (a tree only), and the reward maps."""
+    train = data.trajectories.states[data.train_states]
+    first, second = map_features
+    x_axis, y_axis, grid = feature_grid(train, (first, second), resolution)
+    axis_names = (data.feature_names[first], data.feature_names[second])
+    value_range = None
+    if isinstance(net, SoftDecisionTree):
+        maps = routing_grids(net, grid)
+        overlay = train[torch.randperm(train.shape[0], generator=torch.Generator().manual_seed(0))
+                        [:MAX_OVERLAY_POINTS]][:, [first, second]]
+        yield "figures/routing_maps.png", plot_routing_maps(maps, x_axis, y_axis, axis_names, overlay)
+        extent = (float(x_axis[0]), float(x_axis[-1]), float(y_axis[0]), float(y_axis[-1]))
+        yield from _tree_pages(plot_tree_pages(net, maps, extent=extent, axis_labels=axis_names))
+        value_range = (float(net.class_values.min()), float(net.class_values.max()))
+    hard = net.hard_reward(grid) if net.has_hard_reward else None
+    yield "figures/reward_maps.png", plot_reward_maps(net(grid), hard, datamodule.true_state_reward(grid), x_axis,
+                                                      y_axis, axis_names, value_range)
+
+
+def diagnostic_figures(
+    net: RewardNet,
+    datamodule: Any,
+    data: HeldOutData | None = None,
+    map_features: tuple[int, int] = (0, 1),
+    resolution: int = 120,
+) -> Iterator[tuple[str, Figure]]:
+    """Every figure of the diagnostics, one at a time, as ``(path under the folder, figure)``.
+
+    ``data`` is :func:`held_out_data` of ``datamodule`` (collected here when not given).  Vector
+    states get maps over the two ``map_features``; image states ``(C, H, W)`` get per-pixel maps.
+    """
+    net = net.eval()
+    data = held_out_data(datamodule) if data is None else data
+    state_shape = data.trajectories.state_shape
+    require(len(state_shape) in (1, 3), "state_shape", "a vector (D,) or an image (C, H, W)", state_shape)
+    if len(state_shape) == 3:
+        yield from _image_figures(net, datamodule, data)
+    elif state_shape[0] >= 2:
+        yield from _map_figures(net, datamodule, data, map_features, resolution)
+    if data.state_true_reward is not None:
+        with torch.no_grad():
+            yield "figures/returns_scatter.png", plot_returns_scatter(*held_out_returns(net, data))
+
+
+def _write_tree_files(tree: SoftDecisionTree, data: HeldOutData, folder: Path) -> str:
+    """Write ``tree.txt`` and ``tree.json`` (features standardised over the training states); return the rules."""
+    train = data.trajectories.states[data.train_states].flatten(1)
+    mean, std = train.mean(0), train.std(0)
+    rules = rules_text(tree, data.feature_names, mean, std)
+    (folder / "tree.txt").write_text(rules)
+    save_tree_json(folder / "tree.json", tree, feature_names=data.feature_names, feature_mean=mean, feature_std=std)
+    return rules
 
 
 @torch.no_grad()
 def write_diagnostics(
-    tree: SoftDecisionTree,
+    net: RewardNet,
     datamodule: Any,
     out_dir: str | Path,
     map_features: tuple[int, int] = (0, 1),
     resolution: int = 120,
     gamma: float = 0.99,
 ) -> Diagnostics:
-    """Write figures under ``figures/``, ``tree.txt``, ``tree.json`` and ``alignment/report.{json,md}``.
+    """Write figures under ``figures/``, ``alignment/report.{json,md}`` and, for a tree, ``tree.txt`` and ``tree.json``.
 
-    ``datamodule`` is the :class:`~ddt_lightning.data.PreferenceDataModule` the tree was trained on;
-    held-out numbers use its test split.  ``map_features`` picks the two features of the 2-D maps
-    for low-dimensional inputs.
+    ``datamodule`` is the :class:`~ddt_lightning.data.PreferenceDataModule` the network was trained
+    on; held-out numbers use its test split.  ``map_features`` picks the two features of the 2-D
+    maps for low-dimensional inputs.
     """
-    tree = tree.eval()
+    net = net.eval()
     folder = Path(out_dir)
     folder.mkdir(parents=True, exist_ok=True)
     data = held_out_data(datamodule)
-    states = data.trajectories.states
-    state_shape = data.trajectories.state_shape
-    names = data.feature_names
-    train = states[data.train_states]
     files: list[str] = []
-
-    flat_train = train.flatten(1)
-    mean, std = flat_train.mean(0), flat_train.std(0)
-    rules = rules_text(tree, names, mean, std)
-    (folder / "tree.txt").write_text(rules)
-    save_tree_json(folder / "tree.json", tree, feature_names=names, feature_mean=mean, feature_std=std)
-    files += ["tree.txt", "tree.json"]
-
-    if len(state_shape) == 3:
-        baseline = train.mean(0)
-        toggles = pixel_toggle_maps(tree, baseline, on_value=float(train.max()), off_value=float(train.min()))
-        bound = float(toggles.abs().max()) or 1.0
-        pages = plot_tree_pages(tree, toggles, map_label="P(left | pixel on) − P(left | off)", cmap="RdBu_r",
-                                value_range=(-bound, bound))
-        _save(plot_pixel_toggle_maps(toggles), folder, "figures/pixel_toggle.png", files)
-        _save(plot_weight_maps(weight_maps(tree, state_shape)), folder, "figures/weight_maps.png", files)
-        labels = datamodule.state_labels
-        if labels is not None:
-            ids = data.test_states
-            true = data.state_true_reward[ids] if data.state_true_reward is not None else None
-            _save(plot_class_rewards(labels[ids], tree(states[ids].flatten(1)), true), folder,
-                  "figures/class_rewards.png", files)
+    rules, notes = "", ()
+    if isinstance(net, SoftDecisionTree):
+        rules = _write_tree_files(net, data, folder)
+        files += ["tree.txt", "tree.json"]
     else:
-        require(len(state_shape) == 1, "state_shape", "a vector (D,) or an image (C, H, W)", state_shape)
-        pages = []
-        if state_shape[0] >= 2:
-            first, second = map_features
-            x_axis, y_axis, grid = feature_grid(train, (first, second), resolution)
-            maps = routing_grids(tree, grid)
-            axis_names = (names[first], names[second])
-            overlay = train[torch.randperm(train.shape[0], generator=torch.Generator().manual_seed(0))
-                            [:MAX_OVERLAY_POINTS]][:, [first, second]]
-            extent = (float(x_axis[0]), float(x_axis[-1]), float(y_axis[0]), float(y_axis[-1]))
-            pages = plot_tree_pages(tree, maps, extent=extent, axis_labels=axis_names)
-            _save(plot_routing_maps(maps, x_axis, y_axis, axis_names, overlay), folder, "figures/routing_maps.png",
-                  files)
-            true_grid = datamodule.true_state_reward(grid)
-            values = tree.class_values
-            _save(plot_reward_maps(tree(grid), tree.hard_reward(grid), true_grid, x_axis, y_axis, axis_names,
-                                   (float(values.min()), float(values.max()))), folder, "figures/reward_maps.png",
-                  files)
-    for page, figure in enumerate(pages):
-        _save(figure, folder, "figures/tree.png" if page == 0 else f"figures/tree_page{page}.png", files)
+        notes = (tree_only_note(net),)
 
-    if data.state_true_reward is not None:
-        _save(plot_returns_scatter(*held_out_returns(tree, data)), folder, "figures/returns_scatter.png", files)
+    for name, figure in diagnostic_figures(net, datamodule, data, map_features, resolution):
+        path = folder / name
+        path.parent.mkdir(parents=True, exist_ok=True)
+        # Constrained layout places every label inside the figure, so the saved PNG is the figure as drawn.
+        figure.savefig(path, dpi=100)
+        files.append(name)
 
-    true_reward = datamodule.true_state_reward if len(state_shape) == 1 else None
-    report = alignment_report(tree, data, true_reward, gamma=gamma)
+    true_reward = datamodule.true_state_reward if len(data.trajectories.state_shape) == 1 else None
+    report = alignment_report(net, data, true_reward, gamma=gamma)
+    if notes:
+        report["notes"] = list(notes)
     (folder / "alignment").mkdir(exist_ok=True)
     (folder / "alignment/report.json").write_text(json.dumps(report, indent=1))
     (folder / "alignment/report.md").write_text(report_markdown(report))
     files += ["alignment/report.json", "alignment/report.md"]
-    return Diagnostics(files, headline_metrics(report), rules, report)
+    return Diagnostics(files, headline_metrics(report), rules, report, notes)

@@ -84,19 +84,23 @@ def plot_routing_maps(maps: torch.Tensor, x_axis: torch.Tensor, y_axis: torch.Te
                           points=points)
 
 
-def plot_reward_maps(soft: torch.Tensor, hard: torch.Tensor, true: torch.Tensor | None, x_axis: torch.Tensor,
+def plot_reward_maps(soft: torch.Tensor, hard: torch.Tensor | None, true: torch.Tensor | None, x_axis: torch.Tensor,
                      y_axis: torch.Tensor, feature_names: tuple[str, str],
-                     value_range: tuple[float, float]) -> Figure:
-    """Learned soft, learned hard and true reward over the same grid ``[len(y), len(x)]``, side by side."""
-    panels = [("learned soft reward", soft), ("learned hard reward", hard)]
-    if true is not None:
-        panels.append(("true reward", true))
+                     value_range: tuple[float, float] | None = None) -> Figure:
+    """Learned soft, learned hard and true reward over the same grid ``[len(y), len(x)]``, side by side.
+
+    ``hard`` and ``true`` are left out when ``None``. All panels share ``value_range``; without one,
+    each panel spans its own values (a learned reward's scale is arbitrary).
+    """
+    panels = [("learned soft reward", soft), ("learned hard reward", hard), ("true reward", true)]
+    panels = [(title, values) for title, values in panels if values is not None]
     figure = Figure(figsize=(4.6 * len(panels), 4.0), layout="constrained")
     figure.suptitle("Reward over the range the data covers (other features at their median)")
     extent = (float(x_axis[0]), float(x_axis[-1]), float(y_axis[0]), float(y_axis[-1]))
     for axes, (title, values) in zip(figure.subplots(1, len(panels), squeeze=False)[0], panels):
+        low, high = value_range if value_range is not None else (None, None)
         image = axes.imshow(values.detach().numpy(), origin="lower", aspect="auto", extent=extent, cmap="magma",
-                            vmin=value_range[0], vmax=value_range[1])
+                            vmin=low, vmax=high)
         axes.set_title(title)
         axes.set_xlabel(feature_names[0])
         axes.set_ylabel(feature_names[1])

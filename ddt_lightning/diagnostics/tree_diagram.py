@@ -1,23 +1,67 @@
-"""The tree diagram (the paper's Figure 3 style): node heatmaps in place, leaf bar charts, edges marked L and R."""
+"""The tree diagram (the paper's Figure 3 style): node heatmaps in place, leaf bar charts, edges marked L and R.
+
+The panels sit in a constrained-layout grid, one row of the grid per tree level with a spacer row
+between levels for the edges; the colour bar stands beside the root. Each edge runs from below its parent's labels to above its child's
+title; it is placed when the figure is drawn, so it follows the layout.
+"""
 
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import torch
+from matplotlib.axes import Axes
+from matplotlib.backend_bases import RendererBase
 from matplotlib.figure import Figure
-from matplotlib.lines import Line2D
+from matplotlib.text import Annotation
+from matplotlib.transforms import Bbox
 
 from ddt_lightning.checks import require, require_int_at_least
 from ddt_lightning.tree import SoftDecisionTree
 
 # Levels of internal nodes drawn on one page; deeper trees continue on one page per subtree.
 LEVELS_PER_PAGE = 4
+# Share of a bottom-level slot that its panel takes; panels of every level are this wide.
+PANEL_SHARE = 0.7
+# Width of the colour bar (beside the root, in the top level's free space) as a share of the page.
+COLORBAR_SHARE = 0.012
+# Height of the spacer row between two levels, as a share of a level's panel height.
+EDGE_GAP = 0.4
+# Space (points) between an edge's ends and the labels of the panels it joins.
+EDGE_CLEARANCE = 3.0
 
 
 def _level(node: int) -> int:
     return int(math.floor(math.log2(node + 1)))
+
+
+def _edge_ends(parent: Axes, child: Axes) -> Callable[[RendererBase], Bbox]:
+    """The edge from ``parent`` to ``child`` in display units, as the box from its start ``(0, 0)`` to its end ``(1, 1)``.
+
+    It starts below everything drawn with the parent (ticks, axis label) and ends above the child's title.
+    """
+
+    def ends(renderer: RendererBase) -> Bbox:
+        clearance = renderer.points_to_pixels(EDGE_CLEARANCE)
+        start_x = (parent.bbox.x0 + parent.bbox.x1) / 2
+        end_x = (child.bbox.x0 + child.bbox.x1) / 2
+        start_y = parent.get_tightbbox(renderer).y0 - clearance
+        end_y = child.get_tightbbox(renderer).y1 + clearance
+        return Bbox([[start_x, start_y], [end_x, end_y]])
+
+    return ends
+
+
+def _draw_edge(figure: Figure, parent: Axes, child: Axes, side: str) -> None:
+    ends = _edge_ends(parent, child)
+    # An annotation's coordinates may be computed at draw time, so the line is an annotation's arrow without text.
+    figure.add_artist(Annotation("", (1, 1), xycoords=ends, xytext=(0, 0), textcoords=ends,
+                                 arrowprops={"arrowstyle": "-", "color": "0.4", "linewidth": 1, "shrinkA": 0,
+                                             "shrinkB": 0}))
+    figure.add_artist(Annotation(side, (0.5, 0.5), xycoords=ends, fontsize=9, ha="center", va="center",
+                                 color="tab:blue" if side == "L" else "tab:red", fontweight="bold",
+                                 bbox={"boxstyle": "round,pad=0.1", "facecolor": "white", "edgecolor": "none"}))
 
 
 def plot_tree(
@@ -48,24 +92,29 @@ def plot_tree(
     shows_leaves = root_level + internal_rows == tree.depth
     rows = internal_rows + (1 if shows_leaves else 0)
     widest = 2 ** (rows - 1)
-    figure = Figure(figsize=(max(8.0, 1.7 * widest), 2.7 * rows + 0.6), layout=None)
+    figure = Figure(figsize=(max(8.0, 1.7 * widest), 2.7 * rows + 0.6), layout="constrained")
     figure.suptitle(title + (f" (subtree under node {root})" if root else ""), fontsize=12)
-    row_height = 0.88 / rows
+    # A row per level with a spacer row between levels for the edges. Each level lays out its own slots, so
+    # that one level's labels do not widen another's columns.
+    levels_grid = figure.add_gridspec(2 * rows - 1, 1, height_ratios=[1.0, EDGE_GAP] * (rows - 1) + [1.0])
     distributions = tree.leaf_distributions().detach()
     rewards = tree.leaf_rewards().detach()
     values = tree.class_values.tolist()
     low, high = value_range if value_range is not None else (float(node_maps.min()), float(node_maps.max()))
-    centres: dict[tuple[int, int], tuple[float, float, float]] = {}
-    image = None
+    panels: list[list[Axes]] = []
     for row in range(rows):
         count = 2**row
-        width = min(0.6 * 0.82 / count, 0.2)
-        height = row_height * 0.55
-        top = 0.9 - row * row_height
+        # Each node's slot is [pad, panel, pad]; the top level also holds the colour bar on its right.
+        panel = PANEL_SHARE / widest
+        pad = (1.0 / count - panel) / 2
+        ratios = [pad, panel, pad] * count if row else [pad, panel, pad / 2, COLORBAR_SHARE, pad / 2 - COLORBAR_SHARE]
+        slots = levels_grid[2 * row, 0].subgridspec(1, len(ratios), width_ratios=ratios)
+        if row == 0:
+            top_slots = slots
+        panels.append([])
         for position in range(count):
-            centre_x = 0.05 + (position + 0.5) / count * 0.82
-            axes = figure.add_axes((centre_x - width / 2, top - height, width, height))
-            centres[(row, position)] = (centre_x, top, top - height)
+            axes = figure.add_subplot(slots[0, 3 * position + 1])
+            panels[row].append(axes)
             absolute = root_position * count + position
             if row < internal_rows:
                 node = 2 ** (root_level + row) - 1 + absolute
@@ -83,7 +132,7 @@ def plot_tree(
                     axes.set_yticks([])
                 if row == internal_rows - 1 and not shows_leaves:
                     left, right = 2 * node + 1, 2 * node + 2
-                    axes.set_xlabel(f"L: page of node {left}   R: page of node {right}", fontsize=7)
+                    axes.set_xlabel(f"L: page of node {left}\nR: page of node {right}", fontsize=7)
             else:
                 leaf = absolute
                 axes.bar(range(len(values)), distributions[leaf].numpy(), color="tab:orange")
@@ -95,20 +144,10 @@ def plot_tree(
                 axes.tick_params(labelsize=6)
                 axes.set_title(f"leaf {leaf}\nE[r] = {float(rewards[leaf]):.3f}", fontsize=9)
     for row in range(rows - 1):
-        for position in range(2**row):
-            parent_x, _, parent_bottom = centres[(row, position)]
-            for side, child in (("L", 2 * position), ("R", 2 * position + 1)):
-                child_x, child_top, _ = centres[(row + 1, child)]
-                gap = row_height * 0.45  # between a row's axes and the next row's
-                start_y = parent_bottom - 0.35 * gap  # below the parent's axis label
-                end_y = child_top + (0.3 if shows_leaves and row + 1 == rows - 1 else 0.2) * gap  # above the title
-                figure.add_artist(Line2D([parent_x, child_x], [start_y, end_y], transform=figure.transFigure,
-                                         color="0.4", linewidth=1))
-                figure.text((parent_x + child_x) / 2, (start_y + end_y) / 2, side, fontsize=9, ha="center",
-                            va="center", color="tab:blue" if side == "L" else "tab:red", fontweight="bold")
-    if image is not None:
-        colorbar_axes = figure.add_axes((0.9, 0.3, 0.012, 0.5))
-        figure.colorbar(image, cax=colorbar_axes, label=map_label)
+        for position, parent in enumerate(panels[row]):
+            _draw_edge(figure, parent, panels[row + 1][2 * position], "L")
+            _draw_edge(figure, parent, panels[row + 1][2 * position + 1], "R")
+    figure.colorbar(image, cax=figure.add_subplot(top_slots[0, 3]), label=map_label)
     return figure
 
 

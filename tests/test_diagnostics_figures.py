@@ -6,7 +6,9 @@ import sys
 
 import pytest
 import torch
+from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
+from matplotlib.text import Text
 
 from ddt_lightning.diagnostics.node_maps import feature_grid, pixel_toggle_maps, routing_grids, weight_maps
 from ddt_lightning.diagnostics.plots import (
@@ -62,15 +64,34 @@ def test_tree_diagram_draws_nodes_leaves_and_marked_edges(tmp_path):
         f"leaf {l}\nE[r] = {rewards[l]:.3f}" for l in range(4)
     ]
     assert len(figure.axes) == 8  # 3 nodes, 4 leaves, 1 colour bar
-    assert figure.axes[-1].get_ylabel() == "P(go left)"
+    assert figure.axes[-1].get_ylabel() == "P(go left)"  # the colour bar
     leaf = figure.axes[3]
     assert [label.get_text() for label in leaf.get_xticklabels()] == ["-1", "0.5", "2"]
     heights = [patch.get_height() for patch in leaf.patches]
     assert heights == pytest.approx(tree.leaf_distributions()[0].tolist())
     assert figure.axes[0].get_xlabel() == "x" and figure.axes[0].get_ylabel() == "theta"
     assert figure.axes[0].images[0].origin == "lower"  # a feature grid grows upwards
-    edge_labels = [text.get_text() for text in figure.texts]
-    assert edge_labels.count("L") == 3 and edge_labels.count("R") == 3
+
+
+def test_tree_diagram_marks_each_edge_between_its_parent_and_child():
+    tree = SoftDecisionTree(2, depth=2)
+    figure = plot_tree(tree, torch.rand(3, 4, 4))
+    canvas = FigureCanvasAgg(figure)
+    canvas.draw()
+    renderer = canvas.get_renderer()
+    marks = [artist for artist in figure.artists if isinstance(artist, Text) and artist.get_text()]
+    assert [mark.get_text() for mark in marks] == ["L", "R"] * 3
+    # Edges in breadth-first order: node 0 -> nodes 1, 2; node 1 -> leaves 0, 1; node 2 -> leaves 2, 3.
+    ends = [(0, 1), (0, 2), (1, 3), (1, 4), (2, 5), (2, 6)]
+    for mark, (parent, child) in zip(marks, ends):
+        box = mark.get_window_extent(renderer)
+        above, below = figure.axes[parent].get_tightbbox(renderer), figure.axes[child].get_tightbbox(renderer)
+        # Each mark sits in the gap between its parent's labels and its child's title, on the child's side.
+        assert below.y1 < box.y0 and box.y1 < above.y0
+        parent_x, child_x = figure.axes[parent].bbox.x0 + figure.axes[parent].bbox.width / 2, \
+            figure.axes[child].bbox.x0 + figure.axes[child].bbox.width / 2
+        assert min(parent_x, child_x) < (box.x0 + box.x1) / 2 < max(parent_x, child_x)
+        assert (child_x < parent_x) == (mark.get_text() == "L")
 
 
 def test_trees_deeper_than_four_get_one_page_per_subtree():
@@ -84,7 +105,7 @@ def test_trees_deeper_than_four_get_one_page_per_subtree():
                                     "leaf 1\nE[r] = " + f"{float(rewards[1]):.3f}"]
     assert titles(pages[16])[0] == "node 30"
     assert pages[0].axes[0].images[0].origin == "upper"  # without an extent the maps are images, row 0 on top
-    assert pages[16]._suptitle.get_text() == "Reward tree (subtree under node 30)"
+    assert pages[16].get_suptitle() == "Reward tree (subtree under node 30)"
 
 
 def test_pixel_toggle_maps_match_a_hand_computation():
@@ -117,7 +138,7 @@ def test_image_figures_have_one_titled_map_and_colour_bar_per_node(tmp_path):
         assert images[0].get_cmap().name == "RdBu_r"
         assert images[0].origin == "upper" and images[0].axes.get_aspect() == 1.0  # square pixels, row 0 on top
     assert toggle.axes[-1].get_ylabel() == "P(left | on) − P(left | off)"
-    assert toggle._suptitle.get_text() == "Pixel toggle per node, on the mean training image"
+    assert toggle.get_suptitle() == "Pixel toggle per node, on the mean training image"
 
 
 def test_routing_and_reward_maps_cover_the_range_of_the_data(tmp_path):

@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 import torch
 
-from ddt_lightning.data.datamodules import GymPreferenceDataModule, PreferenceDataModule
+from ddt_lightning.data import GymPreferenceDataModule, PreferenceDataModule
 from ddt_lightning.data.pairs import sample_preference_pairs
 from ddt_lightning.data.trajectories import PreferencePairs, TrajectorySet
 from ddt_lightning.diagnostics.outputs import write_diagnostics
@@ -17,6 +17,7 @@ from ddt_lightning.diagnostics.rules import load_tree_json
 from ddt_lightning.explain import main as explain_main
 from ddt_lightning.explain import run_id_of
 from ddt_lightning.module import DDTRewardModel
+from ddt_lightning.tree import SoftDecisionTree
 
 VECTOR_FILES = {"tree.txt", "tree.json", "figures/tree.png", "figures/routing_maps.png", "figures/reward_maps.png",
                 "figures/returns_scatter.png", "alignment/report.json", "alignment/report.md"}
@@ -25,20 +26,21 @@ GYM_SETTINGS = dict(env_id="CartPole-v1", features=[0, 2], num_trajectories=10, 
 
 
 class TinyImages(PreferenceDataModule):
-    """Trajectories of random 1x4x5 images whose true reward is their class (0 or 1)."""
+    """Trajectories of random ``shape`` images (1x4x5 by default) whose true reward is their class (0 or 1)."""
 
-    def __init__(self) -> None:
+    def __init__(self, shape: tuple[int, int, int] = (1, 4, 5)) -> None:
         super().__init__(batch_size=8, eval_batch_size=64)
         generator = torch.Generator().manual_seed(0)
+        self.shape = shape
         self.labels = torch.randint(0, 2, (6 * 8,), generator=generator)
-        self.images = torch.rand(6 * 8, 1, 4, 5, generator=generator) + self.labels[:, None, None, None]
+        self.images = torch.rand(6 * 8, *shape, generator=generator) + self.labels[:, None, None, None]
 
     @property
     def state_labels(self) -> torch.Tensor:
         return self.labels
 
     def build(self):
-        trajectories = TrajectorySet.from_padded(self.images.reshape(6, 8, 1, 4, 5),
+        trajectories = TrajectorySet.from_padded(self.images.reshape(6, 8, *self.shape),
                                                  true_rewards=self.labels.reshape(6, 8).float())
         split = torch.tensor([0, 0, 1, 1, 2, 2])
         generator = torch.Generator().manual_seed(0)
@@ -50,8 +52,8 @@ class TinyImages(PreferenceDataModule):
 
 def test_vector_inputs_get_every_file_and_a_consistent_report(tmp_path):
     datamodule = GymPreferenceDataModule(**GYM_SETTINGS, cache_dir=None)
-    model = DDTRewardModel(input_dim=2, depth=2)
-    diagnostics = write_diagnostics(model.tree, datamodule, tmp_path)
+    tree = SoftDecisionTree(2, depth=2)
+    diagnostics = write_diagnostics(tree, datamodule, tmp_path)
     assert set(diagnostics.files) == VECTOR_FILES
     assert all((tmp_path / name).stat().st_size > 0 for name in diagnostics.files)
     report = json.loads((tmp_path / "alignment/report.json").read_text())
@@ -63,7 +65,8 @@ def test_vector_inputs_get_every_file_and_a_consistent_report(tmp_path):
     assert diagnostics.metrics["test/reliance_pole_angle"] == shares["pole_angle"]
     assert "| preference accuracy |" in (tmp_path / "alignment/report.md").read_text()
     rebuilt = load_tree_json(tmp_path / "tree.json")
-    assert torch.equal(rebuilt.nodes.weight, model.tree.nodes.weight.detach())
+    assert torch.equal(rebuilt.nodes.weight, tree.nodes.weight.detach())
+    assert diagnostics.notes == () and "notes" not in report
 
 
 def test_gym_true_state_reward_reads_the_selected_features():
@@ -76,7 +79,7 @@ def test_gym_true_state_reward_reads_the_selected_features():
 
 
 def test_image_inputs_get_pixel_maps_and_class_rewards(tmp_path):
-    tree = DDTRewardModel(input_dim=20, depth=1).tree
+    tree = SoftDecisionTree(20, depth=1)
     diagnostics = write_diagnostics(tree, TinyImages(), tmp_path)
     assert set(diagnostics.files) == {"tree.txt", "tree.json", "figures/tree.png", "figures/pixel_toggle.png",
                                       "figures/weight_maps.png", "figures/class_rewards.png",
@@ -97,7 +100,7 @@ class UnknownTruth(PreferenceDataModule):
 
 
 def test_without_a_true_reward_the_report_keeps_what_needs_none(tmp_path):
-    tree = DDTRewardModel(input_dim=3, depth=2).tree
+    tree = SoftDecisionTree(3, depth=2)
     diagnostics = write_diagnostics(tree, UnknownTruth(), tmp_path)
     assert "figures/returns_scatter.png" not in diagnostics.files and "figures/reward_maps.png" in diagnostics.files
     report = diagnostics.report

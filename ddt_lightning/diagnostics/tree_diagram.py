@@ -36,18 +36,26 @@ def _level(node: int) -> int:
     return int(math.floor(math.log2(node + 1)))
 
 
+def _below(axes: Axes, renderer: RendererBase) -> float:
+    """The lowest display y of a panel and its x-axis label (panels with tick labels also have an axis label)."""
+    label = axes.xaxis.label
+    bottom = axes.bbox.y0
+    return min(bottom, label.get_window_extent(renderer).y0) if label.get_visible() and label.get_text() else bottom
+
+
 def _edge_ends(parent: Axes, child: Axes) -> Callable[[RendererBase], Bbox]:
     """The edge from ``parent`` to ``child`` in display units, as the box from its start ``(0, 0)`` to its end ``(1, 1)``.
 
-    It starts below everything drawn with the parent (ticks, axis label) and ends above the child's title.
+    It starts below the parent's axis label and ends above the child's title. The panels are drawn
+    before the edges, so their labels already stand where the layout put them.
     """
 
     def ends(renderer: RendererBase) -> Bbox:
         clearance = renderer.points_to_pixels(EDGE_CLEARANCE)
         start_x = (parent.bbox.x0 + parent.bbox.x1) / 2
         end_x = (child.bbox.x0 + child.bbox.x1) / 2
-        start_y = parent.get_tightbbox(renderer).y0 - clearance
-        end_y = child.get_tightbbox(renderer).y1 + clearance
+        start_y = _below(parent, renderer) - clearance
+        end_y = child.title.get_window_extent(renderer).y1 + clearance
         return Bbox([[start_x, start_y], [end_x, end_y]])
 
     return ends

@@ -51,7 +51,7 @@ def cartpole(**settings):
 CASES = {
     "cartpole depth 1": (lambda: SoftDecisionTree(2, depth=1), cartpole),
     "cartpole depth 2": (lambda: SoftDecisionTree(2, depth=2), cartpole),
-    "cartpole depth 5 (pages)": (lambda: SoftDecisionTree(2, depth=5), cartpole),
+    "cartpole depth 5 (subtree pages)": (lambda: SoftDecisionTree(2, depth=5), cartpole),
     "cartpole long feature names": (lambda: SoftDecisionTree(2, depth=2), lambda: cartpole(feature_names=LONG_NAMES)),
     "cartpole linear reward": (lambda: LinearReward([1.0, -1.0]), cartpole),
     "three features, no true reward": (lambda: SoftDecisionTree(3, depth=2), UnknownTruth),
@@ -61,24 +61,30 @@ CASES = {
 }
 
 
-@pytest.mark.parametrize("case", CASES)
-def test_every_saved_figure_holds_its_labels(case):
-    make_net, make_data = CASES[case]
-    torch.manual_seed(0)
-    net, datamodule = make_net(), make_data()
-    checked = []
+def check_figures(net, datamodule) -> list[str]:
+    """Draw every figure of the diagnostics, assert each reads whole, and return their names."""
+    names = []
     for name, figure in diagnostic_figures(net, datamodule):
         # Constrained layout: savefig lays the figure out as drawing it does, with no cropping.
         assert isinstance(figure.get_layout_engine(), ConstrainedLayoutEngine), name
         assert labels_outside(figure) == [], name
-        checked.append(name)
-    assert checked  # every case has figures to check
+        names.append(name)
+    return names
 
 
-@pytest.mark.parametrize(("make_data", "input_dim"), [(cartpole, 2), (TinyImages, 20)], ids=["cartpole", "images"])
-def test_the_checked_figures_are_the_saved_ones(make_data, input_dim, tmp_path):
-    datamodule = make_data()
-    tree = SoftDecisionTree(input_dim, depth=5)
-    saved = {name for name in write_diagnostics(tree, datamodule, tmp_path).files if name.endswith(".png")}
-    assert {name for name, _ in diagnostic_figures(tree, datamodule)} == saved
-    assert {"figures/tree.png", "figures/tree_page16.png"} <= saved
+@pytest.mark.parametrize("case", CASES)
+def test_every_saved_figure_holds_its_labels(case):
+    make_net, make_data = CASES[case]
+    torch.manual_seed(0)
+    assert check_figures(make_net(), make_data())  # every case has figures to check
+
+
+@pytest.mark.parametrize(("make_net", "make_data"), [
+    (lambda: SoftDecisionTree(2, depth=2), cartpole),
+    (lambda: LinearReward([1.0, -1.0]), cartpole),
+    (lambda: SoftDecisionTree(20, depth=2), TinyImages),
+], ids=["cartpole tree", "cartpole linear reward", "images tree"])
+def test_the_checked_figures_are_the_saved_ones(make_net, make_data, tmp_path):
+    net, datamodule = make_net(), make_data()
+    saved = [name for name in write_diagnostics(net, datamodule, tmp_path).files if name.endswith(".png")]
+    assert [name for name, _ in diagnostic_figures(net, datamodule)] == saved

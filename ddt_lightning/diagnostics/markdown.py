@@ -29,7 +29,8 @@ def report_markdown(report: dict[str, Any], title: str = "Alignment report") -> 
               _row(["preference accuracy", *(report["pref_acc"][name] for name in readings)])]
     if "epic_distance" in report:
         epic = report["epic_distance"]
-        lines.append(_row(["EPIC distance to the true reward (0 same, 1 opposite)", *(epic[name] for name in readings)]))
+        label = "EPIC distance to the true reward (0 same, 1 opposite)"
+        lines.append(_row([label, *(epic[name] for name in readings)]))
     lines.append("")
     if "soft_vs_hard" in report:
         lines += [f"Soft and hard rewards agree (soft rounded to the nearest hard value) on "

@@ -1,8 +1,9 @@
 """The tree diagram (the paper's Figure 3 style): node heatmaps in place, leaf bar charts, edges marked L and R.
 
 The panels sit in a constrained-layout grid, one row of the grid per tree level with a spacer row
-between levels for the edges; the colour bar stands beside the root. Each edge runs from below its parent's labels to above its child's
-title; it is placed when the figure is drawn, so it follows the layout.
+between levels for the edges; the colour bar stands beside the root. Each edge runs from below its
+parent's labels to above its child's title; it is placed when the figure is drawn, so it follows
+the layout.
 """
 
 from __future__ import annotations
@@ -37,14 +38,14 @@ def _level(node: int) -> int:
 
 
 def _below(axes: Axes, renderer: RendererBase) -> float:
-    """The lowest display y of a panel and its x-axis label (panels with tick labels also have an axis label)."""
+    """The lowest display y of a panel with its x-axis label (every panel with tick labels has an axis label)."""
     label = axes.xaxis.label
     bottom = axes.bbox.y0
     return min(bottom, label.get_window_extent(renderer).y0) if label.get_visible() and label.get_text() else bottom
 
 
 def _edge_ends(parent: Axes, child: Axes) -> Callable[[RendererBase], Bbox]:
-    """The edge from ``parent`` to ``child`` in display units, as the box from its start ``(0, 0)`` to its end ``(1, 1)``.
+    """The edge from ``parent`` to ``child`` in display units: a box from its start ``(0, 0)`` to its end ``(1, 1)``.
 
     It starts below the parent's axis label and ends above the child's title. The panels are drawn
     before the edges, so their labels already stand where the layout put them.

@@ -20,7 +20,7 @@ import sys
 import torch
 
 from benchmarks.results_store import RESULTS_PATH, command_line, write_section
-from ddt_lightning.diagnostics.alignment import held_out_data
+from ddt_lightning.diagnostics import held_out_data
 from ddt_lightning.diagnostics.node_maps import pixel_toggle_maps
 from ddt_lightning.explain import datamodule_from, tree_from_checkpoint
 from ddt_lightning.metrics import pearson

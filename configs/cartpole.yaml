@@ -4,7 +4,7 @@ seed_everything: 0
 test_after_fit: true          # evaluate the best checkpoint on the test split after fit
 trainer:
   max_epochs: 40
-  accelerator: cpu
+  accelerator: auto            # a GPU when there is one; --trainer.accelerator cpu to pin the CPU
   deterministic: true
   log_every_n_steps: 50
   enable_model_summary: false
@@ -31,12 +31,15 @@ trainer:
         num_threads: 1        # tiny batches: more threads only add barrier waits (README, Performance)
     - class_path: ddt_lightning.diagnostics.callback.WriteDiagnostics   # figures/, alignment/, tree.txt/json
 model:
-  depth: 2
-  num_classes: 2
-  reward_range: [0.0, 1.0]
-  reward_values: null
-  beta: 1.0
-  learn_beta: true            # beta starts at 1.0 and is learned (kept positive); sharper routing, lower EPIC
+  reward_net:
+    class_path: ddt_lightning.SoftDecisionTree
+    init_args:               # input_dim comes from the data
+      depth: 2
+      num_classes: 2
+      reward_range: [0.0, 1.0]
+      reward_values: null
+      beta: 1.0
+      learn_beta: true            # beta starts at 1.0 and is learned (kept positive); sharper routing, lower EPIC
   lr: 0.001
   weight_decay: 0.001
   balance_penalty: 0.0        # Frosst & Hinton penalty off

@@ -7,7 +7,7 @@ seed_everything: 0
 test_after_fit: true          # evaluate the best checkpoint on the test split after fit
 trainer:
   max_epochs: 15
-  accelerator: cpu
+  accelerator: auto            # a GPU when there is one; --trainer.accelerator cpu to pin the CPU
   deterministic: true
   log_every_n_steps: 50
   enable_model_summary: false
@@ -28,12 +28,15 @@ trainer:
         filename: "best-{epoch}"
     - class_path: ddt_lightning.diagnostics.callback.WriteDiagnostics   # figures/, alignment/, tree.txt/json
 model:
-  depth: 4
-  num_classes: 10
-  reward_range: [0.0, 9.0]
-  reward_values: null
-  beta: 1.0
-  learn_beta: false
+  reward_net:
+    class_path: ddt_lightning.SoftDecisionTree
+    init_args:               # input_dim comes from the data
+      depth: 4
+      num_classes: 10
+      reward_range: [0.0, 9.0]
+      reward_values: null
+      beta: 1.0
+      learn_beta: false
   lr: 0.01
   weight_decay: 0.0
   balance_penalty: 0.0

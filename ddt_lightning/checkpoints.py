@@ -1,4 +1,4 @@
-"""Loading checkpoints without running code from them."""
+"""Loading checkpoints without running code from them, and the trained reward network in one."""
 
 from __future__ import annotations
 
@@ -9,6 +9,10 @@ from typing import Any
 import torch
 
 from ddt_lightning.checks import ConfigError, require
+from ddt_lightning.reward_nets import RewardNet, build_reward_net
+
+#: Where a DDTRewardModel's state dict keeps its network's weights (the module attribute ``reward_net``).
+STATE_PREFIX = "reward_net."
 
 
 def load_checkpoint(path: str | Path, arg: str = "ckpt_path") -> dict[str, Any]:
@@ -35,3 +39,39 @@ def load_checkpoint(path: str | Path, arg: str = "ckpt_path") -> dict[str, Any]:
     require(isinstance(checkpoint, dict) and "state_dict" in checkpoint, arg,
             "a Lightning checkpoint (a dict with a 'state_dict')", str(path))
     return checkpoint
+
+
+def reward_net_config_of(checkpoint: dict[str, Any], path: str | Path, arg: str = "ckpt_path") -> dict[str, Any]:
+    """The ``{"class_path", "init_args"}`` of a :class:`~ddt_lightning.module.DDTRewardModel` checkpoint's network.
+
+    Raises:
+        ConfigError: for a checkpoint without one (another model's, or the first release's, which held the tree's
+            settings directly), or one naming a class that is not an imported RewardNet subclass.
+    """
+    config = (checkpoint.get("hyper_parameters") or {}).get("reward_net")
+    if not (isinstance(config, dict) and isinstance(config.get("class_path"), str)
+            and isinstance(config.get("init_args", {}), dict)):
+        raise ConfigError(f"{arg} must be a checkpoint with a model.reward_net (written by this version of "
+                          f"ddt-lightning; refit it) but got {str(path)!r}.")
+    return config
+
+
+def reward_net_from_checkpoint(checkpoint: dict[str, Any], path: str | Path = "the checkpoint",
+                               arg: str = "ckpt_path") -> RewardNet:
+    """The trained network of a :class:`~ddt_lightning.module.DDTRewardModel` checkpoint (from :func:`load_checkpoint`).
+
+    Built from the checkpoint's ``reward_net`` hyperparameters, then given the ``reward_net.*`` weights.
+
+    Raises:
+        ConfigError: as :func:`reward_net_config_of`, or when the weights do not fit the network.
+    """
+    net = build_reward_net(reward_net_config_of(checkpoint, path, arg), arg=f"{arg}'s model.reward_net")
+    weights = {key[len(STATE_PREFIX):]: value for key, value in checkpoint["state_dict"].items()
+               if key.startswith(STATE_PREFIX)}
+    try:
+        net.load_state_dict(weights)
+    except RuntimeError as error:
+        details = " ".join(line.strip() for line in str(error).splitlines() if line.strip())
+        raise ConfigError(f"{arg} must hold the weights of its model.reward_net but got {str(path)!r} "
+                          f"({details})") from None
+    return net

@@ -13,19 +13,20 @@ from lightning.pytorch import Trainer
 from lightning.pytorch.callbacks import ProgressBar
 from lightning.pytorch.cli import LightningArgumentParser, LightningCLI
 
-from ddt_lightning.checkpoints import load_checkpoint
+from ddt_lightning.checkpoints import load_checkpoint, reward_net_config_of
 from ddt_lightning.checks import ConfigError, require
 from ddt_lightning.data.datamodules import PreferenceDataModule
 from ddt_lightning.module import DDTRewardModel
+from ddt_lightning.reward_nets import reward_net_class
 from ddt_lightning.tracking import LogConfigToRun, MLFlowLogger
 
 
 class DDTLightningCLI(LightningCLI):
-    """LightningCLI with the data chosen by ``class_path``, the model sized by the data, and a test after fit."""
+    """LightningCLI with the data chosen by ``class_path``, the reward net sized by the data, and a test after fit."""
 
     def add_arguments_to_parser(self, parser: LightningArgumentParser) -> None:
-        """Link the data's feature count into the model and add the ``test_after_fit`` switch."""
-        parser.link_arguments("data.input_dim", "model.input_dim", apply_on="instantiate")
+        """Link the data's feature count into the reward net and add the ``test_after_fit`` switch."""
+        parser.link_arguments("data.input_dim", "model.reward_net.init_args.input_dim", apply_on="instantiate")
         parser.add_argument(
             "--test_after_fit", type=bool, default=True,
             help="After fit, evaluate the best checkpoint on the test split and log test/* to the same run.",
@@ -40,15 +41,18 @@ class DDTLightningCLI(LightningCLI):
         return super().instantiate_trainer(**kwargs)
 
     def _parse_ckpt_path(self) -> None:
-        # Check the checkpoint with our safe loader first, so a bad file fails in one line.
+        # Check the checkpoint with our safe loader first, so a bad file fails in one line; LightningCLI then
+        # reads its hyperparameters (the reward net's config among them) into the config.
         subcommand = self.config.get("subcommand")
         ckpt_path = self.config[subcommand].get("ckpt_path") if subcommand else None
         if ckpt_path and ckpt_path not in ("last", "best", "hpc", "registry"):
-            hyper_parameters = load_checkpoint(ckpt_path).get("hyper_parameters", {})
-            accepted = set(inspect.signature(DDTRewardModel.__init__).parameters) | {"_instantiator"}
-            unknown = sorted(set(hyper_parameters) - accepted)
+            checkpoint = load_checkpoint(ckpt_path)
+            reward_net = reward_net_config_of(checkpoint, ckpt_path)
+            accepted = set(inspect.signature(DDTRewardModel.__init__).parameters) - {"self"}
+            unknown = sorted(set(checkpoint["hyper_parameters"]) - accepted)
             require(not unknown, "ckpt_path", f"a checkpoint of a DDTRewardModel (unknown hyperparameters {unknown})",
                     ckpt_path)
+            reward_net_class(reward_net, arg="ckpt_path's model.reward_net")
         super()._parse_ckpt_path()
 
     def _load_weights_only(self) -> None:
@@ -70,13 +74,8 @@ class DDTLightningCLI(LightningCLI):
         self._load_weights_only()
 
     def before_fit(self) -> None:
-        """Refuse flags the model's own stepping ignores; load ``weights_only``; resolve ``--ckpt_path last``."""
+        """Load checkpoints ``weights_only``; resolve ``--ckpt_path last`` to the newest unfinished MLflow run."""
         self._load_weights_only()
-        # The model steps its own optimizer (manual optimization), so these Trainer flags cannot apply.
-        require(self.trainer.gradient_clip_val is None, "trainer.gradient_clip_val",
-                "null (DDTRewardModel steps its optimizer itself)", self.trainer.gradient_clip_val)
-        require(self.trainer.accumulate_grad_batches == 1, "trainer.accumulate_grad_batches",
-                "1 (DDTRewardModel steps its optimizer itself)", self.trainer.accumulate_grad_batches)
         kwargs = self.config_init[self.subcommand]
         logger = self.trainer.logger
         if kwargs.get("ckpt_path") != "last" or not isinstance(logger, MLFlowLogger):

@@ -10,26 +10,9 @@ from typing import Any
 
 import yaml
 
-from ddt_lightning.checkpoints import load_checkpoint
+from ddt_lightning.checkpoints import load_checkpoint, reward_net_from_checkpoint
 from ddt_lightning.checks import require
-from ddt_lightning.diagnostics.callback import tree_weights
 from ddt_lightning.tracking import resolve_tracking_uri
-from ddt_lightning.tree import SoftDecisionTree
-
-# Constructor arguments of SoftDecisionTree among the model's saved hyperparameters.
-_TREE_ARGUMENTS = ("input_dim", "depth", "num_classes", "reward_range", "reward_values", "beta", "learn_beta")
-
-
-def tree_from_checkpoint(checkpoint: dict[str, Any]) -> SoftDecisionTree:
-    """The trained tree of a :class:`~ddt_lightning.module.DDTRewardModel` checkpoint."""
-    hparams = checkpoint.get("hyper_parameters", {})
-    require("input_dim" in hparams, "the checkpoint", "a DDTRewardModel checkpoint with hyper_parameters",
-            sorted(hparams))
-    arguments = {key: hparams[key] for key in _TREE_ARGUMENTS if key in hparams}
-    arguments["reward_range"] = tuple(arguments.get("reward_range", (0.0, 1.0)))
-    tree = SoftDecisionTree(**arguments)
-    tree.load_state_dict(tree_weights(checkpoint["state_dict"]))
-    return tree
 
 
 def _data_section(text_or_path: str) -> dict[str, Any]:
@@ -105,10 +88,10 @@ def main(argv: list[str]) -> int:
 
     from ddt_lightning.diagnostics.outputs import write_diagnostics
 
-    tree = tree_from_checkpoint(checkpoint)
+    reward_net = reward_net_from_checkpoint(checkpoint, path, arg="--ckpt")
     datamodule = datamodule_from(checkpoint, args.config or args.data)
     out = Path(args.out)
-    diagnostics = write_diagnostics(tree, datamodule, out, tuple(args.map_features))
+    diagnostics = write_diagnostics(reward_net, datamodule, out, tuple(args.map_features))
     print(diagnostics.rules)
     for finding in diagnostics.report.get("feature_reliance", {}).get("findings", []):
         print(f"- {finding}")

@@ -1,102 +1,132 @@
-"""The LightningModule: a :class:`SoftDecisionTree` reward trained with the Bradley-Terry loss."""
+"""The LightningModule: a :class:`~ddt_lightning.reward_nets.RewardNet` trained on pairwise preferences."""
 
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
 
 import lightning.pytorch as pl
 import torch
 
+from ddt_lightning import preference
 from ddt_lightning.checks import require
+from ddt_lightning.memory import require_memory
 from ddt_lightning.metrics import spearman
-from ddt_lightning.preference import bradley_terry_loss, preference_scores, snippet_returns
-from ddt_lightning.tree import SoftDecisionTree
+from ddt_lightning.preference import (
+    bradley_terry_loss,
+    preference_loss,
+    preference_scores,
+    require_tree_for_balance_penalty,
+    snippet_returns,
+)
+from ddt_lightning.reward_nets import RewardNet, reward_net_config
 
-# Attributes reassigned on every training step that only ever hold a str, an int or None. Lightning sets
-# _current_fx_name around each of the ~16 hook calls of a step; through nn.Module.__setattr__ and its
-# parameter/module/buffer checks that cost ~6% of a CartPole step (README, Performance).
-_PLAIN_ATTRIBUTES = frozenset({"_current_fx_name", "_train_loss_count"})
+_FLOAT_BYTES = 4
+# Adam keeps two moments per parameter, and backward one gradient: three more copies of the parameters.
+_OPTIMIZER_COPIES = 3
 
 
 class DDTRewardModel(pl.LightningModule):
-    """Learn a tree-shaped reward from pairwise preferences.
+    """Learn a per-state reward (by default a soft decision tree) from pairwise preferences.
+
+    Hyperparameters are plain values, the same whether ``LightningCLI`` or Python built the module: ``lr``,
+    ``weight_decay``, ``balance_penalty``, and ``reward_net`` as the network's
+    ``{"class_path", "init_args"}`` (:func:`~ddt_lightning.reward_nets.reward_net_config`), never the network
+    itself. Checkpoints therefore load with ``torch.load(weights_only=True)``, and
+    :func:`~ddt_lightning.checkpoints.reward_net_from_checkpoint` rebuilds the trained network from one; the
+    whole module is ``DDTRewardModel.load_from_checkpoint(path, reward_net=that_network)``.
 
     Args:
-        input_dim: features per flattened state; linked from the datamodule by the CLI.
-        depth: tree depth (``2^depth`` leaves).
-        num_classes: number of reward classes.
-        reward_range: ``[r_min, r_max]`` over which the class values are evenly spaced.
-        reward_values: explicit class values (overrides ``num_classes`` and ``reward_range``).
-        beta: routing inverse temperature (its initial value when ``learn_beta``).
-        learn_beta: learn ``beta`` (kept positive) instead of fixing it.
+        reward_net: the network to train (config ``model.reward_net: {class_path, init_args}``; the CLI links
+            the data's ``input_dim`` into its ``init_args``).
         lr: Adam learning rate.
         weight_decay: Adam weight decay.
-        balance_penalty: weight ``lambda`` of the Frosst & Hinton balance penalty; 0 turns it off.
+        balance_penalty: weight ``lambda`` of the Frosst & Hinton balance penalty (a tree's); 0 turns it off.
+
+    Raises:
+        ConfigError: for a setting out of range, or ``balance_penalty > 0`` with a network that is not a tree.
     """
 
     def __init__(
         self,
-        input_dim: int,
-        depth: int = 2,
-        num_classes: int = 2,
-        reward_range: Sequence[float] = (0.0, 1.0),
-        reward_values: Sequence[float] | None = None,
-        beta: float = 1.0,
-        learn_beta: bool = False,
+        reward_net: RewardNet,
         lr: float = 1e-3,
         weight_decay: float = 0.0,
         balance_penalty: float = 0.0,
     ) -> None:
         super().__init__()
+        require(isinstance(reward_net, RewardNet), "reward_net", "a RewardNet (such as ddt_lightning.SoftDecisionTree)",
+                type(reward_net).__name__)
         require(isinstance(lr, (int, float)) and math.isfinite(lr) and lr > 0, "lr", "a finite number > 0", lr)
         require(isinstance(weight_decay, (int, float)) and weight_decay >= 0, "weight_decay", "a number >= 0",
                 weight_decay)
         require(isinstance(balance_penalty, (int, float)) and balance_penalty >= 0, "balance_penalty",
                 "a number >= 0", balance_penalty)
-        self.save_hyperparameters()
-        self.tree = SoftDecisionTree(
-            input_dim, depth, num_classes, tuple(reward_range), reward_values, beta, learn_beta
-        )
+        require_tree_for_balance_penalty(reward_net, balance_penalty)
+        self.save_hyperparameters({
+            "reward_net": reward_net_config(reward_net), "lr": lr, "weight_decay": weight_decay,
+            "balance_penalty": balance_penalty,
+        })
+        self.reward_net = reward_net
         self._epoch_sums: dict[str, dict[str, list[torch.Tensor]]] = {}
         self._train_loss_sum, self._train_loss_count = torch.zeros(()), 0
-        # One zero_grad/backward/step per batch, written out: Lightning's automatic-optimization closure and
-        # its hooks cost ~8% of this tiny model's step (README, Performance). The Trainer's gradient_clip_val
-        # and accumulate_grad_batches cannot apply then: the CLI refuses them, a bare Trainer raises.
-        self.automatic_optimization = False
 
-    def __setattr__(self, name: str, value: object) -> None:
-        """Set ``name``; the per-step bookkeeping attributes skip nn.Module's registration checks."""
-        if name in _PLAIN_ATTRIBUTES:
-            object.__setattr__(self, name, value)
-        else:
-            super().__setattr__(name, value)
+    def setup(self, stage: str) -> None:
+        """Fail in one line, before any batch runs, when this stage's tensors would not fit in memory.
+
+        The estimate is by purpose: on a device other than the CPU the parameters (on the CPU they are allocated
+        already), in ``fit`` their gradients and Adam state and the activations of the largest training batch,
+        and always those of the largest eval batch (both batches counted, to err on the safe side).
+        """
+        device = self.trainer.strategy.root_device
+        net = self.reward_net
+        arguments = ", ".join(f"{name}={value!r}" for name, value in net.init_args.items())
+        require_memory(self._memory_needed(stage, device), "reward_net",
+                       "training it" if stage == "fit" else f"running {stage} on it",
+                       f"{type(net).__name__}({arguments})", device)
+
+    def _memory_needed(self, stage: str, device: torch.device) -> dict[str, int]:
+        # Bytes by purpose, beyond what is allocated on the device already.
+        net = self.reward_net
+        needed: dict[str, int] = {}
+        if device.type != "cpu":
+            needed["parameters"] = sum(t.numel() * t.element_size() for t in (*net.parameters(), *net.buffers()))
+        if stage == "fit":
+            parameter_bytes = sum(p.numel() * p.element_size() for p in net.parameters() if p.requires_grad)
+            needed["gradients and Adam state"] = _OPTIMIZER_COPIES * parameter_bytes
+        states = _states_per_batch(self.trainer.datamodule)
+        if states is None:
+            return needed
+        train_states, eval_states = states
+        if stage == "fit":
+            activations = net.activation_bytes(train_states, training=True)
+            if self.hparams.balance_penalty > 0:
+                activations += net.balance_penalty_bytes(train_states)
+            needed[f"a training batch of {train_states:,} states"] = (
+                activations + _FLOAT_BYTES * train_states * net.input_dim)
+        needed[f"an eval batch of {eval_states:,} states (data.eval_batch_size)"] = (
+            net.activation_bytes(eval_states, training=False) + _FLOAT_BYTES * eval_states * net.input_dim)
+        return needed
 
     def forward(self, states: torch.Tensor, lead_dims: int, hard: bool = False) -> torch.Tensor:
-        """Per-state reward of ``states [*lead, *state_shape]`` with ``lead_dims`` leading dims: ``-> [*lead]``."""
+        """Per-state reward of ``states [*lead, *state_shape]`` with ``lead_dims`` leading dims: ``-> [*lead]``.
+
+        ``hard`` gives the network's hard reward (only where ``reward_net.has_hard_reward``).
+        """
         flat = states.flatten(start_dim=lead_dims)
-        return self.tree.hard_reward(flat) if hard else self.tree(flat)
+        return self.reward_net.hard_reward(flat) if hard else self.reward_net(flat)
 
     def pair_returns(self, batch: dict[str, torch.Tensor], hard: bool = False) -> torch.Tensor:
         """Predicted snippet returns ``[B, 2]`` of a pair batch."""
-        return snippet_returns(self(batch["states"], lead_dims=3, hard=hard), batch["mask"])
+        return preference.pair_returns(self.reward_net, batch, hard)
 
     def training_step(self, batch: dict[str, torch.Tensor], batch_idx: int) -> torch.Tensor:
-        """One Adam step on the Bradley-Terry loss (plus the optional balance penalty) of a batch of pairs."""
-        returns = self.pair_returns(batch)
-        loss = bradley_terry_loss(returns[:, 0], returns[:, 1], batch["labels"])
-        if self.hparams.balance_penalty > 0:
-            states = batch["states"].flatten(start_dim=3)[batch["mask"]]
-            loss = loss + self.hparams.balance_penalty * self.tree.balance_penalty(states)
+        """The batch's training loss (:func:`~ddt_lightning.preference.preference_loss`), for Lightning to step on."""
+        loss = preference_loss(self.reward_net, batch, self.hparams.balance_penalty)
         # Accumulate on the device and log once per epoch: a per-step self.log costs more than the
-        # tiny model's whole step (see the README's Performance section).
-        batch_size = returns.shape[0]
-        self._train_loss_sum.add_(loss.detach() * batch_size)  # in place: no Module.__setattr__ per step
+        # tiny model's whole step.
+        batch_size = batch["labels"].shape[0]
+        self._train_loss_sum.add_(loss.detach() * batch_size)
         self._train_loss_count += batch_size
-        optimizer = self.optimizers()
-        optimizer.zero_grad(set_to_none=True)
-        self.manual_backward(loss)
-        optimizer.step()
         return loss
 
     def on_train_epoch_start(self) -> None:
@@ -111,11 +141,13 @@ class DDTRewardModel(pl.LightningModule):
     def _eval_step(self, batch: dict[str, torch.Tensor], stage: str) -> None:
         sums = self._epoch_sums.setdefault(stage, {})
         if "labels" in batch:
-            returns, hard_returns = self.pair_returns(batch), self.pair_returns(batch, hard=True)
-            labels = batch["labels"]
+            kinds = {"soft": self.pair_returns(batch)}
+            if self.reward_net.has_hard_reward:
+                kinds["hard"] = self.pair_returns(batch, hard=True)
+            returns, labels = kinds["soft"], batch["labels"]
             loss = bradley_terry_loss(returns[:, 0], returns[:, 1], labels)
             self.log(f"{stage}/loss", loss, batch_size=labels.shape[0], add_dataloader_idx=False)
-            for key, value in zip(("soft", "hard"), (returns, hard_returns)):
+            for key, value in kinds.items():
                 correct, count = preference_scores(value[:, 0], value[:, 1], labels)
                 sums.setdefault(f"{key}_correct", []).append(correct)
                 sums.setdefault(f"{key}_count", []).append(count)
@@ -128,6 +160,8 @@ class DDTRewardModel(pl.LightningModule):
         sums = self._epoch_sums.pop(stage, {})
         if "soft_correct" in sums:
             for key, suffix in (("soft", ""), ("hard", "_hard")):
+                if f"{key}_correct" not in sums:
+                    continue
                 accuracy = torch.stack(sums[f"{key}_correct"]).sum() / torch.stack(sums[f"{key}_count"]).sum()
                 self.log(f"{stage}/pref_acc{suffix}", accuracy)
         if "predicted_returns" in sums:
@@ -139,7 +173,7 @@ class DDTRewardModel(pl.LightningModule):
         self._eval_step(batch, "val")
 
     def on_validation_epoch_end(self) -> None:
-        """Log ``val/pref_acc``, ``val/pref_acc_hard`` and ``val/return_spearman``."""
+        """Log ``val/pref_acc``, ``val/pref_acc_hard`` (where the network has a hard reward) and ``val/return_spearman``."""
         self._eval_epoch_end("val")
 
     def test_step(self, batch: dict[str, torch.Tensor], batch_idx: int, dataloader_idx: int = 0) -> None:
@@ -151,13 +185,12 @@ class DDTRewardModel(pl.LightningModule):
         self._eval_epoch_end("test")
 
     def predict_step(self, batch: dict[str, torch.Tensor], batch_idx: int, dataloader_idx: int = 0) -> dict:
-        """Per-step soft and hard rewards ``[B, T]`` (zero on padding) of a trajectory batch."""
+        """Per-step ``soft_reward`` and (where the network has one) ``hard_reward`` ``[B, T]``, zero on padding."""
         mask = batch["mask"]
-        return {
-            "soft_reward": self(batch["states"], lead_dims=2) * mask,
-            "hard_reward": self(batch["states"], lead_dims=2, hard=True) * mask,
-            "mask": mask,
-        }
+        rewards = {"soft_reward": self(batch["states"], lead_dims=2) * mask}
+        if self.reward_net.has_hard_reward:
+            rewards["hard_reward"] = self(batch["states"], lead_dims=2, hard=True) * mask
+        return {**rewards, "mask": mask}
 
     def configure_optimizers(self) -> torch.optim.Optimizer:
         """Adam with the configured learning rate and weight decay."""
@@ -165,3 +198,16 @@ class DDTRewardModel(pl.LightningModule):
         return torch.optim.Adam(
             self.parameters(), lr=self.hparams.lr, weight_decay=self.hparams.weight_decay, fused=True
         )
+
+
+def _states_per_batch(datamodule: pl.LightningDataModule | None) -> tuple[int, int] | None:
+    """States in the largest training batch and the largest eval batch of a preference datamodule, else ``None``."""
+    from ddt_lightning.data import PreferenceDataModule  # the data package is heavy; only setup needs it
+
+    if not isinstance(datamodule, PreferenceDataModule):
+        return None
+    # A pair batch holds both snippets, padded to the longest; a trajectory batch pads to the horizon.
+    train_pairs = datamodule.split_pairs("train")
+    train_states = min(datamodule.batch_size, len(train_pairs)) * 2 * train_pairs.max_length
+    eval_states = datamodule.eval_batch_size * max(2 * datamodule.pairs.max_length, datamodule.trajectories.horizon)
+    return train_states, eval_states

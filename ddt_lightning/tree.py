@@ -12,14 +12,23 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from typing import Any
 
 import torch
 import torch.nn.functional as F
 from torch import nn
 
 from ddt_lightning.checks import require, require_int_at_least, require_positive
+from ddt_lightning.memory import require_memory
+from ddt_lightning.node_affine import node_affine
 from ddt_lightning.reward_nets import RewardNet
+
+# Peak intermediate tensors of one pass, in units of one [states, internal nodes] float32 tensor (measured on
+# CPU at depth 16 over 1,280 states): forward and backward of the soft reward; a no-grad pass of the soft and
+# then the hard reward (the hard one's top-down path tensors dominate); the balance penalty's extra.
+_TRAINING_ACTIVATIONS = 5
+_EVAL_ACTIVATIONS = 6
+_BALANCE_PENALTY_ACTIVATIONS = 10
+_FLOAT_BYTES = 4
 
 
 def reward_class_values(
@@ -36,28 +45,6 @@ def reward_class_values(
     r_min, r_max = float(reward_range[0]), float(reward_range[1])
     require(r_min < r_max, "reward_range", "[r_min, r_max] with r_min < r_max", [r_min, r_max])
     return torch.linspace(r_min, r_max, num_classes)
-
-
-class _NodeAffine(torch.autograd.Function):
-    """``x @ weight.T + bias`` as ``nn.Linear`` computes it, with the weight gradient taken in its wide orientation.
-
-    ``nn.Linear`` always forms the weight gradient as ``grad.T @ x``, a ``[nodes, D]`` product. When D is much
-    smaller than the node count (CartPole: D = 2, a depth-10 tree: 1,023 nodes), that output is two columns wide
-    and BLAS runs it ~10x slower than ``(x.T @ grad).T``, the same numbers as a ``[D, nodes]`` product. This picks
-    whichever of the two has the wider output (README, Performance).
-    """
-
-    @staticmethod
-    def forward(ctx: Any, x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor) -> torch.Tensor:
-        ctx.save_for_backward(x, weight)
-        return torch.addmm(bias, x, weight.t())
-
-    @staticmethod
-    def backward(ctx: Any, grad: torch.Tensor) -> tuple[torch.Tensor | None, torch.Tensor, torch.Tensor]:
-        x, weight = ctx.saved_tensors
-        grad_x = grad @ weight if ctx.needs_input_grad[0] else None
-        grad_weight = grad.t() @ x if weight.shape[0] <= weight.shape[1] else (x.t() @ grad).t()
-        return grad_x, grad_weight, grad.sum(0)
 
 
 class SoftDecisionTree(RewardNet):
@@ -87,6 +74,9 @@ class SoftDecisionTree(RewardNet):
         require_int_at_least(depth, "depth", 1)
         require_positive(beta, "beta")
         values = reward_class_values(num_classes, reward_range, reward_values)
+        # Before allocating: a tree too deep for memory fails here in one line, not in the allocator.
+        require_memory({"its parameters": self.construction_bytes(input_dim, depth, values.numel())}, "depth",
+                       f"a depth-{depth} tree over input size {input_dim}", str(depth))
         self.depth = depth
         self.num_internal = 2**depth - 1
         self.num_leaves = 2**depth
@@ -105,6 +95,24 @@ class SoftDecisionTree(RewardNet):
         self.register_buffer("node_depth", node_depth)
 
     has_hard_reward = True
+
+    @staticmethod
+    def construction_bytes(input_dim: int, depth: int, num_classes: int) -> int:
+        """Bytes the constructor allocates: parameters, buffers and the temporaries that initialise them."""
+        internal, leaves = 2**depth - 1, 2**depth
+        parameters = internal * (input_dim + 1) + leaves * num_classes + 1
+        buffers = internal + num_classes + 1  # node_depth, class_values, log_beta
+        temporaries = 3 * internal + leaves * num_classes  # node_depth's arange/log2/floor; leaf_logits' randn
+        return _FLOAT_BYTES * (parameters + buffers + temporaries)
+
+    def activation_bytes(self, num_states: int, training: bool) -> int:
+        """Peak bytes of one pass over ``num_states`` states: a few ``[states, internal nodes]`` tensors."""
+        per_node_tensor = _FLOAT_BYTES * num_states * self.num_internal
+        return (_TRAINING_ACTIVATIONS if training else _EVAL_ACTIVATIONS) * per_node_tensor
+
+    def balance_penalty_bytes(self, num_states: int) -> int:
+        """Extra peak bytes of :meth:`balance_penalty` (forward and backward) over ``num_states`` states."""
+        return _BALANCE_PENALTY_ACTIVATIONS * _FLOAT_BYTES * num_states * self.num_internal
 
     @property
     def num_classes(self) -> int:
@@ -125,7 +133,7 @@ class SoftDecisionTree(RewardNet):
         """Routing logits ``beta * (x . w_i + b_i)``: ``[..., D] -> [..., num_internal]``."""
         require(x.shape[-1] == self.input_dim, "x.shape[-1]", f"input_dim={self.input_dim}", tuple(x.shape))
         flat = x.reshape(-1, self.input_dim)
-        logits = _NodeAffine.apply(flat, self.nodes.weight, self.nodes.bias)
+        logits = node_affine(flat, self.nodes.weight, self.nodes.bias)
         return self.beta * logits.reshape(*x.shape[:-1], self.num_internal)
 
     def routing_probs(self, x: torch.Tensor) -> torch.Tensor:
@@ -165,7 +173,7 @@ class SoftDecisionTree(RewardNet):
         """Soft reward ``sum_l P^l(x) (Q^l . R)``: ``[..., D] -> [...]``."""
         # Bottom-up: a node's value is its children's values mixed by its routing probability, and the
         # reward is the root's value. That is the same sum, without the [..., num_leaves] path tensor or
-        # any exp/log: about half the memory traffic of path_probs(x) @ leaf_rewards() (README, Performance).
+        # any exp/log: about half the memory traffic of path_probs(x) @ leaf_rewards().
         value = self.leaf_rewards()
         for level_left in reversed(self.routing_probs(x).split(self.level_sizes, dim=-1)):
             left_value, right_value = value.unflatten(-1, (-1, 2)).unbind(-1)

@@ -11,10 +11,10 @@ objective:
   tie_break_metric: val/loss               # equal objectives rank by this, at the same epoch
   tie_break_direction: minimize
 search_space:
-  model.depth: {type: int, low: 1, high: 6}
-  model.beta: {type: float, low: 0.3, high: 10.0, log: true}
-  model.learn_beta: {type: categorical, choices: [false, true]}
-  model.num_classes: {type: int, low: 2, high: 10}
+  model.reward_net.init_args.depth: {type: int, low: 1, high: 6}
+  model.reward_net.init_args.beta: {type: float, low: 0.3, high: 10.0, log: true}
+  model.reward_net.init_args.learn_beta: {type: categorical, choices: [false, true]}
+  model.reward_net.init_args.num_classes: {type: int, low: 2, high: 10}
   model.weight_decay: {type: float, low: 1.0e-5, high: 1.0e-1, log: true}
   model.lr: {type: float, low: 3.0e-4, high: 3.0e-2, log: true}
 sampler:

@@ -22,7 +22,8 @@ EPOCHS = 12
 
 def fit_args(folder: Path, *extra: str) -> list[str]:
     return [
-        "fit", "--config", CARTPOLE, "--trainer.max_epochs", str(EPOCHS), "--trainer.enable_progress_bar", "false",
+        "fit", "--config", CARTPOLE, "--trainer.accelerator", "cpu", "--trainer.max_epochs", str(EPOCHS),
+        "--trainer.enable_progress_bar", "false",
         "--data.init_args.num_trajectories", "30", "--data.init_args.horizon", "40",
         "--data.init_args.num_train_pairs", "1500", "--data.init_args.num_val_pairs", "100",
         "--data.init_args.num_test_pairs", "100", "--data.init_args.batch_size", "8",

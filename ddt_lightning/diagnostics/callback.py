@@ -1,4 +1,4 @@
-"""A Lightning callback that writes and logs the diagnostics of the best tree at the end of every ``fit``."""
+"""A Lightning callback that writes and logs the diagnostics of the best reward net at the end of every ``fit``."""
 
 from __future__ import annotations
 
@@ -8,29 +8,21 @@ import warnings
 from pathlib import Path
 
 import lightning.pytorch as pl
-import torch
 from lightning.pytorch.loggers import MLFlowLogger
 from mlflow.tracking import MlflowClient
 
-from ddt_lightning.checkpoints import load_checkpoint
+from ddt_lightning.checkpoints import load_checkpoint, reward_net_from_checkpoint
 from ddt_lightning.diagnostics.outputs import Diagnostics, write_diagnostics
-from ddt_lightning.tree import SoftDecisionTree
+from ddt_lightning.reward_nets import RewardNet
 
 
-def tree_weights(state_dict: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
-    """The ``SoftDecisionTree`` entries of a ``DDTRewardModel`` state dict, without the ``tree.`` prefix."""
-    return {key[len("tree."):]: value for key, value in state_dict.items() if key.startswith("tree.")}
-
-
-def best_tree(trainer: pl.Trainer, pl_module: pl.LightningModule) -> SoftDecisionTree:
-    """A copy of the module's tree with the best checkpoint's weights (the final weights without one)."""
-    tree = copy.deepcopy(pl_module.tree).cpu()
+def best_reward_net(trainer: pl.Trainer, pl_module: pl.LightningModule) -> RewardNet:
+    """The best checkpoint's reward net, on the CPU (a copy of the module's final one without a checkpoint)."""
     checkpoint = trainer.checkpoint_callback
     path = getattr(checkpoint, "best_model_path", "") if checkpoint is not None else ""
     if path and Path(path).is_file():
-        state = load_checkpoint(path)["state_dict"]
-        tree.load_state_dict(tree_weights(state))
-    return tree
+        return reward_net_from_checkpoint(load_checkpoint(path), path)
+    return copy.deepcopy(pl_module.reward_net).cpu()
 
 
 def log_diagnostics(
@@ -68,10 +60,10 @@ class WriteDiagnostics(pl.Callback):
             if datamodule is None:
                 warnings.warn("WriteDiagnostics needs a PreferenceDataModule; no diagnostics written.", stacklevel=1)
             return
-        tree = best_tree(trainer, pl_module)
+        reward_net = best_reward_net(trainer, pl_module)
         with tempfile.TemporaryDirectory() as scratch:
             folder = Path(self.out_dir) if self.out_dir else Path(scratch)
-            self.diagnostics = write_diagnostics(tree, datamodule, folder, self.map_features)
+            self.diagnostics = write_diagnostics(reward_net, datamodule, folder, self.map_features)
             logger = trainer.logger
             if isinstance(logger, MLFlowLogger):
                 log_diagnostics(logger.experiment, logger.run_id, folder, self.diagnostics, trainer.global_step)

@@ -18,7 +18,8 @@ import torch
 
 from ddt_lightning.diagnostics.alignment import held_out_data
 from ddt_lightning.diagnostics.node_maps import pixel_toggle_maps
-from ddt_lightning.explain import datamodule_from, tree_from_checkpoint
+from ddt_lightning.checkpoints import reward_net_from_checkpoint
+from ddt_lightning.explain import datamodule_from
 from ddt_lightning.metrics import pearson
 
 
@@ -29,7 +30,7 @@ def main() -> None:
     parser.add_argument("--data", help="data section overriding the checkpoint's (as for `explain --data`)")
     args = parser.parse_args()
     checkpoint = torch.load(args.ckpt, map_location="cpu", weights_only=True)
-    tree = tree_from_checkpoint(checkpoint)
+    tree = reward_net_from_checkpoint(checkpoint, args.ckpt)
     datamodule = datamodule_from(checkpoint, args.data)
     data = held_out_data(datamodule)
     train = data.trajectories.states[data.train_states]

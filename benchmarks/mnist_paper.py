@@ -21,7 +21,7 @@ import torch
 
 from ddt_lightning.cli import cli_main
 from ddt_lightning.data.npz import SPLIT_CODES
-from ddt_lightning.module import DDTRewardModel
+from ddt_lightning.checkpoints import load_checkpoint, reward_net_from_checkpoint
 
 
 def main() -> int:
@@ -36,17 +36,18 @@ def main() -> int:
     sys.argv = sys.argv[:1]  # the CLI reads only the arguments handed to it
 
     start = time.perf_counter()
-    cli = cli_main(["fit", "--config", args.config, "--trainer.enable_progress_bar", "false", *args.cli_args])
+    cli = cli_main(["fit", "--config", args.config, "--trainer.accelerator", "cpu", "--trainer.enable_progress_bar",
+                    "false", *args.cli_args])
     wall = time.perf_counter() - start
     metrics = {key: float(value) for key, value in cli.trainer.callback_metrics.items() if key.startswith("test/")}
 
     data = cli.datamodule
     best = cli.trainer.checkpoint_callback.best_model_path
-    model = DDTRewardModel.load_from_checkpoint(best, map_location="cpu").eval()
+    reward_net = reward_net_from_checkpoint(load_checkpoint(best), best).eval()
     test_images = data.image_split == SPLIT_CODES["test"]
     labels = data.image_labels[test_images]
     with torch.no_grad():
-        hard = model(data.trajectories.states[test_images], lead_dims=1, hard=True)
+        hard = reward_net.hard_reward(data.trajectories.states[test_images].flatten(start_dim=1))
     metrics["test/digit_acc_hard"] = float((hard == data.reward_table[labels]).float().mean())
     per_digit = {int(d): float((hard[labels == d] == data.reward_table[d]).float().mean()) for d in data.digits}
 

@@ -32,7 +32,7 @@ def run_scaling(config: str | Path, quick: bool) -> dict:
     pair_args = "--data.init_args.num_train_pairs={}"
     by_pairs = [{"pairs": n, "epoch_seconds": epoch_seconds(config, [pair_args.format(n)])} for n in pair_counts]
     by_depth = [
-        {"depth": d, "epoch_seconds": epoch_seconds(config, [pair_args.format(4000), f"--model.depth={d}"])}
+        {"depth": d, "epoch_seconds": epoch_seconds(config, [pair_args.format(4000), f"--model.reward_net.init_args.depth={d}"])}
         for d in depths
     ]
     return {

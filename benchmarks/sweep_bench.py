@@ -67,7 +67,8 @@ def budget(out: Path) -> None:
     folder = out / "budget"
     shutil.rmtree(folder, ignore_errors=True)
     folder.mkdir(parents=True)
-    paper_seconds = _timed([sys.executable, "-m", "ddt_lightning", "fit", "--config", PAPER_CONFIG],
+    paper_seconds = _timed([sys.executable, "-m", "ddt_lightning", "fit", "--config", PAPER_CONFIG,
+                            "--trainer.accelerator", "cpu"],
                            _environment(folder), folder / "paper.log")
     paper = _best_value(folder, "cartpole", "")
     seconds = _sweep(folder, "bench-20", 20, 1)

@@ -1,13 +1,17 @@
 """How much memory this process may still take, and a one-line check that a model fits in it.
 
-The memory available is the smaller of the kernel's ``MemAvailable`` (``/proc/meminfo``) and the limit of the
-process's cgroup (``memory.max`` under cgroup v2, ``memory.limit_in_bytes`` under v1), because a container can be
-limited well below what the machine has free. Where neither can be read (not Linux) nothing is checked.
+On the CPU the memory available is the smaller of the kernel's ``MemAvailable`` (``/proc/meminfo``) and the
+limit of the process's cgroup (``memory.max`` under cgroup v2, ``memory.limit_in_bytes`` under v1), because a
+container can be limited well below what the machine has free; where neither can be read (not Linux) nothing is
+checked. On a CUDA device it is the device's free memory.
 """
 
 from __future__ import annotations
 
 from pathlib import Path
+
+import torch
+
 from ddt_lightning.checks import ConfigError
 
 MEMINFO = Path("/proc/meminfo")

@@ -2,7 +2,8 @@
 # fixed range R = (0, 1), weight decay and learning rate.  Run with:
 #   ddt-lightning sweep --config sweeps/cartpole.yaml
 base_configs: [../configs/cartpole.yaml]   # fit configs, relative to this file; later ones override earlier
-overrides: {}                              # fixed dotted-key values for every trial
+overrides:                                 # fixed dotted-key values for every trial
+  trainer.accelerator: cpu                 # tiny trees: parallel workers on the CPU cores, not a GPU
 study_name: cartpole-ddt
 n_trials: 20                               # COMPLETE + PRUNED trials the study holds in the end
 objective:

@@ -2,7 +2,8 @@
 # fixed range of configs/mnist.yaml, weight decay and learning rate.  Run with:
 #   ddt-lightning sweep --config sweeps/mnist.yaml
 base_configs: [../configs/mnist.yaml]   # fit configs, relative to this file; later ones override earlier
-overrides: {}                              # fixed dotted-key values for every trial
+overrides:                                 # fixed dotted-key values for every trial
+  trainer.accelerator: cpu                 # tiny trees: parallel workers on the CPU cores, not a GPU
 study_name: mnist-ddt
 n_trials: 30                               # COMPLETE + PRUNED trials the study holds in the end
 objective:

@@ -17,6 +17,7 @@ from cartpole_cli import TINY as TINY_FIT
 from ddt_lightning.cli import main
 
 TINY = [*TINY_FIT, "--trainer.max_epochs", "1", "--trainer.logger", "false"]
+DEPTH = "model.reward_net.init_args.depth"
 GOOD_NPZ = dict(obs=np.zeros((4, 5, 2), np.float32), pairs=np.array([[0, 1], [2, 3]]),
                 labels=np.array([1.0, 0.0], np.float32), split=np.array([0, 0, 1, 2]))
 
@@ -25,9 +26,9 @@ def write_files(folder: Path) -> None:
     """The bad files the cases below point at, all inside ``folder``."""
     (folder / "empty.yaml").write_text("")
     (folder / "unknown_key.yaml").write_text("model:\n  depht: 3\n")
-    (folder / "wrong_type.yaml").write_text("model:\n  depth: two\n")
+    (folder / "wrong_type.yaml").write_text("model:\n  reward_net:\n    init_args:\n      depth: two\n")
     (folder / "malformed.yaml").write_text("model: [unclosed\n")
-    (folder / "missing_data.yaml").write_text("model:\n  depth: 2\n")
+    (folder / "missing_data.yaml").write_text("model:\n  lr: 0.01\n")
     (folder / "empty.npz").write_bytes(b"")
     np.savez(folder / "good.npz", **GOOD_NPZ)
     (folder / "truncated.npz").write_bytes((folder / "good.npz").read_bytes()[:120])
@@ -41,17 +42,21 @@ def write_files(folder: Path) -> None:
     torch.save({"state_dict": {}, "code": Exploit()}, folder / "pickled.ckpt")
     torch.save({"state_dict": {"encoder.weight": torch.ones(3, 3)}, "pytorch-lightning_version": "1.0.0",
                 "hyper_parameters": {"hidden_size": 7}}, folder / "other_model.ckpt")
+    # The first release kept the tree's settings as the model's own hyperparameters, its weights under tree.*.
+    torch.save({"state_dict": {"tree.nodes.weight": torch.ones(3, 2), "tree.nodes.bias": torch.zeros(3)},
+                "hyper_parameters": {"input_dim": 2, "depth": 2, "num_classes": 2, "lr": 0.001}},
+               folder / "first_release.ckpt")
 
 
 def write_sweeps(folder: Path) -> None:
     """Sweep files that each break one rule of the sweep format."""
     good = {"base_configs": [CARTPOLE], "study_name": "bad", "n_trials": 1,
-            "search_space": {"model.depth": {"type": "int", "low": 1, "high": 3}},
+            "search_space": {DEPTH: {"type": "int", "low": 1, "high": 3}},
             "sampler": {"name": "tpe", "seed": 0, "n_startup_trials": 2, "multivariate": True, "constant_liar": True},
             "pruner": {"name": "none"}}
     variants = {
         "sweep_typo.yaml": {**good, "search_space": {"model.dpeth": {"type": "int", "low": 1, "high": 3}}},
-        "sweep_range.yaml": {**good, "search_space": {"model.depth": {"type": "int", "low": 4, "high": 2}}},
+        "sweep_range.yaml": {**good, "search_space": {DEPTH: {"type": "int", "low": 4, "high": 2}}},
         "sweep_sampler.yaml": {**good, "sampler": {"name": "annealing", "seed": 0}},
         "sweep_pruner.yaml": {**good, "pruner": {"name": "sometimes"}},
     }
@@ -70,23 +75,22 @@ def fit(*extra: str) -> list[str]:
 
 
 NPZ = ["--data", "ddt_lightning.data.NpzPreferenceDataModule", "--data.path"]
+TREE = "--model.reward_net.init_args."
 
 # (case id, argv, text the last line of stderr must contain)
 CASES = [
     # CLI flags: wrong types, out-of-range values, unknown keys.
-    ("flag-wrong-type", fit("--model.depth", "abc"), "Expected a <class 'int'>. Got value: abc"),
-    ("flag-depth-zero", fit("--model.depth", "0"), "depth must be an integer >= 1 but got 0."),
+    ("flag-wrong-type", fit(TREE + "depth", "abc"), "Expected a <class 'int'>. Got value: abc"),
+    ("flag-depth-zero", fit(TREE + "depth", "0"), "depth must be an integer >= 1 but got 0."),
     ("flag-lr-negative", fit("--model.lr", "-1"), "lr must be a finite number > 0 but got -1.0."),
     ("flag-weight-decay", fit("--model.weight_decay", "-0.1"), "weight_decay must be a number >= 0 but got -0.1."),
     ("flag-flip-rate", fit("--data.init_args.flip_rate", "1.0"), "flip_rate must be in [0, 1) but got 1.0."),
     ("flag-temperature", fit("--data.init_args.temperature", "-1"), "temperature must be a number >= 0 but got -1.0."),
     ("flag-pairs-zero", fit("--data.init_args.num_val_pairs", "0"), "num_val_pairs must be an integer >= 1 but got 0."),
     ("flag-unknown", fit("--model.nonexistent", "3"), "unrecognized arguments: --model.nonexistent 3"),
-    ("flag-gradient-clip", fit("--trainer.gradient_clip_val", "1.0"),
-     "trainer.gradient_clip_val must be null (DDTRewardModel steps its optimizer itself) but got 1.0."),
-    ("flag-accumulate", fit("--trainer.accumulate_grad_batches", "2"),
-     "trainer.accumulate_grad_batches must be 1 (DDTRewardModel steps its optimizer itself) but got 2."),
-    ("flag-reward-values", fit("--model.reward_values", "[1.0]"),
+    ("flag-old-tree-key", fit("--model.depth", "3"), "unrecognized arguments: --model.depth 3"),
+    ("flag-reward-net-class", fit("--model.reward_net.class_path", "torch.nn.Linear"), "torch.nn.Linear"),
+    ("flag-reward-values", fit(TREE + "reward_values", "[1.0]"),
      "reward_values must be a list of at least 2 numbers but got [1.0]."),
     # Config files: empty, unknown keys, wrong types, malformed YAML, missing keys, missing file.
     ("config-empty", ["fit", "--config", "empty.yaml"], "Unexpected config"),
@@ -95,7 +99,7 @@ CASES = [
     ("config-wrong-type", ["fit", "--config", CARTPOLE, "--config", "wrong_type.yaml", *TINY],
      "Expected a <class 'int'>. Got value: two"),
     ("config-malformed", ["fit", "--config", "malformed.yaml"], "line 2, column 1"),
-    ("config-missing-key", ["fit", "--config", "missing_data.yaml"], "the following arguments are required: fit.data"),
+    ("config-missing-key", ["fit", "--config", "missing_data.yaml"], "the following arguments are required: fit.model.reward_net, fit.data"),
     ("config-missing-file", ["fit", "--config", "nope.yaml"], "File does not exist"),
     # The .npz preference file.
     ("npz-empty", fit(*NPZ, "empty.npz"), "path must be a readable .npz preference file but got 'empty.npz'"),
@@ -112,7 +116,11 @@ CASES = [
     ("ckpt-pickled-code", ["test", "--config", CARTPOLE, *TINY, "--ckpt_path", "pickled.ckpt"],
      "ckpt_path must be a checkpoint of tensors and plain containers"),
     ("ckpt-other-model", ["test", "--config", CARTPOLE, *TINY, "--ckpt_path", "other_model.ckpt"],
-     "ckpt_path must be a checkpoint of a DDTRewardModel"),
+     "ckpt_path must be a checkpoint with a model.reward_net (written by this version of ddt-lightning; refit it) "
+     "but got 'other_model.ckpt'."),
+    ("ckpt-first-release", ["test", "--config", CARTPOLE, *TINY, "--ckpt_path", "first_release.ckpt"],
+     "ckpt_path must be a checkpoint with a model.reward_net (written by this version of ddt-lightning; refit it) "
+     "but got 'first_release.ckpt'."),
     ("ckpt-missing", ["test", "--config", CARTPOLE, *TINY, "--ckpt_path", "missing.ckpt"],
      "ckpt_path must be an existing checkpoint file but got 'missing.ckpt'."),
     # The checkpoint given to explain.
@@ -121,13 +129,17 @@ CASES = [
     ("explain-pickled-code", ["explain", "--ckpt", "pickled.ckpt", "--no-log"],
      "--ckpt must be a checkpoint of tensors and plain containers"),
     ("explain-other-model", ["explain", "--ckpt", "other_model.ckpt", "--no-log"],
-     "the checkpoint must be a DDTRewardModel checkpoint with hyper_parameters"),
+     "--ckpt must be a checkpoint with a model.reward_net (written by this version of ddt-lightning; refit it) "
+     "but got 'other_model.ckpt'."),
+    ("explain-first-release", ["explain", "--ckpt", "first_release.ckpt", "--no-log"],
+     "--ckpt must be a checkpoint with a model.reward_net (written by this version of ddt-lightning; refit it) "
+     "but got 'first_release.ckpt'."),
     ("explain-missing", ["explain", "--ckpt", "missing.ckpt", "--no-log"],
      "--ckpt must be an existing checkpoint file but got 'missing.ckpt'."),
     # The sweep file.
     ("sweep-key-not-in-config", ["sweep", "--config", "sweep_typo.yaml"],
      "search_space key 'model.dpeth' must be a key of the base config"),
-    ("sweep-empty-range", ["sweep", "--config", "sweep_range.yaml"], "model.depth"),
+    ("sweep-empty-range", ["sweep", "--config", "sweep_range.yaml"], DEPTH),
     ("sweep-unknown-sampler", ["sweep", "--config", "sweep_sampler.yaml"], "annealing"),
     ("sweep-unknown-pruner", ["sweep", "--config", "sweep_pruner.yaml"], "sometimes"),
     ("sweep-empty-file", ["sweep", "--config", "sweep_empty.yaml"], "sweep_empty.yaml"),

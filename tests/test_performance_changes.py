@@ -1,5 +1,5 @@
-"""The speed-ups keep behaviour: thread setting is scoped, train/loss is the epoch's pair-weighted mean, and the
-per-step shortcuts (attribute setting, profiler, batch transfer) match what they replace."""
+"""The speed-ups keep behaviour: thread setting is scoped, train/loss is the epoch's pair-weighted mean, fused Adam
+follows plain Adam, and the per-step shortcuts (profiler, batch transfer) match what they replace."""
 
 from __future__ import annotations
 
@@ -14,11 +14,12 @@ from lightning.pytorch.profilers import SimpleProfiler
 from lightning.pytorch.utilities import move_data_to_device
 
 from benchmarks.training import build_from_config
-from ddt_lightning.data import GymPreferenceDataModule
+from cartpole_cli import tiny_cartpole_data
 from ddt_lightning.data.batches import move_batch
 from ddt_lightning.module import DDTRewardModel
 from ddt_lightning.profiler import NullProfiler
 from ddt_lightning.threads import TorchThreads
+from ddt_lightning.tree import SoftDecisionTree
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -37,14 +38,6 @@ def test_torch_threads_rejects_a_count_below_one() -> None:
         TorchThreads(num_threads=0)
 
 
-def tiny_cartpole_data(num_train_pairs: int = 96) -> GymPreferenceDataModule:
-    """A few seconds' CartPole preference data, in batches of 16 pairs."""
-    return GymPreferenceDataModule(
-        num_trajectories=30, horizon=20, snippet_length=5, num_train_pairs=num_train_pairs, num_val_pairs=10,
-        num_test_pairs=10, ties="half", cache_dir=None, batch_size=16,
-    )
-
-
 class RecordLosses(Callback):
     """Keeps each training batch's loss and size, to recompute the epoch mean independently."""
 
@@ -57,7 +50,7 @@ class RecordLosses(Callback):
 
 def test_train_loss_is_the_pair_weighted_mean_of_the_epochs_batch_losses(tmp_path) -> None:
     data = tiny_cartpole_data(num_train_pairs=50)  # batches of 16, 16, 16 and 2, so the weighting matters
-    model = DDTRewardModel(input_dim=data.input_dim, depth=2, lr=0.05)
+    model = DDTRewardModel(SoftDecisionTree(data.input_dim, depth=2), lr=0.05)
     record = RecordLosses()
     trainer = pl.Trainer(
         max_epochs=1, logger=False, enable_checkpointing=False, enable_progress_bar=False,
@@ -71,62 +64,20 @@ def test_train_loss_is_the_pair_weighted_mean_of_the_epochs_batch_losses(tmp_pat
 
 def test_fused_adam_follows_the_plain_adam_trajectory() -> None:
     torch.manual_seed(0)
-    fused = DDTRewardModel(input_dim=3, depth=3, lr=1e-2, weight_decay=1e-3)
-    plain = DDTRewardModel(input_dim=3, depth=3, lr=1e-2, weight_decay=1e-3)
+    fused = DDTRewardModel(SoftDecisionTree(3, depth=3), lr=1e-2, weight_decay=1e-3)
+    plain = DDTRewardModel(SoftDecisionTree(3, depth=3), lr=1e-2, weight_decay=1e-3)
     plain.load_state_dict(fused.state_dict())
     optimizers = fused.configure_optimizers(), torch.optim.Adam(plain.parameters(), lr=1e-2, weight_decay=1e-3)
     x = torch.randn(64, 3)
     for _ in range(20):
         for model, optimizer in zip((fused, plain), optimizers):
             optimizer.zero_grad()
-            (model.tree(x) ** 2).sum().backward()
+            (model.reward_net(x) ** 2).sum().backward()
             optimizer.step()
     for a, b in zip(fused.parameters(), plain.parameters()):
         torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-5)
-    assert not torch.equal(fused.tree.nodes.weight, DDTRewardModel(input_dim=3, depth=3).tree.nodes.weight)
+    assert not torch.equal(fused.reward_net.nodes.weight, SoftDecisionTree(3, depth=3).nodes.weight)
 
-
-
-def count_module_setattrs_in_fit(monkeypatch, tmp_path, train_batches: int) -> int:
-    """Calls of ``nn.Module.__setattr__`` on the model during a one-epoch fit of ``train_batches`` batches."""
-    calls = []
-    module_setattr = torch.nn.Module.__setattr__
-
-    def counting_setattr(self, name, value):
-        if isinstance(self, DDTRewardModel):
-            calls.append(name)
-        module_setattr(self, name, value)
-
-    monkeypatch.setattr(torch.nn.Module, "__setattr__", counting_setattr)
-    data = tiny_cartpole_data()
-    model = DDTRewardModel(input_dim=data.input_dim, depth=2)
-    trainer = pl.Trainer(
-        max_epochs=1, limit_train_batches=train_batches, logger=False, enable_checkpointing=False,
-        enable_progress_bar=False, enable_model_summary=False, limit_val_batches=0, num_sanity_val_steps=0,
-        default_root_dir=tmp_path,
-    )
-    trainer.fit(model, datamodule=data)
-    monkeypatch.undo()
-    return len(calls)
-
-
-def test_training_steps_skip_module_setattr(monkeypatch, tmp_path) -> None:
-    # Lightning sets _current_fx_name ~32 times a step; none of those, nor the loss count, may take the slow
-    # nn.Module path, so the count is the same for 2 and 6 steps (it differed by ~130 before the fast path).
-    # If Lightning starts setting another attribute every step, this fails and _PLAIN_ATTRIBUTES needs it.
-    two, six = (count_module_setattrs_in_fit(monkeypatch, tmp_path, n) for n in (2, 6))
-    assert two == six
-    assert two > 0  # the counter sees the model: setup-time assignments still go through nn.Module
-
-
-def test_setattr_fast_path_keeps_module_registration() -> None:
-    model = DDTRewardModel(input_dim=2, depth=1)
-    model._current_fx_name = "training_step"
-    assert vars(model)["_current_fx_name"] == "training_step"
-    model.extra_layer = torch.nn.Linear(2, 1)
-    model.extra_scale = torch.nn.Parameter(torch.ones(()))
-    assert "extra_layer" in dict(model.named_children())
-    assert "extra_scale" in dict(model.named_parameters())
 
 
 @pytest.mark.parametrize("device", ["cpu", "meta"])

@@ -99,7 +99,8 @@ CASES = [
     ("config-wrong-type", ["fit", "--config", CARTPOLE, "--config", "wrong_type.yaml", *TINY],
      "Expected a <class 'int'>. Got value: two"),
     ("config-malformed", ["fit", "--config", "malformed.yaml"], "line 2, column 1"),
-    ("config-missing-key", ["fit", "--config", "missing_data.yaml"], "the following arguments are required: fit.model.reward_net, fit.data"),
+    ("config-missing-key", ["fit", "--config", "missing_data.yaml"],
+     "the following arguments are required: fit.model.reward_net, fit.data"),
     ("config-missing-file", ["fit", "--config", "nope.yaml"], "File does not exist"),
     # The .npz preference file.
     ("npz-empty", fit(*NPZ, "empty.npz"), "path must be a readable .npz preference file but got 'empty.npz'"),

@@ -22,12 +22,13 @@ from ddt_lightning.memory import require_memory
 from ddt_lightning.node_affine import node_affine
 from ddt_lightning.reward_nets import RewardNet
 
-# Peak intermediate tensors of one pass, in units of one [states, internal nodes] float32 tensor (measured on
-# CPU at depth 16 over 1,280 states): forward and backward of the soft reward; a no-grad pass of the soft and
-# then the hard reward (the hard one's top-down path tensors dominate); the balance penalty's extra.
-_TRAINING_ACTIVATIONS = 5
-_EVAL_ACTIVATIONS = 6
-_BALANCE_PENALTY_ACTIVATIONS = 10
+# Peak intermediate tensors of one pass, in units of one [states, internal nodes] float32 tensor: forward and
+# backward of the soft reward; a no-grad pass of the soft and then the hard reward (the hard one's top-down path
+# tensors dominate); the balance penalty's extra. Measured on the CPU at depths 11 to 17 over 1,280 states
+# (4.3 to 6.5, 5.5 to 7.3 and about 10), rounded up: an estimate that errs on the side of refusing.
+_TRAINING_ACTIVATIONS = 7
+_EVAL_ACTIVATIONS = 8
+_BALANCE_PENALTY_ACTIVATIONS = 12
 _FLOAT_BYTES = 4
 
 

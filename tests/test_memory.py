@@ -1,0 +1,124 @@
+"""The memory probe reads MemAvailable and the cgroup limit; trees and training too big for memory fail in one line,
+before allocating."""
+
+import resource
+import subprocess
+import sys
+
+import lightning.pytorch as pl
+import pytest
+import torch
+
+from cartpole_cli import tiny_cartpole_data
+from ddt_lightning import memory
+from ddt_lightning.checks import ConfigError
+from ddt_lightning.memory import available_memory_bytes, format_bytes
+from ddt_lightning.module import DDTRewardModel
+from ddt_lightning.tree import SoftDecisionTree
+
+GiB = 2**30
+
+
+def write(path, text):
+    path.write_text(text)
+    return path
+
+
+@pytest.mark.parametrize(("v2", "v1", "expected"), [
+    (None, None, 3 * GiB),                         # no cgroup files: MemAvailable alone
+    ("max\n", None, 3 * GiB),                      # cgroup v2 without a limit
+    (f"{GiB}\n", None, GiB),                       # a v2 limit below MemAvailable wins
+    (None, "9223372036854771712\n", 3 * GiB),      # cgroup v1's "no limit" is a huge number
+    (None, f"{2 * GiB}\n", 2 * GiB),               # a v1 limit below MemAvailable wins
+    (f"{8 * GiB}\n", None, 3 * GiB),               # a limit above MemAvailable does not
+])
+def test_available_memory_is_the_smaller_of_mem_available_and_the_cgroup_limit(tmp_path, v2, v1, expected):
+    meminfo = write(tmp_path / "meminfo", f"MemTotal:  16000000 kB\nMemFree:  100 kB\nMemAvailable: {3 * 2**20} kB\n")
+    limits = tuple(write(tmp_path / name, text) if text is not None else tmp_path / f"missing_{name}"
+                   for name, text in (("memory.max", v2), ("memory.limit_in_bytes", v1)))
+    assert available_memory_bytes(meminfo, limits) == expected
+
+
+def test_nothing_readable_means_nothing_is_known(tmp_path):
+    assert available_memory_bytes(tmp_path / "no_meminfo", (tmp_path / "no_cgroup",)) is None
+    assert available_memory_bytes(tmp_path / "no_meminfo", (write(tmp_path / "limit", f"{GiB}\n"),)) == GiB
+
+
+def test_this_machine_reports_some_memory():
+    assert available_memory_bytes() > 0  # Linux: /proc/meminfo is always there
+
+
+@pytest.mark.parametrize(("count", "text"), [(512, "512 B"), (1536, "1.5 KiB"), (5 * 2**30 + 2**29, "5.5 GiB"),
+                                              (2**40 * 1234, "1,234 TiB"), (2**1100, f"{2**1060:,} TiB")])
+def test_format_bytes(count, text):
+    assert format_bytes(count) == text
+
+
+@pytest.fixture
+def eight_gib_free(monkeypatch):
+    monkeypatch.setattr(memory, "available_memory_bytes", lambda *args: 8 * GiB)
+
+
+def test_a_tree_too_deep_for_memory_fails_before_allocating(eight_gib_free):
+    before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    # Depth 30 over 2 inputs: (2^30 - 1) nodes x (2 weights + bias) + 2^31 leaf logits + buffers and temporaries.
+    internal, leaves = 2**30 - 1, 2**30
+    expected = 4 * (internal * 3 + leaves * 2 + 1 + internal + 2 + 1 + 3 * internal + leaves * 2)
+    assert format_bytes(expected) == "44.0 GiB"
+    with pytest.raises(ConfigError, match=r"^depth must be small enough to fit in memory \(a depth-30 tree over "
+                                          r"input size 2 needs 44\.0 GiB for its parameters; 8\.0 GiB available\) "
+                                          r"but got 30\.$"):
+        SoftDecisionTree(2, depth=30)
+    # Nothing of the 44 GiB was touched (ru_maxrss is in KiB).
+    assert resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - before < 2**20
+
+
+def test_training_that_would_not_fit_fails_in_setup_before_any_step(tmp_path, monkeypatch):
+    monkeypatch.setattr(memory, "available_memory_bytes", lambda *args: 2**20)  # 1 MiB
+    data = tiny_cartpole_data(batch_size=16)  # 96 training pairs of 5-step snippets; horizon 20
+    tree = SoftDecisionTree(data.input_dim, depth=6)
+    model = DDTRewardModel(tree)
+    trainer = pl.Trainer(max_epochs=1, logger=False, enable_checkpointing=False, enable_progress_bar=False,
+                         enable_model_summary=False, accelerator="cpu", default_root_dir=tmp_path)
+    with pytest.raises(ConfigError) as raised:
+        trainer.fit(model, datamodule=data)
+    assert trainer.global_step == 0
+    message = str(raised.value)
+    # A training batch: 16 pairs x 2 snippets x 5 steps; an eval batch: 512 (the default) x max(2 x 5, 20) steps.
+    assert message.startswith("reward_net must be small enough to fit in memory (training it needs ")
+    assert "for gradients and Adam state + " in message
+    assert "for a training batch of 160 states + " in message
+    assert "for an eval batch of 10,240 states (data.eval_batch_size); 1.0 MiB available) but got " in message
+    assert message.endswith(f"but got SoftDecisionTree(input_dim={data.input_dim}, depth=6, num_classes=2, "
+                            "reward_range=(0.0, 1.0), reward_values=None, beta=1.0, learn_beta=False).")
+    # Gradients and Adam: 3 copies of the 63 x (D + 1) node weights and the 64 x 2 leaf logits, 4 bytes each.
+    assert f"{format_bytes(12 * (63 * (data.input_dim + 1) + 64 * 2))} for gradients" in message
+
+
+MEASURE = """
+import resource, sys, torch
+from ddt_lightning.tree import SoftDecisionTree
+torch.set_num_threads(1)
+training, depth, states = sys.argv[1] == "train", int(sys.argv[2]), int(sys.argv[3])
+tree = SoftDecisionTree(2, depth, learn_beta=True)
+x = torch.randn(states, 2)
+tree(x[:4]).sum().backward()  # warm up the allocator and autograd
+tree.zero_grad()
+before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+if training:
+    tree(x).sum().backward()
+else:
+    with torch.no_grad():
+        tree(x), tree.hard_reward(x)
+print((resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024 - before), tree.activation_bytes(states, training))
+"""
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("training", [True, False], ids=["train", "eval"])
+def test_the_activation_estimate_covers_the_measured_peak(training):
+    # Depth 15 over 1,280 states: one [states, nodes] float tensor is 168 MB, far above allocator noise.
+    result = subprocess.run([sys.executable, "-c", MEASURE, "train" if training else "eval", "15", "1280"],
+                            capture_output=True, text=True, timeout=300, check=True)
+    measured, estimated = (int(value) for value in result.stdout.split())
+    assert measured <= estimated <= 2.5 * measured

@@ -27,7 +27,9 @@ def test_fit_logs_params_metrics_config_and_checkpoint(in_tmp_path):
     client = MlflowClient(f"sqlite:///{in_tmp_path}/mlruns/mlflow.db")
     run = client.get_run(run_id)
     assert run.info.status == "FINISHED"
-    assert run.data.params["depth"] == "2" and run.data.params["lr"] == "0.001"
+    # The network's settings are logged under its config's keys, flattened by MLflowLogger.
+    assert run.data.params["reward_net/class_path"] == "ddt_lightning.tree.SoftDecisionTree"
+    assert run.data.params["reward_net/init_args/depth"] == "2" and run.data.params["lr"] == "0.001"
     assert run.data.params["num_train_pairs"] == "60"
     for key in ("train/loss", "val/loss", "val/pref_acc", "val/pref_acc_hard", "val/return_spearman",
                 "test/pref_acc", "test/pref_acc_hard", "test/return_spearman"):
@@ -42,6 +44,14 @@ def test_fit_logs_params_metrics_config_and_checkpoint(in_tmp_path):
     assert "depth: 2" in text and "num_train_pairs: 60" in text
     # Artifacts live under mlruns/, next to the database.
     assert run.info.artifact_uri.startswith((in_tmp_path / "mlruns").resolve().as_uri())
+
+
+@pytest.mark.slow
+def test_fit_runs_with_gradient_clipping_and_gradient_accumulation(in_tmp_path):
+    run_id = tiny_fit(in_tmp_path, "--trainer.gradient_clip_val", "0.5", "--trainer.accumulate_grad_batches", "2",
+                      "--test_after_fit", "false")
+    run = MlflowClient(f"sqlite:///{in_tmp_path}/mlruns/mlflow.db").get_run(run_id)
+    assert run.info.status == "FINISHED" and "val/pref_acc" in run.data.metrics
 
 
 @pytest.mark.slow
@@ -83,12 +93,13 @@ def test_validate_test_and_predict_from_a_checkpoint(in_tmp_path):
     assert set(batch["hard_reward"].unique().tolist()) <= {0.0, 1.0}
 
 
+TREE = "--model.reward_net.init_args."
 BAD_SETTINGS = [
-    (["--model.depth", "0"], "error: depth must be an integer >= 1 but got 0."),
-    (["--model.num_classes", "1"], "error: num_classes must be an integer >= 2 but got 1."),
-    (["--model.reward_range", "[1.0, 0.0]"],
+    ([TREE + "depth", "0"], "error: depth must be an integer >= 1 but got 0."),
+    ([TREE + "num_classes", "1"], "error: num_classes must be an integer >= 2 but got 1."),
+    ([TREE + "reward_range", "[1.0, 0.0]"],
      "error: reward_range must be [r_min, r_max] with r_min < r_max but got [1.0, 0.0]."),
-    (["--model.beta", "0"], "error: beta must be a finite number > 0 but got 0.0."),
+    ([TREE + "beta", "0"], "error: beta must be a finite number > 0 but got 0.0."),
     (["--data.init_args.env_id", "Nope-v0"],
      "error: env_id must be a registered gymnasium environment id but got 'Nope-v0'."),
     (["--data.init_args.features", "[0, 9]"], "error: features must be indices in [0, 4) for CartPole-v1 but got [0, 9]."),
@@ -114,8 +125,8 @@ def test_bad_settings_exit_non_zero_with_one_line(in_tmp_path, monkeypatch, caps
 def test_python_dash_m_runs_the_same_cli_and_fails_cleanly(in_tmp_path):
     result = subprocess.run([sys.executable, "-m", "ddt_lightning", "fit", "--help"], capture_output=True, text=True,
                             timeout=300)
-    assert result.returncode == 0 and "--model.depth" in result.stdout and "--test_after_fit" in result.stdout
-    result = subprocess.run([sys.executable, "-m", "ddt_lightning", "fit", "--config", CARTPOLE, "--model.depth", "0"],
+    assert result.returncode == 0 and "--model.reward_net" in result.stdout and "--test_after_fit" in result.stdout
+    result = subprocess.run([sys.executable, "-m", "ddt_lightning", "fit", "--config", CARTPOLE, TREE + "depth", "0"],
                             capture_output=True, text=True, timeout=300)
     assert result.returncode == 2
     assert result.stderr.strip().splitlines()[-1] == "error: depth must be an integer >= 1 but got 0."

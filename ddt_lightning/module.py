@@ -26,7 +26,7 @@ _OPTIMIZER_COPIES = 3
 
 
 class DDTRewardModel(pl.LightningModule):
-    """Learn a per-state reward (by default a soft decision tree) from pairwise preferences.
+    """Learn a per-state reward network (a :class:`~ddt_lightning.tree.SoftDecisionTree` or another) from preferences.
 
     Hyperparameters are plain values, the same whether ``LightningCLI`` or Python built the module: ``lr``,
     ``weight_decay``, ``balance_penalty``, and ``reward_net`` as the network's
@@ -173,7 +173,7 @@ class DDTRewardModel(pl.LightningModule):
         self._eval_step(batch, "val")
 
     def on_validation_epoch_end(self) -> None:
-        """Log ``val/pref_acc``, ``val/pref_acc_hard`` (where the network has a hard reward) and ``val/return_spearman``."""
+        """Log ``val/pref_acc``, ``val/return_spearman`` and (with a hard reward) ``val/pref_acc_hard``."""
         self._eval_epoch_end("val")
 
     def test_step(self, batch: dict[str, torch.Tensor], batch_idx: int, dataloader_idx: int = 0) -> None:

@@ -122,3 +122,14 @@ def test_the_activation_estimate_covers_the_measured_peak(training):
                             capture_output=True, text=True, timeout=300, check=True)
     measured, estimated = (int(value) for value in result.stdout.split())
     assert measured <= estimated <= 2.5 * measured
+
+
+def test_on_a_cuda_device_the_free_device_memory_counts(monkeypatch):
+    # mem_get_info is (free, total); no GPU is needed to check how the answer is used.
+    monkeypatch.setattr(torch.cuda, "mem_get_info", lambda device: (5 * GiB, 80 * GiB))
+    needed = {"parameters": 4 * GiB, "gradients and Adam state": 2 * GiB}
+    with pytest.raises(ConfigError, match=r"^reward_net must be small enough to fit in memory \(training it needs "
+                                          r"6\.0 GiB = 4\.0 GiB for parameters \+ 2\.0 GiB for gradients and Adam "
+                                          r"state; 5\.0 GiB available on cuda:0\) but got Net\(\)\.$"):
+        memory.require_memory(needed, "reward_net", "training it", "Net()", torch.device("cuda", 0))
+    memory.require_memory({"parameters": 4 * GiB}, "reward_net", "training it", "Net()", torch.device("cuda", 0))

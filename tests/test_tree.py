@@ -149,3 +149,11 @@ def test_node_logit_gradients_match_nn_linear(input_dim, depth):
                                  inputs, upstream)
     for got, expected in zip(ours, linear):
         torch.testing.assert_close(got, expected, rtol=1e-12, atol=1e-12)
+
+
+@pytest.mark.parametrize(("input_dim", "depth", "num_classes"), [(2, 10, 2), (784, 4, 10)])
+def test_construction_bytes_cover_what_the_tree_holds(input_dim, depth, num_classes):
+    tree = SoftDecisionTree(input_dim, depth, num_classes)
+    held = sum(t.numel() * t.element_size() for t in (*tree.parameters(), *tree.buffers()))
+    # The estimate the memory check uses: what the tree keeps, plus the temporaries that initialise it.
+    assert held <= SoftDecisionTree.construction_bytes(input_dim, depth, num_classes) <= 2 * held

@@ -22,7 +22,8 @@ import torch
 from benchmarks.results_store import RESULTS_PATH, command_line, write_section
 from ddt_lightning.diagnostics import held_out_data
 from ddt_lightning.diagnostics.node_maps import pixel_toggle_maps
-from ddt_lightning.explain import datamodule_from, tree_from_checkpoint
+from ddt_lightning.checkpoints import reward_net_from_checkpoint
+from ddt_lightning.explain import datamodule_from
 from ddt_lightning.metrics import pearson
 
 
@@ -35,7 +36,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--results", default=str(RESULTS_PATH), help="results file to merge the section into")
     args = parser.parse_args(argv)
     checkpoint = torch.load(args.ckpt, map_location="cpu", weights_only=True)
-    tree = tree_from_checkpoint(checkpoint)
+    tree = reward_net_from_checkpoint(checkpoint, args.ckpt)
     datamodule = datamodule_from(checkpoint, args.data)
     data = held_out_data(datamodule)
     train = data.trajectories.states[data.train_states]

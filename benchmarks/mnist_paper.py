@@ -22,7 +22,7 @@ from pathlib import Path
 import torch
 
 from benchmarks.results_store import RESULTS_PATH, command_line, write_section
-from ddt_lightning.checkpoints import load_checkpoint
+from ddt_lightning.checkpoints import load_checkpoint, reward_net_from_checkpoint
 from ddt_lightning.cli import cli_main
 from ddt_lightning.data import SPLIT_CODES
 
@@ -42,18 +42,18 @@ def main(argv: list[str] | None = None) -> int:
     sys.argv = sys.argv[:1]  # the CLI reads only the arguments handed to it
 
     start = time.perf_counter()
-    cli = cli_main(["fit", "--config", args.config, "--trainer.enable_progress_bar", "false", *args.cli_args])
+    cli = cli_main(["fit", "--config", args.config, "--trainer.accelerator", "cpu", "--trainer.enable_progress_bar",
+                    "false", *args.cli_args])
     wall = time.perf_counter() - start
     metrics = {key: float(value) for key, value in cli.trainer.callback_metrics.items() if key.startswith("test/")}
 
     data = cli.datamodule
     best = cli.trainer.checkpoint_callback.best_model_path
-    model = cli.model.cpu().eval()
-    model.load_state_dict(load_checkpoint(best)["state_dict"])
+    reward_net = reward_net_from_checkpoint(load_checkpoint(best), best).eval()
     test_images = data.image_split == SPLIT_CODES["test"]
     labels = data.image_labels[test_images]
     with torch.no_grad():
-        hard = model.reward_net.hard_reward(data.trajectories.states[test_images].flatten(start_dim=1))
+        hard = reward_net.hard_reward(data.trajectories.states[test_images].flatten(start_dim=1))
     metrics["test/digit_acc_hard"] = float((hard == data.reward_table[labels]).float().mean())
     per_digit = {int(d): float((hard[labels == d] == data.reward_table[d]).float().mean()) for d in data.digits}
 

@@ -2,7 +2,8 @@
 # fixed range R = (0, 1), weight decay and learning rate.  Run with:
 #   ddt-lightning sweep --config sweeps/cartpole.yaml
 base_configs: [../configs/cartpole.yaml]   # fit configs, relative to this file; later ones override earlier
-overrides: {}                              # fixed dotted-key values for every trial
+overrides:                                 # fixed dotted-key values for every trial
+  trainer.accelerator: cpu                 # tiny trees: parallel workers on the CPU cores, not a GPU
 study_name: cartpole-ddt
 n_trials: 20                               # COMPLETE + PRUNED trials the study holds in the end
 objective:
@@ -11,10 +12,10 @@ objective:
   tie_break_metric: val/loss               # equal objectives rank by this, at the same epoch
   tie_break_direction: minimize
 search_space:
-  model.depth: {type: int, low: 1, high: 4}
-  model.beta: {type: float, low: 0.3, high: 10.0, log: true}
-  model.learn_beta: {type: categorical, choices: [false, true]}
-  model.num_classes: {type: int, low: 2, high: 6}
+  model.reward_net.init_args.depth: {type: int, low: 1, high: 4}
+  model.reward_net.init_args.beta: {type: float, low: 0.3, high: 10.0, log: true}
+  model.reward_net.init_args.learn_beta: {type: categorical, choices: [false, true]}
+  model.reward_net.init_args.num_classes: {type: int, low: 2, high: 6}
   model.weight_decay: {type: float, low: 1.0e-6, high: 1.0e-2, log: true}
   model.lr: {type: float, low: 3.0e-4, high: 3.0e-2, log: true}
 sampler:

@@ -92,7 +92,10 @@ def main(argv: list[str]) -> int:
     datamodule = datamodule_from(checkpoint, args.config or args.data)
     out = Path(args.out)
     diagnostics = write_diagnostics(reward_net, datamodule, out, tuple(args.map_features))
-    print(diagnostics.rules)
+    if diagnostics.rules:
+        print(diagnostics.rules)
+    for note in diagnostics.notes:
+        print(note)
     for finding in diagnostics.report.get("feature_reliance", {}).get("findings", []):
         print(f"- {finding}")
     print("\n".join(f"{key} = {value:.4f}" for key, value in diagnostics.metrics.items()))

@@ -112,12 +112,12 @@ def test_without_a_true_reward_the_report_keeps_what_needs_none(tmp_path):
 
 def fake_fit_checkpoint(path, cache_dir):
     """A checkpoint laid out as `ddt-lightning fit` saves it (LightningCLI's datamodule settings included)."""
-    model = DDTRewardModel(input_dim=2, depth=2)
+    model = DDTRewardModel(SoftDecisionTree(input_dim=2, depth=2))
     true_reward = {"class_path": "ddt_lightning.data.CartPoleUprightReward",
                    "init_args": {"x_limit": 2.4, "angle_limit_deg": 12.0, "position_index": 0, "angle_index": 2}}
     torch.save({
         "state_dict": model.state_dict(),
-        "hyper_parameters": {**model.hparams, "_instantiator": "lightning.pytorch.cli.instantiate_module"},
+        "hyper_parameters": dict(model.hparams),
         "datamodule_hyper_parameters": {"_class_path": "ddt_lightning.data.GymPreferenceDataModule", **GYM_SETTINGS,
                                         "true_reward": true_reward, "cache_dir": str(cache_dir),
                                         "_instantiator": "lightning.pytorch.cli.instantiate_module"},
@@ -136,7 +136,7 @@ def test_explain_on_a_saved_checkpoint_writes_every_file(tmp_path, capsys):
     printed = capsys.readouterr().out
     assert printed.startswith((tmp_path / "out/tree.txt").read_text())
     assert "not logged to MLflow: run 0123abcd not found" in printed
-    assert torch.equal(load_tree_json(tmp_path / "out/tree.json").nodes.weight, model.tree.nodes.weight.detach())
+    assert torch.equal(load_tree_json(tmp_path / "out/tree.json").nodes.weight, model.reward_net.nodes.weight.detach())
 
 
 def test_explain_takes_the_data_from_a_config(tmp_path):

@@ -1,6 +1,6 @@
-"""``python -m ddt_lightning`` runs the same CLI as ``ddt-lightning``."""
+"""``python -m ddt_lightning`` runs the same command as ``ddt-lightning``."""
 
-from ddt_lightning.cli import main
+from ddt_lightning.entry import main
 
 if __name__ == "__main__":
     main()

@@ -1,10 +1,8 @@
-"""The ``ddt-lightning`` command: LightningCLI subcommands (fit, validate, test, predict)."""
+"""The LightningCLI subcommands of ``ddt-lightning`` (fit, validate, test, predict); the command is :mod:`.entry`."""
 
 from __future__ import annotations
 
-import importlib
 import inspect
-import sys
 import warnings
 
 from typing import Any
@@ -14,8 +12,9 @@ from lightning.pytorch.callbacks import ProgressBar
 from lightning.pytorch.cli import LightningArgumentParser, LightningCLI
 
 from ddt_lightning.checkpoints import load_checkpoint
-from ddt_lightning.checks import ConfigError, require
+from ddt_lightning.checks import require
 from ddt_lightning.data.datamodules import PreferenceDataModule
+from ddt_lightning.entry import find_config_error, main  # noqa: F401  (the console entry point, also importable here)
 from ddt_lightning.module import DDTRewardModel
 from ddt_lightning.tracking import LogConfigToRun, MLFlowLogger
 
@@ -111,44 +110,3 @@ def cli_main(args: list[str] | None = None, trainer_defaults: dict | None = None
         auto_configure_optimizers=False,
         trainer_defaults=trainer_defaults,
     )
-
-
-# Commands beyond LightningCLI's, as "module:function", imported only when used.
-EXTRA_COMMANDS: dict[str, str] = {
-    "explain": "ddt_lightning.explain:main",
-    "sweep": "ddt_lightning.sweep.command:main",
-}
-
-
-def main() -> None:
-    """Console-script entry point: an extra command by name, else the LightningCLI.
-
-    A :class:`ConfigError` (an invalid setting or input file), even when wrapped by
-    jsonargparse, prints one line and exits with status 2 instead of a traceback;
-    any other exception is a bug and keeps its traceback.
-    """
-    command = sys.argv[1] if len(sys.argv) > 1 else ""
-    try:
-        if command in EXTRA_COMMANDS:
-            module_name, function_name = EXTRA_COMMANDS[command].split(":")
-            module = importlib.import_module(module_name)
-            sys.exit(getattr(module, function_name)(sys.argv[2:]))
-        cli_main()
-    except Exception as error:
-        config_error = find_config_error(error)
-        if config_error is None:
-            raise
-        print(f"error: {config_error}", file=sys.stderr)
-        sys.exit(2)
-
-
-def find_config_error(error: BaseException) -> ConfigError | None:
-    """The :class:`ConfigError` behind ``error``, if any (jsonargparse wraps errors raised while instantiating)."""
-    seen: set[int] = set()
-    current: BaseException | None = error
-    while current is not None and id(current) not in seen:
-        if isinstance(current, ConfigError):
-            return current
-        seen.add(id(current))
-        current = current.__cause__ or current.__context__
-    return None

@@ -12,8 +12,6 @@ import yaml
 
 from ddt_lightning.checkpoints import load_checkpoint
 from ddt_lightning.checks import require
-from ddt_lightning.diagnostics.callback import tree_weights
-from ddt_lightning.tracking import resolve_tracking_uri
 from ddt_lightning.tree import SoftDecisionTree
 
 # Constructor arguments of SoftDecisionTree among the model's saved hyperparameters.
@@ -22,6 +20,8 @@ _TREE_ARGUMENTS = ("input_dim", "depth", "num_classes", "reward_range", "reward_
 
 def tree_from_checkpoint(checkpoint: dict[str, Any]) -> SoftDecisionTree:
     """The trained tree of a :class:`~ddt_lightning.module.DDTRewardModel` checkpoint."""
+    from ddt_lightning.diagnostics.callback import tree_weights  # imports Lightning, so only when loading
+
     hparams = checkpoint.get("hyper_parameters", {})
     require("input_dim" in hparams, "the checkpoint", "a DDTRewardModel checkpoint with hyper_parameters",
             sorted(hparams))
@@ -73,14 +73,16 @@ def _log_to_run(run_id: str | None, tracking_uri: str | None, out: Path, diagnos
     from mlflow.tracking import MlflowClient
 
     from ddt_lightning.diagnostics.callback import log_diagnostics
+    from ddt_lightning.tracking import ensure_experiment_kind, resolve_tracking_uri
 
     if run_id is None:
         return "not logged to MLflow: no run id in the checkpoint path (pass --run-id)"
     client = MlflowClient(tracking_uri=resolve_tracking_uri(tracking_uri))
     try:
-        client.get_run(run_id)
+        run = client.get_run(run_id)
     except Exception as error:  # noqa: BLE001 - any store error means we cannot log here
         return f"not logged to MLflow: run {run_id} not found ({type(error).__name__})"
+    ensure_experiment_kind(client, run.info.experiment_id)
     log_diagnostics(client, run_id, out, diagnostics)
     return f"logged to MLflow run {run_id}"
 

@@ -20,6 +20,9 @@ from ddt_lightning.checks import ConfigError
 
 DEFAULT_TRACKING_URI = "sqlite:///mlruns/mlflow.db"
 DEFAULT_ARTIFACT_ROOT = "mlruns"
+# The MLflow UI opens an experiment by this tag; without it MLflow 3 shows the GenAI trace onboarding, not the runs.
+EXPERIMENT_KIND_TAG = "mlflow.experimentKind"
+EXPERIMENT_KIND = "custom_model_development"
 
 
 def resolve_tracking_uri(tracking_uri: str | None) -> str:
@@ -42,6 +45,13 @@ def check_tracking_server(uri: str, timeout_s: float = 5.0) -> None:
         ) from None
 
 
+def ensure_experiment_kind(client: MlflowClient, experiment_id: str) -> None:
+    """Tag the experiment ``mlflow.experimentKind = custom_model_development`` unless it already has a kind."""
+    # A kind already set (by a user, on a shared server) is theirs to keep.
+    if EXPERIMENT_KIND_TAG not in client.get_experiment(experiment_id).tags:
+        client.set_experiment_tag(experiment_id, EXPERIMENT_KIND_TAG, EXPERIMENT_KIND)
+
+
 class MLFlowLogger(_LightningMLFlowLogger):
     """Lightning's MLFlowLogger, never falling back to the legacy ``./mlruns`` file store.
 
@@ -50,6 +60,7 @@ class MLFlowLogger(_LightningMLFlowLogger):
     ``sqlite:///mlruns/mlflow.db``.  For a local SQLite store the database folder is
     created, and new experiments keep their artifacts under ``artifact_location``
     (default ``mlruns/``, made absolute so runs from any folder land in one place).
+    The experiment it creates or logs to is tagged as model training (:func:`ensure_experiment_kind`).
     """
 
     def __init__(
@@ -84,19 +95,23 @@ class MLFlowLogger(_LightningMLFlowLogger):
 
     @property
     def experiment(self) -> MlflowClient:
-        """The MLflow client, with the run created on first use."""
+        """The MLflow client, with the run created (and its experiment tagged as model training) on first use."""
         if self._initialized:
             return self._mlflow_client
         # mlflow.set_tracking_uri (called by Lightning here) exports MLFLOW_TRACKING_URI, which would then
         # override the configured URI of every later logger and subprocess; keep the user's value instead.
         user_value = os.environ.get("MLFLOW_TRACKING_URI")
         try:
-            return super().experiment
+            client = super().experiment
         finally:
             if user_value is None:
                 os.environ.pop("MLFLOW_TRACKING_URI", None)
             else:
                 os.environ["MLFLOW_TRACKING_URI"] = user_value
+        # Off rank zero Lightning hands out a stand-in without an experiment.
+        if isinstance(client, MlflowClient) and self.experiment_id is not None:
+            ensure_experiment_kind(client, self.experiment_id)
+        return client
 
     def finalize(self, status: str = "success") -> None:
         """Close the run; a Ctrl-C (KeyboardInterrupt) marks it KILLED rather than FAILED."""

@@ -8,6 +8,7 @@ import gymnasium as gym
 import numpy as np
 import torch
 
+import ddt_lightning.envs  # noqa: F401  (registers the package's environments, so make_env finds them by id)
 from ddt_lightning.checks import ConfigError, require
 
 

@@ -1,0 +1,133 @@
+"""The ``ddt-lightning`` command: reads the subcommand first, then imports only what that subcommand needs.
+
+``ddt-lightning``, ``--help`` and ``--version`` answer from :data:`COMMANDS` without importing torch or
+Lightning (importing Lightning alone takes seconds); each subcommand's own ``--help`` comes from its real parser.
+"""
+
+from __future__ import annotations
+
+import importlib
+import sys
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, NoReturn
+
+if TYPE_CHECKING:
+    from ddt_lightning.checks import ConfigError
+
+PROG = "ddt-lightning"
+LIGHTNING_CLI = "ddt_lightning.cli:cli_main"
+OPTIONS = {"-h, --help": "show this message and exit", "-V, --version": "print the version and exit"}
+
+
+@dataclass(frozen=True)
+class Command:
+    """A subcommand: its one-line summary and the ``"module:function"`` that runs it, imported only when used.
+
+    A LightningCLI function takes the whole argument list, subcommand first (``None``: it reads ``sys.argv``);
+    any other function takes the arguments after the subcommand and returns the exit status.
+    """
+
+    summary: str
+    target: str
+    lightning_cli: bool = False
+
+    def load(self) -> Callable[[list[str] | None], int | None]:
+        """Import the target's module and return the function."""
+        module_name, function_name = self.target.split(":")
+        return getattr(importlib.import_module(module_name), function_name)
+
+    def run(self, argv: list[str], from_sys_argv: bool = False) -> int:
+        """Run with ``argv`` (subcommand first; ``from_sys_argv``: it is ``sys.argv[1:]``); returns the status."""
+        if self.lightning_cli:
+            # LightningCLI reads sys.argv itself, and warns when it is handed the same arguments as well.
+            self.load()(None if from_sys_argv else argv)
+            return 0
+        status = self.load()(argv[1:])
+        return 0 if status is None else status
+
+
+COMMANDS: dict[str, Command] = {
+    "fit": Command("train a reward net from preferences, then test its best checkpoint", LIGHTNING_CLI, True),
+    "validate": Command("evaluate a model on the validation split", LIGHTNING_CLI, True),
+    "test": Command("evaluate a model on the test split", LIGHTNING_CLI, True),
+    "predict": Command("predict with a model on the predict split", LIGHTNING_CLI, True),
+    "explain": Command("print a checkpoint's rules and write (and log) its diagnostics", "ddt_lightning.explain:main"),
+    "sweep": Command("search hyperparameters with Optuna, one MLflow run per trial",
+                     "ddt_lightning.sweep.command:main"),
+}
+
+
+def overview() -> str:
+    """The text of ``ddt-lightning --help``: every subcommand with its summary."""
+    width = max(len(name) for name in COMMANDS)
+    option_width = max(len(flags) for flags in OPTIONS)
+    return "\n".join([
+        f"usage: {PROG} <command> [options]",
+        "",
+        "Interpretable reward learning from pairwise preferences with differentiable decision trees.",
+        "",
+        "commands:",
+        *(f"  {name:<{width}}  {command.summary}" for name, command in COMMANDS.items()),
+        "",
+        "options:",
+        *(f"  {flags:<{option_width}}  {text}" for flags, text in OPTIONS.items()),
+        "",
+        f"Run `{PROG} <command> --help` for a command's options.",
+    ])
+
+
+def run(argv: Sequence[str] | None = None) -> int:
+    """Run the subcommand named first in ``argv`` (default: ``sys.argv[1:]``); returns the exit status."""
+    from_sys_argv = argv is None
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if not argv or argv[0] in ("-h", "--help"):
+        print(overview())
+        return 0
+    name = argv[0]
+    if name in ("-V", "--version"):
+        from ddt_lightning import __version__
+
+        print(f"{PROG} {__version__}")
+        return 0
+    if name.startswith("-"):
+        # LightningCLI's own top-level options (--config, --print_config) come before its subcommand.
+        return Command("", LIGHTNING_CLI, True).run(argv, from_sys_argv)
+    if name not in COMMANDS:
+        choices = ", ".join(repr(choice) for choice in COMMANDS)
+        print(f"error: command must be one of {{{choices}}} but got {name!r}.", file=sys.stderr)
+        return 2
+    return COMMANDS[name].run(argv, from_sys_argv)
+
+
+def main() -> NoReturn:
+    """Console-script entry point: runs ``sys.argv[1:]`` and exits with its status.
+
+    A :class:`~ddt_lightning.checks.ConfigError` (an invalid setting or input file), even when wrapped by
+    jsonargparse, prints one ``error:`` line and exits with status 2 instead of a traceback; any other
+    exception is a bug and keeps its traceback.
+    """
+    try:
+        status = run()
+    except Exception as error:
+        config_error = find_config_error(error)
+        if config_error is None:
+            raise
+        print(f"error: {config_error}", file=sys.stderr)
+        sys.exit(2)
+    sys.exit(status)
+
+
+def find_config_error(error: BaseException) -> ConfigError | None:
+    """The :class:`ConfigError` behind ``error``, if any (jsonargparse wraps errors raised while instantiating)."""
+    # Imported here: checks imports torch, which only a subcommand that raised can have needed.
+    from ddt_lightning.checks import ConfigError
+
+    seen: set[int] = set()
+    current: BaseException | None = error
+    while current is not None and id(current) not in seen:
+        if isinstance(current, ConfigError):
+            return current
+        seen.add(id(current))
+        current = current.__cause__ or current.__context__
+    return None

@@ -1,0 +1,148 @@
+"""The ``ddt-lightning`` command: it lists its subcommands at once, and each listed subcommand exists."""
+
+import inspect
+import subprocess
+import sys
+import tomllib
+
+import pytest
+
+from cartpole_cli import REPO
+from ddt_lightning import entry
+from ddt_lightning.checks import ConfigError
+from ddt_lightning.entry import COMMANDS, Command
+
+HEAVY = {"torch", "lightning", "lightning_fabric", "pytorch_lightning"}
+
+
+def imported_modules(importtime_stderr: str) -> set[str]:
+    """Module names in ``python -X importtime`` output (lines ``import time: self | cumulative | name``)."""
+    names = set()
+    for line in importtime_stderr.splitlines():
+        if line.startswith("import time:") and "|" in line:
+            names.add(line.rsplit("|", 1)[1].strip())
+    return names
+
+
+def test_help_lists_every_command_without_importing_torch_or_lightning():
+    result = subprocess.run([sys.executable, "-X", "importtime", "-m", "ddt_lightning", "--help"],
+                            capture_output=True, text=True, timeout=120, cwd=REPO)
+    assert result.returncode == 0, result.stderr[-2000:]
+    modules = imported_modules(result.stderr)
+    # The import log is read right: it holds the entry point itself.
+    assert "ddt_lightning.entry" in modules
+    # Neither torch nor Lightning, nor any of their submodules, was imported.
+    assert not {name for name in modules if name.split(".")[0] in HEAVY}
+    lines = result.stdout.splitlines()
+    for name, command in COMMANDS.items():
+        assert f"  {name.ljust(max(map(len, COMMANDS)))}  {command.summary}" in lines
+    assert "Run `ddt-lightning <command> --help` for a command's options." in lines
+
+
+@pytest.mark.parametrize("argv", [[], ["-h"], ["--help"]])
+def test_no_command_and_help_print_the_overview(argv, capsys):
+    assert entry.run(argv) == 0
+    assert capsys.readouterr().out == entry.overview() + "\n"
+
+
+@pytest.mark.parametrize("flag", ["-V", "--version"])
+def test_version_prints_the_project_version(flag, capsys):
+    project = tomllib.loads((REPO / "pyproject.toml").read_text())["project"]
+    assert entry.run([flag]) == 0
+    assert capsys.readouterr().out == f"ddt-lightning {project['version']}\n"
+
+
+def test_the_console_script_is_the_entry_point():
+    scripts = tomllib.loads((REPO / "pyproject.toml").read_text())["project"]["scripts"]
+    assert scripts == {"ddt-lightning": "ddt_lightning.entry:main"}
+
+
+def test_an_unknown_command_fails_in_one_line_with_status_2(monkeypatch, capsys):
+    monkeypatch.setattr(sys, "argv", ["ddt-lightning", "fitt"])
+    with pytest.raises(SystemExit) as exit_info:
+        entry.main()
+    assert exit_info.value.code == 2
+    assert capsys.readouterr().err == (
+        "error: command must be one of {'fit', 'validate', 'test', 'predict', 'explain', 'sweep'} but got 'fitt'.\n")
+
+
+@pytest.mark.parametrize("name", list(COMMANDS))
+def test_every_listed_command_resolves_to_a_function_of_its_arguments(name):
+    function = COMMANDS[name].load()
+    # Each takes the argument list as its one required parameter.
+    required = [p for p in inspect.signature(function).parameters.values() if p.default is inspect.Parameter.empty]
+    assert callable(function) and len(required) <= 1
+
+
+@pytest.mark.parametrize(("argv", "expected"), [
+    (["fit", "--help"], "--test_after_fit"),
+    (["explain", "--help"], "--ckpt"),
+    (["sweep", "--help"], "--config"),
+])
+def test_a_command_help_comes_from_its_own_parser(argv, expected, monkeypatch, capsys):
+    monkeypatch.setattr(sys, "argv", ["ddt-lightning", *argv])
+    with pytest.raises(SystemExit) as exit_info:
+        entry.main()
+    assert exit_info.value.code == 0
+    assert expected in capsys.readouterr().out
+
+
+def raise_wrapped_config_error(argv: list[str]) -> int:
+    """A stand-in command whose ConfigError arrives wrapped, as jsonargparse wraps errors while instantiating."""
+    try:
+        raise ConfigError(f"depth must be an integer >= 1 but got {argv[0]!r}.")
+    except ConfigError as error:
+        raise RuntimeError("instantiation failed") from error
+
+
+def raise_bug(argv: list[str]) -> int:
+    """A stand-in command with a bug."""
+    raise KeyError(argv[0])
+
+
+def test_a_config_error_prints_one_error_line_and_exits_2(monkeypatch, capsys):
+    monkeypatch.setitem(COMMANDS, "boom", Command("fails", "test_entry:raise_wrapped_config_error"))
+    monkeypatch.setattr(sys, "argv", ["ddt-lightning", "boom", "0"])
+    with pytest.raises(SystemExit) as exit_info:
+        entry.main()
+    assert exit_info.value.code == 2
+    assert capsys.readouterr().err == "error: depth must be an integer >= 1 but got '0'.\n"
+
+
+def test_any_other_error_keeps_its_traceback(monkeypatch):
+    monkeypatch.setitem(COMMANDS, "boom", Command("fails", "test_entry:raise_bug"))
+    monkeypatch.setattr(sys, "argv", ["ddt-lightning", "boom", "x"])
+    with pytest.raises(KeyError, match="x"):
+        entry.main()
+
+
+@pytest.mark.slow
+def test_the_package_imports_its_names_on_first_use_and_the_env_maker_registers_the_package_envs():
+    code = (
+        "import sys, gymnasium as gym, ddt_lightning\n"
+        "print(sorted(m for m in ('torch', 'lightning') if m in sys.modules))\n"
+        "print(ddt_lightning.SoftDecisionTree is __import__('ddt_lightning.tree').tree.SoftDecisionTree)\n"
+        "print(issubclass(ddt_lightning.SoftDecisionTree, ddt_lightning.RewardNet))\n"
+        "print('lightning' in sys.modules)\n"
+        "from ddt_lightning.data.gym import make_env\n"
+        "print(gym.spec('ddt_lightning/MNISTGridworld-v0').entry_point)\n"
+    )
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300, cwd=REPO)
+    assert result.returncode == 0, result.stderr[-2000:]
+    assert result.stdout.splitlines() == [
+        "[]", "True", "True", "False", "ddt_lightning.envs.mnist_gridworld:MNISTGridworldEnv"]
+
+
+def test_the_package_offers_its_public_names():
+    import ddt_lightning
+    from ddt_lightning.module import DDTRewardModel
+    from ddt_lightning.preference import bradley_terry_loss, preference_accuracy
+    from ddt_lightning.reward_nets import RewardNet
+
+    assert ddt_lightning.DDTRewardModel is DDTRewardModel
+    assert ddt_lightning.RewardNet is RewardNet
+    assert ddt_lightning.bradley_terry_loss is bradley_terry_loss
+    assert ddt_lightning.preference_accuracy is preference_accuracy
+    assert set(ddt_lightning.__all__) <= set(dir(ddt_lightning))
+    with pytest.raises(AttributeError, match="has no attribute 'nothing'"):
+        ddt_lightning.nothing  # noqa: B018

@@ -1,0 +1,60 @@
+"""MLflow tracking: every experiment the logger creates or logs to opens in the UI's model-training mode."""
+
+import pytest
+from mlflow import MlflowClient
+
+from ddt_lightning.tracking import MLFlowLogger, ensure_experiment_kind
+
+KIND = "mlflow.experimentKind"
+
+
+@pytest.fixture(scope="module")
+def store(tmp_path_factory):
+    """One SQLite store for the module's tests (creating its tables takes seconds)."""
+    folder = tmp_path_factory.mktemp("tracking")
+    uri = f"sqlite:///{folder}/mlruns/mlflow.db"
+    MlflowClient(uri).search_experiments()
+    return uri
+
+
+def log_once(uri: str, experiment_name: str) -> None:
+    """Start a run in ``experiment_name`` through the project's logger and close it."""
+    logger = MLFlowLogger(experiment_name=experiment_name, tracking_uri=uri)
+    logger.log_metrics({"x": 1.0})
+    logger.finalize("success")
+
+
+@pytest.fixture(autouse=True)
+def no_inherited_uri(monkeypatch):
+    monkeypatch.delenv("MLFLOW_TRACKING_URI", raising=False)
+
+
+def test_a_new_experiment_is_tagged_as_model_training(store):
+    log_once(store, "new")
+    assert MlflowClient(store).get_experiment_by_name("new").tags[KIND] == "custom_model_development"
+
+
+def test_an_existing_experiment_without_a_kind_is_tagged(store):
+    client = MlflowClient(store)
+    experiment_id = client.create_experiment("untagged")
+    assert KIND not in client.get_experiment(experiment_id).tags
+    log_once(store, "untagged")
+    assert client.get_experiment(experiment_id).tags[KIND] == "custom_model_development"
+
+
+def test_a_kind_chosen_by_the_user_is_kept(store):
+    client = MlflowClient(store)
+    experiment_id = client.create_experiment("chosen", tags={KIND: "genai_development"})
+    log_once(store, "chosen")
+    ensure_experiment_kind(client, experiment_id)
+    assert client.get_experiment(experiment_id).tags[KIND] == "genai_development"
+
+
+def test_a_resumed_run_tags_its_experiment(store):
+    client = MlflowClient(store)
+    experiment_id = client.create_experiment("resumed")
+    run_id = client.create_run(experiment_id).info.run_id
+    logger = MLFlowLogger(experiment_name="resumed", tracking_uri=store, run_id=run_id)
+    logger.log_metrics({"x": 1.0})
+    assert logger.run_id == run_id
+    assert client.get_experiment(experiment_id).tags[KIND] == "custom_model_development"

@@ -20,7 +20,7 @@ from ddt_lightning.checks import ConfigError
 
 DEFAULT_TRACKING_URI = "sqlite:///mlruns/mlflow.db"
 DEFAULT_ARTIFACT_ROOT = "mlruns"
-# The MLflow UI opens an experiment by this tag; without it MLflow 3 shows the GenAI trace onboarding, not the runs.
+# The kind of experiment (GenAI or model training) by which MLflow's UI chooses its tabs.
 EXPERIMENT_KIND_TAG = "mlflow.experimentKind"
 EXPERIMENT_KIND = "custom_model_development"
 
@@ -50,6 +50,13 @@ def ensure_experiment_kind(client: MlflowClient, experiment_id: str) -> None:
     # A kind already set (by a user, on a shared server) is theirs to keep.
     if EXPERIMENT_KIND_TAG not in client.get_experiment(experiment_id).tags:
         client.set_experiment_tag(experiment_id, EXPERIMENT_KIND_TAG, EXPERIMENT_KIND)
+
+
+def experiment_ui_url(ui_url: str, experiment_id: str) -> str:
+    """The link to an experiment's runs table in model-training mode, on the MLflow UI served at ``ui_url``."""
+    # MLflow 3.18's UI takes its mode from the link, else from the browser's last choice (GenAI at first), and not
+    # from the experiment's kind tag; a link without the mode opens on the GenAI trace onboarding.
+    return f"{ui_url.rstrip('/')}/#/experiments/{experiment_id}/runs?workflowType=machine_learning"
 
 
 class MLFlowLogger(_LightningMLFlowLogger):

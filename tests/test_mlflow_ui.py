@@ -1,5 +1,8 @@
 """The MLflow UI, as a person uses it: runs, a sweep's children under its parent, compare view, artifacts.
 
+The project's link to an experiment opens on its runs table (model-training mode), not on the GenAI trace
+onboarding, without touching the UI's mode toggle.
+
 Two fits and a small sweep go into a temporary store; ``mlflow server`` serves it on 127.0.0.1; headless
 Chromium (Debian's package) driven by Playwright clicks through the UI. Screenshots are saved under
 ``test-artifacts/mlflow-ui/`` (or ``$DDT_TEST_ARTIFACTS``).
@@ -22,9 +25,12 @@ from mlflow import MlflowClient
 
 from cartpole_cli import CARTPOLE, REPO, TINY
 from ddt_lightning.cli import cli_main
+from ddt_lightning.tracking import experiment_ui_url
 
 pytestmark = pytest.mark.slow
 SCREENSHOTS = Path(os.environ.get("DDT_TEST_ARTIFACTS", REPO / "test-artifacts")) / "mlflow-ui"
+# The GenAI mode's first screen, where MLflow's UI opens an experiment by default.
+TRACE_ONBOARDING = "Send your first trace"
 BROWSER_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
                 "--disable-background-networking", "--disable-component-update", "--disable-sync"]
 
@@ -108,6 +114,10 @@ def test_compare_sweep_trials_and_find_the_tree_figure(tmp_path, monkeypatch):
     uri = fill_store(tmp_path)
     client = MlflowClient(uri)
     sweep = client.get_experiment_by_name("ui-sweep")
+    cartpole = client.get_experiment_by_name("cartpole")
+    # Fits and sweeps tag their experiments as model training.
+    assert {cartpole.tags.get("mlflow.experimentKind"), sweep.tags.get("mlflow.experimentKind")} == {
+        "custom_model_development"}
     runs = client.search_runs([sweep.experiment_id])
     parent = next(r for r in runs if "mlflow.parentRunId" not in r.data.tags)
     children = [r for r in runs if r.data.tags.get("mlflow.parentRunId") == parent.info.run_id]
@@ -122,17 +132,17 @@ def test_compare_sweep_trials_and_find_the_tree_figure(tmp_path, monkeypatch):
             # The first page load builds the UI's caches; give every expectation the same minute.
             expect.set_options(timeout=60_000)
 
-            # The fits' experiment lists both runs.
-            cartpole = client.get_experiment_by_name("cartpole")
-            page.goto(f"{base}/#/experiments/{cartpole.experiment_id}/runs")
-            page.get_by_text("Model training", exact=True).first.click()
+            # The fits' experiment opens on its runs table, listing both runs, with no toggle clicked.
+            page.goto(experiment_ui_url(base, cartpole.experiment_id))
             for run in client.search_runs([cartpole.experiment_id]):
                 expect(run_name_cell(page, run.info.run_name)).to_be_visible()
+            expect(page.get_by_text(TRACE_ONBOARDING)).to_have_count(0)
             page.screenshot(path=SCREENSHOTS / "1-fits.png")
 
-            # The sweep's experiment: the parent, and its children once expanded.
-            page.goto(f"{base}/#/experiments/{sweep.experiment_id}/runs")
+            # The sweep's experiment opens on its runs table too: the parent, and its children once expanded.
+            page.goto(experiment_ui_url(base, sweep.experiment_id))
             expect(run_name_cell(page, parent.info.run_name)).to_be_visible()
+            expect(page.get_by_text(TRACE_ONBOARDING)).to_have_count(0)
             parent_row = page.get_by_role("row").filter(has_text=parent.info.run_name)
             parent_row.get_by_role("button").first.click()
             for child in children:

@@ -3,7 +3,7 @@
 import pytest
 from mlflow import MlflowClient
 
-from ddt_lightning.tracking import MLFlowLogger, ensure_experiment_kind
+from ddt_lightning.tracking import MLFlowLogger, ensure_experiment_kind, experiment_ui_url
 
 KIND = "mlflow.experimentKind"
 
@@ -58,3 +58,8 @@ def test_a_resumed_run_tags_its_experiment(store):
     logger.log_metrics({"x": 1.0})
     assert logger.run_id == run_id
     assert client.get_experiment(experiment_id).tags[KIND] == "custom_model_development"
+
+
+@pytest.mark.parametrize("ui_url", ["http://127.0.0.1:5000", "http://127.0.0.1:5000/"])
+def test_the_experiment_link_names_the_model_training_mode(ui_url):
+    assert experiment_ui_url(ui_url, "7") == "http://127.0.0.1:5000/#/experiments/7/runs?workflowType=machine_learning"

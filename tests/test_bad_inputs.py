@@ -1,12 +1,13 @@
 """Bad input, tried systematically: every public entry point answers with a clear message and a non-zero exit.
 
-Each case runs the real console entry point (``ddt_lightning.cli.main``) in-process and checks the exit
+Each case runs the real console entry point (``ddt_lightning.entry.main``) in-process and checks the exit
 status, that the message names the problem, and that no traceback reaches the user.
 """
 
 import sys
 from pathlib import Path
 
+import lightning.pytorch  # noqa: F401  (its log handler keeps the sys.stderr of import time: import before capsys)
 import numpy as np
 import pytest
 import torch
@@ -14,7 +15,7 @@ import yaml
 
 from cartpole_cli import CARTPOLE
 from cartpole_cli import TINY as TINY_FIT
-from ddt_lightning.cli import main
+from ddt_lightning.entry import main
 
 TINY = [*TINY_FIT, "--trainer.max_epochs", "1", "--trainer.logger", "false"]
 GOOD_NPZ = dict(obs=np.zeros((4, 5, 2), np.float32), pairs=np.array([[0, 1], [2, 3]]),

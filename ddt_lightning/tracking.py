@@ -20,7 +20,7 @@ from ddt_lightning.checks import ConfigError
 
 DEFAULT_TRACKING_URI = "sqlite:///mlruns/mlflow.db"
 DEFAULT_ARTIFACT_ROOT = "mlruns"
-# The kind of experiment (GenAI or model training) by which MLflow's UI chooses its tabs.
+# MLflow's record of what an experiment is for (GenAI development or model training).
 EXPERIMENT_KIND_TAG = "mlflow.experimentKind"
 EXPERIMENT_KIND = "custom_model_development"
 

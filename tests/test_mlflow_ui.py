@@ -56,9 +56,9 @@ def fill_store(folder: Path) -> str:
     uri = f"sqlite:///{folder}/mlruns/mlflow.db"
     common = [*TINY, "--data.init_args.cache_dir", str(folder / "cache"), "--trainer.logger.init_args.tracking_uri", uri]
     for depth in ("1", "2"):
-        cli_main(["fit", "--config", CARTPOLE, *common, "--model.depth", depth])
+        cli_main(["fit", "--config", CARTPOLE, *common, "--model.reward_net.init_args.depth", depth])
     tiny = yaml.safe_load(Path(CARTPOLE).read_text())
-    tiny["trainer"]["max_epochs"] = 2
+    tiny["trainer"].update(max_epochs=2, accelerator="cpu")
     tiny["trainer"]["logger"]["init_args"]["tracking_uri"] = uri
     tiny["data"]["init_args"].update(num_trajectories=12, horizon=30, snippet_length=5, num_train_pairs=60,
                                      num_val_pairs=20, num_test_pairs=20, val_fraction=0.25, test_fraction=0.25,
@@ -66,7 +66,7 @@ def fill_store(folder: Path) -> str:
     (folder / "tiny.yaml").write_text(yaml.safe_dump(tiny))
     (folder / "sweep.yaml").write_text(yaml.safe_dump({
         "base_configs": ["tiny.yaml"], "study_name": "ui-sweep", "n_trials": 3,
-        "search_space": {"model.depth": {"type": "int", "low": 1, "high": 3},
+        "search_space": {"model.reward_net.init_args.depth": {"type": "int", "low": 1, "high": 3},
                          "model.lr": {"type": "float", "low": 1e-3, "high": 1e-1, "log": True}},
         "sampler": {"name": "tpe", "seed": 0, "n_startup_trials": 2, "multivariate": True, "constant_liar": True},
         "pruner": {"name": "none"},

@@ -5,14 +5,13 @@ from __future__ import annotations
 import importlib
 import inspect
 import sys
-import warnings
-
 from typing import Any
 
 from lightning.pytorch import Trainer
 from lightning.pytorch.callbacks import ProgressBar
 from lightning.pytorch.cli import LightningArgumentParser, LightningCLI
 
+from ddt_lightning import quiet
 from ddt_lightning.checkpoints import load_checkpoint
 from ddt_lightning.checks import ConfigError, require
 from ddt_lightning.data.datamodules import PreferenceDataModule
@@ -94,13 +93,12 @@ class DDTLightningCLI(LightningCLI):
         checkpoint = self.trainer.checkpoint_callback
         has_best = checkpoint is not None and getattr(checkpoint, "best_model_path", "")
         self.trainer.test(self.model, datamodule=self.datamodule, ckpt_path="best" if has_best else None,
-                          weights_only=True)
+                          weights_only=True, verbose=quiet.lightning_info_shown())
 
 
 def cli_main(args: list[str] | None = None, trainer_defaults: dict | None = None) -> DDTLightningCLI:
     """Run the CLI on ``args`` (default: ``sys.argv[1:]``); ``trainer_defaults["callbacks"]`` adds callbacks."""
-    # Our loaders hand over whole batches in the main process, so worker processes would only add overhead.
-    warnings.filterwarnings("ignore", message=r".*does not have many workers.*")
+    quiet.fit_console()
     return DDTLightningCLI(
         DDTRewardModel,
         PreferenceDataModule,

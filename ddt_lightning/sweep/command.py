@@ -1,4 +1,8 @@
-"""``ddt-lightning sweep``: check the sweep file, run K workers on one study, print the top trials."""
+"""``ddt-lightning sweep``: check the sweep file, run K workers on one study, print the top trials.
+
+Lightning is imported only once the sweep file has been checked and trials are about to run, so that
+``--help`` and a bad sweep file answer without it.
+"""
 
 from __future__ import annotations
 
@@ -6,21 +10,21 @@ import argparse
 import contextlib
 import multiprocessing
 import sys
-import warnings
 from multiprocessing.connection import Connection
+from typing import TYPE_CHECKING
 
-import optuna
+from ddt_lightning import quiet
 
-from ddt_lightning.checks import ConfigError
-from ddt_lightning.sweep.config import SweepConfig, load_sweep_config
-from ddt_lightning.sweep.runs import CHILD_RUN_ATTR, TIE_BREAK_ATTR, rank_trials
-from ddt_lightning.sweep.storage import check_parallel_storage, storage_location
-from ddt_lightning.sweep.worker import Session, finish_study, join_study, run_worker
+if TYPE_CHECKING:
+    from optuna.trial import FrozenTrial
+
+    from ddt_lightning.sweep.config import SweepConfig
+    from ddt_lightning.sweep.worker import Session
 
 
 def build_parser() -> argparse.ArgumentParser:
     """The command's arguments; each one, when given, replaces the sweep file's value."""
-    parser = argparse.ArgumentParser(prog="ddt-lightning sweep", description=__doc__)
+    parser = argparse.ArgumentParser(prog="ddt-lightning sweep", description=__doc__.splitlines()[0])
     parser.add_argument("--config", required=True, help="the sweep file (YAML)")
     parser.add_argument("--n-trials", type=int, default=None,
                         help="finished (COMPLETE or PRUNED) trials the study should hold in total")
@@ -33,13 +37,24 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--top", type=int, default=10, help="trials in the summary table")
     parser.add_argument("--summary", action=argparse.BooleanOptionalAction, default=True,
                         help="print the summary table at the end")
+    parser.add_argument("--verbose", action="store_true",
+                        help="also print each trial's Lightning and Optuna output (banners, restores, test tables)")
     return parser
+
+
+def _format_value(value: object) -> str:
+    if isinstance(value, float):
+        return f"{value:.4g}"
+    return "" if value is None else str(value)
 
 
 def summary_table(session: Session, top: int) -> str:
     """The top trials, best first: number, state, objective, tie-break, params, MLflow run id."""
+    from ddt_lightning.sweep.runs import CHILD_RUN_ATTR
+    from ddt_lightning.sweep.trials import TIE_BREAK_ATTR, count_trials, rank_trials
+
     sweep = session.sweep
-    ranked = rank_trials(session.study, sweep)[:top]
+    ranked = rank_trials(session.study.get_trials(deepcopy=False), sweep.objective)[:top]
     keys = [param.key for param in sweep.space]
     header = ["trial", "state", sweep.objective.metric, sweep.objective.tie_break_metric or "tie-break", *keys,
               "run_id"]
@@ -54,17 +69,54 @@ def summary_table(session: Session, top: int) -> str:
     widths = [max(len(row[i]) for row in rows) for i in range(len(header))]
     lines = ["  ".join(cell.ljust(width) for cell, width in zip(row, widths)).rstrip() for row in rows]
     lines.insert(1, "  ".join("-" * width for width in widths))
-    counts = {}
-    for trial in session.study.get_trials(deepcopy=False):
-        counts[trial.state.name] = counts.get(trial.state.name, 0) + 1
-    tally = ", ".join(f"{count} {state}" for state, count in sorted(counts.items()))
+    tally = count_trials(session.study).tally()
     return f"study {sweep.study_name!r}: {tally}; parent run {session.parent_run_id}\n" + "\n".join(lines)
 
 
-def _format_value(value: object) -> str:
-    if isinstance(value, float):
-        return f"{value:.4g}"
-    return "" if value is None else str(value)
+def trial_line(trial: FrozenTrial, sweep: SweepConfig) -> str:
+    """One finished trial in a line: number, state, objective, the searched params (short names), seconds."""
+    from ddt_lightning.sweep.space import short_names
+
+    names = short_names([param.key for param in sweep.space])
+    value = "-" if trial.value is None else f"{trial.value:.4f}"
+    params = " ".join(f"{names[key]}={_format_value(trial.params.get(key))}" for key in names)
+    seconds = trial.duration.total_seconds() if trial.duration is not None else 0.0
+    return f"trial {trial.number} {trial.state.name} {sweep.objective.metric}={value} {params} {seconds:.1f}s"
+
+
+class Progress:
+    """One bar over the study's budget (shown only on a terminal) and a line for each trial as it finishes.
+
+    Trials that finished before this sweep started count towards the bar but get no line.
+    """
+
+    def __init__(self, session: Session) -> None:
+        from tqdm import tqdm
+
+        from ddt_lightning.sweep.trials import count_trials
+
+        self.sweep = session.sweep
+        self.reported = {t.number for t in session.study.get_trials(deepcopy=False) if t.state.is_finished()}
+        finished = count_trials(session.study).finished
+        # disable=None: no bar when stderr is not a terminal (a log file gets the trial lines only).
+        self.bar = tqdm(total=self.sweep.n_trials, initial=min(finished, self.sweep.n_trials), unit="trial",
+                        desc=self.sweep.study_name, disable=None, dynamic_ncols=True)
+
+    def __call__(self, session: Session) -> None:
+        """Print the trials finished since the last call, by any worker, and move the bar."""
+        from ddt_lightning.sweep.trials import count_trials
+
+        trials = session.study.get_trials(deepcopy=False)
+        new = [t for t in trials if t.state.is_finished() and t.number not in self.reported]
+        for trial in sorted(new, key=lambda t: (t.datetime_complete or t.datetime_start, t.number)):
+            self.bar.write(trial_line(trial, self.sweep), file=sys.stdout)
+            self.reported.add(trial.number)
+        self.bar.n = min(count_trials(session.study).finished, self.sweep.n_trials)
+        self.bar.refresh()
+
+    def close(self) -> None:
+        """Take the bar off the terminal."""
+        self.bar.close()
 
 
 # Forked workers inherit this process's imports, about 10 s of start-up each on a 2-core machine. Where fork is
@@ -72,42 +124,50 @@ def _format_value(value: object) -> str:
 START_METHOD = "fork" if sys.platform == "linux" else "spawn"
 
 
-def _quiet_libraries() -> None:
-    optuna.logging.set_verbosity(optuna.logging.WARNING)
-    warnings.filterwarnings("ignore", category=optuna.exceptions.ExperimentalWarning)
-    # Trials call the CLI with explicit args while sys.argv holds the sweep's own; that is intended here.
-    warnings.filterwarnings("ignore", message=r".*args parameter is intended to run from within Python.*")
-
-
-def _worker_process(sweep: SweepConfig, start: Connection) -> None:
+def _worker_process(sweep: SweepConfig, start: Connection, verbose: bool) -> None:
     """A launched worker: wait until the launcher has joined the study, then run trials."""
     if not start.recv():
         return
-    _quiet_libraries()
+    from ddt_lightning.checks import ConfigError
+    from ddt_lightning.sweep.worker import run_worker
+
     try:
-        run_worker(sweep)
+        with quiet.sweep_console(verbose):
+            run_worker(sweep)
     except ConfigError as error:
         print(f"error: {error}", file=sys.stderr)
         sys.exit(2)
 
 
-def run(sweep: SweepConfig, workers: int) -> Session:
-    """Run the sweep in this process and ``workers - 1`` child processes, all sharing the study storage."""
+def run(sweep: SweepConfig, workers: int, verbose: bool = False) -> Session:
+    """Run the sweep in this process and ``workers - 1`` child processes, all sharing the study storage.
+
+    This process prints the progress bar and one line per finished trial, whichever worker ran it.
+    """
+    # Imported before the workers start, so that forked ones inherit Lightning already imported.
+    from ddt_lightning.sweep.worker import join_study, run_worker
+
     context = multiprocessing.get_context(START_METHOD)
     gates, processes = [], []
     # Start the children before this process opens any database connection, which a forked child must not share.
     for number in range(1, workers):
         receive, send = context.Pipe(duplex=False)
-        process = context.Process(target=_worker_process, args=(sweep, receive), name=f"sweep-worker-{number}")
+        process = context.Process(target=_worker_process, args=(sweep, receive, verbose),
+                                  name=f"sweep-worker-{number}")
         process.start()
         gates.append(send)
         processes.append(process)
+    progress = None
     try:
         # Join first, so the study and the parent run exist (and the storage is known reachable) before any child.
         session = join_study(sweep)
         for gate in gates:
             gate.send(True)
-        run_worker(sweep, session)
+        progress = Progress(session)
+        run_worker(sweep, session, report=progress)
+        for process in processes:
+            process.join()
+        progress(session)  # the children's last trials
     except BaseException:
         for gate, process in zip(gates, processes):
             with contextlib.suppress(OSError):  # the child may be gone already
@@ -115,8 +175,9 @@ def run(sweep: SweepConfig, workers: int) -> Session:
             process.terminate()
             process.join()
         raise
-    for process in processes:
-        process.join()
+    finally:
+        if progress is not None:
+            progress.close()
     failed = [process.exitcode for process in processes if process.exitcode != 0]
     if failed:
         raise RuntimeError(f"{len(failed)} of {workers} sweep workers failed (exit codes {failed}).")
@@ -126,17 +187,23 @@ def run(sweep: SweepConfig, workers: int) -> Session:
 def main(argv: list[str]) -> int:
     """Run ``ddt-lightning sweep``; a bad sweep file or storage is one ``error:`` line and exit code 2."""
     args = build_parser().parse_args(argv)
-    _quiet_libraries()
+    from ddt_lightning.checks import ConfigError
+    from ddt_lightning.sweep.config import load_sweep_config
+    from ddt_lightning.sweep.storage import check_parallel_storage, storage_location
+
     try:
         if args.workers < 1:
             raise ConfigError(f"--workers must be an integer >= 1 but got {args.workers!r}.")
         sweep = load_sweep_config(args.config, args.n_trials, args.timeout, args.storage, args.study_name)
         check_parallel_storage(storage_location(sweep.storage, sweep.study_name), args.workers)
-        session = run(sweep, args.workers)
+        with quiet.sweep_console(args.verbose):
+            session = run(sweep, args.workers, args.verbose)
+            from ddt_lightning.sweep.worker import finish_study
+
+            figures = finish_study(session)
     except ConfigError as error:
         print(f"error: {error}", file=sys.stderr)
         return 2
-    figures = finish_study(session)
     if args.summary:
         print(summary_table(session, args.top))
         print(f"study figures on the parent run: {', '.join(figures) or 'none yet'}")

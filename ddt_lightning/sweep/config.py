@@ -13,7 +13,6 @@ import yaml
 
 from ddt_lightning.checks import ConfigError, require, require_choice, require_int_at_least, require_positive
 from ddt_lightning.sweep.space import SearchParam, config_has_key, parse_search_space
-from ddt_lightning.tracking import resolve_tracking_uri
 
 SAMPLERS = {"tpe": optuna.samplers.TPESampler, "random": optuna.samplers.RandomSampler}
 # Optuna 5 changed TPE's defaults, so a sweep file must say what it wants.
@@ -40,6 +39,16 @@ class Objective:
     direction: str = "maximize"
     tie_break_metric: str | None = "val/loss"
     tie_break_direction: str = "minimize"
+
+    def rank_key(self, value: float, tie: float | None) -> tuple[float, bool, float]:
+        """Sort key of a ``(value, tie-break)`` pair, best first: the better value, then the better tie-break.
+
+        A missing tie-break ranks after any present one: an epoch or trial that lacks the metric
+        cannot show that it is better.
+        """
+        sign = -1.0 if self.direction == "maximize" else 1.0
+        tie_sign = -1.0 if self.tie_break_direction == "maximize" else 1.0
+        return sign * value, tie is None, 0.0 if tie is None else tie_sign * tie
 
 
 @dataclass(frozen=True)
@@ -69,9 +78,17 @@ class SweepConfig:
     pruner: dict[str, Any]
     storage: StorageSettings
     experiment_name: str
-    tracking_uri: str
+    logger_tracking_uri: str | None
     torch_threads: int = 1
     timeout: float | None = None
+
+    @property
+    def tracking_uri(self) -> str:
+        """The MLflow store the trials log to, resolved as a fit resolves its logger's ``tracking_uri``."""
+        # Imported here: the tracking module imports Lightning, which checking a sweep file does not need.
+        from ddt_lightning.tracking import resolve_tracking_uri
+
+        return resolve_tracking_uri(self.logger_tracking_uri)
 
     def make_sampler(self, draw: int | None = None) -> optuna.samplers.BaseSampler:
         """The configured sampler; for the study's ``draw``-th ask, seeded from ``(seed, draw)``."""
@@ -228,7 +245,7 @@ def load_sweep_config(
         pruner=parse_pruner(spec.get("pruner", {"name": "none"})),
         storage=settings,
         experiment_name=mlflow_spec.get("experiment_name", name),
-        tracking_uri=resolve_tracking_uri((logger.get("init_args") or {}).get("tracking_uri")),
+        logger_tracking_uri=(logger.get("init_args") or {}).get("tracking_uri"),
         torch_threads=threads,
         timeout=timeout,
     )

@@ -12,8 +12,9 @@ from optuna_integration import PyTorchLightningPruningCallback
 from ddt_lightning.checks import require
 from ddt_lightning.cli import cli_main
 from ddt_lightning.sweep.config import Objective, SweepConfig
-from ddt_lightning.sweep.runs import CHILD_RUN_ATTR, TIE_BREAK_ATTR, create_child_run, finish_child_run
+from ddt_lightning.sweep.runs import CHILD_RUN_ATTR, create_child_run, finish_child_run
 from ddt_lightning.sweep.space import override_args
+from ddt_lightning.sweep.trials import TIE_BREAK_ATTR
 
 
 class EpochMetrics(Callback):
@@ -33,12 +34,10 @@ class EpochMetrics(Callback):
             self.history.append((float(metrics[self.objective.metric]), None if tie is None else float(tie)))
 
     def best(self) -> tuple[float, float | None]:
-        """The best epoch's ``(objective, tie-break)``; among equal objectives the better tie-break wins."""
+        """The best epoch's ``(objective, tie-break)``, ranked by :meth:`Objective.rank_key`; the earliest on a tie."""
         require(len(self.history) > 0, "objective.metric", "a metric the fit logs every validation epoch",
                 self.objective.metric)
-        sign = -1.0 if self.objective.direction == "maximize" else 1.0
-        tie_sign = -1.0 if self.objective.tie_break_direction == "maximize" else 1.0
-        return min(self.history, key=lambda v: (sign * v[0], tie_sign * v[1] if v[1] is not None else 0.0))
+        return min(self.history, key=lambda epoch: self.objective.rank_key(*epoch))
 
 
 def trial_fit_args(sweep: SweepConfig, params: dict[str, Any], run_id: str) -> list[str]:

@@ -86,6 +86,31 @@ def config_has_key(config: dict, key: str) -> bool:
     return True
 
 
+def short_names(keys: list[str]) -> dict[str, str]:
+    """Labels for dotted keys: the last part (``init_args`` skipped), longer suffixes where two would collide.
+
+    ``model.reward_net.init_args.weight_decay`` becomes ``weight_decay``, unless another key also ends in
+    ``weight_decay``; then both grow a part at a time (``reward_net.weight_decay``, ``model.weight_decay``)
+    until they differ, or fall back to the whole key.
+    """
+    parts = {key: [part for part in key.split(".") if part != "init_args"] for key in keys}
+    length = dict.fromkeys(keys, 1)
+
+    def label(key: str) -> str:
+        return ".".join(parts[key][-length[key]:]) if length[key] <= len(parts[key]) else key
+
+    while True:
+        labels = {key: label(key) for key in keys}
+        holders: dict[str, list[str]] = {}
+        for key, text in labels.items():
+            holders.setdefault(text, []).append(key)
+        clashing = [key for group in holders.values() if len(group) > 1 for key in group]
+        if not clashing:
+            return labels
+        for key in clashing:
+            length[key] += 1
+
+
 def override_args(values: dict[str, Any]) -> list[str]:
     """``--key=value`` command-line overrides for the CLI (values JSON-encoded so types survive)."""
     return [f"--{key}={value if isinstance(value, str) else json.dumps(value)}" for key, value in values.items()]

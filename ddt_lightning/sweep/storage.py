@@ -5,6 +5,9 @@ Heartbeats find dead workers: RDB storages record them natively and fail stale t
 the time into its running trial's system attrs and the others fail a trial whose time is older
 than the grace period.  Either way the failed trial goes to
 :class:`optuna.storages.RetryHeartbeatStaleTrialCallback`, which enqueues it again with the same params.
+
+A :class:`optuna.Study` does not expose its storage, and a trial's storage id is not public either, so the
+sweep keeps the storage it opened beside the study and looks ids up by trial number (:func:`trial_id`).
 """
 
 from __future__ import annotations
@@ -51,12 +54,6 @@ def describe_url(url: str) -> str:
         return url
 
 
-def database_backend(storage: BaseStorage) -> RDBStorage | None:
-    """The RDB storage under Optuna's cache wrapper, or None for a journal storage."""
-    backend = getattr(storage, "_backend", storage)
-    return backend if isinstance(backend, RDBStorage) else None
-
-
 def check_parallel_storage(url: str, workers: int) -> None:
     """Refuse SQLite for parallel workers: its file locking makes concurrent trials fail."""
     if workers > 1 and url.startswith("sqlite"):
@@ -65,17 +62,24 @@ def check_parallel_storage(url: str, workers: int) -> None:
         )
 
 
+def _engine_kwargs(url: str) -> dict | None:
+    # A server that does not answer fails the connection in 10 s instead of the driver's minutes.
+    return {"connect_args": {"connect_timeout": 10}} if url.startswith("postgresql") else None
+
+
 def open_storage(settings: StorageSettings, study_name: str) -> BaseStorage:
-    """Connect to the study storage (checking it is reachable) with heartbeats and retries of dead trials."""
+    """Connect to the study storage (checking it is reachable) with heartbeats and retries of dead trials.
+
+    Keep the returned object: heartbeats and stale-trial checks go through it, beside the study made on it.
+    """
     url = storage_location(settings, study_name)
     retry = RetryHeartbeatStaleTrialCallback(max_retry=settings.max_retry)
     if not is_database_url(url):
         Path(url).parent.mkdir(parents=True, exist_ok=True)
         return JournalStorage(JournalFileBackend(url, lock_obj=JournalFileOpenLock(url)))
-    engine_kwargs = {"connect_args": {"connect_timeout": 10}} if url.startswith("postgresql") else None
     try:
         return RDBStorage(
-            url, engine_kwargs=engine_kwargs, heartbeat_interval=settings.heartbeat_interval,
+            url, engine_kwargs=_engine_kwargs(url), heartbeat_interval=settings.heartbeat_interval,
             grace_period=settings.grace_period, heartbeat_stale_trial_callback=retry,
         )
     except Exception as error:  # noqa: BLE001 - any driver's connection error becomes one line
@@ -85,9 +89,14 @@ def open_storage(settings: StorageSettings, study_name: str) -> BaseStorage:
         ) from None
 
 
+def trial_id(storage: BaseStorage, study_name: str, number: int) -> int:
+    """The storage's id of trial ``number``, by which heartbeats and states are written."""
+    return storage.get_trial_id_from_study_id_trial_number(storage.get_study_id_from_name(study_name), number)
+
+
 @contextlib.contextmanager
-def study_lock(storage: BaseStorage, settings: StorageSettings, study_name: str) -> Iterator[None]:
-    """Hold a storage-wide lock for ``study_name``: a file lock beside a journal, an advisory lock in PostgreSQL.
+def study_lock(settings: StorageSettings, study_name: str) -> Iterator[None]:
+    """Hold a storage-wide lock for ``study_name``: a file lock beside a journal, an advisory lock in the database.
 
     Workers take it to create the study and its MLflow parent run exactly once and to start a trial
     only while the budget allows.  Both kinds are released by the OS or the server when a worker dies.
@@ -103,32 +112,36 @@ def study_lock(storage: BaseStorage, settings: StorageSettings, study_name: str)
             finally:
                 fcntl.flock(handle, fcntl.LOCK_UN)
         return
-    database = database_backend(storage)
-    assert database is not None, "a database URL opens an RDB storage"
-    from sqlalchemy import text
+    from sqlalchemy import create_engine, text
+    from sqlalchemy.pool import NullPool
 
     key = int.from_bytes(hashlib.sha256(study_name.encode()).digest()[:8], "big", signed=True)
-    dialect = database.engine.dialect.name
-    with database.engine.connect() as connection:
-        if dialect == "postgresql":
-            connection.execute(text("SELECT pg_advisory_lock(:key)"), {"key": key})
-            release = text("SELECT pg_advisory_unlock(:key)")
-        elif dialect in ("mysql", "mariadb"):
-            connection.execute(text("SELECT GET_LOCK(:key, -1)"), {"key": f"ddt_sweep:{key}"})
-            release = text("SELECT RELEASE_LOCK(:key)")
-        else:
-            raise ConfigError(f"--storage must be PostgreSQL, MySQL, SQLite or a journal file but got {dialect!r}.")
-        try:
-            yield
-        finally:
-            connection.execute(release, {"key": key if dialect == "postgresql" else f"ddt_sweep:{key}"})
+    # A connection of our own, opened for this lock only, so the lock never holds one of Optuna's pooled ones.
+    engine = create_engine(url, poolclass=NullPool, **(_engine_kwargs(url) or {}))
+    dialect = engine.dialect.name
+    try:
+        with engine.connect() as connection:
+            if dialect == "postgresql":
+                connection.execute(text("SELECT pg_advisory_lock(:key)"), {"key": key})
+                release = text("SELECT pg_advisory_unlock(:key)")
+            elif dialect in ("mysql", "mariadb"):
+                connection.execute(text("SELECT GET_LOCK(:key, -1)"), {"key": f"ddt_sweep:{key}"})
+                release = text("SELECT RELEASE_LOCK(:key)")
+            else:
+                raise ConfigError(
+                    f"--storage must be PostgreSQL, MySQL, SQLite or a journal file but got {dialect!r}.")
+            try:
+                yield
+            finally:
+                connection.execute(release, {"key": key if dialect == "postgresql" else f"ddt_sweep:{key}"})
+    finally:
+        engine.dispose()
 
 
 def record_heartbeat(storage: BaseStorage, trial_id: int) -> None:
     """Tell the storage this trial's worker is alive."""
-    database = database_backend(storage)
-    if database is not None:
-        database.record_heartbeat(trial_id)
+    if isinstance(storage, RDBStorage):
+        storage.record_heartbeat(trial_id)
     else:
         storage.set_trial_system_attr(trial_id, JOURNAL_HEARTBEAT_ATTR, time.time())
 
@@ -152,28 +165,32 @@ def heartbeat(storage: BaseStorage, trial_id: int, interval: float) -> Iterator[
 
 
 def fail_stale_trials(
-    study: optuna.Study, settings: StorageSettings, on_failed: Callable[[FrozenTrial], None] | None = None,
+    study: optuna.Study, storage: BaseStorage, settings: StorageSettings,
+    on_failed: Callable[[FrozenTrial], None] | None = None,
 ) -> list[int]:
-    """Fail the running trials whose worker stopped beating, enqueue their retries; return their numbers."""
-    running = {t._trial_id: t for t in study.get_trials(deepcopy=False, states=(TrialState.RUNNING,))}
+    """Fail the running trials whose worker stopped beating, enqueue their retries; return their numbers.
+
+    ``storage`` is the one ``study`` was made on (:func:`open_storage`).
+    """
+    running = {t.number: t for t in study.get_trials(deepcopy=False, states=(TrialState.RUNNING,))}
     if not running:
         return []
-    storage = study._storage
-    if database_backend(storage) is not None:
+    if isinstance(storage, RDBStorage):
         optuna.storages.fail_stale_trials(study)
     else:
         retry = RetryHeartbeatStaleTrialCallback(max_retry=settings.max_retry)
         now = time.time()
-        for trial_id, trial in running.items():
+        for number, trial in running.items():
             beat = trial.system_attrs.get(JOURNAL_HEARTBEAT_ATTR)
             if beat is not None and now - beat > settings.grace_period:
+                stale_id = trial_id(storage, study.study_name, number)
                 try:
-                    stale = storage.set_trial_state_values(trial_id, TrialState.FAIL)
+                    stale = storage.set_trial_state_values(stale_id, TrialState.FAIL)
                 except RuntimeError:  # finished meanwhile by its own (slow, not dead) worker
                     stale = False
                 if stale:
-                    retry(study, storage.get_trial(trial_id))
-    failed = [t for t in study.get_trials(deepcopy=False, states=(TrialState.FAIL,)) if t._trial_id in running]
+                    retry(study, storage.get_trial(stale_id))
+    failed = [t for t in study.get_trials(deepcopy=False, states=(TrialState.FAIL,)) if t.number in running]
     for trial in failed:
         if on_failed is not None:
             on_failed(trial)

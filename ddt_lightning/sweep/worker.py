@@ -10,11 +10,12 @@ from __future__ import annotations
 import os
 import socket
 import time
-from collections import Counter
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import optuna
 import torch
+from optuna.storages import BaseStorage
 from optuna.trial import FrozenTrial, TrialState
 
 from ddt_lightning.checks import ConfigError
@@ -24,28 +25,29 @@ from ddt_lightning.sweep.runs import (
     CHILD_RUN_ATTR, PARENT_RUN_ATTR, client, create_parent_run, finish_child_run, update_parent_run,
 )
 from ddt_lightning.sweep.storage import (
-    describe_url, fail_stale_trials, heartbeat, open_storage, record_heartbeat, storage_location, study_lock,
+    describe_url, fail_stale_trials, heartbeat, open_storage, record_heartbeat, storage_location, study_lock, trial_id,
 )
+from ddt_lightning.sweep.trials import count_trials
 
 WORKER_ATTR = "worker"  # host:pid of the process that runs the trial
-FINISHED_STATES = (TrialState.COMPLETE, TrialState.PRUNED)
 # How often an idle worker looks again while other workers' trials run (one may die and need a retry).
 POLL_SECONDS = 1.0
 
 
 @dataclass
 class Session:
-    """A worker's open study and the MLflow parent run it logs under."""
+    """A worker's open study, the storage it was made on, and the MLflow parent run it logs under."""
 
     sweep: SweepConfig
     study: optuna.Study
+    storage: BaseStorage
     parent_run_id: str
 
 
 def join_study(sweep: SweepConfig) -> Session:
     """Create or load the study and its parent run, each exactly once even when workers start together."""
     storage = open_storage(sweep.storage, sweep.study_name)
-    with study_lock(storage, sweep.storage, sweep.study_name):
+    with study_lock(sweep.storage, sweep.study_name):
         study = optuna.create_study(
             storage=storage, study_name=sweep.study_name, direction=sweep.objective.direction,
             sampler=sweep.make_sampler(), pruner=sweep.make_pruner(), load_if_exists=True,
@@ -59,12 +61,7 @@ def join_study(sweep: SweepConfig) -> Session:
             url = describe_url(storage_location(sweep.storage, sweep.study_name))
             parent_run_id = create_parent_run(sweep, url)
             study.set_user_attr(PARENT_RUN_ATTR, parent_run_id)
-    return Session(sweep, study, parent_run_id)
-
-
-def count_trials(study: optuna.Study, states: tuple[TrialState, ...]) -> int:
-    """Number of the study's trials in ``states``."""
-    return len(study.get_trials(deepcopy=False, states=states))
+    return Session(sweep, study, storage, parent_run_id)
 
 
 def _mark_run_failed(session: Session, trial: FrozenTrial) -> None:
@@ -79,27 +76,30 @@ def _next_trial(session: Session) -> tuple[optuna.Trial | None, bool]:
     Returns ``(trial, done)``; ``trial`` is None when the budget is taken by running trials.
     """
     sweep, study = session.sweep, session.study
-    with study_lock(study._storage, sweep.storage, sweep.study_name):
-        fail_stale_trials(study, sweep.storage, on_failed=lambda t: _mark_run_failed(session, t))
+    with study_lock(sweep.storage, sweep.study_name):
+        fail_stale_trials(study, session.storage, sweep.storage, on_failed=lambda t: _mark_run_failed(session, t))
         # One read of the trials for every count below: each get_trials is a storage query, made under the lock.
-        states = Counter(trial.state for trial in study.get_trials(deepcopy=False))
-        finished = sum(states[state] for state in FINISHED_STATES)
-        if finished >= sweep.n_trials:
+        counts = count_trials(study)
+        if counts.finished >= sweep.n_trials:
             return None, True
-        if finished + states[TrialState.RUNNING] >= sweep.n_trials:
+        if counts.finished + counts[TrialState.RUNNING] >= sweep.n_trials:
             return None, False
-        # Every ask turns one trial from absent or WAITING into RUNNING, so this count numbers the asks.
-        study.sampler = sweep.make_sampler(draw=states.total() - states[TrialState.WAITING])
+        study.sampler = sweep.make_sampler(draw=counts.asked)
         # ask() takes a WAITING retry of a failed trial first, else samples a new one.
         trial = study.ask()
         # Beat before releasing the lock: a retry inherits its dead original's last (stale) heartbeat.
-        record_heartbeat(study._storage, trial._trial_id)
+        record_heartbeat(session.storage, trial_id(session.storage, sweep.study_name, trial.number))
         trial.set_user_attr(WORKER_ATTR, f"{socket.gethostname()}:{os.getpid()}")
         return trial, False
 
 
-def run_worker(sweep: SweepConfig, session: Session | None = None) -> Session:
-    """Run trials until the study is done (or ``sweep.timeout`` seconds pass); return the session."""
+def run_worker(
+    sweep: SweepConfig, session: Session | None = None, report: Callable[[Session], None] | None = None,
+) -> Session:
+    """Run trials until the study is done (or ``sweep.timeout`` seconds pass); return the session.
+
+    ``report`` is called after each of this worker's trials and while it waits for other workers' trials.
+    """
     torch.set_num_threads(sweep.torch_threads)
     session = session or join_study(sweep)
     started = time.monotonic()
@@ -108,10 +108,13 @@ def run_worker(sweep: SweepConfig, session: Session | None = None) -> Session:
         if done:
             break
         if trial is None:
+            if report is not None:
+                report(session)
             time.sleep(POLL_SECONDS)
             continue
         state, value, error = TrialState.COMPLETE, None, None
-        with heartbeat(session.study._storage, trial._trial_id, sweep.storage.heartbeat_interval):
+        beat_id = trial_id(session.storage, sweep.study_name, trial.number)
+        with heartbeat(session.storage, beat_id, sweep.storage.heartbeat_interval):
             try:
                 value = run_trial(trial, sweep, session.parent_run_id)
             except optuna.TrialPruned:
@@ -123,12 +126,14 @@ def run_worker(sweep: SweepConfig, session: Session | None = None) -> Session:
         if error is not None:
             # A trial that raises is a bug or bad config, not a dead worker: stop rather than retry forever.
             raise error
+        if report is not None:
+            report(session)
     return session
 
 
 def finish_study(session: Session) -> list[str]:
     """Update the parent run (best trial, figures; FINISHED once the budget is met); return the figures."""
     sweep, study = session.sweep, session.study
-    with study_lock(study._storage, sweep.storage, sweep.study_name):
-        finished = count_trials(study, FINISHED_STATES) >= sweep.n_trials
+    with study_lock(sweep.storage, sweep.study_name):
+        finished = count_trials(study).finished >= sweep.n_trials
         return update_parent_run(sweep, session.parent_run_id, study, finished)

@@ -1,0 +1,55 @@
+"""A study's trials as the sweep reads them: counted by state, and ranked best first by the objective."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import optuna
+from optuna.trial import FrozenTrial, TrialState
+
+from ddt_lightning.sweep.config import Objective
+
+TIE_BREAK_ATTR = "tie_break_value"  # user attr: the tie-break metric at the trial's best epoch
+# The trials the budget (``n_trials``) counts; a FAIL trial does not count, since a dead worker's trial is retried.
+FINISHED_STATES = (TrialState.COMPLETE, TrialState.PRUNED)
+
+
+@dataclass(frozen=True)
+class TrialCounts:
+    """How many of a study's trials are in each state, from one read of the storage."""
+
+    by_state: dict[TrialState, int]
+
+    def __getitem__(self, state: TrialState) -> int:
+        return self.by_state[state]
+
+    @property
+    def finished(self) -> int:
+        """COMPLETE and PRUNED trials: the ones the budget counts."""
+        return sum(self.by_state[state] for state in FINISHED_STATES)
+
+    @property
+    def asked(self) -> int:
+        """Trials ever started: every ask turns one trial from absent or WAITING into RUNNING."""
+        return sum(self.by_state.values()) - self.by_state[TrialState.WAITING]
+
+    def tally(self) -> str:
+        """The states that have trials, e.g. ``"3 COMPLETE, 1 PRUNED"``."""
+        return ", ".join(f"{count} {state.name}" for state, count in sorted(
+            self.by_state.items(), key=lambda item: item[0].name) if count)
+
+
+def count_trials(study: optuna.Study) -> TrialCounts:
+    """The study's trials counted in every state (zero where none), from one ``get_trials`` read."""
+    counts = dict.fromkeys(TrialState, 0)
+    for trial in study.get_trials(deepcopy=False):
+        counts[trial.state] += 1
+    return TrialCounts(counts)
+
+
+def rank_trials(trials: list[FrozenTrial], objective: Objective) -> list[FrozenTrial]:
+    """COMPLETE trials best first (value, then tie-break, then number); then all others by number."""
+    complete = [t for t in trials if t.state == TrialState.COMPLETE]
+    rest = [t for t in trials if t.state != TrialState.COMPLETE]
+    complete.sort(key=lambda t: (*objective.rank_key(t.value, t.user_attrs.get(TIE_BREAK_ATTR)), t.number))
+    return complete + sorted(rest, key=lambda t: t.number)

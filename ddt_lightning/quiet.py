@@ -73,8 +73,9 @@ SWEEP_WARNINGS = (
                  "A trial calls the CLI with its own args while sys.argv holds the sweep command's."),
     KnownWarning(r"RetryHeartbeatStaleTrialCallback is experimental", EXPERIMENTAL, r"ddt_lightning\.sweep\.storage",
                  "Optuna's retry of dead workers' trials."),
+    # Python < 3.12 attributes this one to Optuna's own helper; 3.12 skips Optuna's frames to our call.
     KnownWarning(r"Argument ``heartbeat_interval`` is an experimental feature", EXPERIMENTAL,
-                 r"ddt_lightning\.sweep\.storage", "Optuna's heartbeats on RDB storage."),
+                 r"(optuna\._experimental|ddt_lightning\.sweep\.storage)", "Optuna's heartbeats on RDB storage."),
     KnownWarning(r"optuna\.storages\._heartbeat\.fail_stale_trials is experimental", EXPERIMENTAL,
                  r"ddt_lightning\.sweep\.storage", "Optuna's stale-trial check on RDB storage."),
     KnownWarning(r"optuna\.visualization\.matplotlib\._\w+\.plot_\w+ is experimental", EXPERIMENTAL,

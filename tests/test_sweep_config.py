@@ -1,7 +1,8 @@
-"""Fast sweep checks without training: sweep-file validation, search space, ranking, stale-trial retries."""
+"""Fast sweep checks without training: sweep-file validation, search space, ranking, counts, stale-trial retries."""
 
 from __future__ import annotations
 
+import datetime
 import time
 from pathlib import Path
 
@@ -11,12 +12,14 @@ import yaml
 from optuna.distributions import FloatDistribution, IntDistribution
 from optuna.trial import TrialState
 
-from ddt_lightning.sweep.command import main
-from ddt_lightning.sweep.config import StorageSettings, load_sweep_config, merge_configs
+from ddt_lightning.sweep.command import main, trial_line
+from ddt_lightning.sweep.config import Objective, StorageSettings, load_sweep_config, merge_configs
 from ddt_lightning.sweep.objective import EpochMetrics
-from ddt_lightning.sweep.runs import TIE_BREAK_ATTR, rank_trials
-from ddt_lightning.sweep.space import config_has_key, override_args, parse_search_param
-from ddt_lightning.sweep.storage import JOURNAL_HEARTBEAT_ATTR, fail_stale_trials, open_storage
+from ddt_lightning.sweep.space import config_has_key, override_args, parse_search_param, short_names
+from ddt_lightning.sweep.storage import (
+    absolute_location, fail_stale_trials, open_storage, record_heartbeat, trial_id,
+)
+from ddt_lightning.sweep.trials import TIE_BREAK_ATTR, count_trials, rank_trials
 from ddt_lightning.sweep.worker import Session, _next_trial
 
 REPO = Path(__file__).resolve().parents[1]
@@ -133,41 +136,142 @@ def test_search_params_sample_inside_their_ranges():
     assert trial.distributions["model.depth"] == IntDistribution(1, 4)
 
 
+@pytest.mark.parametrize(
+    ("objective", "pairs", "best_first"),
+    [
+        # Higher accuracy first; among equal accuracies the lower loss; a missing loss after any present one.
+        (Objective("acc", "maximize", "loss", "minimize"),
+         [(0.8, 0.1), (0.9, None), (0.9, 0.6), (0.9, 0.4)], [(0.9, 0.4), (0.9, 0.6), (0.9, None), (0.8, 0.1)]),
+        # Both directions flipped: lower value first, then the higher tie-break; missing still last among ties.
+        (Objective("loss", "minimize", "acc", "maximize"),
+         [(0.5, 0.7), (0.3, None), (0.3, 0.2), (0.3, 0.9)], [(0.3, 0.9), (0.3, 0.2), (0.3, None), (0.5, 0.7)]),
+        # A better value wins whatever the tie-breaks say.
+        (Objective("acc", "maximize", "loss", "minimize"), [(0.7, 0.0), (0.71, None)], [(0.71, None), (0.7, 0.0)]),
+    ],
+)
+def test_rank_key_orders_by_value_then_present_tie_break(objective, pairs, best_first):
+    assert sorted(pairs, key=lambda pair: objective.rank_key(*pair)) == best_first
+
+
 def test_best_epoch_breaks_ties_on_the_tie_break_metric(tmp_path):
     sweep = load_sweep_config(write_sweep(tmp_path))
     epochs = EpochMetrics(sweep.objective)
-    epochs.history = [(0.8, 0.5), (0.9, 0.6), (0.9, 0.4), (0.7, 0.1)]
+    epochs.history = [(0.8, 0.5), (0.9, None), (0.9, 0.6), (0.9, 0.4), (0.7, 0.1)]
     assert epochs.best() == (0.9, 0.4)
+    # An epoch without the tie-break loses the tie to one that has it, whichever comes first.
+    epochs.history = [(0.9, None), (0.9, 0.6)]
+    assert epochs.best() == (0.9, 0.6)
+
+
+def _add_trials(study: optuna.Study, rows: list[tuple[TrialState, float | None, float | None]]) -> None:
+    distribution = {"model.depth": IntDistribution(1, 3)}
+    for number, (state, value, tie) in enumerate(rows):
+        study.add_trial(optuna.create_trial(state=state, value=value, params={"model.depth": 1 + number % 3},
+                                            distributions=distribution,
+                                            user_attrs={} if tie is None else {TIE_BREAK_ATTR: tie}))
 
 
 def test_trials_rank_by_value_then_tie_break_then_number(tmp_path):
     sweep = load_sweep_config(write_sweep(tmp_path))
     study = optuna.create_study(direction="maximize")
-    distribution = {"model.depth": IntDistribution(1, 3)}
-    for number, (value, tie) in enumerate([(0.9, 0.5), (0.95, 0.7), (0.95, 0.3), (None, None)]):
-        state = TrialState.COMPLETE if value is not None else TrialState.PRUNED
-        study.add_trial(optuna.create_trial(state=state, value=value, params={"model.depth": 1 + number % 3},
-                                            distributions=distribution,
-                                            user_attrs={} if tie is None else {TIE_BREAK_ATTR: tie}))
-    assert [t.number for t in rank_trials(study, sweep)] == [2, 1, 0, 3]
+    complete, pruned, failed = TrialState.COMPLETE, TrialState.PRUNED, TrialState.FAIL
+    _add_trials(study, [(complete, 0.9, 0.5), (complete, 0.95, 0.7), (complete, 0.95, 0.3), (pruned, None, None),
+                        (complete, 0.95, None), (failed, None, None), (complete, 0.95, 0.3)])
+    # 0.95 with loss 0.3 (trials 2 and 6, the earlier first), 0.7, then no loss; 0.9; the unranked by number.
+    assert [t.number for t in rank_trials(study.get_trials(), sweep.objective)] == [2, 6, 1, 4, 0, 3, 5]
+
+
+def test_trial_counts_come_from_one_read_with_every_state():
+    study = optuna.create_study(direction="maximize")
+    complete, pruned, failed = TrialState.COMPLETE, TrialState.PRUNED, TrialState.FAIL
+    _add_trials(study, [(complete, 0.9, None), (pruned, None, None), (complete, 0.8, None), (failed, None, None)])
+    study.enqueue_trial({"model.depth": 2})  # a WAITING trial, not yet asked
+    study.ask()  # ... which this ask turns RUNNING
+    study.enqueue_trial({"model.depth": 3})
+    counts = count_trials(study)
+    assert counts.by_state == {TrialState.COMPLETE: 2, TrialState.PRUNED: 1, TrialState.FAIL: 1,
+                               TrialState.RUNNING: 1, TrialState.WAITING: 1}
+    assert (counts.finished, counts.asked) == (3, 5)
+    assert counts.tally() == "2 COMPLETE, 1 FAIL, 1 PRUNED, 1 RUNNING, 1 WAITING"
+
+
+@pytest.mark.parametrize(
+    ("keys", "labels"),
+    [
+        (["model.reward_net.init_args.weight_decay", "model.lr"], ["weight_decay", "lr"]),
+        # Two keys ending alike grow a part each until they differ; init_args is no part of a label.
+        (["model.reward_net.init_args.weight_decay", "model.weight_decay", "model.lr"],
+         ["reward_net.weight_decay", "model.weight_decay", "lr"]),
+        # Where the parts run out, the whole key.
+        (["x.init_args.y", "x.y"], ["x.init_args.y", "x.y"]),
+        (["b", "a.b", "c.a.b"], ["b", "a.b", "c.a.b"]),
+    ],
+)
+def test_short_names_are_the_shortest_unique_suffixes(keys, labels):
+    assert short_names(keys) == dict(zip(keys, labels))
+
+
+def test_a_finished_trial_is_one_line_with_its_short_params_and_seconds(tmp_path):
+    space = {"model.depth": {"type": "int", "low": 1, "high": 3},
+             "model.lr": {"type": "float", "low": 1e-4, "high": 1e-1, "log": True}}
+    sweep = load_sweep_config(write_sweep(tmp_path, search_space=space))
+    study = optuna.create_study(direction="maximize")
+    distributions = {"model.depth": IntDistribution(1, 3), "model.lr": FloatDistribution(1e-4, 1e-1, log=True)}
+    for state, value, params, seconds in [(TrialState.COMPLETE, 0.925, {"model.depth": 2, "model.lr": 0.0012346}, 4.26),
+                                          (TrialState.PRUNED, None, {"model.depth": 1}, 1.0)]:
+        trial = optuna.create_trial(state=state, value=value, params=params,
+                                    distributions={key: distributions[key] for key in params})
+        trial.datetime_complete = trial.datetime_start + datetime.timedelta(seconds=seconds)
+        study.add_trial(trial)
+    complete, pruned = study.get_trials()
+    assert trial_line(complete, sweep) == "trial 0 COMPLETE val/pref_acc=0.9250 depth=2 lr=0.001235 4.3s"
+    # A param the trial never drew is left out of its line.
+    assert trial_line(pruned, sweep) == "trial 1 PRUNED val/pref_acc=- depth=1 1.0s"
 
 
 def test_journal_trial_with_a_stale_heartbeat_is_failed_and_retried_with_its_params(tmp_path):
-    settings = StorageSettings(url=str(tmp_path / "study.journal"), heartbeat_interval=1, grace_period=2)
-    study = optuna.create_study(storage=open_storage(settings, "stale"), study_name="stale")
+    settings = StorageSettings(url=str(tmp_path / "study.journal"), heartbeat_interval=1, grace_period=1)
+    storage = open_storage(settings, "stale")
+    study = optuna.create_study(storage=storage, study_name="stale")
     alive, dead = study.ask(), study.ask()
     for trial in (alive, dead):
         trial.suggest_int("model.depth", 1, 3)
-    study._storage.set_trial_system_attr(alive._trial_id, JOURNAL_HEARTBEAT_ATTR, time.time())
-    study._storage.set_trial_system_attr(dead._trial_id, JOURNAL_HEARTBEAT_ATTR, time.time() - 10)
+    record_heartbeat(storage, trial_id(storage, "stale", dead.number))
+    time.sleep(1.2)  # past the grace period since the dead trial's last beat
+    record_heartbeat(storage, trial_id(storage, "stale", alive.number))
     seen = []
-    assert fail_stale_trials(study, settings, on_failed=lambda t: seen.append(t.number)) == [dead.number]
+    assert fail_stale_trials(study, storage, settings, on_failed=lambda t: seen.append(t.number)) == [dead.number]
     assert seen == [dead.number]
     trials = study.get_trials()
     assert [t.state for t in trials] == [TrialState.RUNNING, TrialState.FAIL, TrialState.WAITING]
     assert trials[2].params == trials[1].params
     assert trials[2].system_attrs["failed_trial"] == dead.number
 
+
+
+@pytest.mark.parametrize(
+    ("location", "absolute"),
+    [("mlruns/optuna/s.journal", "{cwd}/mlruns/optuna/s.journal"), ("sqlite:///optuna.db", "sqlite:///{cwd}/optuna.db"),
+     ("sqlite:////data/optuna.db", "sqlite:////data/optuna.db"), ("sqlite:///:memory:", "sqlite:///:memory:"),
+     ("postgresql+psycopg://u@h/db", "postgresql+psycopg://u@h/db")],
+)
+def test_relative_storage_files_are_made_absolute(tmp_path, monkeypatch, location, absolute):
+    monkeypatch.chdir(tmp_path)
+    assert absolute_location(location) == absolute.format(cwd=tmp_path)
+
+
+def test_heartbeats_reach_the_journal_while_a_trial_reads_configs_elsewhere(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    storage = open_storage(StorageSettings(url="study.journal"), "cd")
+    study = optuna.create_study(storage=storage, study_name="cd")
+    trial = study.ask()
+    elsewhere = tmp_path / "configs"
+    elsewhere.mkdir()
+    monkeypatch.chdir(elsewhere)  # as the CLI's config parser does while it reads a config file in another folder
+    size = (tmp_path / "study.journal").stat().st_size
+    record_heartbeat(storage, trial_id(storage, "cd", trial.number))
+    assert (tmp_path / "study.journal").stat().st_size > size
+    assert list(elsewhere.iterdir()) == []
 
 
 @pytest.mark.usefixtures("in_tmp_path")
@@ -177,15 +281,17 @@ def test_workers_on_one_study_draw_distinct_reproducible_params(tmp_path):
     sweep = load_sweep_config(write_sweep(tmp_path, search_space=space, n_trials=3,
                                           storage={"url": str(tmp_path / "unit.journal")}))
 
-    def worker_study() -> optuna.Study:
+    def worker_study() -> Session:
         # Each worker process builds its own sampler from the same sweep file (same seed).
-        return optuna.create_study(storage=open_storage(sweep.storage, "unit"), study_name="unit",
-                                   sampler=sweep.make_sampler(), load_if_exists=True)
+        storage = open_storage(sweep.storage, "unit")
+        study = optuna.create_study(storage=storage, study_name="unit", sampler=sweep.make_sampler(),
+                                    load_if_exists=True)
+        return Session(sweep, study, storage, "no-parent")
 
-    def draw(studies: list[optuna.Study]) -> list[dict]:
+    def draw(sessions: list[Session]) -> list[dict]:
         drawn = []
-        for study in studies:
-            trial, _ = _next_trial(Session(sweep, study, "no-parent"))
+        for session in sessions:
+            trial, _ = _next_trial(session)
             drawn.append({param.key: param.suggest(trial) for param in sweep.space})
         return drawn
 
@@ -199,10 +305,10 @@ def test_workers_on_one_study_draw_distinct_reproducible_params(tmp_path):
 
 
 def test_the_shipped_cartpole_sweep_file_is_valid():
+    # Loading checks every searched key against the base config, whatever the keys are named.
     sweep = load_sweep_config(REPO / "sweeps/cartpole.yaml")
     assert sweep.base_configs == ((REPO / "configs/cartpole.yaml").resolve(),)
-    assert [p.key for p in sweep.space] == ["model.depth", "model.beta", "model.learn_beta", "model.num_classes",
-                                            "model.weight_decay", "model.lr"]
+    assert len(sweep.space) == 6
     assert sweep.n_trials == 20 and sweep.objective.metric == "val/pref_acc"
     assert isinstance(sweep.make_sampler(), optuna.samplers.TPESampler)
     assert isinstance(sweep.make_pruner(), optuna.pruners.MedianPruner)
@@ -211,4 +317,4 @@ def test_the_shipped_cartpole_sweep_file_is_valid():
 def test_the_shipped_mnist_sweep_file_is_valid():
     sweep = load_sweep_config(REPO / "sweeps/mnist.yaml")
     assert sweep.base_configs == ((REPO / "configs/mnist.yaml").resolve(),)
-    assert "model.num_classes" in [p.key for p in sweep.space]
+    assert "num_classes" in short_names([p.key for p in sweep.space]).values()

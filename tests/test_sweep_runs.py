@@ -12,9 +12,9 @@ from pathlib import Path
 
 import optuna
 import pytest
-import yaml
 from mlflow.tracking import MlflowClient
 from optuna.trial import TrialState
+from sweep_cartpole import write_sweep
 
 from ddt_lightning.sweep import command
 from ddt_lightning.sweep.command import main
@@ -24,47 +24,6 @@ from ddt_lightning.sweep.storage import open_storage
 pytestmark = pytest.mark.slow
 REPO = Path(__file__).resolve().parents[1]
 FINISHED = (TrialState.COMPLETE, TrialState.PRUNED)
-
-
-def tiny_config(folder: Path, max_epochs: int = 2) -> dict:
-    """A fit config small enough that a trial takes a few seconds: 15 short rollouts, 40 training pairs."""
-    return {
-        "seed_everything": 0,
-        "test_after_fit": False,
-        "trainer": {
-            "max_epochs": max_epochs, "accelerator": "cpu", "deterministic": True, "log_every_n_steps": 1,
-            "enable_model_summary": False,
-            "logger": {"class_path": "ddt_lightning.tracking.MLFlowLogger",
-                       "init_args": {"experiment_name": "tiny", "tracking_uri": f"sqlite:///{folder}/mlruns/mlflow.db",
-                                     "log_model": True}},
-            "callbacks": [{"class_path": "lightning.pytorch.callbacks.ModelCheckpoint",
-                           "init_args": {"monitor": "val/pref_acc", "mode": "max", "filename": "best-{epoch}"}}],
-        },
-        "model": {"depth": 1, "num_classes": 2, "reward_range": [0.0, 1.0], "beta": 1.0, "learn_beta": False,
-                  "lr": 0.01, "weight_decay": 0.0},
-        "data": {"class_path": "ddt_lightning.data.GymPreferenceDataModule", "init_args": {
-            "env_id": "CartPole-v1", "features": [0, 2], "num_trajectories": 15, "horizon": 40,
-            "snippet_length": 10, "num_train_pairs": 40, "num_val_pairs": 20, "num_test_pairs": 20, "seed": 0,
-            "cache_dir": str(folder / "cache"), "batch_size": 20}},
-    }
-
-
-def write_sweep(folder: Path, study: str, n_trials: int, pruner: dict | None = None, max_epochs: int = 2,
-                grace_period: int = 30) -> Path:
-    """A tiny config and a sweep over depth, lr and learn_beta; return the sweep file."""
-    (folder / "tiny.yaml").write_text(yaml.safe_dump(tiny_config(folder, max_epochs)))
-    path = folder / f"{study}.yaml"
-    path.write_text(yaml.safe_dump({
-        "base_configs": ["tiny.yaml"], "study_name": study, "n_trials": n_trials,
-        "search_space": {"model.depth": {"type": "int", "low": 1, "high": 3},
-                         "model.lr": {"type": "float", "low": 1e-3, "high": 1e-1, "log": True},
-                         "model.learn_beta": {"type": "categorical", "choices": [False, True]}},
-        "sampler": {"name": "tpe", "seed": 0, "n_startup_trials": 2, "multivariate": True, "constant_liar": True},
-        "pruner": pruner or {"name": "none"},
-        "storage": {"heartbeat_interval": 1, "grace_period": grace_period},
-        "mlflow": {"experiment_name": f"{study}-sweep"},
-    }))
-    return path
 
 
 @pytest.fixture
@@ -114,9 +73,9 @@ def test_four_trials_make_one_parent_and_four_children_with_params_metrics_and_f
         assert run.data.tags["mlflow.parentRunId"] == parent.info.run_id
         assert run.data.tags["optuna.trial_state"] == "COMPLETE" and run.info.status == "FINISHED"
         # The sampled values reached the fit: the model's own hparams equal the trial's params.
-        assert int(run.data.params["depth"]) == trial.params["model.depth"]
         assert float(run.data.params["lr"]) == pytest.approx(trial.params["model.lr"])
-        assert run.data.params["learn_beta"] == str(trial.params["model.learn_beta"])
+        assert float(run.data.params["weight_decay"]) == pytest.approx(trial.params["model.weight_decay"])
+        assert float(run.data.params["balance_penalty"]) == trial.params["model.balance_penalty"]
         history = [m.value for m in client.get_metric_history(run.info.run_id, "val/pref_acc")]
         assert len(history) == 2  # one per epoch
         assert trial.value == pytest.approx(max(history))  # a trial scores its best epoch
@@ -133,9 +92,12 @@ def test_four_trials_make_one_parent_and_four_children_with_params_metrics_and_f
     assert parent.data.tags["best_run_id"] == best.user_attrs["mlflow_run_id"]
     assert json.loads(parent.data.tags["best_params"]) == best.params
     assert parent.data.metrics["best_value"] == pytest.approx(best_value)
-    table = capsys.readouterr().out
-    assert f"study 'four': 4 COMPLETE; parent run {parent.info.run_id}" in table
-    assert table.splitlines()[3].split()[0] == str(best.number)  # best trial first
+    out = capsys.readouterr().out.splitlines()
+    # One line per trial as it finished, then the summary table.
+    assert sorted(line.split()[1] for line in out[:4]) == ["0", "1", "2", "3"]
+    assert all(line.startswith("trial ") and " COMPLETE val/pref_acc=" in line for line in out[:4])
+    assert out[4] == f"study 'four': 4 COMPLETE; parent run {parent.info.run_id}"
+    assert out[7].split()[0] == str(best.number)  # best trial first
 
 
 def test_aggressive_pruner_marks_trials_pruned_in_optuna_and_mlflow(folder):

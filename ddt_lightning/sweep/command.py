@@ -79,7 +79,7 @@ def trial_line(trial: FrozenTrial, sweep: SweepConfig) -> str:
 
     names = short_names([param.key for param in sweep.space])
     value = "-" if trial.value is None else f"{trial.value:.4f}"
-    params = " ".join(f"{names[key]}={_format_value(trial.params.get(key))}" for key in names)
+    params = " ".join(f"{names[key]}={_format_value(trial.params[key])}" for key in names if key in trial.params)
     seconds = trial.duration.total_seconds() if trial.duration is not None else 0.0
     return f"trial {trial.number} {trial.state.name} {sweep.objective.metric}={value} {params} {seconds:.1f}s"
 

@@ -15,6 +15,7 @@ from __future__ import annotations
 import contextlib
 import fcntl
 import hashlib
+import re
 import threading
 import time
 from collections.abc import Callable, Iterator
@@ -40,6 +41,17 @@ def is_database_url(url: str) -> bool:
 def storage_location(settings: StorageSettings, study_name: str) -> str:
     """The storage URL or journal path; by default one journal file per study under ``mlruns/optuna/``."""
     return settings.url or str(Path(DEFAULT_JOURNAL_FOLDER) / f"{study_name}.journal")
+
+
+def absolute_location(url: str) -> str:
+    """The location with a relative journal or SQLite file made absolute (against the current directory)."""
+    # A trial's config parser changes the working directory for a moment, while heartbeats keep writing.
+    if not is_database_url(url):
+        return str(Path(url).absolute())
+    match = re.fullmatch(r"(sqlite[^:]*:///)([^/].*)", url)
+    if match and not match.group(2).startswith(":memory:"):
+        return match.group(1) + str(Path(match.group(2)).absolute())
+    return url
 
 
 def describe_url(url: str) -> str:
@@ -72,7 +84,7 @@ def open_storage(settings: StorageSettings, study_name: str) -> BaseStorage:
 
     Keep the returned object: heartbeats and stale-trial checks go through it, beside the study made on it.
     """
-    url = storage_location(settings, study_name)
+    url = absolute_location(storage_location(settings, study_name))
     retry = RetryHeartbeatStaleTrialCallback(max_retry=settings.max_retry)
     if not is_database_url(url):
         Path(url).parent.mkdir(parents=True, exist_ok=True)
@@ -101,7 +113,7 @@ def study_lock(settings: StorageSettings, study_name: str) -> Iterator[None]:
     Workers take it to create the study and its MLflow parent run exactly once and to start a trial
     only while the budget allows.  Both kinds are released by the OS or the server when a worker dies.
     """
-    url = storage_location(settings, study_name)
+    url = absolute_location(storage_location(settings, study_name))
     if not is_database_url(url) or url.startswith("sqlite"):
         lock_path = Path(url[len("sqlite:///"):] if url.startswith("sqlite:///") else url).with_suffix(".lock")
         lock_path.parent.mkdir(parents=True, exist_ok=True)

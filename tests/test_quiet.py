@@ -1,0 +1,133 @@
+"""The console of fit and sweep: Lightning's banners dropped, and only the known library warnings ignored."""
+
+from __future__ import annotations
+
+import logging
+import tomllib
+import warnings
+from pathlib import Path
+
+import pytest
+from lightning.pytorch import Trainer
+from lightning.pytorch.utilities import rank_zero_info
+
+from ddt_lightning import quiet
+
+REPO = Path(__file__).resolve().parents[1]
+# Each known warning as its library words it today, one example per entry (tests pin the exact text they match).
+EXAMPLES = {
+    quiet.LIGHTNING_WARNINGS[0]: "`isinstance(treespec, LeafSpec)` is deprecated, use `isinstance(treespec, TreeSpec) "
+                                 "and treespec.is_leaf()` instead.",
+    quiet.LIGHTNING_WARNINGS[1]: "\n    ``ArgumentParser.add_instantiator`` was deprecated in v4.49.0 and will be "
+                                 "removed in v5.0.0.\n",
+    quiet.LIGHTNING_WARNINGS[2]: "\n    By default only one JsonargparseDeprecationWarning per type is shown.\n",
+    quiet.LIGHTNING_WARNINGS[3]: "The ``noload`` loader strategy is deprecated and will be removed in a future release.",
+    quiet.LIGHTNING_WARNINGS[4]: "The 'train_dataloader' does not have many workers which may be a bottleneck.",
+    quiet.SWEEP_WARNINGS[0]: "LightningCLI's args parameter is intended to run from within Python like if it were "
+                             "from the command line.",
+    quiet.SWEEP_WARNINGS[1]: "RetryHeartbeatStaleTrialCallback is experimental (supported from v2.8.0).",
+    quiet.SWEEP_WARNINGS[2]: "Argument ``heartbeat_interval`` is an experimental feature.",
+    quiet.SWEEP_WARNINGS[3]: "optuna.storages._heartbeat.fail_stale_trials is experimental (supported from v2.9.0).",
+    quiet.SWEEP_WARNINGS[4]: "optuna.visualization.matplotlib._slice.plot_slice is experimental (supported from "
+                             "v2.2.0).",
+}
+KNOWN = quiet.LIGHTNING_WARNINGS + quiet.SWEEP_WARNINGS
+
+
+def _module_of(known: quiet.KnownWarning) -> str:
+    """A module name the entry's module regex matches."""
+    return known.module.replace("\\", "").split("|")[0].strip("()")
+
+
+def _shown(message: str, category: type[Warning], module: str) -> bool:
+    """Whether a warning from ``module`` shows once the known warnings are ignored."""
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        quiet.ignore_warnings(KNOWN)
+        warnings.warn_explicit(message, category, filename=f"{module.replace('.', '/')}.py", lineno=1, module=module)
+    return len(caught) == 1
+
+
+def test_every_known_warning_has_an_example():
+    assert set(EXAMPLES) == set(KNOWN)
+
+
+@pytest.mark.parametrize("known", KNOWN, ids=lambda known: known.message[:40])
+def test_a_known_warning_is_ignored_only_from_its_module_and_category(known):
+    category, module, message = known.category_class(), _module_of(known), EXAMPLES[known]
+    assert not _shown(message, category, module)
+    # The same words from the project's own code, or from a module whose name merely starts the same, still show.
+    assert _shown(message, category, "ddt_lightning.module")
+    assert _shown(message, category, module + "_extra")
+    # So do other messages from the same module, and the same message as a different kind of warning.
+    assert _shown("something else entirely", category, module)
+    other = RuntimeWarning if category is not RuntimeWarning else BytesWarning
+    assert _shown(message, other, module)
+
+
+def test_a_users_deprecation_warning_still_shows():
+    assert _shown("my_function is deprecated", DeprecationWarning, "__main__")
+    assert _shown("`isinstance(treespec, LeafSpec)` is deprecated", FutureWarning, "my_project.trees")
+
+
+def test_pytest_ignores_exactly_the_known_warnings():
+    # pytest resets warning filters for every test, so its configuration repeats this list entry for entry.
+    config = tomllib.loads((REPO / "pyproject.toml").read_text())["tool"]["pytest"]["ini_options"]
+    assert config["filterwarnings"] == [
+        f"ignore:{known.message}:{known.category}:{known.module}\\Z" for known in KNOWN]
+
+
+@pytest.fixture
+def lightning_messages():
+    """The messages Lightning logs while the test runs, with its info messages on."""
+    records: list[str] = []
+
+    class Keep(logging.Handler):
+        def emit(self, record: logging.LogRecord) -> None:
+            records.append(record.getMessage())
+
+    logger = logging.getLogger("lightning.pytorch")
+    handler, level = Keep(), logger.level
+    logger.addHandler(handler)
+    logger.setLevel(logging.INFO)
+    yield records
+    logger.removeHandler(handler)
+    logger.setLevel(level)
+
+
+def _trainer() -> Trainer:
+    return Trainer(accelerator="cpu", logger=False, enable_checkpointing=False, enable_progress_bar=False,
+                   enable_model_summary=False)
+
+
+def test_fit_drops_lightnings_banners_and_keeps_its_other_messages(lightning_messages):
+    quiet.fit_console()
+    _trainer()
+    rank_zero_info("Restoring states from the checkpoint path at best.ckpt")
+    assert lightning_messages == ["Restoring states from the checkpoint path at best.ckpt"]
+
+
+def test_a_sweep_silences_lightning_unless_verbose_and_restores_it_after(lightning_messages):
+    quiet.fit_console()
+    with quiet.sweep_console(verbose=False):
+        _trainer()
+        rank_zero_info("Restoring states from the checkpoint path at best.ckpt")
+        assert not quiet.lightning_info_shown()  # ... so the test table after fit is not printed either
+    assert lightning_messages == []
+    assert quiet.lightning_info_shown()
+    with quiet.sweep_console(verbose=True):
+        _trainer()
+    # Verbose brings everything back, the banners included.
+    assert [message.split(":")[0] for message in lightning_messages] == ["GPU available", "TPU available", "💡 Tip"]
+    lightning_messages.clear()
+    _trainer()
+    assert lightning_messages == []  # and after the sweep, fit's banners are off again
+
+
+def test_a_sweep_restores_the_warning_filters_it_set():
+    with warnings.catch_warnings():
+        warnings.resetwarnings()  # none, not even the ones pytest sets
+        with quiet.sweep_console(verbose=False):
+            assert len(warnings.filters) == len(KNOWN)
+        assert warnings.filters == []
+

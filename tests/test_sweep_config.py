@@ -12,7 +12,8 @@ import yaml
 from optuna.distributions import FloatDistribution, IntDistribution
 from optuna.trial import TrialState
 
-from ddt_lightning.sweep.command import main, trial_line
+from ddt_lightning.sweep.command import main
+from ddt_lightning.sweep.report import trial_line
 from ddt_lightning.sweep.config import Objective, StorageSettings, load_sweep_config, merge_configs
 from ddt_lightning.sweep.objective import EpochMetrics
 from ddt_lightning.sweep.space import config_has_key, override_args, parse_search_param, short_names
@@ -181,14 +182,14 @@ def test_trials_rank_by_value_then_tie_break_then_number(tmp_path):
     assert [t.number for t in rank_trials(study.get_trials(), sweep.objective)] == [2, 6, 1, 4, 0, 3, 5]
 
 
-def test_trial_counts_come_from_one_read_with_every_state():
+def test_trials_are_counted_in_every_state():
     study = optuna.create_study(direction="maximize")
     complete, pruned, failed = TrialState.COMPLETE, TrialState.PRUNED, TrialState.FAIL
     _add_trials(study, [(complete, 0.9, None), (pruned, None, None), (complete, 0.8, None), (failed, None, None)])
     study.enqueue_trial({"model.depth": 2})  # a WAITING trial, not yet asked
     study.ask()  # ... which this ask turns RUNNING
     study.enqueue_trial({"model.depth": 3})
-    counts = count_trials(study)
+    counts = count_trials(study.get_trials())
     assert counts.by_state == {TrialState.COMPLETE: 2, TrialState.PRUNED: 1, TrialState.FAIL: 1,
                                TrialState.RUNNING: 1, TrialState.WAITING: 1}
     assert (counts.finished, counts.asked) == (3, 5)

@@ -52,10 +52,12 @@ def study() -> optuna.Study:
 
 
 def _drawn_labels(figure: matplotlib.figure.Figure) -> list[matplotlib.text.Text]:
-    """Every drawn tick label (ticks inside the axis' view only), axis label, title and annotation."""
+    """Every drawn tick label (ticks inside the axis' view only), axis label, title, annotation and legend entry."""
     texts = []
     for axes in figure.axes:
         texts += [axes.title, axes.xaxis.label, axes.yaxis.label, *axes.texts]
+        if axes.get_legend() is not None:
+            texts += axes.get_legend().get_texts()
         for axis in (axes.xaxis, axes.yaxis):
             if not axis.get_visible():
                 continue

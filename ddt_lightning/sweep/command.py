@@ -16,8 +16,6 @@ from typing import TYPE_CHECKING
 from ddt_lightning import quiet
 
 if TYPE_CHECKING:
-    from optuna.trial import FrozenTrial
-
     from ddt_lightning.sweep.config import SweepConfig
     from ddt_lightning.sweep.worker import Session
 
@@ -40,83 +38,6 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--verbose", action="store_true",
                         help="also print each trial's Lightning and Optuna output (banners, restores, test tables)")
     return parser
-
-
-def _format_value(value: object) -> str:
-    if isinstance(value, float):
-        return f"{value:.4g}"
-    return "" if value is None else str(value)
-
-
-def summary_table(session: Session, top: int) -> str:
-    """The top trials, best first: number, state, objective, tie-break, params, MLflow run id."""
-    from ddt_lightning.sweep.runs import CHILD_RUN_ATTR
-    from ddt_lightning.sweep.trials import TIE_BREAK_ATTR, count_trials, rank_trials
-
-    sweep = session.sweep
-    ranked = rank_trials(session.study.get_trials(deepcopy=False), sweep.objective)[:top]
-    keys = [param.key for param in sweep.space]
-    header = ["trial", "state", sweep.objective.metric, sweep.objective.tie_break_metric or "tie-break", *keys,
-              "run_id"]
-    rows = [header]
-    for trial in ranked:
-        tie = trial.user_attrs.get(TIE_BREAK_ATTR)
-        rows.append([
-            str(trial.number), trial.state.name,
-            "" if trial.value is None else f"{trial.value:.4f}", "" if tie is None else f"{tie:.4f}",
-            *(_format_value(trial.params.get(key)) for key in keys), str(trial.user_attrs.get(CHILD_RUN_ATTR, "")),
-        ])
-    widths = [max(len(row[i]) for row in rows) for i in range(len(header))]
-    lines = ["  ".join(cell.ljust(width) for cell, width in zip(row, widths)).rstrip() for row in rows]
-    lines.insert(1, "  ".join("-" * width for width in widths))
-    tally = count_trials(session.study).tally()
-    return f"study {sweep.study_name!r}: {tally}; parent run {session.parent_run_id}\n" + "\n".join(lines)
-
-
-def trial_line(trial: FrozenTrial, sweep: SweepConfig) -> str:
-    """One finished trial in a line: number, state, objective, the searched params (short names), seconds."""
-    from ddt_lightning.sweep.space import short_names
-
-    names = short_names([param.key for param in sweep.space])
-    value = "-" if trial.value is None else f"{trial.value:.4f}"
-    params = " ".join(f"{names[key]}={_format_value(trial.params[key])}" for key in names if key in trial.params)
-    seconds = trial.duration.total_seconds() if trial.duration is not None else 0.0
-    return f"trial {trial.number} {trial.state.name} {sweep.objective.metric}={value} {params} {seconds:.1f}s"
-
-
-class Progress:
-    """One bar over the study's budget (shown only on a terminal) and a line for each trial as it finishes.
-
-    Trials that finished before this sweep started count towards the bar but get no line.
-    """
-
-    def __init__(self, session: Session) -> None:
-        from tqdm import tqdm
-
-        from ddt_lightning.sweep.trials import count_trials
-
-        self.sweep = session.sweep
-        self.reported = {t.number for t in session.study.get_trials(deepcopy=False) if t.state.is_finished()}
-        finished = count_trials(session.study).finished
-        # disable=None: no bar when stderr is not a terminal (a log file gets the trial lines only).
-        self.bar = tqdm(total=self.sweep.n_trials, initial=min(finished, self.sweep.n_trials), unit="trial",
-                        desc=self.sweep.study_name, disable=None, dynamic_ncols=True)
-
-    def __call__(self, session: Session) -> None:
-        """Print the trials finished since the last call, by any worker, and move the bar."""
-        from ddt_lightning.sweep.trials import count_trials
-
-        trials = session.study.get_trials(deepcopy=False)
-        new = [t for t in trials if t.state.is_finished() and t.number not in self.reported]
-        for trial in sorted(new, key=lambda t: (t.datetime_complete or t.datetime_start, t.number)):
-            self.bar.write(trial_line(trial, self.sweep), file=sys.stdout)
-            self.reported.add(trial.number)
-        self.bar.n = min(count_trials(session.study).finished, self.sweep.n_trials)
-        self.bar.refresh()
-
-    def close(self) -> None:
-        """Take the bar off the terminal."""
-        self.bar.close()
 
 
 # Forked workers inherit this process's imports, about 10 s of start-up each on a 2-core machine. Where fork is
@@ -145,6 +66,7 @@ def run(sweep: SweepConfig, workers: int, verbose: bool = False) -> Session:
     This process prints the progress bar and one line per finished trial, whichever worker ran it.
     """
     # Imported before the workers start, so that forked ones inherit Lightning already imported.
+    from ddt_lightning.sweep.report import Progress
     from ddt_lightning.sweep.worker import join_study, run_worker
 
     context = multiprocessing.get_context(START_METHOD)
@@ -205,6 +127,8 @@ def main(argv: list[str]) -> int:
         print(f"error: {error}", file=sys.stderr)
         return 2
     if args.summary:
+        from ddt_lightning.sweep.report import summary_table
+
         print(summary_table(session, args.top))
         print(f"study figures on the parent run: {', '.join(figures) or 'none yet'}")
     return 0

@@ -81,9 +81,9 @@ def _log_study_figures(tracking: MlflowClient, run_id: str, study: optuna.Study,
 def update_parent_run(sweep: SweepConfig, parent_run_id: str, study: optuna.Study, finished: bool) -> list[str]:
     """Write the best trial (value, params, run id) and the study figures to the parent; return the figures."""
     tracking = client(sweep)
-    ranked = [t for t in rank_trials(study.get_trials(deepcopy=False), sweep.objective)
-              if t.state == TrialState.COMPLETE]
-    for state, count in count_trials(study).by_state.items():
+    trials = study.get_trials(deepcopy=False)
+    ranked = [t for t in rank_trials(trials, sweep.objective) if t.state == TrialState.COMPLETE]
+    for state, count in count_trials(trials).by_state.items():
         tracking.log_metric(parent_run_id, f"trials/{state.name.lower()}", count)
     if ranked:
         best = ranked[0]

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import optuna
 from optuna.trial import FrozenTrial, TrialState
 
 from ddt_lightning.sweep.config import Objective
@@ -16,7 +15,7 @@ FINISHED_STATES = (TrialState.COMPLETE, TrialState.PRUNED)
 
 @dataclass(frozen=True)
 class TrialCounts:
-    """How many of a study's trials are in each state, from one read of the storage."""
+    """How many of a study's trials are in each state."""
 
     by_state: dict[TrialState, int]
 
@@ -39,10 +38,10 @@ class TrialCounts:
             self.by_state.items(), key=lambda item: item[0].name) if count)
 
 
-def count_trials(study: optuna.Study) -> TrialCounts:
-    """The study's trials counted in every state (zero where none), from one ``get_trials`` read."""
+def count_trials(trials: list[FrozenTrial]) -> TrialCounts:
+    """``trials`` (one ``study.get_trials`` read) counted in every state, zero where none."""
     counts = dict.fromkeys(TrialState, 0)
-    for trial in study.get_trials(deepcopy=False):
+    for trial in trials:
         counts[trial.state] += 1
     return TrialCounts(counts)
 

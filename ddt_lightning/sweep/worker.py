@@ -79,7 +79,7 @@ def _next_trial(session: Session) -> tuple[optuna.Trial | None, bool]:
     with study_lock(sweep.storage, sweep.study_name):
         fail_stale_trials(study, session.storage, sweep.storage, on_failed=lambda t: _mark_run_failed(session, t))
         # One read of the trials for every count below: each get_trials is a storage query, made under the lock.
-        counts = count_trials(study)
+        counts = count_trials(study.get_trials(deepcopy=False))
         if counts.finished >= sweep.n_trials:
             return None, True
         if counts.finished + counts[TrialState.RUNNING] >= sweep.n_trials:
@@ -135,5 +135,5 @@ def finish_study(session: Session) -> list[str]:
     """Update the parent run (best trial, figures; FINISHED once the budget is met); return the figures."""
     sweep, study = session.sweep, session.study
     with study_lock(sweep.storage, sweep.study_name):
-        finished = count_trials(study).finished >= sweep.n_trials
+        finished = count_trials(study.get_trials(deepcopy=False)).finished >= sweep.n_trials
         return update_parent_run(sweep, session.parent_run_id, study, finished)

@@ -73,9 +73,12 @@ SWEEP_WARNINGS = (
                  "A trial calls the CLI with its own args while sys.argv holds the sweep command's."),
     KnownWarning(r"RetryHeartbeatStaleTrialCallback is experimental", EXPERIMENTAL, r"ddt_lightning\.sweep\.storage",
                  "Optuna's retry of dead workers' trials."),
-    # Python < 3.12 attributes this one to Optuna's own helper; 3.12 skips Optuna's frames to our call.
+    # Python < 3.12 attributes this one and the next to Optuna's own code; 3.12 skips Optuna's frames to our call.
     KnownWarning(r"Argument ``heartbeat_interval`` is an experimental feature", EXPERIMENTAL,
                  r"(optuna\._experimental|ddt_lightning\.sweep\.storage)", "Optuna's heartbeats on RDB storage."),
+    KnownWarning(r"Heartbeat of storage is supposed to be used with Study\.optimize", "UserWarning",
+                 r"(optuna\.study\.study|ddt_lightning\.sweep\.worker)",
+                 "Optuna on RDB storage: the sweep asks and tells itself and beats in a thread of its own."),
     KnownWarning(r"optuna\.storages\._heartbeat\.fail_stale_trials is experimental", EXPERIMENTAL,
                  r"ddt_lightning\.sweep\.storage", "Optuna's stale-trial check on RDB storage."),
     KnownWarning(r"optuna\.visualization\.matplotlib\._\w+\.plot_\w+ is experimental", EXPERIMENTAL,

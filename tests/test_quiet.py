@@ -27,8 +27,9 @@ EXAMPLES = {
                              "from the command line.",
     quiet.SWEEP_WARNINGS[1]: "RetryHeartbeatStaleTrialCallback is experimental (supported from v2.8.0).",
     quiet.SWEEP_WARNINGS[2]: "Argument ``heartbeat_interval`` is an experimental feature.",
-    quiet.SWEEP_WARNINGS[3]: "optuna.storages._heartbeat.fail_stale_trials is experimental (supported from v2.9.0).",
-    quiet.SWEEP_WARNINGS[4]: "optuna.visualization.matplotlib._slice.plot_slice is experimental (supported from "
+    quiet.SWEEP_WARNINGS[3]: "Heartbeat of storage is supposed to be used with Study.optimize.",
+    quiet.SWEEP_WARNINGS[4]: "optuna.storages._heartbeat.fail_stale_trials is experimental (supported from v2.9.0).",
+    quiet.SWEEP_WARNINGS[5]: "optuna.visualization.matplotlib._slice.plot_slice is experimental (supported from "
                              "v2.2.0).",
 }
 KNOWN = quiet.LIGHTNING_WARNINGS + quiet.SWEEP_WARNINGS

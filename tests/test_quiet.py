@@ -14,7 +14,7 @@ from lightning.pytorch.utilities import rank_zero_info
 from ddt_lightning import quiet
 
 REPO = Path(__file__).resolve().parents[1]
-# Each known warning as its library words it today, one example per entry (tests pin the exact text they match).
+# Each known warning as its library words it, one example per entry.
 EXAMPLES = {
     quiet.LIGHTNING_WARNINGS[0]: "`isinstance(treespec, LeafSpec)` is deprecated, use `isinstance(treespec, TreeSpec) "
                                  "and treespec.is_leaf()` instead.",

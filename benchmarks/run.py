@@ -15,7 +15,6 @@ import json
 import logging
 import sys
 import time
-import warnings
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -26,6 +25,7 @@ from benchmarks.memory import run_memory
 from benchmarks.results_store import command_line, write_section
 from benchmarks.scaling import run_scaling
 from benchmarks.training import run_training, torch_threads
+from ddt_lightning import quiet
 
 SECTIONS = ("kernel", "training", "scaling", "memory")
 
@@ -83,10 +83,9 @@ def scaling_table(result: dict) -> str:
 
 
 def quiet_lightning() -> None:
-    """Keep Lightning's per-fit banners and known-harmless warnings out of the tables."""
+    """Keep Lightning's per-fit banners and known third-party warnings out of the tables."""
+    quiet.fit_console()
     logging.getLogger("lightning.pytorch").setLevel(logging.ERROR)
-    for message in (r".*could not find the monitored key.*", r".*treespec.*", r".*does not have many workers.*"):
-        warnings.filterwarnings("ignore", message=message)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -29,8 +29,11 @@ def random_rollouts(env_id: str, num_trajectories: int, horizon: int, seed: int)
             # The paper keeps stepping after the pole falls so that the episode end
             # leaks no reward information; gymnasium warns on every such step, and
             # that is exactly the behaviour we want here.
-            warnings.filterwarnings("ignore", message=r".*already returned terminated = True.*")
-            warnings.filterwarnings("ignore", message=r".*step\(\)` even though this environment.*")
+            # The message starts with a colour code; only gymnasium's CartPole issues it.
+            warnings.filterwarnings(
+                "ignore", message=r"(\x1b\[\d+m)?WARN: You are calling 'step\(\)' even though this environment has "
+                r"already returned terminated = True", category=UserWarning,
+                module=r"gymnasium\.envs\.classic_control\.cartpole\Z")
             for n in range(num_trajectories):
                 obs, _ = env.reset(seed=seed + n)
                 env.action_space.seed(seed + n)

@@ -4,9 +4,10 @@ from __future__ import annotations
 
 import math
 from collections.abc import Iterable
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-import torch
+if TYPE_CHECKING:  # torch is imported only where a tensor is checked, so a config error answers fast
+    import torch
 
 
 class ConfigError(ValueError):
@@ -55,6 +56,8 @@ def require_choice(value: Any, arg: str, choices: Iterable[str]) -> None:
 
 def require_finite(tensor: torch.Tensor, arg: str) -> None:
     """Require every entry of a tensor to be finite (no NaN or inf)."""
+    import torch
+
     # A finite sum proves every entry finite without isfinite's tensor-sized temporaries (MNIST states are 200 MB).
     finite = not tensor.is_floating_point() or bool(torch.isfinite(tensor.sum())) or bool(torch.isfinite(tensor).all())
     if not finite:

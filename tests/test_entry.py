@@ -124,7 +124,7 @@ def test_the_package_imports_its_names_on_first_use_and_the_env_maker_registers_
         "print(ddt_lightning.SoftDecisionTree is __import__('ddt_lightning.tree').tree.SoftDecisionTree)\n"
         "print(issubclass(ddt_lightning.SoftDecisionTree, ddt_lightning.RewardNet))\n"
         "print('lightning' in sys.modules)\n"
-        "from ddt_lightning.data.gym import make_env\n"
+        "from ddt_lightning.envs.gym_envs import make_env\n"
         "print(gym.spec('ddt_lightning/MNISTGridworld-v0').entry_point)\n"
     )
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300, cwd=REPO)

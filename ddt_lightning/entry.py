@@ -55,6 +55,7 @@ COMMANDS: dict[str, Command] = {
     "explain": Command("print a checkpoint's rules and write (and log) its diagnostics", "ddt_lightning.explain:main"),
     "sweep": Command("search hyperparameters with Optuna, one MLflow run per trial",
                      "ddt_lightning.sweep.command:main"),
+    "ui": Command("serve the MLflow UI and print each experiment's runs-table link", "ddt_lightning.ui:main"),
 }
 
 

@@ -1,0 +1,59 @@
+"""``ddt-lightning ui``: serve the MLflow UI on the project's store and print each experiment's runs-table link.
+
+MLflow 3.18's UI takes its mode (GenAI or model training) from the link, else from the browser's last choice,
+which starts as GenAI; the experiment's ``mlflow.experimentKind`` tag does not change that. So this command
+prints, for every experiment, the link that opens its runs table in model-training mode, then runs
+``mlflow ui`` with the same store.
+"""
+
+from __future__ import annotations
+
+import argparse
+import subprocess
+import sys
+
+DEFAULT_HOST = "127.0.0.1"
+DEFAULT_PORT = 5000
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The command's arguments."""
+    parser = argparse.ArgumentParser(prog="ddt-lightning ui", description=__doc__.splitlines()[0])
+    parser.add_argument("--tracking-uri", help="MLflow store (default: MLFLOW_TRACKING_URI, else mlruns/mlflow.db)")
+    parser.add_argument("--host", default=DEFAULT_HOST, help=f"address to bind (default {DEFAULT_HOST})")
+    parser.add_argument("--port", type=int, default=DEFAULT_PORT, help=f"port (default {DEFAULT_PORT})")
+    parser.add_argument("--links-only", action="store_true", help="print the links and exit without serving")
+    return parser
+
+
+def experiment_links(tracking_uri: str, ui_url: str) -> list[str]:
+    """One line per experiment of the store: its name and the link to its runs table in model-training mode."""
+    from mlflow import MlflowClient
+
+    from ddt_lightning.tracking import experiment_ui_url
+
+    experiments = MlflowClient(tracking_uri=tracking_uri).search_experiments(order_by=["name ASC"])
+    width = max((len(experiment.name) for experiment in experiments), default=0)
+    return [f"{experiment.name:<{width}}  {experiment_ui_url(ui_url, experiment.experiment_id)}"
+            for experiment in experiments]
+
+
+def main(argv: list[str]) -> int:
+    """Entry point of ``ddt-lightning ui``."""
+    args = build_parser().parse_args(argv)
+    from ddt_lightning.checks import require
+    from ddt_lightning.tracking import resolve_tracking_uri
+
+    require(1 <= args.port <= 65535, "--port", "an integer in [1, 65535]", args.port)
+    tracking_uri = resolve_tracking_uri(args.tracking_uri)
+    ui_url = f"http://{args.host}:{args.port}"
+    print(f"MLflow UI on {tracking_uri} at {ui_url}; each experiment's runs (model-training mode):")
+    print("\n".join(experiment_links(tracking_uri, ui_url)) or "(no experiments yet)", flush=True)
+    if args.links_only:
+        return 0
+    command = [sys.executable, "-m", "mlflow", "ui", "--backend-store-uri", tracking_uri,
+               "--host", args.host, "--port", str(args.port)]
+    try:
+        return subprocess.call(command)
+    except KeyboardInterrupt:
+        return 0

@@ -1,6 +1,81 @@
-"""Shared fixtures: every test works in its own folder, so tracking stores and caches never leak."""
+"""Shared fixtures: every test works in its own folder, so tracking stores and caches never leak; and the one tiny
+CartPole setup that every training test shrinks the paper's config to.
+
+Tests take the ``tiny_cartpole`` fixture. Tables that pytest reads at collection time (parametrize lists) import
+the same names from here: ``from conftest import tiny_cli_args``.
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+from pathlib import Path
 
 import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+CARTPOLE = str(REPO / "configs" / "cartpole.yaml")
+# The single source of the tiny CartPole data: 12 rollouts of 30 steps split 6/3/3, 60 training pairs of 5-step
+# snippets in batches of 32 (the config's batch size), 20 validation and 20 test pairs.
+TINY_DATA = dict(env_id="CartPole-v1", features=[0, 2], num_trajectories=12, horizon=30, snippet_length=5,
+                 num_train_pairs=60, num_val_pairs=20, num_test_pairs=20, val_fraction=0.25, test_fraction=0.25,
+                 batch_size=32)
+TINY_EPOCHS = 2
+
+
+def tiny_data_settings(**overrides: object) -> dict:
+    """The tiny data settings with ``overrides`` applied: a fresh copy, paths as strings (as a config holds them)."""
+    settings = copy.deepcopy({**TINY_DATA, **overrides})
+    return {key: str(value) if isinstance(value, Path) else value for key, value in settings.items()}
+
+
+def tiny_config(max_epochs: int = TINY_EPOCHS, **data_overrides: object) -> dict:
+    """Config keys to layer over ``configs/cartpole.yaml``: a few seconds' fit on the CPU (the config's accelerator
+    is auto: a GPU where there is one), with no progress bar."""
+    return {"trainer": {"accelerator": "cpu", "max_epochs": max_epochs, "enable_progress_bar": False},
+            "data": {"init_args": tiny_data_settings(**data_overrides)}}
+
+
+def _flags(config: dict, prefix: str = "--") -> list[str]:
+    """``{"a": {"b": v}}`` as ``["--a.b=v"]``; JSON spells numbers, lists, booleans and null as the CLI reads them."""
+    flags = []
+    for key, value in config.items():
+        if isinstance(value, dict):
+            flags += _flags(value, f"{prefix}{key}.")
+        else:
+            flags.append(f"{prefix}{key}={value if isinstance(value, str) else json.dumps(value)}")
+    return flags
+
+
+def tiny_cli_args(max_epochs: int = TINY_EPOCHS, **data_overrides: object) -> list[str]:
+    """:func:`tiny_config` as command-line flags: ``--trainer.accelerator=cpu ... --data.init_args.horizon=30 ...``."""
+    return _flags(tiny_config(max_epochs, **data_overrides))
+
+
+def tiny_cartpole_data(**overrides: object):
+    """A ``GymPreferenceDataModule`` of the tiny settings with ``overrides``; nothing cached on disk by default."""
+    from ddt_lightning.data import GymPreferenceDataModule  # torch: imported only by the tests that build data
+
+    return GymPreferenceDataModule(**{"cache_dir": None, **tiny_data_settings(**overrides)})
+
+
+class TinyCartPole:
+    """The tiny CartPole factory, as the ``tiny_cartpole`` fixture hands it out."""
+
+    data = staticmethod(tiny_cartpole_data)
+    cli_args = staticmethod(tiny_cli_args)
+    config = staticmethod(tiny_config)
+
+    @property
+    def settings(self) -> dict:
+        """A fresh copy of the data settings."""
+        return tiny_data_settings()
+
+
+@pytest.fixture(scope="session")
+def tiny_cartpole() -> TinyCartPole:
+    """``tiny_cartpole.data(**overrides)``, ``.cli_args(max_epochs, **overrides)``, ``.config(...)``, ``.settings``."""
+    return TinyCartPole()
 
 
 @pytest.fixture

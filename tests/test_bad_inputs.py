@@ -13,11 +13,11 @@ import pytest
 import torch
 import yaml
 
-from cartpole_cli import CARTPOLE
-from cartpole_cli import TINY as TINY_FIT
+from conftest import CARTPOLE, tiny_cli_args
 from ddt_lightning.entry import main
 
-TINY = [*TINY_FIT, "--trainer.max_epochs", "1", "--trainer.logger", "false"]
+# The parametrize table below is read at collection time, so it takes the tiny setup from conftest by name.
+TINY = [*tiny_cli_args(max_epochs=1), "--trainer.logger", "false"]
 DEPTH = "model.reward_net.init_args.depth"
 GOOD_NPZ = dict(obs=np.zeros((4, 5, 2), np.float32), pairs=np.array([[0, 1], [2, 3]]),
                 labels=np.array([1.0, 0.0], np.float32), split=np.array([0, 0, 1, 2]))

@@ -7,15 +7,14 @@ from pathlib import Path
 import pytest
 from mlflow import MlflowClient
 
-from cartpole_cli import CARTPOLE, TINY
+from conftest import CARTPOLE, tiny_cli_args
 from ddt_lightning.cli import cli_main, main
-
 
 
 def tiny_fit(tmp_path: Path, *extra: str) -> str:
     """Run a tiny fit in-process and return its MLflow run id."""
     cli = cli_main([
-        "fit", "--config", CARTPOLE, *TINY, "--data.init_args.cache_dir", str(tmp_path / "cache"),
+        "fit", "--config", CARTPOLE, *tiny_cli_args(cache_dir=tmp_path / "cache"),
         "--trainer.logger.init_args.tracking_uri", f"sqlite:///{tmp_path}/mlruns/mlflow.db", *extra,
     ])
     return cli.trainer.logger.run_id
@@ -77,10 +76,10 @@ def test_tracking_uri_environment_variable_wins(in_tmp_path, monkeypatch):
 
 
 @pytest.mark.slow
-def test_validate_test_and_predict_from_a_checkpoint(in_tmp_path):
+def test_validate_test_and_predict_from_a_checkpoint(in_tmp_path, tiny_cartpole):
     run_id = tiny_fit(in_tmp_path, "--test_after_fit", "false")
     checkpoint = next((in_tmp_path / "mlruns").glob(f"*/{run_id}/checkpoints/last.ckpt"))
-    common = ["--config", CARTPOLE, *TINY, "--data.init_args.cache_dir", str(in_tmp_path / "cache"),
+    common = ["--config", CARTPOLE, *tiny_cartpole.cli_args(cache_dir=in_tmp_path / "cache"),
               "--trainer.logger", "false", "--ckpt_path", str(checkpoint)]
     validated = cli_main(["validate", *common]).trainer.callback_metrics
     tested = cli_main(["test", *common]).trainer.callback_metrics
@@ -110,9 +109,10 @@ BAD_SETTINGS = [
 
 
 @pytest.mark.parametrize(("override", "message"), BAD_SETTINGS)
-def test_bad_settings_exit_non_zero_with_one_line(in_tmp_path, monkeypatch, capsys, override, message):
-    monkeypatch.setattr(sys, "argv", ["ddt-lightning", "fit", "--config", CARTPOLE, *TINY,
-                                      "--data.init_args.cache_dir", str(in_tmp_path), *override])
+def test_bad_settings_exit_non_zero_with_one_line(in_tmp_path, monkeypatch, capsys, tiny_cartpole, override,
+                                                  message):
+    monkeypatch.setattr(sys, "argv", ["ddt-lightning", "fit", "--config", CARTPOLE,
+                                      *tiny_cartpole.cli_args(cache_dir=in_tmp_path), *override])
     with pytest.raises(SystemExit) as exit_info:
         main()
     assert exit_info.value.code == 2

@@ -11,7 +11,6 @@ import torch
 from ddt_lightning.data import (
     CartPoleUprightReward,
     EnvReward,
-    GymPreferenceDataModule,
     NpzPreferenceDataModule,
     PreferenceData,
     TrajectorySet,
@@ -20,9 +19,6 @@ from ddt_lightning.data import (
     sample_preference_pairs,
 )
 from ddt_lightning.data.batches import PairBatches, TrajectoryBatches, eval_loader, train_loader
-
-TINY = dict(num_trajectories=12, horizon=30, snippet_length=5, num_train_pairs=40, num_val_pairs=10,
-            num_test_pairs=10, val_fraction=0.25, test_fraction=0.25, features=[0, 2])
 
 
 def test_labels_are_deterministic_at_temperature_zero():
@@ -96,41 +92,39 @@ def test_cartpole_upright_reward():
     assert CartPoleUprightReward()(obs, torch.zeros(4)).tolist() == [1.0, 0.0, 0.0, 1.0]
 
 
-def test_same_seed_same_data(tmp_path):
-    first = GymPreferenceDataModule(**TINY, seed=3, cache_dir=None)
-    second = GymPreferenceDataModule(**TINY, seed=3, cache_dir=None)
-    other = GymPreferenceDataModule(**TINY, seed=4, cache_dir=None)
+def test_same_seed_same_data(tiny_cartpole):
+    first, second, other = tiny_cartpole.data(seed=3), tiny_cartpole.data(seed=3), tiny_cartpole.data(seed=4)
     torch.testing.assert_close(first.trajectories.states, second.trajectories.states)
     torch.testing.assert_close(first.pairs.labels, second.pairs.labels)
     assert torch.equal(first.pairs.start, second.pairs.start)
     assert not torch.equal(first.trajectories.states, other.trajectories.states)
 
 
-def test_splits_share_no_trajectory_and_pairs_stay_in_their_split():
-    data = GymPreferenceDataModule(**TINY, cache_dir=None)
+def test_splits_share_no_trajectory_and_pairs_stay_in_their_split(tiny_cartpole):
+    data = tiny_cartpole.data()
     ids = {name: set(data.split_trajectory_ids(name).tolist()) for name in ("train", "val", "test")}
     assert not (ids["train"] & ids["val"]) and not (ids["train"] & ids["test"]) and not (ids["val"] & ids["test"])
     assert sum(len(v) for v in ids.values()) == 12
     for name in ids:
         pairs = data.split_pairs(name)
         assert set(pairs.trajectory.flatten().tolist()) <= ids[name]
-        assert len(pairs) == TINY[f"num_{name}_pairs"]
+        assert len(pairs) == tiny_cartpole.settings[f"num_{name}_pairs"]
 
 
-def test_generated_data_is_cached_and_reused(tmp_path):
-    first = GymPreferenceDataModule(**TINY, cache_dir=str(tmp_path))
+def test_generated_data_is_cached_and_reused(tmp_path, tiny_cartpole):
+    first = tiny_cartpole.data(cache_dir=str(tmp_path))
     first.setup("fit")
     files = list(tmp_path.glob("*.npz"))
     assert len(files) == 1
-    second = GymPreferenceDataModule(**TINY, cache_dir=str(tmp_path))
+    second = tiny_cartpole.data(cache_dir=str(tmp_path))
     # The cached copy is what gets loaded: same tensors, no new file.
     torch.testing.assert_close(second.trajectories.states, first.trajectories.states)
     assert torch.equal(second.pairs.trajectory, first.pairs.trajectory)
     assert list(tmp_path.glob("*.npz")) == files
 
 
-def test_npz_round_trip(tmp_path):
-    data = GymPreferenceDataModule(**TINY, cache_dir=None)
+def test_npz_round_trip(tmp_path, tiny_cartpole):
+    data = tiny_cartpole.data()
     path = tmp_path / "prefs.npz"
     data.save_npz(path)
     loaded = NpzPreferenceDataModule(str(path))
@@ -198,27 +192,26 @@ def test_truncated_npz_is_refused(tmp_path):
         ({"ties": "keep"}, r"ties must be one of \{'drop', 'half'\} but got 'keep'."),
     ],
 )
-def test_bad_data_settings_fail_before_any_rollout(overrides, message):
+def test_bad_data_settings_fail_before_any_rollout(tiny_cartpole, overrides, message):
     with pytest.raises(ValueError, match=message):
-        GymPreferenceDataModule(**{**TINY, **overrides}, cache_dir=None)
+        tiny_cartpole.data(**overrides)
 
 
-def test_an_env_without_a_default_labeller_must_name_one():
+def test_an_env_without_a_default_labeller_must_name_one(tiny_cartpole):
     # CartPole's upright rule would read Pendulum's cos(theta) as a cart position: no silent default.
     message = ("true_reward must be set for Pendulum-v1, which has no default labeller: ddt_lightning.data.EnvReward "
                "(the env's own reward) or a TrueReward subclass of your own but got None.")
     with pytest.raises(ValueError, match=f"^{re.escape(message)}$"):
-        GymPreferenceDataModule(**{**TINY, "features": None}, env_id="Pendulum-v1", cache_dir=None)
+        tiny_cartpole.data(features=None, env_id="Pendulum-v1")
 
 
-def test_cartpole_without_a_labeller_gets_the_papers():
-    data = GymPreferenceDataModule(**TINY, cache_dir=None)
+def test_cartpole_without_a_labeller_gets_the_papers(tiny_cartpole):
+    data = tiny_cartpole.data()
     assert repr(data.true_reward) == repr(CartPoleUprightReward())
 
 
-def test_pendulum_with_its_own_reward_builds_with_named_features():
-    data = GymPreferenceDataModule(**{**TINY, "features": None}, env_id="Pendulum-v1", true_reward=EnvReward(),
-                                   cache_dir=None)
+def test_pendulum_with_its_own_reward_builds_with_named_features(tiny_cartpole):
+    data = tiny_cartpole.data(features=None, env_id="Pendulum-v1", true_reward=EnvReward())
     assert data.feature_names == ("cos_theta", "sin_theta", "angular_velocity")
     trajectories = data.trajectories
     assert trajectories.feature_names == ("cos_theta", "sin_theta", "angular_velocity")
@@ -234,14 +227,13 @@ def test_pendulum_with_its_own_reward_builds_with_named_features():
     ("MountainCar-v0", ("position", "velocity")),
     ("MountainCarContinuous-v0", ("position", "velocity")),
 ])
-def test_classic_control_envs_have_feature_names(env_id, names):
-    data = GymPreferenceDataModule(**{**TINY, "features": None}, env_id=env_id, true_reward=EnvReward(),
-                                   cache_dir=None)
+def test_classic_control_envs_have_feature_names(tiny_cartpole, env_id, names):
+    data = tiny_cartpole.data(features=None, env_id=env_id, true_reward=EnvReward())
     assert data.feature_names == names
 
 
-def test_the_data_module_builds_named_preference_data():
-    data = GymPreferenceDataModule(**TINY, cache_dir=None)
+def test_the_data_module_builds_named_preference_data(tiny_cartpole):
+    data = tiny_cartpole.data()
     built = data.data
     assert isinstance(built, PreferenceData)
     assert built.trajectories is data.trajectories and built.pairs is data.pairs
@@ -308,8 +300,8 @@ def test_train_loader_gives_each_process_as_many_distinct_pairs(num_processes):
     assert interleaved == order[: per_process * num_processes]
 
 
-def test_each_process_of_a_trainer_gets_its_own_share_of_every_loader():
-    data = GymPreferenceDataModule(**TINY, cache_dir=None)
+def test_each_process_of_a_trainer_gets_its_own_share_of_every_loader(tiny_cartpole):
+    data = tiny_cartpole.data()
     seen = {"val": [], "test": [], "predict": [], "train": []}
     for rank in range(2):
         # What the data module reads of its Trainer: the number of processes, this one's rank, and a broadcast.
@@ -323,7 +315,7 @@ def test_each_process_of_a_trainer_gets_its_own_share_of_every_loader():
     data.trainer = None
     for name in ("val", "test"):
         # Between them the two processes score each pair and each trajectory of the split exactly once.
-        expected = TINY[f"num_{name}_pairs"] + len(data.split_trajectory_ids(name))
+        expected = tiny_cartpole.settings[f"num_{name}_pairs"] + len(data.split_trajectory_ids(name))
         assert len(seen[name]) == len(set(seen[name])) == expected
     assert len(seen["predict"]) == len(set(seen["predict"])) == len(data.split_trajectory_ids("test"))
-    assert len(seen["train"]) == len(set(seen["train"])) == TINY["num_train_pairs"]
+    assert len(seen["train"]) == len(set(seen["train"])) == tiny_cartpole.settings["num_train_pairs"]

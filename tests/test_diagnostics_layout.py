@@ -7,10 +7,10 @@ from matplotlib.figure import Figure
 from matplotlib.layout_engine import ConstrainedLayoutEngine
 from matplotlib.text import Text
 
-from ddt_lightning.data import GymPreferenceDataModule
+from conftest import tiny_cartpole_data as cartpole  # called inside the tests the CASES table names
 from ddt_lightning.diagnostics.outputs import diagnostic_figures, write_diagnostics
 from ddt_lightning.tree import SoftDecisionTree
-from test_diagnostics_outputs import GYM_SETTINGS, TinyImages, UnknownTruth
+from test_diagnostics_outputs import TinyImages, UnknownTruth
 from test_diagnostics_reward_nets import LinearReward
 
 LONG_NAMES = ["cart_position_in_metres_from_centre", "pole_angle_in_radians_from_upright"]
@@ -42,10 +42,6 @@ def labels_outside(figure: Figure) -> list[str]:
         if box.x0 < page.x0 - 0.5 or box.y0 < page.y0 - 0.5 or box.x1 > page.x1 + 0.5 or box.y1 > page.y1 + 0.5:
             outside.append(f"{text.get_text()!r} at {tuple(round(v) for v in box.extents)}")
     return outside
-
-
-def cartpole(**settings):
-    return GymPreferenceDataModule(**{**GYM_SETTINGS, **settings}, cache_dir=None)
 
 
 CASES = {

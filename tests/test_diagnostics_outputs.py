@@ -8,8 +8,9 @@ from pathlib import Path
 
 import pytest
 import torch
+import yaml
 
-from ddt_lightning.data import GymPreferenceDataModule, PreferenceData, PreferenceDataModule
+from ddt_lightning.data import PreferenceData, PreferenceDataModule
 from ddt_lightning.data.pairs import sample_preference_pairs
 from ddt_lightning.data.trajectories import PreferencePairs, TrajectorySet
 from ddt_lightning.diagnostics.outputs import write_diagnostics
@@ -21,8 +22,6 @@ from ddt_lightning.tree import SoftDecisionTree
 
 VECTOR_FILES = {"tree.txt", "tree.json", "figures/tree.png", "figures/routing_maps.png", "figures/reward_maps.png",
                 "figures/returns_scatter.png", "alignment/report.json", "alignment/report.md"}
-GYM_SETTINGS = dict(env_id="CartPole-v1", features=[0, 2], num_trajectories=10, horizon=20, snippet_length=5,
-                    num_train_pairs=30, num_val_pairs=10, num_test_pairs=10, seed=0)
 
 
 class TinyImages(PreferenceDataModule):
@@ -50,8 +49,8 @@ class TinyImages(PreferenceDataModule):
                                                               ("trajectory", "start", "length", "labels"))), split)
 
 
-def test_vector_inputs_get_every_file_and_a_consistent_report(tmp_path):
-    datamodule = GymPreferenceDataModule(**GYM_SETTINGS, cache_dir=None)
+def test_vector_inputs_get_every_file_and_a_consistent_report(tmp_path, tiny_cartpole):
+    datamodule = tiny_cartpole.data()
     tree = SoftDecisionTree(2, depth=2)
     diagnostics = write_diagnostics(tree, datamodule, tmp_path)
     assert set(diagnostics.files) == VECTOR_FILES
@@ -69,12 +68,12 @@ def test_vector_inputs_get_every_file_and_a_consistent_report(tmp_path):
     assert diagnostics.notes == () and "notes" not in report
 
 
-def test_gym_true_state_reward_reads_the_selected_features():
-    datamodule = GymPreferenceDataModule(**GYM_SETTINGS, cache_dir=None)
+def test_gym_true_state_reward_reads_the_selected_features(tiny_cartpole):
+    datamodule = tiny_cartpole.data()
     # (cart_position, pole_angle): upright only inside both limits.
     states = torch.tensor([[0.0, 0.0], [2.5, 0.0], [0.0, 0.3], [-2.3, -0.2]])
     assert datamodule.true_state_reward(states).tolist() == [1.0, 0.0, 0.0, 1.0]
-    unseen = GymPreferenceDataModule(**{**GYM_SETTINGS, "features": [0, 1]}, cache_dir=None)
+    unseen = tiny_cartpole.data(features=[0, 1])
     assert unseen.true_state_reward(states) is None  # the pole angle is not among the tree's features
 
 
@@ -110,7 +109,7 @@ def test_without_a_true_reward_the_report_keeps_what_needs_none(tmp_path):
     assert "| feature | learned (held-out) |" in (tmp_path / "alignment/report.md").read_text()
 
 
-def fake_fit_checkpoint(path, cache_dir):
+def fake_fit_checkpoint(path, data_settings, cache_dir):
     """A checkpoint laid out as `ddt-lightning fit` saves it (LightningCLI's datamodule settings included)."""
     model = DDTRewardModel(SoftDecisionTree(input_dim=2, depth=2))
     true_reward = {"class_path": "ddt_lightning.data.CartPoleUprightReward",
@@ -118,17 +117,17 @@ def fake_fit_checkpoint(path, cache_dir):
     torch.save({
         "state_dict": model.state_dict(),
         "hyper_parameters": dict(model.hparams),
-        "datamodule_hyper_parameters": {"_class_path": "ddt_lightning.data.GymPreferenceDataModule", **GYM_SETTINGS,
+        "datamodule_hyper_parameters": {"_class_path": "ddt_lightning.data.GymPreferenceDataModule", **data_settings,
                                         "true_reward": true_reward, "cache_dir": str(cache_dir),
                                         "_instantiator": "lightning.pytorch.cli.instantiate_module"},
     }, path)
     return model
 
 
-def test_explain_on_a_saved_checkpoint_writes_every_file(tmp_path, capsys):
+def test_explain_on_a_saved_checkpoint_writes_every_file(tmp_path, capsys, tiny_cartpole):
     run_folder = tmp_path / "mlruns/cartpole/0123abcd/checkpoints"
     run_folder.mkdir(parents=True)
-    model = fake_fit_checkpoint(run_folder / "best.ckpt", tmp_path / "cache")
+    model = fake_fit_checkpoint(run_folder / "best.ckpt", tiny_cartpole.settings, tmp_path / "cache")
     assert explain_main(["--ckpt", str(run_folder / "best.ckpt"), "--out", str(tmp_path / "out"),
                          "--tracking-uri", f"sqlite:///{tmp_path}/mlflow.db"]) == 0
     written = {str(p.relative_to(tmp_path / "out")) for p in (tmp_path / "out").rglob("*") if p.is_file()}
@@ -139,12 +138,12 @@ def test_explain_on_a_saved_checkpoint_writes_every_file(tmp_path, capsys):
     assert torch.equal(load_tree_json(tmp_path / "out/tree.json").nodes.weight, model.reward_net.nodes.weight.detach())
 
 
-def test_explain_takes_the_data_from_a_config(tmp_path):
-    fake_fit_checkpoint(tmp_path / "x.ckpt", tmp_path / "unused")
+def test_explain_takes_the_data_from_a_config(tmp_path, tiny_cartpole):
+    fake_fit_checkpoint(tmp_path / "x.ckpt", tiny_cartpole.settings, tmp_path / "unused")
     config = tmp_path / "config.yaml"
-    settings = "\n".join(f"    {key}: {value}" for key, value in GYM_SETTINGS.items())
-    config.write_text(f"data:\n  class_path: ddt_lightning.data.GymPreferenceDataModule\n  init_args:\n{settings}\n"
-                      f"    cache_dir: {tmp_path / 'from_config'}\n")
+    config.write_text(yaml.safe_dump({"data": {"class_path": "ddt_lightning.data.GymPreferenceDataModule",
+                                                "init_args": {**tiny_cartpole.settings,
+                                                              "cache_dir": str(tmp_path / "from_config")}}}))
     assert explain_main(["--ckpt", str(tmp_path / "x.ckpt"), "--config", str(config), "--out", str(tmp_path / "o"),
                          "--no-log"]) == 0
     assert (tmp_path / "from_config").is_dir() and not (tmp_path / "unused").exists()

@@ -6,11 +6,10 @@ import pytest
 import torch
 from torch import nn
 
-from ddt_lightning.data import GymPreferenceDataModule
 from ddt_lightning.diagnostics import alignment_report, held_out_data, report_markdown
 from ddt_lightning.diagnostics.outputs import diagnostic_figures, write_diagnostics
 from ddt_lightning.reward_nets import RewardNet
-from test_diagnostics_outputs import GYM_SETTINGS, TinyImages
+from test_diagnostics_outputs import TinyImages
 
 NOTE = "Tree figures, rules and tree.json need a SoftDecisionTree; {} is not one, so they are skipped."
 
@@ -36,8 +35,8 @@ class ThresholdReward(LinearReward):
 
 
 @pytest.fixture(scope="module")
-def cartpole():
-    return GymPreferenceDataModule(**GYM_SETTINGS, cache_dir=None)
+def cartpole(tiny_cartpole):
+    return tiny_cartpole.data()
 
 
 @torch.no_grad()

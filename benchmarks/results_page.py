@@ -253,6 +253,18 @@ VIEWS: tuple[View, ...] = (
         rows=(*_training_rows("cartpole", "CartPole"), *_training_rows("mnist", "MNIST {0, 1}")),
     ),
     View(
+        "training_public_api_cost", "Training through Lightning's public loop, against the first release",
+        "CartPole training pairs/s (as in the training section) of this checkout and of the first release "
+        "(`aa0e8bb`: a hand-written optimizer step and a bypassed `nn.Module.__setattr__`), measured in "
+        "alternating fresh processes; medians of the rounds.",
+        "python -m benchmarks.public_api_cost --baseline <checkout of aa0e8bb> --rounds 5",
+        rows=(
+            Row("pairs_per_s", "this checkout, CartPole training pairs/s", ("pairs_per_s",), "{:,.0f}"),
+            Row("baseline_pairs_per_s", "the first release, same measure", ("baseline_pairs_per_s",), "{:,.0f}"),
+            Row("ratio", "this checkout over the first release", ("ratio_to_baseline",), "{:.3f}"),
+        ),
+    ),
+    View(
         "mnist_fit", "MNIST {0, 1}, the paper's visual domain",
         "`fit --config configs/mnist.yaml` in process, then the best checkpoint's hard reward on every single "
         "test-split image of the digit set (`test/digit_acc_hard`).",

@@ -13,6 +13,7 @@ from typing import Any, Literal
 
 from lightning.pytorch import LightningModule, Trainer
 from mlflow import MlflowClient
+from mlflow.exceptions import MlflowException
 from lightning.pytorch.cli import SaveConfigCallback
 from lightning.pytorch.loggers import MLFlowLogger as _LightningMLFlowLogger
 
@@ -20,6 +21,8 @@ from ddt_lightning.checks import ConfigError
 
 DEFAULT_TRACKING_URI = "sqlite:///mlruns/mlflow.db"
 DEFAULT_ARTIFACT_ROOT = "mlruns"
+# Tries at closing a run while a local SQLite store is locked by another process.
+FINALIZE_ATTEMPTS = 5
 # MLflow's record of what an experiment is for (GenAI development or model training).
 EXPERIMENT_KIND_TAG = "mlflow.experimentKind"
 EXPERIMENT_KIND = "custom_model_development"
@@ -124,7 +127,16 @@ class MLFlowLogger(_LightningMLFlowLogger):
         """Close the run; a Ctrl-C (KeyboardInterrupt) marks it KILLED rather than FAILED."""
         if status == "failed" and isinstance(sys.exc_info()[1], KeyboardInterrupt):
             status = "KILLED"
-        super().finalize(status)
+        for attempt in range(FINALIZE_ATTEMPTS):
+            try:
+                super().finalize(status)
+                return
+            except MlflowException as error:
+                # A local SQLite store is locked while another process writes it (a sweep worker, a second fit):
+                # the run's final status is worth a few seconds' wait rather than a run left RUNNING.
+                if "database is locked" not in str(error) or attempt == FINALIZE_ATTEMPTS - 1:
+                    raise
+                time.sleep(1.0)
 
     def resume_run(self, run_id: str) -> None:
         """Log into an existing run (e.g. an interrupted one) and mark it RUNNING again."""

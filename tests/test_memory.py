@@ -121,9 +121,11 @@ def test_the_activation_estimate_covers_the_measured_peak(training):
     result = subprocess.run([sys.executable, "-c", MEASURE, "train" if training else "eval", "15", "1280"],
                             capture_output=True, text=True, timeout=300, check=True)
     measured, estimated = (int(value) for value in result.stdout.split())
-    # The estimate must cover the peak; above it, peak RSS varies with how the allocator reuses freed pages
-    # (2.5x to 4.5x seen), so the upper bound only rules out a gross overestimate.
-    assert measured <= estimated <= 6 * measured
+    # The estimate must cover the measured peak. Peak RSS above the warm-up varies with how the allocator reuses
+    # freed pages (from 2.5x to 20x below the estimate seen), so the upper bound is hand-computed instead: at most
+    # 8 float tensors of [states, internal nodes] (depth 15: 32,767 nodes), 168 MB each.
+    one_tensor = 1280 * (2**15 - 1) * 4
+    assert measured <= estimated <= 8 * one_tensor
 
 
 def test_on_a_cuda_device_the_free_device_memory_counts(monkeypatch):

@@ -63,3 +63,28 @@ def test_a_resumed_run_tags_its_experiment(store):
 @pytest.mark.parametrize("ui_url", ["http://127.0.0.1:5000", "http://127.0.0.1:5000/"])
 def test_the_experiment_link_names_the_model_training_mode(ui_url):
     assert experiment_ui_url(ui_url, "7") == "http://127.0.0.1:5000/#/experiments/7/runs?workflowType=machine_learning"
+
+
+def test_closing_a_run_waits_out_a_locked_sqlite_store(in_tmp_path, monkeypatch):
+    from lightning.pytorch.loggers import MLFlowLogger as LightningMLFlowLogger
+    from mlflow.exceptions import MlflowException
+
+    import ddt_lightning.tracking as tracking
+
+    calls = []
+
+    def finalize(self, status="success"):
+        calls.append(status)
+        if len(calls) < 3:  # locked twice, then the store is free
+            raise MlflowException("(sqlite3.OperationalError) database is locked")
+
+    monkeypatch.setattr(LightningMLFlowLogger, "finalize", finalize)
+    monkeypatch.setattr(tracking.time, "sleep", lambda seconds: None)
+    tracking.MLFlowLogger(experiment_name="locked").finalize("success")
+    assert calls == ["success", "success", "success"]
+    # Any other store error is not waited out.
+    calls.clear()
+    monkeypatch.setattr(LightningMLFlowLogger, "finalize", lambda self, status="success": (_ for _ in ()).throw(
+        MlflowException("no such table")))
+    with pytest.raises(MlflowException, match="no such table"):
+        tracking.MLFlowLogger(experiment_name="other").finalize("success")

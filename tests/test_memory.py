@@ -9,7 +9,6 @@ import lightning.pytorch as pl
 import pytest
 import torch
 
-from cartpole_cli import tiny_cartpole_data
 from ddt_lightning import memory
 from ddt_lightning.checks import ConfigError
 from ddt_lightning.memory import available_memory_bytes, format_bytes
@@ -73,9 +72,9 @@ def test_a_tree_too_deep_for_memory_fails_before_allocating(eight_gib_free):
     assert resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - before < 2**20
 
 
-def test_training_that_would_not_fit_fails_in_setup_before_any_step(tmp_path, monkeypatch):
+def test_training_that_would_not_fit_fails_in_setup_before_any_step(tmp_path, monkeypatch, tiny_cartpole):
     monkeypatch.setattr(memory, "available_memory_bytes", lambda *args: 2**20)  # 1 MiB
-    data = tiny_cartpole_data(batch_size=16)  # 96 training pairs of 5-step snippets; horizon 20
+    data = tiny_cartpole.data(horizon=20, batch_size=16)  # 5-step snippets
     tree = SoftDecisionTree(data.input_dim, depth=6)
     model = DDTRewardModel(tree)
     trainer = pl.Trainer(max_epochs=1, logger=False, enable_checkpointing=False, enable_progress_bar=False,

@@ -11,7 +11,7 @@ from lightning.pytorch.callbacks import Callback
 from torch import nn
 
 from benchmarks.training import build_from_config
-from cartpole_cli import CARTPOLE, TINY, tiny_cartpole_data
+from conftest import CARTPOLE
 from ddt_lightning.checkpoints import reward_net_from_checkpoint
 from ddt_lightning.checks import ConfigError
 from ddt_lightning.cli import cli_main
@@ -107,18 +107,17 @@ def test_hparams_are_the_networks_config_and_plain_values():
     assert model.hparams_initial == model.hparams  # what the loggers record
 
 
-def test_the_cli_records_the_same_hparams_as_python(tmp_path):
-    cli = build_from_config(CARTPOLE, tmp_path, ["--data.init_args.num_trajectories=12", "--data.init_args.horizon=30",
-                                                 "--data.init_args.snippet_length=5"])
+def test_the_cli_records_the_same_hparams_as_python(tmp_path, tiny_cartpole):
+    cli = build_from_config(CARTPOLE, tmp_path, tiny_cartpole.cli_args())
     # configs/cartpole.yaml: a depth-2 tree with learned beta, lr 1e-3, weight decay 1e-3.
     python = DDTRewardModel(SoftDecisionTree(2, depth=2, reward_range=[0.0, 1.0], learn_beta=True), lr=0.001,
                             weight_decay=0.001)
     assert dict(cli.model.hparams) == dict(python.hparams)
 
 
-def test_a_second_kind_of_network_fits_and_evaluates_without_hard_metrics(tmp_path):
+def test_a_second_kind_of_network_fits_and_evaluates_without_hard_metrics(tmp_path, tiny_cartpole):
     torch.manual_seed(0)
-    data = tiny_cartpole_data()
+    data = tiny_cartpole.data()
     model = DDTRewardModel(LinearReward(data.input_dim), lr=0.05)
     trainer = quiet_trainer(tmp_path, max_epochs=2)
     trainer.fit(model, datamodule=data)
@@ -141,8 +140,8 @@ def test_the_balance_penalty_needs_a_tree():
 
 @pytest.mark.parametrize("make_net", [lambda d: LinearReward(d, scale=3.0), lambda d: SoftDecisionTree(d, depth=3)],
                          ids=["linear", "tree"])
-def test_a_checkpoint_rebuilds_the_trained_network(tmp_path, make_net):
-    data = tiny_cartpole_data()
+def test_a_checkpoint_rebuilds_the_trained_network(tmp_path, tiny_cartpole, make_net):
+    data = tiny_cartpole.data()
     model = DDTRewardModel(make_net(data.input_dim), lr=0.05)
     trainer = quiet_trainer(tmp_path, limit_val_batches=0)
     trainer.fit(model, datamodule=data)
@@ -196,11 +195,13 @@ class GradientNorms(Callback):
         trainer.optimizers[0].register_step_post_hook(lambda *_: self.stepped.append(self.norm(pl_module)))
 
 
-def test_gradient_clip_val_clips_the_gradient_the_optimizer_steps_on(tmp_path):
+def test_gradient_clip_val_clips_the_gradient_the_optimizer_steps_on(tmp_path, tiny_cartpole):
     torch.manual_seed(0)
     norms = GradientNorms()
     trainer = quiet_trainer(tmp_path, limit_val_batches=0, gradient_clip_val=1e-3, callbacks=[norms])
-    data = tiny_cartpole_data()
+    # All four features: raw gradients far above the threshold, so torch's 1e-6 guard in the clipping factor
+    # stays well inside the tolerance below.
+    data = tiny_cartpole.data(num_train_pairs=96, batch_size=16, features=None)
     trainer.fit(DDTRewardModel(SoftDecisionTree(data.input_dim, depth=2), lr=0.05), datamodule=data)
     assert len(norms.stepped) == len(norms.before_clipping) == 6  # 96 pairs in batches of 16
     # Every raw gradient is above the threshold, so each stepped one is clipped to it.
@@ -208,19 +209,19 @@ def test_gradient_clip_val_clips_the_gradient_the_optimizer_steps_on(tmp_path):
     assert norms.stepped == pytest.approx([1e-3] * 6, rel=1e-4)
 
 
-def test_accumulate_grad_batches_steps_once_per_two_batches(tmp_path):
+def test_accumulate_grad_batches_steps_once_per_two_batches(tmp_path, tiny_cartpole):
     counts = {}
     for accumulate in (1, 2):
         trainer = quiet_trainer(tmp_path, limit_val_batches=0, accumulate_grad_batches=accumulate)
-        data = tiny_cartpole_data()
+        data = tiny_cartpole.data(num_train_pairs=96, batch_size=16)  # 6 batches
         trainer.fit(DDTRewardModel(SoftDecisionTree(data.input_dim, depth=2)), datamodule=data)
         counts[accumulate] = trainer.global_step
     assert counts == {1: 6, 2: 3}
 
 
-def test_the_training_loss_is_the_bradley_terry_loss_plus_the_balance_penalty():
+def test_the_training_loss_is_the_bradley_terry_loss_plus_the_balance_penalty(tiny_cartpole):
     torch.manual_seed(0)
-    data = tiny_cartpole_data()
+    data = tiny_cartpole.data()
     data.setup("fit")
     batch = next(iter(data.train_dataloader()))
     model = DDTRewardModel(SoftDecisionTree(data.input_dim, depth=2), balance_penalty=0.5)
@@ -232,8 +233,8 @@ def test_the_training_loss_is_the_bradley_terry_loss_plus_the_balance_penalty():
 
 
 @pytest.mark.slow
-def test_the_cli_fits_a_reward_net_named_by_class_path(in_tmp_path):
-    cli = cli_main(["fit", "--config", CARTPOLE, *TINY, "--data.init_args.cache_dir", "cache",
+def test_the_cli_fits_a_reward_net_named_by_class_path(in_tmp_path, tiny_cartpole):
+    cli = cli_main(["fit", "--config", CARTPOLE, *tiny_cartpole.cli_args(cache_dir="cache"),
                     "--trainer.logger", "false", "--trainer.callbacks", "[]", "--trainer.gradient_clip_val", "0.5",
                     "--model.reward_net", "test_module.LinearReward", "--model.reward_net.init_args.scale", "2.0"])
     # data.input_dim (2 CartPole features) reached the network through the link.
@@ -244,10 +245,10 @@ def test_the_cli_fits_a_reward_net_named_by_class_path(in_tmp_path):
 
 
 @pytest.mark.slow
-def test_a_tree_too_deep_for_memory_fails_in_one_line_through_the_cli(in_tmp_path):
+def test_a_tree_too_deep_for_memory_fails_in_one_line_through_the_cli(in_tmp_path, tiny_cartpole):
     result = subprocess.run(
-        [sys.executable, "-m", "ddt_lightning", "fit", "--config", CARTPOLE, *TINY, "--trainer.logger", "false",
-         "--data.init_args.cache_dir", "cache", "--model.reward_net.init_args.depth", "30"],
+        [sys.executable, "-m", "ddt_lightning", "fit", "--config", CARTPOLE, *tiny_cartpole.cli_args(cache_dir="cache"),
+         "--trainer.logger", "false", "--model.reward_net.init_args.depth", "30"],
         capture_output=True, text=True, timeout=300, cwd=in_tmp_path,
     )
     assert result.returncode == 2

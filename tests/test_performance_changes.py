@@ -14,7 +14,6 @@ from lightning.pytorch.profilers import SimpleProfiler
 from lightning.pytorch.utilities import move_data_to_device
 
 from benchmarks.training import build_from_config
-from cartpole_cli import tiny_cartpole_data
 from ddt_lightning.data.batches import move_batch
 from ddt_lightning.module import DDTRewardModel
 from ddt_lightning.profiler import NullProfiler
@@ -48,8 +47,8 @@ class RecordLosses(Callback):
         self.losses.append((float(outputs["loss"]), batch["labels"].shape[0]))
 
 
-def test_train_loss_is_the_pair_weighted_mean_of_the_epochs_batch_losses(tmp_path) -> None:
-    data = tiny_cartpole_data(num_train_pairs=50)  # batches of 16, 16, 16 and 2, so the weighting matters
+def test_train_loss_is_the_pair_weighted_mean_of_the_epochs_batch_losses(tmp_path, tiny_cartpole) -> None:
+    data = tiny_cartpole.data(num_train_pairs=50, batch_size=16)  # batches of 16, 16, 16 and 2: the weighting matters
     model = DDTRewardModel(SoftDecisionTree(data.input_dim, depth=2), lr=0.05)
     record = RecordLosses()
     trainer = pl.Trainer(
@@ -94,8 +93,8 @@ def test_move_batch_matches_lightnings_generic_transfer(device: str) -> None:
         assert all(moved[key] is batch[key] for key in batch)
 
 
-def test_datamodule_moves_its_batches_itself() -> None:
-    data = tiny_cartpole_data()
+def test_datamodule_moves_its_batches_itself(tiny_cartpole) -> None:
+    data = tiny_cartpole.data()
     data.setup("fit")
     batch = next(iter(data.train_dataloader()))
     moved = data.transfer_batch_to_device(batch, torch.device("meta"), 0)

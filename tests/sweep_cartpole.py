@@ -1,4 +1,5 @@
-"""Tiny CartPole sweeps for the sweep tests: the shipped CartPole config, shrunk so a trial takes a few seconds.
+"""Tiny CartPole sweeps for the sweep tests: the shipped CartPole config with conftest's tiny settings over it, so a
+trial takes a few seconds.
 
 Only trainer and data settings are overridden, and only ``model.lr``, ``model.weight_decay`` and
 ``model.balance_penalty`` are searched, so these sweeps do not depend on how the reward net's keys are named.
@@ -10,8 +11,8 @@ from pathlib import Path
 
 import yaml
 
-REPO = Path(__file__).resolve().parents[1]
-CARTPOLE = REPO / "configs" / "cartpole.yaml"
+from conftest import CARTPOLE, tiny_config
+
 SPACE = {
     "model.lr": {"type": "float", "low": 1e-3, "high": 1e-1, "log": True},
     "model.weight_decay": {"type": "float", "low": 1e-6, "high": 1e-2, "log": True},
@@ -19,31 +20,28 @@ SPACE = {
 }
 
 
-def tiny_overrides(folder: Path, max_epochs: int = 2, test_after_fit: bool = False) -> dict:
-    """Fit settings over the CartPole config: 15 short rollouts, 40 training pairs, one checkpoint callback."""
-    return {
-        "test_after_fit": test_after_fit,
-        "trainer": {
-            "max_epochs": max_epochs, "accelerator": "cpu", "log_every_n_steps": 1,
-            "logger": {"class_path": "ddt_lightning.tracking.MLFlowLogger",
-                       "init_args": {"experiment_name": "tiny", "tracking_uri": f"sqlite:///{folder}/mlruns/mlflow.db",
-                                     "log_model": True}},
-            "callbacks": [{"class_path": "lightning.pytorch.callbacks.ModelCheckpoint",
-                           "init_args": {"monitor": "val/pref_acc", "mode": "max", "filename": "best-{epoch}"}}],
-        },
-        "data": {"init_args": {
-            "num_trajectories": 15, "horizon": 40, "snippet_length": 10, "num_train_pairs": 40, "num_val_pairs": 20,
-            "num_test_pairs": 20, "cache_dir": str(folder / "cache"), "batch_size": 20}},
-    }
+def tiny_sweep_base(folder: Path, max_epochs: int = 2, test_after_fit: bool = False) -> dict:
+    """The tiny fit settings, logging every step to ``folder``'s store, with one checkpoint callback."""
+    config = tiny_config(max_epochs, cache_dir=folder / "cache")
+    config["test_after_fit"] = test_after_fit
+    config["trainer"].update({
+        "log_every_n_steps": 1,
+        "logger": {"class_path": "ddt_lightning.tracking.MLFlowLogger",
+                   "init_args": {"experiment_name": "tiny", "tracking_uri": f"sqlite:///{folder}/mlruns/mlflow.db",
+                                 "log_model": True}},
+        "callbacks": [{"class_path": "lightning.pytorch.callbacks.ModelCheckpoint",
+                       "init_args": {"monitor": "val/pref_acc", "mode": "max", "filename": "best-{epoch}"}}],
+    })
+    return config
 
 
 def write_sweep(folder: Path, study: str, n_trials: int, pruner: dict | None = None, max_epochs: int = 2,
                 grace_period: int = 30, test_after_fit: bool = False) -> Path:
     """Write ``tiny.yaml`` and a sweep file over :data:`SPACE` on the CartPole config; return the sweep file."""
-    (folder / "tiny.yaml").write_text(yaml.safe_dump(tiny_overrides(folder, max_epochs, test_after_fit)))
+    (folder / "tiny.yaml").write_text(yaml.safe_dump(tiny_sweep_base(folder, max_epochs, test_after_fit)))
     path = folder / f"{study}.yaml"
     path.write_text(yaml.safe_dump({
-        "base_configs": [str(CARTPOLE), "tiny.yaml"], "study_name": study, "n_trials": n_trials,
+        "base_configs": [CARTPOLE, "tiny.yaml"], "study_name": study, "n_trials": n_trials,
         "search_space": SPACE,
         "sampler": {"name": "tpe", "seed": 0, "n_startup_trials": 2, "multivariate": True, "constant_liar": True},
         "pruner": pruner or {"name": "none"},

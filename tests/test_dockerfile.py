@@ -12,7 +12,8 @@ from pathlib import Path
 
 import pytest
 
-REPO = Path(__file__).resolve().parents[1]
+from conftest import REPO, tiny_cli_args
+
 DOCKERFILE = REPO / "Dockerfile"
 
 
@@ -80,11 +81,9 @@ def test_dockerfile_install_and_run_steps_work_in_a_fresh_venv(tmp_path):
                                         text=True)
     assert installed.startswith(str(environment)), installed
     command = json.loads(dict(instructions)["CMD"])
-    # The image's default command, shortened to one small epoch.
-    quick = ["--trainer.max_epochs", "1", "--trainer.enable_progress_bar", "false",
-             "--data.init_args.num_trajectories", "20", "--data.init_args.num_train_pairs", "100",
-             "--data.init_args.num_val_pairs", "20", "--data.init_args.num_test_pairs", "20"]
-    result = subprocess.run(command + quick, cwd=workspace, env=env, capture_output=True, text=True, timeout=900)
+    # The image's default command, shortened to one tiny epoch.
+    result = subprocess.run(command + tiny_cli_args(max_epochs=1), cwd=workspace, env=env, capture_output=True,
+                            text=True, timeout=900)
     assert result.returncode == 0, result.stderr[-3000:]
     assert (workspace / "mlruns" / "mlflow.db").is_file()
     assert "test/pref_acc" in result.stdout

@@ -7,7 +7,7 @@ import tomllib
 
 import pytest
 
-from cartpole_cli import REPO
+from conftest import REPO
 from ddt_lightning import entry
 from ddt_lightning.checks import ConfigError
 from ddt_lightning.entry import COMMANDS, Command

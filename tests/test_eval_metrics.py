@@ -7,14 +7,14 @@ import sys
 from pathlib import Path
 
 import pytest
-from cartpole_cli import CARTPOLE, TINY
 from mlflow.tracking import MlflowClient
 
+from conftest import CARTPOLE
 from ddt_lightning.cli import cli_main
 
 REPO = Path(__file__).resolve().parents[1]
 # Several evaluation batches per process: 20 validation pairs in batches of at most 8.
-SMALL_EVAL_BATCHES = ["--data.init_args.eval_batch_size", "8"]
+SMALL_EVAL_BATCHES = {"eval_batch_size": 8}
 DDP = ["--trainer.strategy", "ddp", "--trainer.devices", "2", "--trainer.accelerator", "cpu"]
 METRIC_ROW = re.compile(r"^\s*((?:val|test)/\S+)\s+(\S+)\s*$")
 
@@ -25,8 +25,8 @@ def table_rows(stdout: str) -> list[tuple[str, float]]:
 
 
 @pytest.mark.slow
-def test_the_table_after_fit_shows_each_test_metric_once(in_tmp_path, capsys):
-    cli_main(["fit", "--config", CARTPOLE, *TINY, "--trainer.max_epochs", "1"])
+def test_the_table_after_fit_shows_each_test_metric_once(in_tmp_path, capsys, tiny_cartpole):
+    cli_main(["fit", "--config", CARTPOLE, *tiny_cartpole.cli_args(max_epochs=1)])
     stdout = capsys.readouterr().out
     names = [name for name, _ in table_rows(stdout)]
     # One loader per split (pairs, then trajectories): one column, and each metric in one row of it.
@@ -45,9 +45,10 @@ def run_cli(args: list[str], cwd: Path) -> str:
 
 
 @pytest.mark.slow
-def test_ddp_fit_logs_one_run_and_validates_like_one_process(tmp_path):
+def test_ddp_fit_logs_one_run_and_validates_like_one_process(tmp_path, tiny_cartpole):
+    tiny = tiny_cartpole.cli_args(**SMALL_EVAL_BATCHES)
     # A high learning rate, so that two tiny epochs learn enough for accuracies away from 0 and 1.
-    run_cli(["fit", "--config", CARTPOLE, *TINY, *SMALL_EVAL_BATCHES, "--model.lr", "0.1", *DDP], tmp_path)
+    run_cli(["fit", "--config", CARTPOLE, *tiny, "--model.lr", "0.1", *DDP], tmp_path)
     client = MlflowClient(f"sqlite:///{tmp_path}/mlruns/mlflow.db")
     (run,) = client.search_runs([client.get_experiment_by_name("cartpole").experiment_id])
     assert run.info.status == "FINISHED"
@@ -59,8 +60,7 @@ def test_ddp_fit_logs_one_run_and_validates_like_one_process(tmp_path):
     assert {"figures", "alignment", "tree.txt", "tree.json", "config.yaml"} <= artifacts
 
     (checkpoint,) = (tmp_path / "mlruns").glob(f"*/{run.info.run_id}/checkpoints/best-*.ckpt")
-    validate = ["validate", "--config", CARTPOLE, *TINY, *SMALL_EVAL_BATCHES, "--trainer.logger", "false",
-                "--ckpt_path", str(checkpoint)]
+    validate = ["validate", "--config", CARTPOLE, *tiny, "--trainer.logger", "false", "--ckpt_path", str(checkpoint)]
     one = dict(table_rows(run_cli(validate, tmp_path)))
     two = dict(table_rows(run_cli([*validate, *DDP], tmp_path)))
     assert set(one) == {"val/loss", "val/pref_acc", "val/pref_acc_hard", "val/return_spearman"}

@@ -23,7 +23,7 @@ import pytest
 import yaml
 from mlflow import MlflowClient
 
-from cartpole_cli import CARTPOLE, REPO, TINY
+from conftest import CARTPOLE, REPO, tiny_cli_args, tiny_config
 from ddt_lightning.cli import cli_main
 from ddt_lightning.tracking import experiment_ui_url
 
@@ -54,18 +54,14 @@ def free_port() -> int:
 def fill_store(folder: Path) -> str:
     """Two fits and a 3-trial sweep into ``folder/mlruns``; returns the store's URI."""
     uri = f"sqlite:///{folder}/mlruns/mlflow.db"
-    common = [*TINY, "--data.init_args.cache_dir", str(folder / "cache"), "--trainer.logger.init_args.tracking_uri", uri]
     for depth in ("1", "2"):
-        cli_main(["fit", "--config", CARTPOLE, *common, "--model.reward_net.init_args.depth", depth])
-    tiny = yaml.safe_load(Path(CARTPOLE).read_text())
-    tiny["trainer"].update(max_epochs=2, accelerator="cpu")
-    tiny["trainer"]["logger"]["init_args"]["tracking_uri"] = uri
-    tiny["data"]["init_args"].update(num_trajectories=12, horizon=30, snippet_length=5, num_train_pairs=60,
-                                     num_val_pairs=20, num_test_pairs=20, val_fraction=0.25, test_fraction=0.25,
-                                     cache_dir=str(folder / "cache"))
+        cli_main(["fit", "--config", CARTPOLE, *tiny_cli_args(cache_dir=folder / "cache"),
+                  "--trainer.logger.init_args.tracking_uri", uri, "--model.reward_net.init_args.depth", depth])
+    tiny = tiny_config(cache_dir=folder / "cache")
+    tiny["trainer"]["logger"] = {"init_args": {"tracking_uri": uri}}
     (folder / "tiny.yaml").write_text(yaml.safe_dump(tiny))
     (folder / "sweep.yaml").write_text(yaml.safe_dump({
-        "base_configs": ["tiny.yaml"], "study_name": "ui-sweep", "n_trials": 3,
+        "base_configs": [CARTPOLE, "tiny.yaml"], "study_name": "ui-sweep", "n_trials": 3,
         "search_space": {"model.reward_net.init_args.depth": {"type": "int", "low": 1, "high": 3},
                          "model.lr": {"type": "float", "low": 1e-3, "high": 1e-1, "log": True}},
         "sampler": {"name": "tpe", "seed": 0, "n_startup_trials": 2, "multivariate": True, "constant_liar": True},

@@ -11,25 +11,20 @@ import pytest
 import torch
 from mlflow import MlflowClient
 
+from conftest import CARTPOLE, tiny_cli_args
 from ddt_lightning.checkpoints import load_checkpoint
 from ddt_lightning.checks import ConfigError
 from ddt_lightning.cli import cli_main
 
-REPO = Path(__file__).resolve().parents[1]
-CARTPOLE = str(REPO / "configs" / "cartpole.yaml")
 EPOCHS = 12
 
 
 def fit_args(folder: Path, *extra: str) -> list[str]:
-    return [
-        "fit", "--config", CARTPOLE, "--trainer.accelerator", "cpu", "--trainer.max_epochs", str(EPOCHS),
-        "--trainer.enable_progress_bar", "false",
-        "--data.init_args.num_trajectories", "30", "--data.init_args.horizon", "40",
-        "--data.init_args.num_train_pairs", "1500", "--data.init_args.num_val_pairs", "100",
-        "--data.init_args.num_test_pairs", "100", "--data.init_args.batch_size", "8",
-        "--data.init_args.cache_dir", str(folder / "cache"),
-        "--trainer.logger.init_args.tracking_uri", f"sqlite:///{folder}/mlruns/mlflow.db", *extra,
-    ]
+    """The tiny fit made long enough (188 steps an epoch) that a kill lands in the middle of it."""
+    tiny = tiny_cli_args(max_epochs=EPOCHS, num_trajectories=30, horizon=40, num_train_pairs=1500,
+                         num_val_pairs=100, num_test_pairs=100, batch_size=8, cache_dir=folder / "cache")
+    return ["fit", "--config", CARTPOLE, *tiny,
+            "--trainer.logger.init_args.tracking_uri", f"sqlite:///{folder}/mlruns/mlflow.db", *extra]
 
 
 def _default_sigint() -> None:

@@ -1,8 +1,9 @@
 """Shared fixtures: every test works in its own folder, so tracking stores and caches never leak; and the one tiny
 CartPole setup that every training test shrinks the paper's config to.
 
-Tests take the ``tiny_cartpole`` fixture. Tables that pytest reads at collection time (parametrize lists) import
-the same names from here: ``from conftest import tiny_cli_args``.
+Tests take the ``tiny_cartpole`` fixture. What runs outside a test's fixtures (parametrize tables read at
+collection time, module helpers other test files import) takes the same functions by name:
+``from conftest import tiny_cli_args``.
 """
 
 from __future__ import annotations
@@ -10,8 +11,12 @@ from __future__ import annotations
 import copy
 import json
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import pytest
+
+if TYPE_CHECKING:
+    from ddt_lightning.data import GymPreferenceDataModule
 
 REPO = Path(__file__).resolve().parents[1]
 CARTPOLE = str(REPO / "configs" / "cartpole.yaml")
@@ -52,7 +57,7 @@ def tiny_cli_args(max_epochs: int = TINY_EPOCHS, **data_overrides: object) -> li
     return _flags(tiny_config(max_epochs, **data_overrides))
 
 
-def tiny_cartpole_data(**overrides: object):
+def tiny_cartpole_data(**overrides: object) -> GymPreferenceDataModule:
     """A ``GymPreferenceDataModule`` of the tiny settings with ``overrides``; nothing cached on disk by default."""
     from ddt_lightning.data import GymPreferenceDataModule  # torch: imported only by the tests that build data
 

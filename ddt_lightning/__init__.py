@@ -10,6 +10,7 @@ import importlib
 from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
+    from ddt_lightning.mlp_reward import MLPReward
     from ddt_lightning.module import DDTRewardModel
     from ddt_lightning.preference import bradley_terry_loss, preference_accuracy
     from ddt_lightning.reward_nets import RewardNet
@@ -20,13 +21,14 @@ __version__ = "0.1.0"
 # Each public name and the module that defines it.
 _EXPORTS = {
     "DDTRewardModel": "ddt_lightning.module",
+    "MLPReward": "ddt_lightning.mlp_reward",
     "RewardNet": "ddt_lightning.reward_nets",
     "SoftDecisionTree": "ddt_lightning.tree",
     "bradley_terry_loss": "ddt_lightning.preference",
     "preference_accuracy": "ddt_lightning.preference",
 }
 
-__all__ = ["DDTRewardModel", "RewardNet", "SoftDecisionTree", "bradley_terry_loss", "preference_accuracy"]
+__all__ = ["DDTRewardModel", "MLPReward", "RewardNet", "SoftDecisionTree", "bradley_terry_loss", "preference_accuracy"]
 
 
 def __getattr__(name: str) -> Any:

@@ -35,4 +35,7 @@ class NodeAffine(torch.autograd.Function):
 
 def node_affine(x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor) -> torch.Tensor:
     """``nn.functional.linear(x, weight, bias)`` for ``x [N, D]``, through :class:`NodeAffine`: ``-> [N, M]``."""
+    if torch.jit.is_tracing():
+        # A trace records a custom Function as a Python call, which TorchScript cannot save; its forward is this.
+        return torch.addmm(bias, x, weight.t())
     return NodeAffine.apply(x, weight, bias)

@@ -140,20 +140,28 @@ def _imported_class(class_path: str) -> object:
     return None
 
 
-def reward_net_class(config: dict[str, Any], arg: str = "reward_net") -> type[RewardNet]:
-    """The class a :func:`reward_net_config` names, if it is a :class:`RewardNet` subclass.
+def imported_subclass(class_path: Any, base: type, arg: str) -> type:
+    """The class ``class_path`` names, if it is a subclass of ``base``.
 
     Only modules already imported (and this package's own) are searched: a config read from a file then cannot
     make this import, or call, anything else.
 
     Raises:
+        ConfigError: for a class path that names no imported subclass of ``base``.
+    """
+    cls = _imported_class(class_path) if isinstance(class_path, str) else None
+    require(isinstance(cls, type) and issubclass(cls, base), arg,
+            f"a {base.__name__} subclass whose module is imported (import it first)", class_path)
+    return cls
+
+
+def reward_net_class(config: dict[str, Any], arg: str = "reward_net") -> type[RewardNet]:
+    """The class a :func:`reward_net_config` names, if it is a :class:`RewardNet` subclass (:func:`imported_subclass`).
+
+    Raises:
         ConfigError: for a class path that names no imported RewardNet subclass.
     """
-    class_path = config.get("class_path")
-    cls = _imported_class(class_path) if isinstance(class_path, str) else None
-    require(isinstance(cls, type) and issubclass(cls, RewardNet), f"{arg}.class_path",
-            "a RewardNet subclass whose module is imported (import it first)", class_path)
-    return cls
+    return imported_subclass(config.get("class_path"), RewardNet, f"{arg}.class_path")
 
 
 def build_reward_net(config: dict[str, Any], arg: str = "reward_net") -> RewardNet:

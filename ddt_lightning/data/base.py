@@ -5,6 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import lightning.pytorch as pl
+import numpy as np
 import torch
 from torch.utils.data import DataLoader
 
@@ -78,6 +79,32 @@ class PreferenceDataModule(pl.LightningDataModule):
     def state_labels(self) -> torch.Tensor | None:
         """A class label per state ``[S]`` (e.g. the digit of an image) for per-class diagnostics, or ``None``."""
         return None
+
+    @property
+    def observation_shape(self) -> tuple[int, ...] | None:
+        """Shape of one raw observation of the env the data were made in, or ``None`` when they come from no env."""
+        return None
+
+    def observation_features(self, observations: torch.Tensor | np.ndarray) -> torch.Tensor:
+        """What the reward net sees of raw env observations: ``[..., *observation_shape] -> [..., input_dim]`` float32.
+
+        Exactly what the data did to the env's observations before storing them as states.
+
+        Raises:
+            ConfigError: here, for data made in no env (e.g. read from a ``.npz`` file), which cannot say it.
+        """
+        require(False, "the reward's data", "made in an env (such as GymPreferenceDataModule's or "
+                "MNISTPreferenceDataModule's) to turn env observations into its features", type(self).__name__)
+
+    def _env_observations(self, observations: torch.Tensor | np.ndarray) -> torch.Tensor:
+        """``observations`` as a tensor, checked to end in :attr:`observation_shape`."""
+        if not isinstance(observations, torch.Tensor):  # a tensor as it is: a traced export must not copy it in
+            observations = torch.as_tensor(observations)
+        shape = self.observation_shape
+        require(tuple(observations.shape[observations.dim() - len(shape):]) == shape, "observations",
+                f"of shape [..., {', '.join(str(size) for size in shape)}] (the observations of the env the data "
+                "were made in)", tuple(observations.shape))
+        return observations
 
     def true_state_reward(self, states: torch.Tensor) -> torch.Tensor | None:
         """The true reward of any states ``[..., *state_shape] -> [...]``, or ``None`` when it is not a function of them."""

@@ -4,8 +4,10 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
 from pathlib import Path
 
+import numpy as np
 import torch
 
 from ddt_lightning.checks import require, require_fraction, require_int_at_least
@@ -15,7 +17,7 @@ from ddt_lightning.data.pairs import check_preference_settings, count_distinct_p
 from ddt_lightning.data.rewards import CartPoleUprightReward, TrueReward
 from ddt_lightning.data.splits import SPLIT_CODES, PreferenceData, sample_pairs_per_split, split_trajectories
 from ddt_lightning.data.trajectories import TrajectorySet
-from ddt_lightning.envs.gym_envs import observation_names, observation_size
+from ddt_lightning.envs.gym_envs import observation_names, observation_shape
 from ddt_lightning.envs.policies import random_rollouts
 
 # The labeller used when none is given, for the environments it was written for; any other env must name one.
@@ -91,7 +93,8 @@ class GymPreferenceDataModule(PreferenceDataModule):
         require_fraction(val_fraction, "val_fraction", open_right=True)
         require_fraction(test_fraction, "test_fraction", open_right=True)
         check_preference_settings(temperature, flip_rate, ties)
-        obs_size = observation_size(env_id)
+        self.env_observation_shape = observation_shape(env_id)
+        obs_size = math.prod(self.env_observation_shape)
         features = list(range(obs_size)) if features is None else list(features)
         require(len(features) >= 1, "features", "a non-empty list of observation indices", features)
         for index in features:
@@ -101,6 +104,7 @@ class GymPreferenceDataModule(PreferenceDataModule):
         names = tuple(feature_names) if feature_names is not None else tuple(known[i] for i in features)
         require(len(names) == len(features), "feature_names", f"{len(features)} names, one per feature", list(names))
         self.env_id, self.features, self.names = env_id, features, names
+        self._feature_index = torch.tensor(features)
         self.true_reward = true_reward if true_reward is not None else default_true_reward(env_id)
         self.num_trajectories, self.horizon = num_trajectories, horizon
         self.val_fraction, self.test_fraction = val_fraction, test_fraction
@@ -127,6 +131,18 @@ class GymPreferenceDataModule(PreferenceDataModule):
         """Names of the selected features."""
         return self.names
 
+    @property
+    def observation_shape(self) -> tuple[int, ...]:
+        """Shape of one raw observation of ``env_id``."""
+        return self.env_observation_shape
+
+    def observation_features(self, observations: torch.Tensor | np.ndarray) -> torch.Tensor:
+        """The selected ``features`` of flattened observations: ``[..., *observation_shape] -> [..., D]`` float32."""
+        observations = self._env_observations(observations)
+        flat = observations.flatten(start_dim=observations.dim() - len(self.env_observation_shape))
+        # index_select with a kept index: a list index builds its index tensor anew on every env step.
+        return flat.index_select(-1, self._feature_index).to(torch.float32)
+
     def true_state_reward(self, states: torch.Tensor) -> torch.Tensor | None:
         """The true reward of feature states ``[..., D]``, when it reads only the selected features (else ``None``).
 
@@ -135,7 +151,7 @@ class GymPreferenceDataModule(PreferenceDataModule):
         indices = self.true_reward.observation_indices()
         if indices is None or not set(indices) <= set(self.features):
             return None
-        raw = states.new_zeros(*states.shape[:-1], observation_size(self.env_id))
+        raw = states.new_zeros(*states.shape[:-1], math.prod(self.env_observation_shape))
         raw[..., self.features] = states
         return self.true_reward(raw, states.new_zeros(states.shape[:-1]))
 

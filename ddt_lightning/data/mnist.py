@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from typing import Literal
 
+import numpy as np
 import torch
 
 from ddt_lightning.checks import require, require_choice, require_fraction, require_int_at_least
@@ -16,6 +17,7 @@ from ddt_lightning.envs.mnist_images import load_mnist
 from ddt_lightning.envs.policies import GRIDWORLD_POLICIES, gridworld_rollouts
 
 MODES = ("gridworld", "sequences")
+IMAGE_SHAPE = (1, 28, 28)  # one gridworld observation
 PIXEL_NAMES = tuple(f"pixel_{row}_{column}" for row in range(28) for column in range(28))
 
 
@@ -143,6 +145,18 @@ class MNISTPreferenceDataModule(PreferenceDataModule):
     def feature_names(self) -> tuple[str, ...]:
         """``pixel_<row>_<column>`` for each pixel."""
         return PIXEL_NAMES
+
+    @property
+    def observation_shape(self) -> tuple[int, ...]:
+        """The gridworld's observation: one uint8 image ``(1, 28, 28)``."""
+        return IMAGE_SHAPE
+
+    def observation_features(self, observations: torch.Tensor | np.ndarray) -> torch.Tensor:
+        """Images normalised as the states are, then flattened: ``[..., 1, 28, 28]`` uint8 -> ``[..., 784]`` in [0, 1]."""
+        observations = self._env_observations(observations)
+        lead = observations.shape[:observations.dim() - len(IMAGE_SHAPE)]
+        images = normalise_images([observations.reshape(-1, *IMAGE_SHAPE[1:])])
+        return images.reshape(*lead, len(PIXEL_NAMES))
 
     @property
     def image_labels(self) -> torch.Tensor:

@@ -7,6 +7,8 @@ from abc import ABC, abstractmethod
 
 import torch
 
+from ddt_lightning.envs.cartpole import ANGLE_LIMIT_DEG, X_LIMIT, upright
+
 
 class TrueReward(ABC):
     """Per-step ground-truth reward of raw environment observations, used only to label and evaluate."""
@@ -35,6 +37,8 @@ class EnvReward(TrueReward):
 class CartPoleUprightReward(TrueReward):
     """The paper's CartPole labeller: 1 while ``|x| <= x_limit`` and ``|theta| <= angle_limit_deg``, else 0.
 
+    The rule is :func:`ddt_lightning.envs.cartpole.upright`, which the fixed-horizon CartPole scores with too.
+
     Args:
         x_limit: largest allowed cart position (the env's 2.4).
         angle_limit_deg: largest allowed pole angle in degrees (the env's 12).
@@ -43,7 +47,8 @@ class CartPoleUprightReward(TrueReward):
     """
 
     def __init__(
-        self, x_limit: float = 2.4, angle_limit_deg: float = 12.0, position_index: int = 0, angle_index: int = 2
+        self, x_limit: float = X_LIMIT, angle_limit_deg: float = ANGLE_LIMIT_DEG, position_index: int = 0,
+        angle_index: int = 2,
     ) -> None:
         self.x_limit = x_limit
         self.angle_limit = math.radians(angle_limit_deg)
@@ -56,7 +61,5 @@ class CartPoleUprightReward(TrueReward):
 
     def __call__(self, obs: torch.Tensor, env_reward: torch.Tensor) -> torch.Tensor:
         """Return 1.0 where the cart and pole are within their limits."""
-        upright = (obs[..., self.position_index].abs() <= self.x_limit) & (
-            obs[..., self.angle_index].abs() <= self.angle_limit
-        )
-        return upright.float()
+        return upright(obs[..., self.position_index], obs[..., self.angle_index], self.x_limit,
+                       self.angle_limit).float()

@@ -27,15 +27,20 @@ def make_env(env_id: str, horizon: int) -> gym.Env:
         raise ConfigError(f"env_id must be a registered gymnasium environment id but got {env_id!r}.") from error
 
 
-def observation_size(env_id: str) -> int:
-    """Number of entries in one flattened observation of ``env_id``."""
+def observation_shape(env_id: str) -> tuple[int, ...]:
+    """Shape of one observation of ``env_id``, which must have a Box observation space."""
     env = make_env(env_id, 1)
     try:
         require(isinstance(env.observation_space, gym.spaces.Box), "env_id", "an env with a Box observation space",
                 env_id)
-        return int(np.prod(env.observation_space.shape))
+        return tuple(int(size) for size in env.observation_space.shape)
     finally:
         env.close()
+
+
+def observation_size(env_id: str) -> int:
+    """Number of entries in one flattened observation of ``env_id``."""
+    return int(np.prod(observation_shape(env_id)))
 
 
 def observation_names(env_id: str, size: int) -> tuple[str, ...]:

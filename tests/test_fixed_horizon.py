@@ -1,4 +1,4 @@
-"""The policy envs: fixed-horizon CartPole (never terminates, scored by the paper's labeller) and never-ending others."""
+"""The policy envs: a fixed-horizon CartPole scored by the paper's labeller, and other envs that never terminate."""
 
 from __future__ import annotations
 

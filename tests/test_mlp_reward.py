@@ -85,7 +85,7 @@ def test_a_tiny_fit_through_the_cli_logs_soft_metrics_and_loads_by_run_id(in_tmp
 
     uri = f"sqlite:///{in_tmp_path}/mlruns/mlflow.db"
     cli = cli_main(["fit", "--config", CARTPOLE_MLP, *tiny_cli_args(cache_dir=in_tmp_path / "cache"),
-                    "--trainer.logger.init_args.tracking_uri", uri])
+                    "--trainer.logger.init_args.tracking_uri", uri, "--trainer.log_every_n_steps", "1"])
     run_id = cli.trainer.logger.run_id
     run = MlflowClient(uri).get_run(run_id)
     assert run.info.status == "FINISHED"

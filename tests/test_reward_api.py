@@ -101,10 +101,11 @@ def test_the_vecenv_reward_is_the_trees_reward_of_the_state_acted_in_across_auto
         scored.append(acted_in)
         returned.append(rewards)
     assert len(terminal) == 6  # every env truncated after steps 7 and 14
-    # The check has teeth: the rewards vary, and the terminal states' rewards differ from the reset states'.
+    # The check has teeth: the rewards vary, and scoring the terminal states instead of the reset states (the ones
+    # acted in at step 8) would have given other rewards.
     assert len(np.unique(np.concatenate(returned))) > 1
-    assert not np.array_equal(tree_reward_of(tree, np.array(terminal), False),
-                              tree_reward_of(tree, np.concatenate(scored)[HORIZON * 3: HORIZON * 3 + 6], False))
+    assert not np.array_equal(tree_reward_of(tree, np.array(terminal[:3]), hard),
+                              tree_reward_of(tree, scored[HORIZON], hard))
 
 
 @pytest.mark.parametrize("hard", [False, True])

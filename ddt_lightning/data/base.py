@@ -88,17 +88,19 @@ class PreferenceDataModule(pl.LightningDataModule):
     def observation_features(self, observations: torch.Tensor | np.ndarray) -> torch.Tensor:
         """What the reward net sees of raw env observations: ``[..., *observation_shape] -> [..., input_dim]`` float32.
 
-        Exactly what the data did to the env's observations before storing them as states.
+        Exactly what the data did to the env's observations before storing them as states; a subclass whose data
+        come from an env overrides it.
 
         Raises:
-            ConfigError: here, for data made in no env (e.g. read from a ``.npz`` file), which cannot say it.
+            ConfigError: here, for data made in no env (read from a ``.npz`` file, say): no observation maps to them.
         """
         require(False, "the reward's data", "made in an env (such as GymPreferenceDataModule's or "
                 "MNISTPreferenceDataModule's) to turn env observations into its features", type(self).__name__)
 
     def _env_observations(self, observations: torch.Tensor | np.ndarray) -> torch.Tensor:
         """``observations`` as a tensor, checked to end in :attr:`observation_shape`."""
-        if not isinstance(observations, torch.Tensor):  # a tensor as it is: a traced export must not copy it in
+        # A tensor stays as it is: a trace (the export) would record as_tensor's result as a constant.
+        if not isinstance(observations, torch.Tensor):
             observations = torch.as_tensor(observations)
         shape = self.observation_shape
         require(tuple(observations.shape[observations.dim() - len(shape):]) == shape, "observations",

@@ -152,7 +152,7 @@ class MNISTPreferenceDataModule(PreferenceDataModule):
         return IMAGE_SHAPE
 
     def observation_features(self, observations: torch.Tensor | np.ndarray) -> torch.Tensor:
-        """Images normalised as the states are, then flattened: ``[..., 1, 28, 28]`` uint8 -> ``[..., 784]`` in [0, 1]."""
+        """Images scaled to [0, 1] as the states are, and flattened: ``[..., 1, 28, 28]`` uint8 -> ``[..., 784]``."""
         observations = self._env_observations(observations)
         lead = observations.shape[:observations.dim() - len(IMAGE_SHAPE)]
         images = normalise_images([observations.reshape(-1, *IMAGE_SHAPE[1:])])

@@ -59,7 +59,8 @@ class FixedHorizonCartPole(CartPoleEnv):
 
     def step(self, action: int) -> tuple[np.ndarray, SupportsFloat, bool, bool, dict]:
         """One step of CartPole's physics; the reward scores the state the action was taken in."""
-        require(self.state is not None, "reset()", "called before step()", None)
+        if self.state is None:
+            raise gym.error.ResetNeeded("Cannot call step() before reset() on FixedHorizonCartPole.")
         # Scored as the agent saw it (float32), as the data's labeller scores recorded observations.
         x, _, theta, _ = np.asarray(self.state, dtype=np.float32)
         reward = float(upright(x, theta))

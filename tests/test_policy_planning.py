@@ -160,6 +160,10 @@ def test_a_reversed_reward_plans_worse_than_random():
                                     images=IMAGES, labels=LABELS)
     assert result.hard is None and "pct_optimal/hard" not in result.summary()
     assert (result.soft < result.random).all()
+    columns = result.per_grid()
+    assert list(columns) == ["seed", "optimal", "soft", "pct_optimal/soft", "random", "pct_optimal/random"]
+    assert all(len(column) == 30 for column in columns.values())
+    assert columns["pct_optimal/soft"][4] == pytest.approx(100 * columns["soft"][4] / columns["optimal"][4])
 
 
 def test_each_distinct_cell_image_is_scored_once_in_one_batch():

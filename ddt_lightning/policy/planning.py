@@ -164,8 +164,18 @@ class GridPlanResult:
         positive = self.optimal > 0
         return np.where(positive, 100.0 * values / np.where(positive, self.optimal, 1.0), np.nan)
 
+    def per_grid(self) -> dict[str, list[float]]:
+        """Every per-grid number as plain lists (for a results file): seeds, values and % of optimal value."""
+        policies = {"soft": self.soft, "hard": self.hard, "random": self.random}
+        columns = {"seed": self.seeds.tolist(), "optimal": self.optimal.tolist()}
+        for name, values in policies.items():
+            if values is not None:
+                columns[name] = values.tolist()
+                columns[f"pct_optimal/{name}"] = self.percent(values).tolist()
+        return columns
+
     def summary(self) -> dict[str, float]:
-        """Mean (over grids) % of optimal true value of each policy, and the grid count."""
+        """Mean over grids of each policy's % of optimal true value (``pct_optimal/<policy>``), grids and seconds."""
         policies = {"soft": self.soft, "hard": self.hard, "random": self.random}
         result = {f"pct_optimal/{name}": float(np.nanmean(self.percent(values)))
                   for name, values in policies.items() if values is not None}

@@ -87,3 +87,10 @@ def test_probability_of_improvement_by_hand():
     assert probability_of_improvement([1, 3, 5], [2, 3]) == pytest.approx(3.5 / 6)
     assert probability_of_improvement([2, 3], [1, 3, 5]) == pytest.approx(2.5 / 6)  # the complement
     assert probability_of_improvement([4, 4], [4]) == 0.5
+
+
+def test_probability_of_improvement_is_the_mann_whitney_u_over_the_pairs():
+    from scipy.stats import mannwhitneyu
+
+    x, y = RNG.integers(0, 6, size=7).astype(float), RNG.integers(0, 6, size=5).astype(float)  # with ties
+    assert probability_of_improvement(x, y) == pytest.approx(mannwhitneyu(x, y).statistic / (7 * 5))

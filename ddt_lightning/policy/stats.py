@@ -52,8 +52,8 @@ def bootstrap_ci(
 ) -> tuple[float, float]:
     """Percentile bootstrap CI ``(low, high)`` of ``statistic`` over per-seed results ``[S]`` (scipy.stats.bootstrap).
 
-    Resampling is over seeds, as rliable's stratified bootstrap with one task; the same ``seed`` gives the same
-    interval. One seed, or results that are all equal, give ``(x, x)``: every resample is the same array.
+    Resampling is over seeds, as rliable's stratified bootstrap with one task, and the interval is the percentile
+    one, rliable's default; the same ``seed`` gives the same interval. One seed, or results that are all equal, give ``(x, x)``: every resample is the same array.
     """
     values = _seeds(x)
     require(isinstance(confidence, (int, float)) and 0 < confidence < 1, "confidence", "in (0, 1)", confidence)
@@ -88,6 +88,9 @@ def percent_of_true(value: float, true_value: float, random_value: float) -> flo
 
 
 def probability_of_improvement(x: ArrayLike, y: ArrayLike) -> float:
-    """``P(X > Y) + 0.5 P(X = Y)`` over every pair of a seed of ``x [S_x]`` and a seed of ``y [S_y]``."""
+    """``P(X > Y) + 0.5 P(X = Y)`` over every pair of a seed of ``x [S_x]`` and a seed of ``y [S_y]``.
+
+    This is rliable's probability of improvement for one task (the Mann-Whitney U statistic over ``S_x * S_y``).
+    """
     first, second = _seeds(x, "x")[:, None], _seeds(y, "y")[None, :]
     return float(np.mean((first > second) + 0.5 * (first == second)))

@@ -7,8 +7,10 @@ import pytest
 import torch
 
 from ddt_lightning.checks import ConfigError
+from ddt_lightning.data import MNISTPreferenceDataModule
 from ddt_lightning.envs.mnist_gridworld import MOVES, MNISTGridworldEnv
 from ddt_lightning.policy.planning import (
+    ENV_SETTINGS,
     GridDynamics,
     plan_on_learned_reward,
     policy_values,
@@ -186,6 +188,19 @@ def test_the_cells_come_from_the_mnist_test_split(mnist_root):  # noqa: F811
                            max_steps=6, root=root, download=False)
     test_images = {image.tobytes() for image in written["t10k"][0]}
     assert all(image[0].numpy().tobytes() in test_images for image in seen[0])
+
+
+def test_the_env_settings_are_named_as_the_mnist_data_names_them():
+    import inspect
+
+    planner, data = (inspect.signature(f).parameters for f in (plan_on_learned_reward, MNISTPreferenceDataModule))
+    assert set(ENV_SETTINGS) <= set(planner) & set(data)
+    # A data module's settings go straight through: 7 steps on 5x5 grids of 3s and 7s. The exit is 8 moves away,
+    # so every return sums exactly 7 cells of 3 or 7: 21 + 4k for k = 0..7.
+    data = MNISTPreferenceDataModule(digits=[3, 7], max_steps=7)
+    result = plan_on_learned_reward(bar_digit, num_grids=20, **{key: data.hparams[key] for key in ENV_SETTINGS},
+                                    images=IMAGES, labels=LABELS)
+    assert set(result.optimal.tolist()) <= {21.0 + 4 * k for k in range(8)} and result.optimal.max() > 21
 
 
 @pytest.mark.parametrize("reward, message", [

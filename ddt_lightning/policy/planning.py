@@ -26,6 +26,9 @@ from ddt_lightning.envs.mnist_gridworld import MOVES, MNISTGridworldEnv
 
 #: A reward on raw observations: uint8 images ``[B, 1, 28, 28]`` -> rewards ``[B]``.
 ImageReward = Callable[[torch.Tensor], torch.Tensor]
+#: The settings of :func:`plan_on_learned_reward` that an MNIST gridworld data module's ``init_args`` also hold
+#: (same names and meaning), so that a reward is planned on in the env it was fit in.
+ENV_SETTINGS = ("grid_size", "digits", "digit_rewards", "max_steps", "root", "download")
 
 
 @dataclass(frozen=True)

@@ -53,7 +53,8 @@ def bootstrap_ci(
     """Percentile bootstrap CI ``(low, high)`` of ``statistic`` over per-seed results ``[S]`` (scipy.stats.bootstrap).
 
     Resampling is over seeds, as rliable's stratified bootstrap with one task, and the interval is the percentile
-    one, rliable's default; the same ``seed`` gives the same interval. One seed, or results that are all equal, give ``(x, x)``: every resample is the same array.
+    one, rliable's default; the same ``seed`` gives the same interval. One seed, or results that are all equal,
+    give ``(x, x)``: every resample is the same array.
     """
     values = _seeds(x)
     require(isinstance(confidence, (int, float)) and 0 < confidence < 1, "confidence", "in (0, 1)", confidence)

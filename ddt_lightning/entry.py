@@ -55,6 +55,8 @@ COMMANDS: dict[str, Command] = {
     "explain": Command("print a checkpoint's rules and write (and log) its diagnostics", "ddt_lightning.explain:main"),
     "sweep": Command("search hyperparameters with Optuna, one MLflow run per trial",
                      "ddt_lightning.sweep.command:main"),
+    "policy": Command("train policies on a learned reward (or plan on it) and judge them by the true reward",
+                      "ddt_lightning.policy.command:main"),
     "ui": Command("serve the MLflow UI and print each experiment's runs-table link", "ddt_lightning.ui:main"),
 }
 

@@ -1,0 +1,128 @@
+"""``ddt-lightning policy``: train policies on a learned reward (or plan on it), and judge them by the true reward.
+
+The config and the flags are checked first, then the reward is loaded and checked against the env; only then are
+torch and SB3 imported and runs started. Every bad input is one ``error:`` line and exit status 2, before any
+training.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from typing import TYPE_CHECKING
+
+from ddt_lightning.checks import ConfigError, require
+
+if TYPE_CHECKING:
+    from ddt_lightning.policy.config import PlanningConfig, PPOConfig
+    from ddt_lightning.reward import LearnedReward
+
+def build_parser() -> argparse.ArgumentParser:
+    """The command's arguments; each one, when given, replaces the config's value."""
+    parser = argparse.ArgumentParser(prog="ddt-lightning policy", description=__doc__.splitlines()[0])
+    parser.add_argument("--config", required=True,
+                        help="the policy config (YAML): configs/policy_cartpole.yaml or configs/policy_mnist.yaml")
+    reward = parser.add_mutually_exclusive_group(required=True)
+    reward.add_argument("--reward-ckpt", help="the reward's checkpoint (a best-*.ckpt written by `ddt-lightning fit`)")
+    reward.add_argument("--reward-run", help="the reward's MLflow run id (its best checkpoint is used)")
+    parser.add_argument("--seeds", type=int, help="training seeds 0..N-1 per variant")
+    parser.add_argument("--timesteps", type=int, help="PPO env steps per run")
+    parser.add_argument("--variants", help="comma-separated: true,soft,hard[,mlp] (planning: soft,hard)")
+    parser.add_argument("--mlp-ckpt", help="the MLP reward's checkpoint (fit with configs/cartpole_mlp.yaml), for mlp")
+    parser.add_argument("--start", help="standard or side (CartPole: the cart starts at the track's edge)")
+    parser.add_argument("--workers", type=int, help="runs at once, each in its own process")
+    parser.add_argument("--resume", metavar="PARENT_RUN_ID",
+                        help="a parent run of an earlier call with these settings: run only its unfinished runs")
+    parser.add_argument("--tracking-uri", help="MLflow store (default: MLFLOW_TRACKING_URI, else the config's)")
+    parser.add_argument("--experiment", help="MLflow experiment (default: the config's, else <reward's>-policy)")
+    parser.add_argument("--verbose", action="store_true", help="also print SB3's and the libraries' own output")
+    return parser
+
+
+def load_config(args: argparse.Namespace) -> PPOConfig | PlanningConfig:
+    """The config with the flags applied (``ConfigError`` on a bad value)."""
+    from ddt_lightning.policy.config import load_policy_config, parse_variants
+
+    return load_policy_config(
+        args.config, seeds=args.seeds, timesteps=args.timesteps, start=args.start, workers=args.workers,
+        variants=None if args.variants is None else parse_variants(args.variants),
+        tracking_uri=args.tracking_uri, experiment=args.experiment)
+
+
+def reward_argument(args: argparse.Namespace) -> tuple[str, str]:
+    """``(flag, value)`` of the reward source."""
+    return ("--reward-ckpt", args.reward_ckpt) if args.reward_ckpt is not None else ("--reward-run", args.reward_run)
+
+
+def check_ppo_reward(config: PPOConfig, reward: LearnedReward, mlp: LearnedReward | None, flag: str) -> None:
+    """Fail in one line unless the reward (and the MLP reward) can train PPO policies as configured."""
+    from ddt_lightning.envs.fixed_horizon import has_side_start
+    from ddt_lightning.policy.envs import make_true_env
+    from ddt_lightning.reward.wrappers import require_env_fits
+
+    data_class = reward.data_config.get("class_path", "").rpartition(".")[2]
+    require(reward.env_id is not None, flag, "a reward fit on a gymnasium env (GymPreferenceDataModule data) for "
+            f"a ppo config (a {data_class} reward plans with configs/policy_mnist.yaml)", reward.source)
+    require(config.start == "standard" or has_side_start(reward.env_id), "start",
+            f"'standard' for {reward.env_id}, which has no side start", config.start)
+    env = make_true_env(reward.env_id, config.horizon, config.start, reward.true_reward())
+    try:
+        for variant in config.variants:
+            if variant in ("soft", "hard"):
+                require_env_fits(reward, env.observation_space, hard=variant == "hard")
+        if mlp is not None:
+            require(mlp.env_id == reward.env_id, "--mlp-ckpt", f"a reward fit on {reward.env_id}, as the tree's",
+                    mlp.source)
+            require_env_fits(mlp, env.observation_space)
+    finally:
+        env.close()
+
+
+def check_planning_reward(reward: LearnedReward, flag: str) -> None:
+    """Fail in one line unless the reward was fit on MNIST gridworld data."""
+    init_args = reward.data_config.get("init_args") or {}
+    require(reward.data_config.get("class_path", "").endswith("MNISTPreferenceDataModule")
+            and init_args.get("mode", "gridworld") == "gridworld", flag,
+            "a reward fit on the MNIST gridworld (MNISTPreferenceDataModule, mode gridworld) for a planning config",
+            reward.source)
+
+
+def main(argv: list[str]) -> int:
+    """Run ``ddt-lightning policy``; a bad input is one ``error:`` line and exit status 2."""
+    args = build_parser().parse_args(argv)
+    try:
+        config = load_config(args)
+        require(config.method == "ppo" or args.mlp_ckpt is None, "--mlp-ckpt",
+                "left out with a planning config", args.mlp_ckpt)
+        require(config.method == "planning" or "mlp" not in config.variants or args.mlp_ckpt is not None,
+                "--mlp-ckpt", "given with the mlp variant (a reward fit with configs/cartpole_mlp.yaml)", None)
+        require(args.mlp_ckpt is None or "mlp" in config.variants, "variants", "a list with mlp when --mlp-ckpt "
+                "is given", list(config.variants))
+        from ddt_lightning.policy.console import policy_console
+
+        with policy_console(args.verbose):
+            return _run(args, config)
+    except ConfigError as error:
+        print(f"error: {error}", file=sys.stderr)
+        return 2
+
+
+def _run(args: argparse.Namespace, config: PPOConfig | PlanningConfig) -> int:
+    from ddt_lightning.reward import load_reward
+    from ddt_lightning.tracking import check_tracking_server, resolve_tracking_uri
+
+    tracking_uri = resolve_tracking_uri(config.tracking.uri)
+    check_tracking_server(tracking_uri)
+    flag, source = reward_argument(args)
+    reward = load_reward(source, tracking_uri=tracking_uri, arg=flag)
+    if config.method == "planning":
+        from ddt_lightning.policy.gridworld import run_planning
+
+        check_planning_reward(reward, flag)
+        return run_planning(config, reward, tracking_uri, args.resume)
+    mlp = load_reward(args.mlp_ckpt, tracking_uri=tracking_uri, arg="--mlp-ckpt") if "mlp" in config.variants \
+        else None
+    check_ppo_reward(config, reward, mlp, flag)
+    from ddt_lightning.policy.ppo import run_ppo
+
+    return run_ppo(config, reward, mlp, tracking_uri, args.resume, args.verbose)

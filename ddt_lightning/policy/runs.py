@@ -1,0 +1,198 @@
+"""MLflow runs of a ``policy`` call: one parent run per call, one child run per (variant, seed).
+
+The parent is tagged with the reward it judges (run id and checkpoint) and holds the settings, the aggregates,
+``policy/results.json`` and the figures. A child holds its learning curve (step = timesteps), its evaluation
+metrics, ``policy/result.json`` and the policy zip. Every run ends FINISHED, FAILED or KILLED, never RUNNING.
+All writes here come from the launcher process; workers write only their learning curves.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import mlflow.artifacts
+from mlflow.entities import Metric, Run
+from mlflow.exceptions import MlflowException
+from mlflow.tracking import MlflowClient
+
+from ddt_lightning.checks import ConfigError, require
+from ddt_lightning.policy.sb3_outputs import retry_locked
+from ddt_lightning.policy.results import RunResult
+
+ROLE_TAG = "ddt_policy.role"  # "parent" or "run"
+VARIANT_TAG = "ddt_policy.variant"
+SEED_TAG = "ddt_policy.seed"
+REWARD_RUN_TAG = "ddt_policy.reward_run_id"
+REWARD_CHECKPOINT_TAG = "ddt_policy.reward_checkpoint"
+MLP_CHECKPOINT_TAG = "ddt_policy.mlp_checkpoint"
+PARENT_TAG = "mlflow.parentRunId"
+SETTINGS_ARTIFACT = "policy/settings.json"
+RESULTS_ARTIFACT = "policy/results.json"
+RESULT_ARTIFACT = "policy/result.json"
+DEFAULT_EXPERIMENT = "policy"
+
+
+@dataclass(frozen=True)
+class Parent:
+    """The parent run of a call: its id, its experiment and the store."""
+
+    run_id: str
+    experiment: str
+    tracking_uri: str
+
+    @property
+    def client(self) -> MlflowClient:
+        """A client of the store."""
+        return MlflowClient(tracking_uri=self.tracking_uri)
+
+
+def new_run(tracking_uri: str, experiment: str, run_name: str | None, tags: dict[str, str]) -> str:
+    """Start a run through the project's MLFlowLogger (its store, artifact folder and experiment kind)."""
+    from ddt_lightning.tracking import MLFlowLogger
+
+    return MLFlowLogger(experiment_name=experiment, run_name=run_name, tracking_uri=tracking_uri, tags=tags).run_id
+
+
+def reward_experiment(client: MlflowClient, reward_run_id: str | None) -> str | None:
+    """The experiment of the reward's own run, when that run is in this store."""
+    if reward_run_id is None:
+        return None
+    try:
+        return client.get_experiment(client.get_run(reward_run_id).info.experiment_id).name
+    except MlflowException:
+        return None
+
+
+def experiment_name(configured: str | None, client: MlflowClient, reward_run_id: str | None) -> str:
+    """The configured experiment, else ``<reward experiment>-policy``, else ``policy``."""
+    if configured:
+        return configured
+    found = reward_experiment(client, reward_run_id)
+    return f"{found}-policy" if found else DEFAULT_EXPERIMENT
+
+
+def reward_tags(reward_run_id: str | None, checkpoint: str, mlp_checkpoint: str | None) -> dict[str, str]:
+    """The tags that say which reward (and MLP reward) a parent run judges."""
+    # Absolute paths: the same file named from another folder is the same reward.
+    tags = {REWARD_RUN_TAG: reward_run_id or "", REWARD_CHECKPOINT_TAG: str(Path(checkpoint).resolve())}
+    if mlp_checkpoint:
+        tags[MLP_CHECKPOINT_TAG] = str(Path(mlp_checkpoint).resolve())
+    return tags
+
+
+def create_parent(tracking_uri: str, experiment: str, settings: dict[str, Any], tags: dict[str, str],
+                  params: dict[str, Any], config_text: str) -> Parent:
+    """Start the call's parent run with its settings (``policy/settings.json``), config and params."""
+    run_id = new_run(tracking_uri, experiment, None, {ROLE_TAG: "parent", **tags})
+    client = MlflowClient(tracking_uri=tracking_uri)
+    client.log_dict(run_id, settings, SETTINGS_ARTIFACT)
+    client.log_text(run_id, config_text, "policy/config.yaml")
+    for key, value in params.items():
+        client.log_param(run_id, key, value)
+    return Parent(run_id, experiment, tracking_uri)
+
+
+def _differences(stored: Any, current: Any, prefix: str = "") -> list[str]:
+    if isinstance(stored, dict) and isinstance(current, dict):
+        found = []
+        for key in sorted(set(stored) | set(current)):
+            found += _differences(stored.get(key), current.get(key), f"{prefix}{key}.")
+        return found
+    return [] if stored == current else [f"{prefix.rstrip('.')} ({stored!r} there, {current!r} here)"]
+
+
+def resume_parent(tracking_uri: str, run_id: str, settings: dict[str, Any], tags: dict[str, str]) -> Parent:
+    """The parent run ``run_id`` to resume, once its reward and settings are checked to be this call's."""
+    client = MlflowClient(tracking_uri=tracking_uri)
+    try:
+        run = client.get_run(run_id)
+    except MlflowException:
+        raise ConfigError(f"--resume must be the run id of a policy parent run in {tracking_uri} "
+                          f"but got {run_id!r}.") from None
+    require(run.data.tags.get(ROLE_TAG) == "parent", "--resume", "the run id of a policy parent run", run_id)
+    for tag, value in tags.items():
+        stored = run.data.tags.get(tag, "")
+        require(stored == value, "--resume", f"a parent run of this reward ({tag} {stored!r} there, {value!r} here)",
+                run_id)
+    stored_settings = mlflow.artifacts.load_dict(f"{run.info.artifact_uri}/{SETTINGS_ARTIFACT}")
+    differences = _differences(stored_settings, settings)
+    require(not differences, "--resume", f"a parent run with these settings ({'; '.join(differences)} differ)",
+            run_id)
+    retry_locked(lambda: client.update_run(run_id, status="RUNNING"))
+    experiment = client.get_experiment(run.info.experiment_id).name
+    return Parent(run_id, experiment, tracking_uri)
+
+
+def child_runs(parent: Parent) -> list[Run]:
+    """The parent's child runs, oldest first."""
+    client = parent.client
+    experiment = client.get_experiment_by_name(parent.experiment)
+    runs = client.search_runs([experiment.experiment_id], f"tags.`{PARENT_TAG}` = '{parent.run_id}'",
+                              order_by=["attributes.start_time ASC"])
+    return [run for run in runs if run.data.tags.get(ROLE_TAG) == "run"]
+
+
+def finished_results(parent: Parent) -> dict[tuple[str, int], RunResult]:
+    """The results of the parent's FINISHED children by ``(variant, seed)``; any child left RUNNING by a call that
+    died is marked FAILED (this call reruns it)."""
+    results = {}
+    for run in child_runs(parent):
+        key = (run.data.tags[VARIANT_TAG], int(run.data.tags[SEED_TAG]))
+        if run.info.status == "FINISHED":
+            values = mlflow.artifacts.load_dict(f"{run.info.artifact_uri}/{RESULT_ARTIFACT}")
+            results[key] = RunResult.from_dict(values)
+        elif run.info.status == "RUNNING":
+            close_run(parent.client, run.info.run_id, "FAILED")
+    return results
+
+
+def create_child(parent: Parent, variant: str, seed: int, params: dict[str, Any]) -> str:
+    """Start the child run of ``(variant, seed)`` under the parent, with the run's params."""
+    run_id = new_run(parent.tracking_uri, parent.experiment, f"{variant}-seed{seed}", {
+        PARENT_TAG: parent.run_id, ROLE_TAG: "run", VARIANT_TAG: variant, SEED_TAG: str(seed),
+    })
+    client = parent.client
+    for key, value in {"variant": variant, "seed": seed, **params}.items():
+        retry_locked(lambda key=key, value=value: client.log_param(run_id, key, value))
+    return run_id
+
+
+def finish_child(parent: Parent, result: RunResult) -> None:
+    """Log a child's evaluation, result and policy zip, then end it FINISHED."""
+    client = parent.client
+    log_metrics(client, result.run_id, {**result.evaluation.metrics(), "time/run_seconds": result.seconds,
+                                        "time/env_steps_per_s": result.env_steps_per_s})
+    retry_locked(lambda: client.log_dict(result.run_id, result.to_dict(), RESULT_ARTIFACT))
+    if result.policy_path:
+        retry_locked(lambda: client.log_artifact(result.run_id, result.policy_path, "policy"))
+    close_run(client, result.run_id, "FINISHED")
+
+
+def close_run(client: MlflowClient, run_id: str, status: str) -> None:
+    """End a run with ``status`` (FINISHED, FAILED or KILLED), waiting out a locked SQLite store."""
+    retry_locked(lambda: client.set_terminated(run_id, status))
+
+
+def log_metrics(client: MlflowClient, run_id: str, metrics: dict[str, float]) -> None:
+    """Log ``metrics`` at step 0 in one batch."""
+    stamp = int(time.time() * 1000)
+    batch = [Metric(key, float(value), stamp, 0) for key, value in metrics.items()]
+    if batch:
+        retry_locked(lambda: client.log_batch(run_id, metrics=batch))
+
+
+def log_results(parent: Parent, results: dict[str, Any], metrics: dict[str, float], figures: dict[str, Any],
+                texts: dict[str, str] | None = None) -> None:
+    """Log the parent's aggregate metrics, ``policy/results.json``, figures (``name -> Figure``, as
+    ``figures/<name>.png``) and text files (``artifact path -> text``)."""
+    client = parent.client
+    log_metrics(client, parent.run_id, metrics)
+    retry_locked(lambda: client.log_text(parent.run_id, json.dumps(results, indent=1), RESULTS_ARTIFACT))
+    for path, text in (texts or {}).items():
+        retry_locked(lambda path=path, text=text: client.log_text(parent.run_id, text, path))
+    for name, figure in figures.items():
+        retry_locked(lambda name=name, figure=figure: client.log_figure(parent.run_id, figure, f"figures/{name}.png"))

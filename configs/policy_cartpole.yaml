@@ -4,7 +4,7 @@
 method: ppo
 horizon: 200                  # steps per episode; the env never terminates (an episode end would leak the reward)
 start: standard               # standard (gymnasium's start) or side (CartPole: the cart starts at x0 in [2.35, 2.45])
-variants: [true, soft, hard]  # true: the true reward; soft/hard: the tree's readings; mlp: needs --mlp-ckpt
+variants: ["true", soft, hard]  # true: the true reward; soft/hard: the tree's readings; mlp: needs --mlp-ckpt
 seeds: 5                      # training seeds 0..4, one run per variant and seed
 timesteps: 100000             # PPO env steps per run
 workers: 1                    # runs at once, each in its own process

@@ -120,6 +120,11 @@ def parse_variants(text: str) -> tuple[str, ...]:
     return tuple(part.strip() for part in text.split(",") if part.strip())
 
 
+def _variant_names(variants: list[Any]) -> tuple[Any, ...]:
+    """The config's variants; YAML reads an unquoted ``true`` as a boolean, which here names the true variant."""
+    return tuple("true" if variant is True else variant for variant in variants)
+
+
 def _schedule(key: str, value: Any) -> float | LinearSchedule | None:
     """A number, ``null`` (clip_range_vf only) or ``{schedule: linear, start: x, end: y}``."""
     if value is None and key == "clip_range_vf":
@@ -197,7 +202,7 @@ def load_policy_config(path: str | Path, **overrides: Any) -> PPOConfig | Planni
     values = {key: loaded[key] for key in ("horizon", "start", "seeds", "timesteps", "workers") if key in loaded}
     if "variants" in loaded:
         require(isinstance(loaded["variants"], list), "variants", "a list of variants", loaded["variants"])
-        values["variants"] = tuple(loaded["variants"])
+        values["variants"] = _variant_names(loaded["variants"])
     values.update(given)
     config = PPOConfig(path=str(path), tracking=tracking, **values)
     eval_section = loaded.get("eval") or {}
@@ -217,7 +222,7 @@ def _planning_config(path: str, loaded: dict[str, Any], given: dict[str, Any],
         require(flag not in given, f"--{flag}", "left out with a planning config (it trains no policy)",
                 given.get(flag))
     values = {key: loaded[key] for key in ("grids", "seed", "horizon") if key in loaded}
-    variants = given.pop("variants", loaded.get("variants", PLANNING_VARIANTS))
+    variants = given.pop("variants", None) or _variant_names(loaded.get("variants", list(PLANNING_VARIANTS)))
     config = PlanningConfig(path=path, tracking=tracking, variants=tuple(variants), **values)
     require_int_at_least(config.grids, "grids", 1)
     require_int_at_least(config.seed, "seed", 0)

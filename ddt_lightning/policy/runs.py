@@ -15,7 +15,7 @@ from pathlib import Path
 from typing import Any
 
 import mlflow.artifacts
-from mlflow.entities import Metric, Run
+from mlflow.entities import Metric, Param, Run
 from mlflow.exceptions import MlflowException
 from mlflow.tracking import MlflowClient
 
@@ -91,9 +91,15 @@ def create_parent(tracking_uri: str, experiment: str, settings: dict[str, Any], 
     client = MlflowClient(tracking_uri=tracking_uri)
     client.log_dict(run_id, settings, SETTINGS_ARTIFACT)
     client.log_text(run_id, config_text, "policy/config.yaml")
-    for key, value in params.items():
-        client.log_param(run_id, key, value)
+    log_params(client, run_id, params)
     return Parent(run_id, experiment, tracking_uri)
+
+
+def log_params(client: MlflowClient, run_id: str, params: dict[str, Any]) -> None:
+    """Log ``params`` in one batch (one store write, not one per param)."""
+    batch = [Param(key, str(value)) for key, value in params.items()]
+    if batch:
+        retry_locked(lambda: client.log_batch(run_id, params=batch))
 
 
 def _differences(stored: Any, current: Any, prefix: str = "") -> list[str]:
@@ -155,9 +161,7 @@ def create_child(parent: Parent, variant: str, seed: int, params: dict[str, Any]
     run_id = new_run(parent.tracking_uri, parent.experiment, f"{variant}-seed{seed}", {
         PARENT_TAG: parent.run_id, ROLE_TAG: "run", VARIANT_TAG: variant, SEED_TAG: str(seed),
     })
-    client = parent.client
-    for key, value in {"variant": variant, "seed": seed, **params}.items():
-        retry_locked(lambda key=key, value=value: client.log_param(run_id, key, value))
+    log_params(parent.client, run_id, {"variant": variant, "seed": seed, **params})
     return run_id
 
 

@@ -1,0 +1,318 @@
+"""``ddt-lightning policy`` end to end on a tiny CartPole reward: the MLflow runs and results a call writes, resume,
+and the one-line answer to each bad input (given before any run exists)."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import mlflow.artifacts
+import numpy as np
+import pytest
+import torch
+import yaml
+from mlflow.tracking import MlflowClient
+
+from conftest import CARTPOLE, REPO, tiny_cli_args
+from ddt_lightning.policy.command import main
+from ddt_lightning.policy.runs import close_run, create_child, Parent
+
+POLICY_CARTPOLE = REPO / "configs" / "policy_cartpole.yaml"
+# Short episodes, so that a few rollouts of 8 envs x 32 steps end episodes (and log the learning curve).
+TINY_POLICY = {"horizon": 40, "timesteps": 768, "seeds": 1, "eval": {"episodes": 3, "seed": 100}}
+ROLLOUT = 8 * 32  # the config's n_envs * n_steps: PPO logs once per rollout
+# The fit keeps only what the policy command reads: the best checkpoint, in a run of the store.
+LEAN_FIT = ["--test_after_fit", "false", "--trainer.log_every_n_steps", "1", "--trainer.logger.init_args.log_model", "false", "--trainer.callbacks",
+            '[{"class_path": "lightning.pytorch.callbacks.ModelCheckpoint", "init_args": {"monitor": "val/pref_acc", '
+            '"mode": "max", "filename": "best-{epoch}"}}]']
+
+
+@dataclass(frozen=True)
+class TinyReward:
+    """A reward fit in a folder of its own, its store and the policy config the calls use."""
+
+    folder: Path
+    checkpoint: Path
+    run_id: str
+    uri: str
+    config: Path
+
+
+@pytest.fixture(scope="module")
+def tiny_reward(tmp_path_factory: pytest.TempPathFactory) -> TinyReward:
+    """One tiny CartPole tree fit for the whole module (in-process, a few seconds)."""
+    from ddt_lightning.cli import cli_main
+
+    folder = tmp_path_factory.mktemp("policy")
+    uri = f"sqlite:///{folder}/mlruns/mlflow.db"
+    cli = cli_main(["fit", "--config", CARTPOLE, *tiny_cli_args(max_epochs=1, cache_dir=folder / "cache"),
+                    "--trainer.logger.init_args.tracking_uri", uri, *LEAN_FIT])
+    run_id = cli.trainer.logger.run_id
+    (checkpoint,) = sorted((folder / "mlruns").glob(f"*/{run_id}/checkpoints/best-*.ckpt"))
+    config = yaml.safe_load(POLICY_CARTPOLE.read_text())
+    config.update(TINY_POLICY)
+    path = folder / "policy.yaml"
+    path.write_text(yaml.safe_dump(config))
+    return TinyReward(folder, checkpoint, run_id, uri, path)
+
+
+def call(tiny: TinyReward, *flags: str) -> int:
+    """Run the command against the tiny reward's store."""
+    return main(["--config", str(tiny.config), "--reward-ckpt", str(tiny.checkpoint), "--tracking-uri", tiny.uri,
+                 *flags])
+
+
+def policy_runs(tiny: TinyReward) -> tuple[MlflowClient, list, list]:
+    """The client, the parent runs and the child runs of the reward's policy experiment."""
+    client = MlflowClient(tiny.uri)
+    experiment = client.get_experiment_by_name("cartpole-policy")
+    runs = client.search_runs([experiment.experiment_id]) if experiment else []
+    return (client, [r for r in runs if r.data.tags.get("ddt_policy.role") == "parent"],
+            [r for r in runs if r.data.tags.get("ddt_policy.role") == "run"])
+
+
+def artifact_json(run, path: str) -> dict:
+    return mlflow.artifacts.load_dict(f"{run.info.artifact_uri}/{path}")
+
+
+@pytest.fixture(scope="module")
+def smoke(tiny_reward: TinyReward) -> dict:
+    """One call with the true, soft and hard variants, one seed; its parent's id and what it printed."""
+    import contextlib
+    import io
+
+    out = io.StringIO()
+    with contextlib.redirect_stdout(out):
+        status = call(tiny_reward, "--variants", "true,soft,hard")
+    _, parents, _ = policy_runs(tiny_reward)
+    (parent,) = parents
+    return {"status": status, "parent_id": parent.info.run_id, "stdout": out.getvalue()}
+
+
+@pytest.mark.slow
+def test_a_call_makes_one_finished_parent_tagged_with_the_reward_and_one_finished_child_per_run(tiny_reward, smoke):
+    assert smoke["status"] == 0
+    client, parents, children = policy_runs(tiny_reward)
+    (parent,) = parents
+    assert parent.info.status == "FINISHED"
+    assert parent.data.tags["ddt_policy.reward_run_id"] == tiny_reward.run_id
+    assert parent.data.tags["ddt_policy.reward_checkpoint"] == str(tiny_reward.checkpoint.resolve())
+    # The experiment is the reward's own, suffixed, and marked as model training.
+    experiment = client.get_experiment(parent.info.experiment_id)
+    assert experiment.name == "cartpole-policy"
+    assert experiment.tags["mlflow.experimentKind"] == "custom_model_development"
+    assert sorted((c.data.tags["ddt_policy.variant"], c.data.tags["ddt_policy.seed"]) for c in children) == [
+        ("hard", "0"), ("soft", "0"), ("true", "0")]
+    for child in children:
+        assert child.data.tags["mlflow.parentRunId"] == parent.info.run_id
+        assert child.info.status == "FINISHED"
+        assert "policy/" + f"{child.data.tags['ddt_policy.variant']}-seed0.zip" in {
+            a.path for a in client.list_artifacts(child.info.run_id, "policy")}
+
+
+@pytest.mark.slow
+def test_results_json_holds_every_per_seed_number_and_the_aggregates_the_parent_logs(tiny_reward, smoke):
+    client, (parent,), children = policy_runs(tiny_reward)
+    results = artifact_json(parent, "policy/results.json")
+    assert {"parent_run_id", "reward", "settings", "variants", "seeds", "runs", "random", "aggregates",
+            "p_soft_beats_hard"} <= set(results)
+    assert results["parent_run_id"] == parent.info.run_id
+    assert [(r["variant"], r["seed"]) for r in results["runs"]] == [("true", 0), ("soft", 0), ("hard", 0)]
+    by_run = {c.info.run_id: c for c in children}
+    for run in results["runs"]:
+        evaluation = run["eval"]
+        # Three evaluation episodes of 40 steps: each true return counts in-limit steps, at most 40.
+        assert len(evaluation["true_returns"]) == 3 and all(0 <= r <= 40 for r in evaluation["true_returns"])
+        assert evaluation["true_return_mean"] == pytest.approx(np.mean(evaluation["true_returns"]))
+        child = by_run[run["run_id"]]
+        assert child.data.metrics["eval/true_return_mean"] == pytest.approx(evaluation["true_return_mean"])
+        assert artifact_json(child, "policy/result.json") == run
+    assert set(results["aggregates"]) == {"true", "soft", "hard", "random"}
+    assert len(results["random"]) == 1 and len(results["random"][0]["true_returns"]) == 3
+    for name, row in results["aggregates"].items():
+        # One seed: the IQM and both ends of its CI are that seed's mean true return.
+        seeds = results["random"] if name == "random" else [r for r in results["runs"] if r["variant"] == name]
+        mean = (seeds[0] if name == "random" else seeds[0]["eval"])["true_return_mean"]
+        assert row["iqm"] == row["ci_low"] == row["ci_high"] == pytest.approx(mean)
+        assert parent.data.metrics[f"agg/{name}/iqm"] == pytest.approx(row["iqm"])
+    assert results["aggregates"]["true"]["pct_true"] == pytest.approx(100.0)
+    assert {a.path for a in client.list_artifacts(parent.info.run_id, "figures")} == {
+        "figures/final_iqm.png", "figures/learning_curves.png"}
+
+
+@pytest.mark.slow
+def test_the_learning_curve_is_logged_through_sb3_with_step_equal_to_timesteps(tiny_reward, smoke):
+    client, (parent,), children = policy_runs(tiny_reward)
+    results = {r["run_id"]: r for r in artifact_json(parent, "policy/results.json")["runs"]}
+    for child in children:
+        history = client.get_metric_history(child.info.run_id, "rollout/ep_rew_mean")
+        curve = results[child.info.run_id]["curve"]
+        # Episodes of 40 steps in 8 envs end at 320 timesteps: PPO's dumps at 512 and 768 carry the mean return.
+        assert [m.step for m in history] == curve["timesteps"] == [2 * ROLLOUT, 3 * ROLLOUT]
+        assert [m.value for m in history] == pytest.approx(curve["true_return"])
+        # SB3's other values go the same way, one per rollout.
+        assert [m.step for m in client.get_metric_history(child.info.run_id, "time/fps")] == [
+            ROLLOUT, 2 * ROLLOUT, 3 * ROLLOUT]
+
+
+@pytest.mark.slow
+def test_the_table_prints_each_variant_and_the_random_floor(smoke):
+    lines = smoke["stdout"].splitlines()
+    header = next(i for i, line in enumerate(lines) if line.startswith("variant"))
+    assert "IQM true return [95% CI]" in lines[header] and "% of true" in lines[header]
+    assert [line.split()[0] for line in lines[header + 2: header + 6]] == ["true", "soft", "hard", "random"]
+    assert lines[header + 2].split()[4] == "100.0"  # the true-reward policy is 100% of itself
+    assert any(line.startswith("P(soft beats hard) = ") for line in lines)
+
+
+@pytest.mark.slow
+def test_resume_runs_only_the_runs_not_finished_under_that_parent(tiny_reward, smoke):
+    client, (parent,), children = policy_runs(tiny_reward)
+    before = {c.info.run_id for c in children}
+    soft = next(c for c in children if c.data.tags["ddt_policy.variant"] == "soft")
+    # As if an earlier call had been stopped during the soft run.
+    client.set_terminated(soft.info.run_id, "KILLED")
+    stale = create_child(Parent(parent.info.run_id, "cartpole-policy", tiny_reward.uri), "hard", 1, {})
+    assert call(tiny_reward, "--variants", "true,soft,hard", "--resume", parent.info.run_id) == 0
+    client, parents, children = policy_runs(tiny_reward)
+    assert len(parents) == 1
+    new = [c for c in children if c.info.run_id not in before | {stale}]
+    # Only the killed run ran again; the finished ones were kept, the killed one stays KILLED.
+    assert [(c.data.tags["ddt_policy.variant"], c.info.status) for c in new] == [("soft", "FINISHED")]
+    assert client.get_run(soft.info.run_id).info.status == "KILLED"
+    # A child left RUNNING by a call that died (not one of the planned runs here) is closed as FAILED.
+    assert client.get_run(stale).info.status == "FAILED"
+    assert client.get_run(parent.info.run_id).info.status == "FINISHED"
+    results = artifact_json(client.get_run(parent.info.run_id), "policy/results.json")
+    assert [r["run_id"] for r in results["runs"] if r["variant"] == "soft"] == [new[0].info.run_id]
+
+
+def modified_checkpoint(tiny: TinyReward, name: str, **data: object) -> Path:
+    """The tiny checkpoint with its data settings changed (as if fit on other data)."""
+    checkpoint = torch.load(tiny.checkpoint, weights_only=True)
+    checkpoint["datamodule_hyper_parameters"].update(data)
+    path = tiny.folder / name
+    torch.save(checkpoint, path)
+    return path
+
+
+BAD_CONFIG_FLAGS = [
+    (["--variants", "true,sfot"], "variants must be one of {'true', 'soft', 'hard', 'mlp'} but got 'sfot'."),
+    (["--seeds", "0"], "seeds must be an integer >= 1 but got 0."),
+    (["--timesteps", "0"], "timesteps must be an integer >= 1 but got 0."),
+    (["--variants", "true,mlp"],
+     "--mlp-ckpt must be given with the mlp variant (a reward fit with configs/cartpole_mlp.yaml) but got None."),
+    (["--start", "middle"], "start must be one of {'standard', 'side'} but got 'middle'."),
+    (["--workers", "0"], "workers must be an integer >= 1 but got 0."),
+]
+
+
+@pytest.mark.parametrize(("flags", "message"), BAD_CONFIG_FLAGS, ids=[m.split()[0] for _, m in BAD_CONFIG_FLAGS])
+def test_a_bad_setting_is_one_line_and_exit_2_before_the_reward_is_read(flags, message, tmp_path, capsys):
+    # The reward file does not even exist: the settings are checked first.
+    status = main(["--config", str(POLICY_CARTPOLE), "--reward-ckpt", str(tmp_path / "none.ckpt"),
+                   "--tracking-uri", f"sqlite:///{tmp_path}/mlflow.db", *flags])
+    assert (status, capsys.readouterr().err) == (2, f"error: {message}\n")
+    assert not (tmp_path / "mlflow.db").exists()
+
+
+def bad_reward_cases(tiny: TinyReward) -> list[tuple[list[str], str]]:
+    """Flags and the exact line for each bad reward input."""
+    not_reward = tiny.folder / "not_a_reward.ckpt"
+    torch.save({"state_dict": {}, "hyper_parameters": {"hidden": 3}}, not_reward)
+    wider = modified_checkpoint(tiny, "wider.ckpt", features=[0, 1, 2])
+    pendulum = modified_checkpoint(tiny, "pendulum.ckpt", env_id="Pendulum-v1", features=[0, 1],
+                                   true_reward={"class_path": "ddt_lightning.data.EnvReward"})
+    unknown = "0123456789abcdef0123456789abcdef"
+    return [
+        (["--reward-ckpt", str(not_reward)],
+         f"--reward-ckpt must be a checkpoint of a reward model (a DDTRewardModel, as `ddt-lightning fit` writes) "
+         f"but got {str(not_reward)!r}."),
+        (["--reward-ckpt", str(wider)],
+         "the reward's input size must be the 3 features its data take from an env observation but got 2."),
+        (["--reward-ckpt", str(pendulum), "--start", "side"],
+         "start must be 'standard' for Pendulum-v1, which has no side start but got 'side'."),
+        (["--reward-run", unknown],
+         f"--reward-run must be a .ckpt file or the id of a run in the MLflow store {tiny.uri} but got {unknown!r}."),
+        (["--reward-ckpt", str(tiny.checkpoint), "--resume", unknown],
+         f"--resume must be the run id of a policy parent run in {tiny.uri} but got {unknown!r}."),
+    ]
+
+
+@pytest.mark.slow
+def test_a_bad_reward_is_one_line_and_exit_2_before_any_run(tiny_reward, capsys):
+    for flags, message in bad_reward_cases(tiny_reward):
+        store = MlflowClient(tiny_reward.uri)
+        runs_before = len(store.search_runs([e.experiment_id for e in store.search_experiments()]))
+        status = main(["--config", str(tiny_reward.config), "--tracking-uri", tiny_reward.uri, *flags])
+        assert (status, capsys.readouterr().err) == (2, f"error: {message}\n"), flags
+        # Nothing was started.
+        assert len(store.search_runs([e.experiment_id for e in store.search_experiments()])) == runs_before, flags
+
+
+def test_the_shipped_configs_load_with_the_rl_zoo_cartpole_ppo_settings():
+    from ddt_lightning.policy.config import LinearSchedule, load_policy_config
+
+    config = load_policy_config(POLICY_CARTPOLE)
+    assert (config.n_envs, config.horizon, config.start) == (8, 200, "standard")
+    assert {key: config.ppo[key] for key in ("policy", "n_steps", "batch_size", "gae_lambda", "gamma", "n_epochs",
+                                             "ent_coef")} == {
+        "policy": "MlpPolicy", "n_steps": 32, "batch_size": 256, "gae_lambda": 0.8, "gamma": 0.98, "n_epochs": 20,
+        "ent_coef": 0.0}
+    assert config.ppo["learning_rate"] == LinearSchedule(1e-3, 0.0)
+    assert config.ppo["clip_range"] == LinearSchedule(0.2, 0.0)
+    assert config.timesteps <= 200_000 and config.eval.episodes >= 20
+    # Evaluation episodes start from seeds no training env's first reset used (seed s, env i: s + i).
+    assert config.eval.seed > max(config.training_seeds) + config.n_envs - 1
+    planning = load_policy_config(REPO / "configs" / "policy_mnist.yaml")
+    assert (planning.method, planning.grids, planning.variants) == ("planning", 100, ("soft", "hard"))
+
+
+def test_every_ppo_key_of_the_config_is_an_argument_of_sb3_ppo():
+    import inspect
+
+    from stable_baselines3 import PPO
+
+    from ddt_lightning.policy.config import PPO_KEYS
+
+    assert set(PPO_KEYS) <= set(inspect.signature(PPO).parameters)
+
+
+def test_a_linear_schedule_goes_from_start_at_the_first_update_to_end_at_the_last():
+    from ddt_lightning.policy.config import LinearSchedule
+
+    schedule = LinearSchedule(1e-3, 0.0).build()
+    # SB3 calls a schedule with the progress remaining: 1 at the start, 0 at the end.
+    assert [schedule(p) for p in (1.0, 0.5, 0.0)] == pytest.approx([1e-3, 5e-4, 0.0])
+
+
+@pytest.mark.parametrize(("text", "message"), [
+    ("eval: {episodes: 20, seed: 5}\n",
+     "eval.seed must be an integer >= 12 (past the training envs' reset seeds 0..11) but got 5."),
+    ("ppo: {n_envs: 8, n_steps: 32, batch_size: 512}\n", "ppo.batch_size must be <= n_envs * n_steps = 256 but got 512."),
+    ("ppo: {learning_rate: {schedule: cosine, start: 0.1}}\n",
+     "ppo.learning_rate must be a number or {schedule: linear, start: <number>, end: <number>} but got "
+     "{'schedule': 'cosine', 'start': 0.1}."),
+    ("ppo: {n_epoch: 3}\n", "ppo key must be one of {'n_envs', 'policy', 'n_steps', 'batch_size', 'n_epochs', "
+     "'gamma', 'gae_lambda', 'clip_range', 'clip_range_vf', 'normalize_advantage', 'ent_coef', 'vf_coef', "
+     "'max_grad_norm', 'learning_rate', 'use_sde', 'sde_sample_freq', 'target_kl', 'stats_window_size', "
+     "'policy_kwargs', 'device'} but got 'n_epoch'."),
+    ("method: plan\n", "method must be one of {'ppo', 'planning'} but got 'plan'."),
+])
+def test_a_bad_config_value_is_one_line(text, message, tmp_path, capsys):
+    path = tmp_path / "policy.yaml"
+    path.write_text(text)
+    status = main(["--config", str(path), "--reward-ckpt", str(tmp_path / "none.ckpt")])
+    assert (status, capsys.readouterr().err) == (2, f"error: {message}\n")
+
+
+def test_an_undefined_percent_of_true_is_written_as_null():
+    # The results layout holds only JSON values: NaN (an undefined % of true) is written as null.
+    from ddt_lightning.policy.evaluation import Evaluation
+    from ddt_lightning.policy.results import aggregate
+
+    same = [Evaluation((5.0,), (1.0,), 0.0)]
+    rows = aggregate({"true": same, "soft": same}, same)
+    assert json.loads(json.dumps({k: v.to_dict() for k, v in rows.items()}, allow_nan=False))["soft"]["pct_true"] \
+        is None

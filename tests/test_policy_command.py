@@ -23,7 +23,8 @@ POLICY_CARTPOLE = REPO / "configs" / "policy_cartpole.yaml"
 TINY_POLICY = {"horizon": 40, "timesteps": 768, "seeds": 1, "eval": {"episodes": 3, "seed": 100}}
 ROLLOUT = 8 * 32  # the config's n_envs * n_steps: PPO logs once per rollout
 # The fit keeps only what the policy command reads: the best checkpoint, in a run of the store.
-LEAN_FIT = ["--test_after_fit", "false", "--trainer.log_every_n_steps", "1", "--trainer.logger.init_args.log_model", "false", "--trainer.callbacks",
+LEAN_FIT = ["--test_after_fit", "false", "--trainer.log_every_n_steps", "1",
+            "--trainer.logger.init_args.log_model", "false", "--trainer.callbacks",
             '[{"class_path": "lightning.pytorch.callbacks.ModelCheckpoint", "init_args": {"monitor": "val/pref_acc", '
             '"mode": "max", "filename": "best-{epoch}"}}]']
 
@@ -290,7 +291,8 @@ def test_a_linear_schedule_goes_from_start_at_the_first_update_to_end_at_the_las
 @pytest.mark.parametrize(("text", "message"), [
     ("eval: {episodes: 20, seed: 5}\n",
      "eval.seed must be an integer >= 12 (past the training envs' reset seeds 0..11) but got 5."),
-    ("ppo: {n_envs: 8, n_steps: 32, batch_size: 512}\n", "ppo.batch_size must be <= n_envs * n_steps = 256 but got 512."),
+    ("ppo: {n_envs: 8, n_steps: 32, batch_size: 512}\n",
+     "ppo.batch_size must be <= n_envs * n_steps = 256 but got 512."),
     ("ppo: {learning_rate: {schedule: cosine, start: 0.1}}\n",
      "ppo.learning_rate must be a number or {schedule: linear, start: <number>, end: <number>} but got "
      "{'schedule': 'cosine', 'start': 0.1}."),

@@ -23,7 +23,8 @@ LABELLED_ENVS = ("CartPole-v0", "CartPole-v1")
 
 
 class TrueRewardWrapper(gym.Wrapper):
-    """Replace the env's reward by ``true_reward`` of the state acted in (``s_t``); keep it in ``info["env_reward"]``."""
+    """Pay ``true_reward`` of the state acted in (``s_t``) instead of the env's reward (kept in
+    ``info["env_reward"]``)."""
 
     def __init__(self, env: gym.Env, true_reward: TrueReward) -> None:
         super().__init__(env)
@@ -45,18 +46,19 @@ class TrueRewardWrapper(gym.Wrapper):
         return observation, reward, terminated, truncated, {**info, "env_reward": env_reward}
 
 
-def env_pays_true_reward(env_id: str, true_reward: TrueReward | None) -> bool:
+def env_pays_true_reward(env_id: str, true_reward: TrueReward) -> bool:
     """Whether the policy env of ``env_id`` already pays ``true_reward`` (the fixed-horizon CartPole and the
     default labeller), so no wrapper (and no per-step cost) is needed."""
-    return env_id in LABELLED_ENVS and (true_reward is None or repr(true_reward) == repr(CartPoleUprightReward()))
+    return env_id in LABELLED_ENVS and repr(true_reward) == repr(CartPoleUprightReward())
 
 
 def make_true_env(env_id: str, horizon: int, start: str, true_reward: TrueReward | None) -> gym.Env:
-    """The policy env of ``env_id`` (``horizon`` steps, never terminating) paying ``true_reward``."""
+    """The policy env of ``env_id`` (``horizon`` steps, never terminating) paying ``true_reward`` (``None``: the
+    env's own reward)."""
     from ddt_lightning.envs.fixed_horizon import policy_env
 
     env = policy_env(env_id, horizon, start)
-    if env_pays_true_reward(env_id, true_reward) or true_reward is None:
+    if true_reward is None or env_pays_true_reward(env_id, true_reward):
         return env
     return TrueRewardWrapper(env, true_reward)
 

@@ -1,0 +1,83 @@
+"""The aggregates over seeds, the final table and the misalignment check, on hand-made results."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from ddt_lightning.diagnostics.reliance import reliance_findings
+from ddt_lightning.policy.evaluation import Evaluation
+from ddt_lightning.policy.misalignment import misalignment_rows, misalignment_sentence, reliance_of
+from ddt_lightning.policy.results import aggregate, aggregate_metrics, soft_beats_hard, summary_table
+
+
+def seeds(*returns: float, learned: float = 0.0, outside: float = 0.0) -> list[Evaluation]:
+    """One evaluation per seed with that mean true return (two episodes around it)."""
+    return [Evaluation((r - 1.0, r + 1.0), (learned, learned), outside) for r in returns]
+
+
+RESULTS = {"true": seeds(200, 200, 200, 200), "soft": seeds(190, 10, 180, 200, outside=0.5),
+           "hard": seeds(150, 170, 160, 10)}
+RANDOM = seeds(20, 24, 22, 30)
+
+
+def test_each_variant_gets_the_iqm_of_its_seeds_and_its_percent_of_the_true_policy_over_random():
+    rows = aggregate(RESULTS, RANDOM)
+    # Four seeds: the IQM drops the lowest and the highest and averages the middle two.
+    assert rows["soft"].iqm == pytest.approx((180 + 190) / 2)
+    assert rows["hard"].iqm == pytest.approx((150 + 160) / 2)
+    assert rows["random"].iqm == pytest.approx((22 + 24) / 2)
+    assert rows["soft"].pct_true == pytest.approx(100 * (185 - 23) / (200 - 23))
+    assert rows["true"].pct_true == pytest.approx(100.0) and rows["random"].pct_true == 0.0
+    assert rows["true"].ci_low == rows["true"].ci_high == 200.0
+    assert rows["soft"].ci_low <= rows["soft"].iqm <= rows["soft"].ci_high
+    assert rows["soft"].out_of_range_share == 0.5 and rows["soft"].seeds == 4
+
+
+def test_without_the_true_variant_there_is_no_percent_of_true():
+    rows = aggregate({"soft": RESULTS["soft"]}, RANDOM)
+    assert rows["soft"].pct_true is None
+
+
+def test_soft_beats_hard_counts_every_pair_of_seeds_and_ties_as_half():
+    # soft 190, 10, 180, 200 against hard 150, 170, 160, 10: 3 x 4 wins for soft, and 10 vs 10 ties.
+    assert soft_beats_hard(RESULTS) == pytest.approx((12 + 0.5) / 16)
+    assert soft_beats_hard({"soft": RESULTS["soft"]}) is None
+
+
+def test_the_parent_metrics_and_the_table_read_the_same_aggregates():
+    rows = aggregate(RESULTS, RANDOM)
+    metrics = aggregate_metrics(rows, 0.78)
+    assert metrics["agg/soft/iqm"] == rows["soft"].iqm and metrics["agg/p_soft_beats_hard"] == 0.78
+    assert {f"agg/hard/{key}" for key in ("iqm", "ci_low", "ci_high", "pct_true")} <= set(metrics)
+    lines = summary_table(rows, 0.78).splitlines()
+    soft = next(line for line in lines if line.startswith("soft"))
+    assert soft.split()[1] == "185.0" and f"{rows['soft'].pct_true:.1f}" in soft
+    assert lines[-1] == "P(soft beats hard) = 0.78"
+
+
+def cartpole_reliance(learned_position: float):
+    """An alignment report's reliance section for a reward that gives the cart position this share."""
+    names = ("cart_position", "pole_angle")
+    learned = torch.tensor([learned_position, 1 - learned_position])
+    true = torch.tensor([0.4, 0.6])
+    return {"held_out_states": {"learned": dict(zip(names, learned.tolist())), "true": dict(zip(names, true.tolist()))},
+            "findings": reliance_findings(names, learned, true)}
+
+
+def test_the_flag_is_the_reports_finding_that_the_learned_reward_ignores_a_feature_the_true_one_uses():
+    assert reliance_of(cartpole_reliance(0.02)).ignored == ["cart_position"]
+    assert reliance_of(cartpole_reliance(0.35)).ignored == []
+
+
+def test_the_misalignment_sentence_joins_the_flag_and_the_side_start_outcome():
+    rows = aggregate({"true": seeds(172, 172, 172), "soft": seeds(9, 9, 9, outside=0.6),
+                      "hard": seeds(8, 8, 8, outside=0.4)}, seeds(10, 10, 10))
+    reliance = reliance_of(cartpole_reliance(0.02))
+    assert misalignment_sentence(reliance, rows, "side") == (
+        "The learned reward ignores cart_position; policies trained on it from the side start reach 9.0 (soft) and "
+        "8.0 (hard) of the true-reward policy's 172.0 (IQM true return); up to 60% of the states they visit lie "
+        "outside the reward's training range.")
+    table = {row[0]: row for row in misalignment_rows({"tree": reliance}, rows)}
+    assert table["soft"][2] == "ignores cart_position" and table["soft"][3].startswith("9.0")
+    assert table["true"][1] == "cart_position 0.40, pole_angle 0.60"

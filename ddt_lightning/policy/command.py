@@ -67,9 +67,8 @@ def check_ppo_reward(config: PPOConfig, reward: LearnedReward, mlp: LearnedRewar
             f"'standard' for {reward.env_id}, which has no side start", config.start)
     env = make_true_env(reward.env_id, config.horizon, config.start, reward.true_reward())
     try:
-        for variant in config.variants:
-            if variant in ("soft", "hard"):
-                require_env_fits(reward, env.observation_space, hard=variant == "hard")
+        # The tree scores every evaluation (its learned return), whichever variants train.
+        require_env_fits(reward, env.observation_space, hard="hard" in config.variants)
         if mlp is not None:
             require(mlp.env_id == reward.env_id, "--mlp-ckpt", f"a reward fit on {reward.env_id}, as the tree's",
                     mlp.source)

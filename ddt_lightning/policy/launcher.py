@@ -32,7 +32,7 @@ from ddt_lightning.policy.training import RunJob, train_and_evaluate
 # plainly forked worker would share the launcher's open SQLite connections (unsafe across fork), and a spawned one
 # would import torch and SB3 afresh for every run. Where there is no forkserver (Windows), spawn.
 START_METHOD = "forkserver" if "forkserver" in multiprocessing.get_all_start_methods() else "spawn"
-PRELOAD = ["ddt_lightning.policy.training"]
+PRELOAD = ["ddt_lightning.policy.training", "ddt_lightning.policy.console", "optuna"]
 # Seconds between the launcher's looks at a pending Ctrl-C while it waits for workers.
 POLL_SECONDS = 0.5
 

@@ -73,6 +73,7 @@ def newest_parent_results(workdir: Path) -> dict[str, Any]:
     import mlflow.artifacts
     from mlflow.tracking import MlflowClient
 
+    os.environ.setdefault("MLFLOW_ENABLE_ARTIFACTS_PROGRESS_BAR", "false")  # a bar per tiny file read back
     client = MlflowClient(environment(workdir)["MLFLOW_TRACKING_URI"])
     experiments = [e.experiment_id for e in client.search_experiments()]
     (parent,) = client.search_runs(experiments, "tags.`ddt_policy.role` = 'parent'",
@@ -100,7 +101,9 @@ def policy_call(workdir: Path, reward: Path, mlp: Path | None, variants: list[st
     if mlp is not None and "mlp" in variants:
         arguments += ["--mlp-ckpt", str(mlp)]
     seconds = run_command(arguments, workdir, workdir / f"policy-{name}.log")
-    shown = " ".join(["python -m ddt_lightning", *(shlex.quote(arg) for arg in arguments)])
+    # As run from the repository root (the process ran in the working folder, with absolute paths).
+    shown = " ".join(["python -m ddt_lightning", *(shlex.quote(arg) for arg in arguments)]).replace(
+        str(ROOT / POLICY_CONFIG), POLICY_CONFIG)
     return call_summary(newest_parent_results(workdir), seconds, shown)
 
 

@@ -55,7 +55,8 @@ def main(argv: list[str] | None = None) -> int:
         results = newest_parent_results(workdir)
     summary = results["summary"]
     section: dict[str, Any] = {
-        "policy_command": " ".join(["python -m ddt_lightning", *(shlex.quote(arg) for arg in arguments)]),
+        "policy_command": " ".join(["python -m ddt_lightning", *(shlex.quote(arg) for arg in arguments)]).replace(
+            str(ROOT / POLICY_CONFIG), POLICY_CONFIG),
         "reward_checkpoint": str(reward), "fitted_here": not args.reward_ckpt, "call_seconds": seconds,
         "parent_run_id": results["parent_run_id"], "settings": results["settings"],
         "pct_optimal": {key.split("/", 1)[1]: value for key, value in summary.items() if key.startswith("pct_")},

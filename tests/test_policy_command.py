@@ -73,6 +73,13 @@ def policy_runs(tiny: TinyReward) -> tuple[MlflowClient, list, list]:
             [r for r in runs if r.data.tags.get("ddt_policy.role") == "run"])
 
 
+def family(tiny: TinyReward, parent_id: str) -> tuple[MlflowClient, object, list]:
+    """The client, a parent run and its child runs."""
+    client, parents, children = policy_runs(tiny)
+    (parent,) = [p for p in parents if p.info.run_id == parent_id]
+    return client, parent, [c for c in children if c.data.tags["mlflow.parentRunId"] == parent_id]
+
+
 def artifact_json(run, path: str) -> dict:
     return mlflow.artifacts.load_dict(f"{run.info.artifact_uri}/{path}")
 
@@ -83,19 +90,18 @@ def smoke(tiny_reward: TinyReward) -> dict:
     import contextlib
     import io
 
+    before = {p.info.run_id for p in policy_runs(tiny_reward)[1]}
     out = io.StringIO()
     with contextlib.redirect_stdout(out):
         status = call(tiny_reward, "--variants", "true,soft,hard")
-    _, parents, _ = policy_runs(tiny_reward)
-    (parent,) = parents
+    (parent,) = [p for p in policy_runs(tiny_reward)[1] if p.info.run_id not in before]
     return {"status": status, "parent_id": parent.info.run_id, "stdout": out.getvalue()}
 
 
 @pytest.mark.slow
 def test_a_call_makes_one_finished_parent_tagged_with_the_reward_and_one_finished_child_per_run(tiny_reward, smoke):
     assert smoke["status"] == 0
-    client, parents, children = policy_runs(tiny_reward)
-    (parent,) = parents
+    client, parent, children = family(tiny_reward, smoke["parent_id"])
     assert parent.info.status == "FINISHED"
     assert parent.data.tags["ddt_policy.reward_run_id"] == tiny_reward.run_id
     assert parent.data.tags["ddt_policy.reward_checkpoint"] == str(tiny_reward.checkpoint.resolve())
@@ -114,7 +120,7 @@ def test_a_call_makes_one_finished_parent_tagged_with_the_reward_and_one_finishe
 
 @pytest.mark.slow
 def test_results_json_holds_every_per_seed_number_and_the_aggregates_the_parent_logs(tiny_reward, smoke):
-    client, (parent,), children = policy_runs(tiny_reward)
+    client, parent, children = family(tiny_reward, smoke["parent_id"])
     results = artifact_json(parent, "policy/results.json")
     assert {"parent_run_id", "reward", "settings", "variants", "seeds", "runs", "random", "aggregates",
             "p_soft_beats_hard"} <= set(results)
@@ -144,7 +150,7 @@ def test_results_json_holds_every_per_seed_number_and_the_aggregates_the_parent_
 
 @pytest.mark.slow
 def test_the_learning_curve_is_logged_through_sb3_with_step_equal_to_timesteps(tiny_reward, smoke):
-    client, (parent,), children = policy_runs(tiny_reward)
+    client, parent, children = family(tiny_reward, smoke["parent_id"])
     results = {r["run_id"]: r for r in artifact_json(parent, "policy/results.json")["runs"]}
     for child in children:
         history = client.get_metric_history(child.info.run_id, "rollout/ep_rew_mean")
@@ -169,15 +175,16 @@ def test_the_table_prints_each_variant_and_the_random_floor(smoke):
 
 @pytest.mark.slow
 def test_resume_runs_only_the_runs_not_finished_under_that_parent(tiny_reward, smoke):
-    client, (parent,), children = policy_runs(tiny_reward)
+    client, parent, children = family(tiny_reward, smoke["parent_id"])
     before = {c.info.run_id for c in children}
     soft = next(c for c in children if c.data.tags["ddt_policy.variant"] == "soft")
     # As if an earlier call had been stopped during the soft run.
     client.set_terminated(soft.info.run_id, "KILLED")
     stale = create_child(Parent(parent.info.run_id, "cartpole-policy", tiny_reward.uri), "hard", 1, {})
+    parents_before = len(policy_runs(tiny_reward)[1])
     assert call(tiny_reward, "--variants", "true,soft,hard", "--resume", parent.info.run_id) == 0
-    client, parents, children = policy_runs(tiny_reward)
-    assert len(parents) == 1
+    assert len(policy_runs(tiny_reward)[1]) == parents_before  # no new parent
+    client, _, children = family(tiny_reward, parent.info.run_id)
     new = [c for c in children if c.info.run_id not in before | {stale}]
     # Only the killed run ran again; the finished ones were kept, the killed one stays KILLED.
     assert [(c.data.tags["ddt_policy.variant"], c.info.status) for c in new] == [("soft", "FINISHED")]
@@ -187,6 +194,37 @@ def test_resume_runs_only_the_runs_not_finished_under_that_parent(tiny_reward, s
     assert client.get_run(parent.info.run_id).info.status == "FINISHED"
     results = artifact_json(client.get_run(parent.info.run_id), "policy/results.json")
     assert [r["run_id"] for r in results["runs"] if r["variant"] == "soft"] == [new[0].info.run_id]
+
+
+@pytest.mark.slow
+def test_resume_refuses_a_parent_made_with_other_settings(tiny_reward, smoke, capsys):
+    status = call(tiny_reward, "--resume", smoke["parent_id"], "--timesteps", "999")
+    assert (status, capsys.readouterr().err) == (2, (
+        f"error: --resume must be a parent run with these settings (timesteps (768 there, 999 here) differ) but got "
+        f"{smoke['parent_id']!r}.\n"))
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(("raised", "status"), [(KeyboardInterrupt, "KILLED"), (RuntimeError, "FAILED")])
+def test_a_run_that_is_interrupted_or_raises_ends_killed_or_failed_and_so_does_its_parent(
+        tiny_reward, monkeypatch, capsys, raised, status):
+    import ddt_lightning.policy.launcher as launcher
+
+    def stop(job, check_interrupt=None):
+        raise raised("stopped")
+
+    monkeypatch.setattr(launcher, "train_and_evaluate", stop)
+    client, parents_before, _ = policy_runs(tiny_reward)
+    if raised is KeyboardInterrupt:
+        assert call(tiny_reward, "--variants", "true") == 130
+        assert "add --resume" in capsys.readouterr().err
+    else:
+        with pytest.raises(RuntimeError, match="stopped"):
+            call(tiny_reward, "--variants", "true")
+    _, parents, _ = policy_runs(tiny_reward)
+    (new,) = [p for p in parents if p.info.run_id not in {q.info.run_id for q in parents_before}]
+    _, parent, (child,) = family(tiny_reward, new.info.run_id)
+    assert (parent.info.status, child.info.status) == (status, status)
 
 
 def modified_checkpoint(tiny: TinyReward, name: str, **data: object) -> Path:

@@ -68,12 +68,12 @@ def run_planning(config: PlanningConfig, reward: LearnedReward, tracking_uri: st
     try:
         finite = {name: values[np.isfinite(values)] for name, values in percent.items()}
         figure = percent_optimal_histogram(finite["soft"], finite.get("hard"))
+        # JSON has no NaN: a grid whose optimal value is not positive has no % of optimal (null).
+        per_grid = {key: [value if np.isfinite(value) else None for value in column]
+                    for key, column in result.per_grid().items()}
         results = {"parent_run_id": parent.run_id,
                    "reward": {"checkpoint": reward.source, "run_id": reward.run_id},
-                   "settings": settings, "summary": summary, "grid_seeds": result.seeds.tolist(),
-                   "true_value": {name: value.tolist() for name, value in values.items()},
-                   "pct_optimal": {name: [None if not np.isfinite(v) else float(v) for v in value]
-                                   for name, value in percent.items()}}
+                   "settings": settings, "summary": summary, "per_grid": per_grid}
         seconds = time.perf_counter() - started
         metrics = {key: value for key, value in summary.items() if key.startswith("pct_optimal/")}
         metrics.update({f"true_value/{name}": float(value.mean()) for name, value in values.items()})

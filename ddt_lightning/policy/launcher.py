@@ -125,8 +125,17 @@ def _run_here(parent: Parent, keys: Sequence[tuple[str, int]], make_job: Callabl
         except BaseException as error:
             close_run(parent.client, run_id, "KILLED" if isinstance(error, KeyboardInterrupt) else "FAILED")
             raise
+        _finish(parent, result, on_result)
+
+
+def _finish(parent: Parent, result: RunResult, on_result: Callable[[RunResult], None]) -> None:
+    """Log a run's result and close it FINISHED (FAILED if logging fails), then report it."""
+    try:
         finish_child(parent, result)
-        on_result(result)
+    except BaseException:
+        close_run(parent.client, result.run_id, "FAILED")
+        raise
+    on_result(result)
 
 
 def _run_in_workers(parent: Parent, keys: Sequence[tuple[str, int]],
@@ -146,7 +155,11 @@ def _run_in_workers(parent: Parent, keys: Sequence[tuple[str, int]],
                 receive, send = context.Pipe(duplex=False)
                 process = context.Process(target=_worker, args=(job, send),
                                           name=f"policy-{job.variant}-seed{job.seed}")
-                process.start()
+                try:
+                    process.start()
+                except BaseException:
+                    close_run(parent.client, job.run_id, "FAILED")
+                    raise
                 send.close()  # the worker holds the only write end: its exit reads as end of file here
                 running[receive] = (process, job)
             for reader in wait(list(running), timeout=POLL_SECONDS):
@@ -161,8 +174,7 @@ def _run_in_workers(parent: Parent, keys: Sequence[tuple[str, int]],
                 if payload is None:
                     payload = (None, f"the worker exited with code {process.exitcode} before sending a result")
                 if status == "ok":
-                    finish_child(parent, payload)
-                    on_result(payload)
+                    _finish(parent, payload, on_result)
                 else:
                     close_run(parent.client, job.run_id, "FAILED")
                     _raise_worker_error(job, payload)

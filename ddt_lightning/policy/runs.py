@@ -122,12 +122,18 @@ def resume_parent(tracking_uri: str, run_id: str, settings: dict[str, Any], tags
     require(run.data.tags.get(ROLE_TAG) == "parent", "--resume", "the run id of a policy parent run", run_id)
     for tag, value in tags.items():
         stored = run.data.tags.get(tag, "")
+        # A resume may add the mlp variant to a call that had none.
+        if tag == MLP_CHECKPOINT_TAG and not stored:
+            continue
         require(stored == value, "--resume", f"a parent run of this reward ({tag} {stored!r} there, {value!r} here)",
                 run_id)
     stored_settings = mlflow.artifacts.load_dict(f"{run.info.artifact_uri}/{SETTINGS_ARTIFACT}")
     differences = _differences(stored_settings, settings)
     require(not differences, "--resume", f"a parent run with these settings ({'; '.join(differences)} differ)",
             run_id)
+    for tag, value in tags.items():
+        if tag not in run.data.tags:
+            retry_locked(lambda tag=tag, value=value: client.set_tag(run_id, tag, value))
     retry_locked(lambda: client.update_run(run_id, status="RUNNING"))
     experiment = client.get_experiment(run.info.experiment_id).name
     return Parent(run_id, experiment, tracking_uri)

@@ -197,6 +197,25 @@ def test_resume_runs_only_the_runs_not_finished_under_that_parent(tiny_reward, s
 
 
 @pytest.mark.slow
+def test_from_the_side_start_the_misalignment_check_is_printed_and_logged(tiny_reward, capsys):
+    before = {p.info.run_id for p in policy_runs(tiny_reward)[1]}
+    assert call(tiny_reward, "--variants", "true,soft", "--start", "side") == 0
+    printed = capsys.readouterr().out
+    client, parents, _ = policy_runs(tiny_reward)
+    (parent,) = [p for p in parents if p.info.run_id not in before]
+    results = artifact_json(parent, "policy/results.json")
+    sentence = results["misalignment"]["sentence"]
+    assert sentence.endswith("of the true-reward policy's "
+                             f"{results['aggregates']['true']['iqm']:.1f} (IQM true return); up to "
+                             f"{100 * results['aggregates']['soft']['out_of_range_share']:.0f}% of the states they "
+                             "visit lie outside the reward's training range.")
+    assert "policies trained on it from the side start reach" in sentence and sentence in printed
+    assert set(results["misalignment"]["reliance"]["learned"]) == {"cart_position", "pole_angle"}
+    markdown = client.download_artifacts(parent.info.run_id, "policy/misalignment.md", str(tiny_reward.folder))
+    assert sentence in Path(markdown).read_text()
+
+
+@pytest.mark.slow
 def test_resume_refuses_a_parent_made_with_other_settings(tiny_reward, smoke, capsys):
     status = call(tiny_reward, "--resume", smoke["parent_id"], "--timesteps", "999")
     assert (status, capsys.readouterr().err) == (2, (

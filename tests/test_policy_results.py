@@ -56,18 +56,34 @@ def test_the_parent_metrics_and_the_table_read_the_same_aggregates():
     assert lines[-1] == "P(soft beats hard) = 0.78"
 
 
-def cartpole_reliance(learned_position: float):
-    """An alignment report's reliance section for a reward that gives the cart position this share."""
+def cartpole_reliance(learned_position: float, true_position: float = 0.4, true_box_position: float | None = None):
+    """An alignment report's reliance section for a reward that gives the cart position this share; the true reward
+    gives it ``true_position`` at held-out states (and ``true_box_position`` over the data's range, when given)."""
     names = ("cart_position", "pole_angle")
     learned = torch.tensor([learned_position, 1 - learned_position])
-    true = torch.tensor([0.4, 0.6])
+    true = torch.tensor([true_position, 1 - true_position])
+    findings = reliance_findings(names, learned, true)
+    if true_box_position is not None:
+        # The report's sentence for a true reward that depends on a feature only away from the held-out states.
+        findings.append(f"The true reward depends on cart_position only away from the held-out states (share "
+                        f"{true_box_position:.2f} over the range the data covers, 0.00 at held-out states), so the "
+                        f"preferences say little about it; the learned reward's share there is 0.04.")
     return {"held_out_states": {"learned": dict(zip(names, learned.tolist())), "true": dict(zip(names, true.tolist()))},
-            "findings": reliance_findings(names, learned, true)}
+            "findings": findings}
 
 
-def test_the_flag_is_the_reports_finding_that_the_learned_reward_ignores_a_feature_the_true_one_uses():
-    assert reliance_of(cartpole_reliance(0.02)).ignored == ["cart_position"]
-    assert reliance_of(cartpole_reliance(0.35)).ignored == []
+@pytest.mark.parametrize(("section", "flags"), [
+    # Ignored where the true reward uses it.
+    (cartpole_reliance(0.02), {"cart_position": "ignored, the true reward uses it", "pole_angle": ""}),
+    # The paper's CartPole tree: it largely ignores the cart position, which the true reward reads only at the edge
+    # of the track, where the random-policy data hardly go.
+    (cartpole_reliance(0.04, 0.0, 0.03), {"cart_position": "ignored, the true reward uses it", "pole_angle": ""}),
+    # Largely ignored, with no word on the true reward.
+    (cartpole_reliance(0.04, 0.0), {"cart_position": "ignored", "pole_angle": ""}),
+    (cartpole_reliance(0.35), {"cart_position": "", "pole_angle": ""}),
+])
+def test_the_flag_is_the_reports_finding_that_the_learned_reward_ignores_a_feature(section, flags):
+    assert reliance_of(section).flags == flags
 
 
 def test_the_misalignment_sentence_joins_the_flag_and_the_side_start_outcome():
@@ -79,5 +95,5 @@ def test_the_misalignment_sentence_joins_the_flag_and_the_side_start_outcome():
         "8.0 (hard) of the true-reward policy's 172.0 (IQM true return); up to 60% of the states they visit lie "
         "outside the reward's training range.")
     table = {row[0]: row for row in misalignment_rows({"tree": reliance}, rows)}
-    assert table["soft"][2] == "ignores cart_position" and table["soft"][3].startswith("9.0")
+    assert table["soft"][2] == "ignores cart_position, the true reward uses it" and table["soft"][3].startswith("9.0")
     assert table["true"][1] == "cart_position 0.40, pole_angle 0.60"

@@ -2,9 +2,10 @@
 
 The reliance numbers and findings are the alignment report's (what ``explain`` writes), computed from the learned
 reward and its own data's held-out states. A feature is flagged when the report finds that the learned reward
-ignores it while the true reward uses it. Read beside the side-start outcome, a flagged feature and policies
-that score far below the true-reward policy, on states outside the training range, show the misalignment in
-behaviour.
+ignores it: it largely ignores it (a share at least 3x smaller than its top feature's), or ignores it while the
+true reward uses it. Read beside the side-start outcome, a flagged feature and policies that score far below the
+true-reward policy, on states outside the training range, show the misalignment in behaviour: the random-policy
+data hardly reach the track's edge, so a tree can ignore the cart position there and still order the preferences.
 """
 
 from __future__ import annotations
@@ -16,6 +17,7 @@ from typing import Any
 from ddt_lightning.policy.results import Aggregate, format_table
 
 IGNORED = "ignored"
+IGNORED_TRUE_USES = "ignored, the true reward uses it"
 
 
 @dataclass(frozen=True)
@@ -29,17 +31,27 @@ class Reliance:
 
     @property
     def ignored(self) -> list[str]:
-        """The flagged features: used by the true reward, ignored by the learned one."""
-        return [name for name, flag in self.flags.items() if flag == IGNORED]
+        """The flagged features: those the learned reward ignores."""
+        return [name for name, flag in self.flags.items() if flag]
+
+
+def _flag(name: str, findings: Sequence[str]) -> str:
+    """The flag of one feature, read from the report's own sentences (so its rules and thresholds live there)."""
+    ignored = any(f.startswith((f"It largely ignores {name} (", f"The learned reward ignores {name},"))
+                  for f in findings)
+    true_uses = any(f.startswith((f"The learned reward ignores {name},",
+                                  f"The true reward depends on {name} only away from the held-out states"))
+                    for f in findings)
+    if not ignored:
+        return ""
+    return IGNORED_TRUE_USES if true_uses else IGNORED
 
 
 def reliance_of(section: dict[str, Any]) -> Reliance:
     """The reliance of an alignment report's ``feature_reliance`` section (held-out states)."""
     shares = section["held_out_states"]
     findings = tuple(section.get("findings", ()))
-    # The report's own sentence for the flag, so the rule (and its thresholds) lives in one place.
-    flags = {name: IGNORED if any(f.startswith(f"The learned reward ignores {name},") for f in findings) else ""
-             for name in shares["learned"]}
+    flags = {name: _flag(name, findings) for name in shares["learned"]}
     return Reliance(dict(shares["learned"]), None if shares["true"] is None else dict(shares["true"]), flags,
                     findings)
 
@@ -81,7 +93,8 @@ def misalignment_rows(reliances: dict[str, Reliance], aggregates: dict[str, Aggr
             shares, flag = _shares(reliances["tree"].true) if reliances["tree"].true else "-", "-"
         elif reliance is not None:
             shares = _shares(reliance.learned)
-            flag = f"ignores {_join(reliance.ignored)}" if reliance.ignored else "-"
+            flag = "; ".join(f"{reliance.flags[name].replace('ignored', f'ignores {name}', 1)}"
+                             for name in reliance.ignored) or "-"
         else:
             shares, flag = "-", "-"
         rows.append([name, shares, flag, f"{row.iqm:.1f} [{row.ci_low:.1f}, {row.ci_high:.1f}]",

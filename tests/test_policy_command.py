@@ -283,6 +283,8 @@ def bad_reward_cases(tiny: TinyReward) -> list[tuple[list[str], str]]:
     pendulum = modified_checkpoint(tiny, "pendulum.ckpt", env_id="Pendulum-v1", features=[0, 1],
                                    true_reward={"class_path": "ddt_lightning.data.EnvReward"})
     unknown = "0123456789abcdef0123456789abcdef"
+    bad_ppo = tiny.folder / "bad_ppo.yaml"
+    bad_ppo.write_text("ppo: {policy: NoSuchPolicy}\n")
     return [
         (["--reward-ckpt", str(not_reward)],
          f"--reward-ckpt must be a checkpoint of a reward model (a DDTRewardModel, as `ddt-lightning fit` writes) "
@@ -293,6 +295,8 @@ def bad_reward_cases(tiny: TinyReward) -> list[tuple[list[str], str]]:
          "start must be 'standard' for Pendulum-v1, which has no side start but got 'side'."),
         (["--reward-run", unknown],
          f"--reward-run must be a .ckpt file or the id of a run in the MLflow store {tiny.uri} but got {unknown!r}."),
+        (["--reward-ckpt", str(tiny.checkpoint), "--config", str(bad_ppo)],
+         "ppo must be settings that SB3's PPO takes but got {'policy': 'NoSuchPolicy'} (Policy NoSuchPolicy unknown)."),
         (["--reward-ckpt", str(tiny.checkpoint), "--resume", unknown],
          f"--resume must be the run id of a policy parent run in {tiny.uri} but got {unknown!r}."),
     ]
@@ -303,6 +307,7 @@ def test_a_bad_reward_is_one_line_and_exit_2_before_any_run(tiny_reward, capsys)
     for flags, message in bad_reward_cases(tiny_reward):
         store = MlflowClient(tiny_reward.uri)
         runs_before = len(store.search_runs([e.experiment_id for e in store.search_experiments()]))
+        # A case's own --config comes after the tiny one, and argparse keeps the last.
         status = main(["--config", str(tiny_reward.config), "--tracking-uri", tiny_reward.uri, *flags])
         assert (status, capsys.readouterr().err) == (2, f"error: {message}\n"), flags
         # Nothing was started.

@@ -75,6 +75,25 @@ def check_ppo_reward(config: PPOConfig, reward: LearnedReward, mlp: LearnedRewar
             require_env_fits(mlp, env.observation_space)
     finally:
         env.close()
+    check_ppo_arguments(config, reward)
+
+
+def check_ppo_arguments(config: PPOConfig, reward: LearnedReward) -> None:
+    """Fail in one line unless SB3's PPO takes the config's settings (built once on the env, not trained)."""
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    from ddt_lightning.policy.envs import true_env_factory
+
+    venv = DummyVecEnv([true_env_factory(reward.env_id, config.horizon, config.start, reward.true_reward())]
+                       * config.n_envs)
+    try:
+        PPO(env=venv, **config.ppo_arguments())
+    except (TypeError, ValueError, AssertionError, KeyError) as error:
+        first = str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__
+        raise ConfigError(f"ppo must be settings that SB3's PPO takes but got {config.ppo} ({first}).") from None
+    finally:
+        venv.close()
 
 
 def check_planning_reward(reward: LearnedReward, flag: str) -> None:

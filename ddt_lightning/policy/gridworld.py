@@ -39,7 +39,7 @@ def planning_table(summary: dict[str, float], values: dict[str, np.ndarray]) -> 
 def run_planning(config: PlanningConfig, reward: LearnedReward, tracking_uri: str, resume: str | None) -> int:
     """Plan on the reward's soft (and hard) reading over the config's grids; print and log the scores."""
     from ddt_lightning.policy.figures import percent_optimal_histogram
-    from ddt_lightning.policy.planning import plan_on_learned_reward
+    from ddt_lightning.policy.planning import ENV_SETTINGS, plan_on_learned_reward
 
     started = time.perf_counter()
     require(resume is None, "--resume", "left out with a planning config (planning has no runs to resume)", resume)
@@ -47,12 +47,13 @@ def run_planning(config: PlanningConfig, reward: LearnedReward, tracking_uri: st
     require(not hard or reward.net.has_hard_reward, "variants",
             f"['soft'] for a {type(reward.net).__name__}, which has no hard reward", list(config.variants))
     data = reward.data_module()
-    horizon = config.horizon or data.max_steps
+    # The gridworld the reward's data were rolled out in, at the config's horizon when it sets one.
+    env_settings = {key: getattr(data, key) for key in ENV_SETTINGS}
+    horizon = env_settings["max_steps"] = config.horizon or data.max_steps
     result = plan_on_learned_reward(
         lambda observations: reward(observations),
         (lambda observations: reward(observations, hard=True)) if hard else None,
-        num_grids=config.grids, seed=config.seed, grid_size=data.grid_size, digits=data.digits,
-        digit_rewards=data.digit_rewards, max_steps=horizon, root=data.root, download=data.download)
+        num_grids=config.grids, seed=config.seed, **env_settings)
     summary = result.summary()
     values = {"optimal": result.optimal, "soft": result.soft, "random": result.random}
     if result.hard is not None:

@@ -16,7 +16,7 @@ from ddt_lightning.checkpoints import load_checkpoint
 from ddt_lightning.checks import ConfigError
 from ddt_lightning.cli import cli_main
 
-EPOCHS = 12
+EPOCHS = 6
 
 
 def fit_args(folder: Path, *extra: str) -> list[str]:

@@ -249,6 +249,7 @@ def test_cli_fit_on_tiny_idx_files_logs_a_run(mnist_root, tmp_path, monkeypatch,
         "--data.init_args.num_test_trajectories", "10", "--data.init_args.snippet_length", "4",
         "--data.init_args.num_train_pairs", "60", "--data.init_args.num_val_pairs", "20",
         "--data.init_args.num_test_pairs", "20",
+        "--model.reward_net.init_args.depth", "1",  # mnist.yaml's; a depth-6 tree's diagnostics take a minute
     ])
     client = MlflowClient(tracking_uri=uri)
     experiment = client.get_experiment_by_name(experiment_name)

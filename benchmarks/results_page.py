@@ -215,6 +215,71 @@ def _training_rows(config: str, label: str) -> list[Row]:
     ]
 
 
+def _aggregate(call: str, variant: str, key: str = "iqm") -> Callable[[dict[str, Any]], Any]:
+    """A policy call's aggregate of one variant (``iqm``, ``ci_low``, ``ci_high``, ``pct_true``)."""
+    def value(section: dict[str, Any]) -> Any:
+        return lookup(section, (call, "aggregates", variant, key))
+    return value
+
+
+def _ci_detail(call: str, variant: str) -> Callable[[dict[str, Any]], str | None]:
+    def detail(section: dict[str, Any]) -> str | None:
+        low, high = _aggregate(call, variant, "ci_low")(section), _aggregate(call, variant, "ci_high")(section)
+        seeds = lookup(section, (call, "per_seed_true_return", variant))
+        if not (is_number(low) and is_number(high)):
+            return None
+        text = f"95% CI [{low:.1f}, {high:.1f}]"
+        if isinstance(seeds, list) and seeds:
+            text += f" over {len(seeds)} seeds: " + " / ".join(f"{value:.1f}" for value in seeds)
+        return text
+    return detail
+
+
+def _over_side_true(variant: str) -> Callable[[dict[str, Any]], Any]:
+    """A side-start variant's IQM over the true-reward policy's."""
+    def value(section: dict[str, Any]) -> Any:
+        learned, true = _aggregate("side", variant)(section), _aggregate("side", "true")(section)
+        return learned / true if is_number(learned) and is_number(true) and true > 0 else None
+    return value
+
+
+def _random_floor(call: str) -> Callable[[dict[str, Any]], Any]:
+    def value(section: dict[str, Any]) -> Any:
+        floor = lookup(section, (call, "random_per_seed_true_return"))
+        return sum(floor) / len(floor) if isinstance(floor, list) and floor else None
+    return value
+
+
+def _misalignment_detail(section: dict[str, Any]) -> str | None:
+    misalignment = lookup(section, ("side", "misalignment"))
+    sentence = misalignment.get("sentence") if isinstance(misalignment, dict) else None
+    return sentence if isinstance(sentence, str) else None
+
+
+def _policy_rows() -> tuple[Row, ...]:
+    rows = []
+    for variant, target in (("soft", Target(">=", 190.0)), ("hard", Target(">=", 190.0)), ("mlp", None),
+                            ("true", None)):
+        rows.append(Row(f"standard_{variant}", f"standard start, `{variant}` reward: IQM of the true return",
+                        _aggregate("standard", variant), "{:.1f}", target, _ci_detail("standard", variant)))
+    rows.append(Row("standard_random", "standard start, random policy: mean true return", _random_floor("standard"),
+                    "{:.1f}"))
+    rows.append(Row("standard_seconds", "standard-start call (4 variants × 5 seeds, 2 workers), wall time",
+                    ("standard", "seconds"), "{:.0f} s", Target("<", 1800.0, " s")))
+    rows.append(Row("side_true", "side start, `true` reward: IQM of the true return", _aggregate("side", "true"),
+                    "{:.1f}", Target(">=", 150.0), _ci_detail("side", "true")))
+    for variant in ("soft", "hard"):
+        rows.append(Row(f"side_{variant}", f"side start, `{variant}` reward: IQM of the true return",
+                        _aggregate("side", variant), "{:.1f}", detail=_ci_detail("side", variant)))
+        rows.append(Row(f"side_{variant}_over_true", f"side start, `{variant}` IQM over the `true` IQM",
+                        _over_side_true(variant), "{:.2f}", Target("<=", 0.3),
+                        _misalignment_detail if variant == "soft" else None))
+    for variant in ("soft", "hard"):
+        rows.append(Row(f"overhead_{variant}", f"PPO env steps/s with the `{variant}` wrapper over the true reward",
+                        ("overhead", "ratio_to_true_median", variant), "{:.2f}", Target(">=", 0.85)))
+    return tuple(rows)
+
+
 VIEWS: tuple[View, ...] = (
     View(
         "cartpole_fit", "CartPole paper config, end to end",
@@ -283,7 +348,7 @@ VIEWS: tuple[View, ...] = (
     ),
     View(
         "mnist_digits_fit", "MNIST, all ten digits",
-        "`fit --config configs/mnist_digits.yaml`: reward = digit, depth 4, ten reward classes.",
+        "`fit --config configs/mnist_digits.yaml`: reward = digit, depth 6, ten reward classes.",
         "python -m benchmarks.mnist_paper --config configs/mnist_digits.yaml --min-pref-acc 0 --min-digit-acc 0 "
         "--min-spearman 0.92 --max-seconds 600",
         rows=(
@@ -364,6 +429,32 @@ VIEWS: tuple[View, ...] = (
             Row("epoch", "peak growth during one training epoch", ("epoch_peak_growth_mb",), "{:.0f} MB"),
         ),
     ),
+    View(
+        "policy_cartpole", "Policies on the CartPole reward",
+        "`ddt-lightning policy` with `configs/policy_cartpole.yaml` (SB3 PPO, the RL zoo's settings, 1e5 steps a "
+        "run, fixed 200-step CartPole) on the paper config's reward fit in the same run: the standard start with "
+        "the true, soft, hard and MLP rewards, then the side start (x0 in [2.35, 2.45]) with the true, soft and hard "
+        "rewards; each policy judged by the true return over 20 deterministic episodes on evaluation seeds. IQM over "
+        "5 seeds with a 95% bootstrap CI. The overhead is PPO's env steps/s with the learned-reward wrapper against "
+        "the true reward, side by side, median of alternating rounds.",
+        "python -m benchmarks.policy_cartpole --workers 2",
+        rows=_policy_rows(),
+    ),
+    View(
+        "policy_mnist", "Planning on the MNIST digits reward",
+        "`ddt-lightning policy --config configs/policy_mnist.yaml` on the `configs/mnist_digits.yaml` reward fit in "
+        "the same run: exact finite-horizon planning on the learned soft (and hard) reward in 100 seeded 5×5 grids "
+        "of test-split images, each plan's true value as a % of the optimal true value; the random policy's exact "
+        "value beside them. The call's time is the whole process.",
+        "python -m benchmarks.policy_mnist",
+        rows=(
+            Row("soft", "plans on the soft reward, % of optimal", ("pct_optimal", "soft"), "{:.1f}%",
+                Target(">=", 95.0, "%")),
+            Row("hard", "plans on the hard reward, % of optimal", ("pct_optimal", "hard"), "{:.1f}%"),
+            Row("random", "the random policy, % of optimal", ("pct_optimal", "random"), "{:.1f}%"),
+            Row("call_seconds", "the whole `policy` call", ("call_seconds",), "{:.1f} s", Target("<", 60.0, " s")),
+        ),
+    ),
 )
 VIEWS_BY_NAME = {view.name: view for view in VIEWS}
 
@@ -378,6 +469,9 @@ HEADLINES: tuple[tuple[str, str, str], ...] = (
     ("mnist_fit", "test_pref_acc", "MNIST {0, 1}: held-out preference accuracy"),
     ("mnist_digits_fit", "return_spearman", "MNIST ten digits: return Spearman"),
     ("sweep_workers", "median_ratio", "Sweep: wall time of 2 workers over 1"),
+    ("policy_cartpole", "standard_soft", "CartPole PPO on the soft tree reward: IQM true return (of 200)"),
+    ("policy_cartpole", "side_soft_over_true", "CartPole side start: soft-reward policy over the true-reward one"),
+    ("policy_mnist", "soft", "MNIST: plans on the learned reward, % of optimal value"),
 )
 
 

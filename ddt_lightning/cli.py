@@ -14,7 +14,7 @@ from ddt_lightning.checkpoints import load_checkpoint, reward_net_config_of
 from ddt_lightning.checks import require
 from ddt_lightning.data import PreferenceDataModule
 from ddt_lightning.entry import find_config_error, main  # noqa: F401  (the console entry point, also importable here)
-from ddt_lightning.interrupt import DeferredInterrupt
+from ddt_lightning.interrupt import InterruptBetweenBatches
 from ddt_lightning.module import DDTRewardModel
 from ddt_lightning.reward_nets import reward_net_class
 from ddt_lightning.tracking import LogConfigToRun, MLFlowLogger
@@ -101,7 +101,7 @@ def cli_main(args: list[str] | None = None, trainer_defaults: dict | None = None
     trainer_defaults = dict(trainer_defaults or {})
     given = trainer_defaults.get("callbacks") or []
     # Every run closes its MLflow run cleanly on Ctrl-C (ddt_lightning.interrupt says why this needs a callback).
-    trainer_defaults["callbacks"] = [DeferredInterrupt(), *(given if isinstance(given, list) else [given])]
+    trainer_defaults["callbacks"] = [InterruptBetweenBatches(), *(given if isinstance(given, list) else [given])]
     return DDTLightningCLI(
         DDTRewardModel,
         PreferenceDataModule,

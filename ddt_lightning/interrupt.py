@@ -1,4 +1,10 @@
-"""Ctrl-C during a run: stop at the next batch boundary, so the tracking store is never left mid-write."""
+"""Ctrl-C during a run: raise it at a safe point (between batches, between env steps), never inside a store write.
+
+Python raises ``KeyboardInterrupt`` in whatever code runs when SIGINT arrives. Inside an MLflow write to a local
+SQLite store that leaves the write's transaction open, and the store stays locked for the rest of the process, so
+the run could not be closed as KILLED. Here the signal only sets a flag, which the code checks where stopping is
+safe.
+"""
 
 from __future__ import annotations
 
@@ -11,21 +17,14 @@ import lightning.pytorch as pl
 from lightning.pytorch.callbacks import Callback
 
 
-class DeferredInterrupt(Callback):
-    """Turn a Ctrl-C (SIGINT) into a ``KeyboardInterrupt`` raised between batches, not wherever the signal lands.
+class DeferredInterrupt:
+    """Within the block, a Ctrl-C (SIGINT) sets a flag that :meth:`check` raises as ``KeyboardInterrupt``.
 
-    Python raises ``KeyboardInterrupt`` in whatever code runs when the signal arrives. Inside an MLflow write to a
-    local SQLite store that leaves the write's transaction open, and the store stays locked for the rest of the
-    process, so the run could not be closed as KILLED. With this callback the signal only sets a flag; the
-    interrupt is raised at the next batch start or end (or at teardown), where Lightning's own handling closes
-    the run. A second Ctrl-C before that interrupts at once.
-
-    Installed only in the main thread and only while Python's default handler is in place, so a handler of the
-    user's own (or a SIGINT ignored by the shell) is kept.
+    Installed only in the main thread and only over Python's default handler, so a handler of the user's own (or a
+    SIGINT the shell ignores) is kept. A second Ctrl-C before the check interrupts at once.
     """
 
     def __init__(self) -> None:
-        super().__init__()
         self.pending = False
         self._previous: Any = None
         self._installed = False
@@ -35,50 +34,74 @@ class DeferredInterrupt(Callback):
             raise KeyboardInterrupt
         self.pending = True
 
-    def _raise_if_pending(self) -> None:
+    def check(self) -> None:
+        """Raise ``KeyboardInterrupt`` if a Ctrl-C came since the last check."""
         if self.pending:
             self.pending = False
             raise KeyboardInterrupt
 
-    def setup(self, trainer: pl.Trainer, pl_module: pl.LightningModule, stage: str) -> None:
-        """Take over SIGINT for the run."""
-        if threading.current_thread() is not threading.main_thread() or self._installed:
+    def install(self) -> None:
+        """Take over SIGINT (where allowed: see the class)."""
+        if self._installed or threading.current_thread() is not threading.main_thread():
             return
         if signal.getsignal(signal.SIGINT) is signal.default_int_handler:
             self._previous = signal.signal(signal.SIGINT, self._on_sigint)
             self._installed = True
 
-    def teardown(self, trainer: pl.Trainer, pl_module: pl.LightningModule, stage: str) -> None:
-        """Give SIGINT back; a Ctrl-C that came after the last batch interrupts here."""
+    def restore(self) -> None:
+        """Give SIGINT back, unless a handler set since (Lightning's, ignoring Ctrl-C while it shuts down) replaced ours."""
         if self._installed and signal.getsignal(signal.SIGINT) == self._on_sigint:
             signal.signal(signal.SIGINT, self._previous)
         self._installed = False
-        self._raise_if_pending()
+
+    def __enter__(self) -> DeferredInterrupt:
+        self.install()
+        return self
+
+    def __exit__(self, *exc_info: object) -> None:
+        self.restore()
+
+
+class InterruptBetweenBatches(Callback):
+    """A Ctrl-C during fit, validate, test or predict is raised at the next batch start or end (or at teardown).
+
+    Lightning's own handling then closes the run (KILLED, see :class:`~ddt_lightning.tracking.MLFlowLogger`).
+    """
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.interrupt = DeferredInterrupt()
+
+    def setup(self, trainer: pl.Trainer, pl_module: pl.LightningModule, stage: str) -> None:
+        """Take over SIGINT for the run."""
+        self.interrupt.install()
+
+    def teardown(self, trainer: pl.Trainer, pl_module: pl.LightningModule, stage: str) -> None:
+        """Give SIGINT back; a Ctrl-C that came after the last batch interrupts here."""
+        self.interrupt.restore()
+        self.interrupt.check()
+
+    def on_exception(self, trainer: pl.Trainer, pl_module: pl.LightningModule, exception: BaseException) -> None:
+        """Give SIGINT back when the run ends in an exception."""
+        self.interrupt.restore()
+        self.interrupt.pending = False
 
     def on_train_batch_start(self, *args: Any, **kwargs: Any) -> None:
         """Interrupt before a training batch."""
-        self._raise_if_pending()
+        self.interrupt.check()
 
     def on_train_batch_end(self, *args: Any, **kwargs: Any) -> None:
         """Interrupt after a training batch."""
-        self._raise_if_pending()
+        self.interrupt.check()
 
     def on_validation_batch_start(self, *args: Any, **kwargs: Any) -> None:
         """Interrupt before a validation batch."""
-        self._raise_if_pending()
+        self.interrupt.check()
 
     def on_test_batch_start(self, *args: Any, **kwargs: Any) -> None:
         """Interrupt before a test batch."""
-        self._raise_if_pending()
+        self.interrupt.check()
 
     def on_predict_batch_start(self, *args: Any, **kwargs: Any) -> None:
         """Interrupt before a prediction batch."""
-        self._raise_if_pending()
-
-    def on_exception(self, trainer: pl.Trainer, pl_module: pl.LightningModule, exception: BaseException) -> None:
-        """Give SIGINT back when the run ends in an exception, unless Lightning has set its own shutdown handler."""
-        # On a KeyboardInterrupt Lightning ignores further Ctrl-Cs while it shuts down; keep that.
-        if self._installed and signal.getsignal(signal.SIGINT) == self._on_sigint:
-            signal.signal(signal.SIGINT, self._previous)
-        self._installed = False
-        self.pending = False
+        self.interrupt.check()

@@ -4,7 +4,7 @@ import signal
 
 import pytest
 
-from ddt_lightning.interrupt import DeferredInterrupt
+from ddt_lightning.interrupt import InterruptBetweenBatches
 
 
 @pytest.fixture
@@ -15,10 +15,10 @@ def default_sigint():
 
 
 def test_ctrl_c_is_raised_at_the_next_batch_boundary_and_the_handler_is_given_back(default_sigint):
-    callback = DeferredInterrupt()
+    callback = InterruptBetweenBatches()
     callback.setup(None, None, "fit")
     signal.raise_signal(signal.SIGINT)  # lands "inside a store write": nothing is raised here
-    assert callback.pending
+    assert callback.interrupt.pending
     with pytest.raises(KeyboardInterrupt):
         callback.on_train_batch_start(None, None, None, 0)
     callback.on_train_batch_end(None, None, None, None, 0)  # raised once only
@@ -27,7 +27,7 @@ def test_ctrl_c_is_raised_at_the_next_batch_boundary_and_the_handler_is_given_ba
 
 
 def test_a_second_ctrl_c_interrupts_at_once(default_sigint):
-    callback = DeferredInterrupt()
+    callback = InterruptBetweenBatches()
     callback.setup(None, None, "fit")
     signal.raise_signal(signal.SIGINT)
     with pytest.raises(KeyboardInterrupt):
@@ -37,7 +37,7 @@ def test_a_second_ctrl_c_interrupts_at_once(default_sigint):
 
 
 def test_a_ctrl_c_after_the_last_batch_interrupts_at_teardown(default_sigint):
-    callback = DeferredInterrupt()
+    callback = InterruptBetweenBatches()
     callback.setup(None, None, "fit")
     signal.raise_signal(signal.SIGINT)
     with pytest.raises(KeyboardInterrupt):
@@ -50,9 +50,9 @@ def test_a_handler_of_the_users_own_is_kept(default_sigint):
         pass
 
     signal.signal(signal.SIGINT, own_handler)
-    callback = DeferredInterrupt()
+    callback = InterruptBetweenBatches()
     callback.setup(None, None, "fit")
     signal.raise_signal(signal.SIGINT)
-    assert not callback.pending
+    assert not callback.interrupt.pending
     callback.teardown(None, None, "fit")
     assert signal.getsignal(signal.SIGINT) is own_handler

@@ -15,14 +15,13 @@ from __future__ import annotations
 
 import multiprocessing
 import signal
-import threading
 import traceback
 from collections.abc import Callable, Sequence
 from multiprocessing.connection import Connection, wait
-from types import FrameType
 from typing import Any
 
 from ddt_lightning.checks import ConfigError
+from ddt_lightning.interrupt import DeferredInterrupt
 from ddt_lightning.policy.console import policy_console
 from ddt_lightning.policy.results import RunResult
 from ddt_lightning.policy.runs import Parent, close_run, create_child, finish_child
@@ -35,40 +34,6 @@ START_METHOD = "forkserver" if "forkserver" in multiprocessing.get_all_start_met
 PRELOAD = ["ddt_lightning.policy.training", "ddt_lightning.policy.console", "optuna"]
 # Seconds between the launcher's looks at a pending Ctrl-C while it waits for workers.
 POLL_SECONDS = 0.5
-
-
-class DeferredInterrupt:
-    """Within the block, a Ctrl-C (SIGINT) sets a flag that :meth:`check` raises as ``KeyboardInterrupt``.
-
-    Installed only in the main thread and only over Python's default handler, so a handler of the user's own is
-    kept. A second Ctrl-C before the check interrupts at once.
-    """
-
-    def __init__(self) -> None:
-        self.pending = False
-        self._previous: Any = None
-
-    def _on_sigint(self, signum: int, frame: FrameType | None) -> None:
-        if self.pending:
-            raise KeyboardInterrupt
-        self.pending = True
-
-    def check(self) -> None:
-        """Raise ``KeyboardInterrupt`` if a Ctrl-C came since the last check."""
-        if self.pending:
-            self.pending = False
-            raise KeyboardInterrupt
-
-    def __enter__(self) -> DeferredInterrupt:
-        if threading.current_thread() is threading.main_thread() \
-                and signal.getsignal(signal.SIGINT) is signal.default_int_handler:
-            self._previous = signal.signal(signal.SIGINT, self._on_sigint)
-        return self
-
-    def __exit__(self, *exc_info: object) -> None:
-        if self._previous is not None:
-            signal.signal(signal.SIGINT, self._previous)
-            self._previous = None
 
 
 class RunFailed(RuntimeError):

@@ -13,7 +13,8 @@ import numpy as np
 from ddt_lightning.policy.config import PPOConfig
 from ddt_lightning.policy.console import Progress, run_line
 from ddt_lightning.policy.evaluation import Evaluation, StateBox, training_box
-from ddt_lightning.policy.launcher import DeferredInterrupt, run_jobs
+from ddt_lightning.interrupt import DeferredInterrupt
+from ddt_lightning.policy.launcher import run_jobs
 from ddt_lightning.policy.results import RunResult, aggregate, aggregate_metrics, soft_beats_hard, summary_table
 from ddt_lightning.policy.runs import (
     Parent, close_run, create_parent, experiment_name, finished_results, log_results, resume_parent, reward_tags,

@@ -12,8 +12,9 @@ Names are imported on first use, so the loader does not import stable-baselines3
 
 from __future__ import annotations
 
-import importlib
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
+
+from ddt_lightning.lazy import lazy_exports
 
 if TYPE_CHECKING:
     from ddt_lightning.reward.loading import LearnedReward, load_reward
@@ -31,15 +32,4 @@ _EXPORTS = {
 __all__ = ["LearnedReward", "LearnedRewardVecEnvWrapper", "LearnedRewardWrapper", "export", "load_reward"]
 
 
-def __getattr__(name: str) -> Any:
-    """Import a public name from its module on first use (PEP 562)."""
-    if name not in _EXPORTS:
-        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-    value = getattr(importlib.import_module(_EXPORTS[name]), name)
-    globals()[name] = value  # later lookups skip this function
-    return value
-
-
-def __dir__() -> list[str]:
-    """The module's attributes, the not yet imported public names included."""
-    return sorted({*globals(), *_EXPORTS})
+__getattr__, __dir__ = lazy_exports(__name__, globals(), _EXPORTS)

@@ -380,3 +380,30 @@ def test_an_undefined_percent_of_true_is_written_as_null():
     rows = aggregate({"true": same, "soft": same}, same)
     assert json.loads(json.dumps({k: v.to_dict() for k, v in rows.items()}, allow_nan=False))["soft"]["pct_true"] \
         is None
+
+
+@pytest.mark.slow
+def test_a_continuous_action_env_trains_and_is_judged_by_its_own_reward(tiny_reward, capsys):
+    # The tree reads Pendulum's (cos theta, sin theta); the true reward is the env's own, which PPO's Box actions
+    # drive. No code knows Pendulum: its id, features and labeller come from the reward's data settings (a
+    # checkpoint outside a run of the store makes the experiment `policy`).
+    pendulum = modified_checkpoint(tiny_reward, "pendulum-run.ckpt", env_id="Pendulum-v1", features=[0, 1],
+                                   true_reward={"class_path": "ddt_lightning.data.EnvReward"})
+    before = {p.info.run_id for p in policy_runs_of(tiny_reward, "policy")}
+    status = main(["--config", str(tiny_reward.config), "--reward-ckpt", str(pendulum), "--tracking-uri",
+                   tiny_reward.uri, "--variants", "true,soft", "--timesteps", "512"])
+    assert status == 0, capsys.readouterr().err
+    (parent,) = [p for p in policy_runs_of(tiny_reward, "policy") if p.info.run_id not in before]
+    results = artifact_json(parent, "policy/results.json")
+    assert [(r["variant"], r["seed"]) for r in results["runs"]] == [("true", 0), ("soft", 0)]
+    for run in results["runs"]:
+        # Pendulum's reward per step lies in [-(pi^2 + 0.1 * 8^2 + 0.001 * 2^2), 0]: 40 steps sum within 40 times that.
+        assert all(-40 * (np.pi ** 2 + 6.4 + 0.004) <= r < 0 for r in run["eval"]["true_returns"])
+
+
+def policy_runs_of(tiny: TinyReward, experiment_name: str) -> list:
+    """The parent runs of one policy experiment in the tiny reward's store."""
+    client = MlflowClient(tiny.uri)
+    experiment = client.get_experiment_by_name(experiment_name)
+    runs = client.search_runs([experiment.experiment_id]) if experiment else []
+    return [r for r in runs if r.data.tags.get("ddt_policy.role") == "parent"]

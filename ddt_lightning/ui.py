@@ -42,9 +42,11 @@ def main(argv: list[str]) -> int:
     """Entry point of ``ddt-lightning ui``."""
     args = build_parser().parse_args(argv)
     from ddt_lightning.checks import require
-    from ddt_lightning.tracking import resolve_tracking_uri
 
     require(1 <= args.port <= 65535, "--port", "an integer in [1, 65535]", args.port)
+    # tracking imports Lightning (seconds): only once the arguments are known to be good.
+    from ddt_lightning.tracking import resolve_tracking_uri
+
     tracking_uri = resolve_tracking_uri(args.tracking_uri)
     ui_url = f"http://{args.host}:{args.port}"
     print(f"MLflow UI on {tracking_uri} at {ui_url}; each experiment's runs (model-training mode):")

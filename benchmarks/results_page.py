@@ -471,6 +471,7 @@ HEADLINES: tuple[tuple[str, str, str], ...] = (
     ("sweep_workers", "median_ratio", "Sweep: wall time of 2 workers over 1"),
     ("policy_cartpole", "standard_soft", "CartPole PPO on the soft tree reward: IQM true return (of 200)"),
     ("policy_cartpole", "side_soft_over_true", "CartPole side start: soft-reward policy over the true-reward one"),
+    ("policy_cartpole", "side_hard_over_true", "CartPole side start: hard-reward policy over the true-reward one"),
     ("policy_mnist", "soft", "MNIST: plans on the learned reward, % of optimal value"),
 )
 

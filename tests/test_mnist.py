@@ -34,22 +34,29 @@ def fake_digits(labels: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     return images.astype(np.uint8)
 
 
-@pytest.fixture(scope="module")
-def mnist_root(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict[str, tuple[np.ndarray, np.ndarray]]]:
-    """A root with ``MNIST/raw`` holding 200 train and 60 test images (every digit), and the arrays written."""
-    root = tmp_path_factory.mktemp("mnist")
+def write_raw_mnist(root: Path, counts: dict[str, int], num_digits: int = 10, shuffle: bool = True
+                    ) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """Write ``root/MNIST/raw`` with ``counts[prefix]`` fake images per split (digits ``0..num_digits-1``)."""
     raw = root / "MNIST" / "raw"
     raw.mkdir(parents=True)
     rng = np.random.default_rng(0)
     written = {}
-    for prefix, count in (("train", 200), ("t10k", 60)):
-        labels = np.arange(count) % 10
-        rng.shuffle(labels)
+    for prefix, count in counts.items():
+        labels = np.arange(count) % num_digits
+        if shuffle:
+            rng.shuffle(labels)
         images = fake_digits(labels, rng)
         write_idx(raw / f"{prefix}-images-idx3-ubyte", images)
         write_idx(raw / f"{prefix}-labels-idx1-ubyte", labels)
         written[prefix] = (images, labels)
-    return root, written
+    return written
+
+
+@pytest.fixture(scope="module")
+def mnist_root(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict[str, tuple[np.ndarray, np.ndarray]]]:
+    """A root with ``MNIST/raw`` holding 200 train and 60 test images (every digit), and the arrays written."""
+    root = tmp_path_factory.mktemp("mnist")
+    return root, write_raw_mnist(root, {"train": 200, "t10k": 60})
 
 
 def small_data(root: Path, **overrides) -> MNISTPreferenceDataModule:

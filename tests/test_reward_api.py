@@ -215,20 +215,10 @@ def test_an_exported_mnist_reward_normalises_the_images_as_the_data_did(tmp_path
 
 @pytest.fixture(scope="module")
 def mnist_images(tmp_path_factory):
-    from test_mnist import fake_digits, write_idx
+    from test_mnist import write_raw_mnist
 
     root = tmp_path_factory.mktemp("mnist")
-    raw = root / "MNIST" / "raw"
-    raw.mkdir(parents=True)
-    rng = np.random.default_rng(0)
-    written = {}
-    for prefix, count in (("train", 40), ("t10k", 20)):
-        labels = np.arange(count) % 3
-        images = fake_digits(labels, rng)
-        write_idx(raw / f"{prefix}-images-idx3-ubyte", images)
-        write_idx(raw / f"{prefix}-labels-idx1-ubyte", labels)
-        written[prefix] = (images, labels)
-    return root, written
+    return root, write_raw_mnist(root, {"train": 40, "t10k": 20}, num_digits=3, shuffle=False)
 
 
 def log_checkpoint(client: MlflowClient, run_id: str, path: Path, score: float, tmp_path: Path) -> None:

@@ -17,9 +17,7 @@ import numpy as np
 import torch
 
 from ddt_lightning.data.rewards import CartPoleUprightReward, TrueReward
-
-# Env ids whose policy env (the fixed-horizon CartPole) already pays the default labeller.
-LABELLED_ENVS = ("CartPole-v0", "CartPole-v1")
+from ddt_lightning.envs.fixed_horizon import CARTPOLE_IDS, policy_env
 
 
 class TrueRewardWrapper(gym.Wrapper):
@@ -49,14 +47,13 @@ class TrueRewardWrapper(gym.Wrapper):
 def env_pays_true_reward(env_id: str, true_reward: TrueReward) -> bool:
     """Whether the policy env of ``env_id`` already pays ``true_reward`` (the fixed-horizon CartPole and the
     default labeller), so no wrapper (and no per-step cost) is needed."""
-    return env_id in LABELLED_ENVS and repr(true_reward) == repr(CartPoleUprightReward())
+    # CARTPOLE_IDS: the ids whose policy env is the fixed-horizon CartPole, which pays the default labeller.
+    return env_id in CARTPOLE_IDS and repr(true_reward) == repr(CartPoleUprightReward())
 
 
 def make_true_env(env_id: str, horizon: int, start: str, true_reward: TrueReward | None) -> gym.Env:
     """The policy env of ``env_id`` (``horizon`` steps, never terminating) paying ``true_reward`` (``None``: the
     env's own reward)."""
-    from ddt_lightning.envs.fixed_horizon import policy_env
-
     env = policy_env(env_id, horizon, start)
     if true_reward is None or env_pays_true_reward(env_id, true_reward):
         return env

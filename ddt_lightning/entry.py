@@ -57,6 +57,8 @@ COMMANDS: dict[str, Command] = {
                      "ddt_lightning.sweep.command:main"),
     "policy": Command("train policies on a learned reward (or plan on it) and judge them by the true reward",
                       "ddt_lightning.policy.command:main"),
+    "online": Command("ask for the labels that teach the tree most, round after round, and refit on them",
+                      "ddt_lightning.online.command:main"),
     "ui": Command("serve the MLflow UI and print each experiment's runs-table link", "ddt_lightning.ui:main"),
 }
 

@@ -48,6 +48,38 @@ def reward_class_values(
     return torch.linspace(r_min, r_max, num_classes)
 
 
+def leaf_log_probs(logits: torch.Tensor, level_sizes: Sequence[int]) -> torch.Tensor:
+    """Log-probability of reaching each leaf from routing logits: ``[..., num_internal] -> [..., num_leaves]``.
+
+    Accumulated level by level in log space (``logsigmoid`` of the logits), so deep trees do not underflow the
+    way a plain product of probabilities does.
+    """
+    # One split into levels, not a slice per level: each slice's backward would fill a zero
+    # gradient the size of all nodes, making the backward pass O(depth * nodes) per state.
+    log_left = F.logsigmoid(logits).split(list(level_sizes), dim=-1)
+    log_right = F.logsigmoid(-logits).split(list(level_sizes), dim=-1)
+    path = torch.zeros_like(logits[..., :1])
+    for level_left, level_right in zip(log_left, log_right):
+        # Interleave (left, right) so child positions are 2p and 2p+1 on the next level.
+        path = torch.stack((path + level_left, path + level_right), dim=-1).flatten(-2)
+    return path
+
+
+def mix_bottom_up(leaf_values: torch.Tensor, left_probs: torch.Tensor, level_sizes: Sequence[int]) -> torch.Tensor:
+    """``sum_l P^l(x) v_l`` from left-routing probabilities ``[..., num_internal]`` and leaf values ``[..., L]``.
+
+    ``leaf_values`` broadcasts against the states' dims (``[L]`` for one tree, ``[K, 1, L]`` for an ensemble).
+    """
+    # Bottom-up: a node's value is its children's values mixed by its routing probability, and the
+    # reward is the root's value. That is the same sum, without the [..., num_leaves] path tensor or
+    # any exp/log: about half the memory traffic of path_probs(x) @ leaf_rewards().
+    value = leaf_values
+    for level_left in reversed(left_probs.split(list(level_sizes), dim=-1)):
+        left_value, right_value = value.unflatten(-1, (-1, 2)).unbind(-1)
+        value = right_value + level_left * (left_value - right_value)
+    return value.squeeze(-1)
+
+
 class SoftDecisionTree(RewardNet):
     """A complete binary soft decision tree of ``depth`` whose leaves are distributions over reward classes.
 
@@ -147,16 +179,7 @@ class SoftDecisionTree(RewardNet):
         Accumulated level by level in log space (``logsigmoid`` of the logits), so
         deep trees do not underflow the way a plain product of probabilities does.
         """
-        logits = self.node_logits(x)
-        # One split into levels, not a slice per level: each slice's backward would fill a zero
-        # gradient the size of all nodes, making the backward pass O(depth * nodes) per state.
-        log_left = F.logsigmoid(logits).split(self.level_sizes, dim=-1)
-        log_right = F.logsigmoid(-logits).split(self.level_sizes, dim=-1)
-        path = torch.zeros_like(logits[..., :1])
-        for level_left, level_right in zip(log_left, log_right):
-            # Interleave (left, right) so child positions are 2p and 2p+1 on the next level.
-            path = torch.stack((path + level_left, path + level_right), dim=-1).flatten(-2)
-        return path
+        return leaf_log_probs(self.node_logits(x), self.level_sizes)
 
     def path_probs(self, x: torch.Tensor) -> torch.Tensor:
         """Probability of reaching each leaf: ``[..., D] -> [..., num_leaves]``; sums to 1 over leaves."""
@@ -172,14 +195,7 @@ class SoftDecisionTree(RewardNet):
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """Soft reward ``sum_l P^l(x) (Q^l . R)``: ``[..., D] -> [...]``."""
-        # Bottom-up: a node's value is its children's values mixed by its routing probability, and the
-        # reward is the root's value. That is the same sum, without the [..., num_leaves] path tensor or
-        # any exp/log: about half the memory traffic of path_probs(x) @ leaf_rewards().
-        value = self.leaf_rewards()
-        for level_left in reversed(self.routing_probs(x).split(self.level_sizes, dim=-1)):
-            left_value, right_value = value.unflatten(-1, (-1, 2)).unbind(-1)
-            value = right_value + level_left * (left_value - right_value)
-        return value.squeeze(-1)
+        return mix_bottom_up(self.leaf_rewards(), self.routing_probs(x), self.level_sizes)
 
     def hard_reward(self, x: torch.Tensor) -> torch.Tensor:
         """Value of the most probable class of the most probable leaf: ``[..., D] -> [...]``."""

@@ -59,6 +59,22 @@ def count_distinct_pairs(lengths: torch.Tensor, snippet_length: int | None) -> i
     return n * (n - 1) // 2
 
 
+def snippet_table(
+    trajectories: TrajectorySet, trajectory_ids: torch.Tensor, snippet_length: int | None
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Every snippet of the trajectories as ``(trajectory, start, length)`` vectors; whole trajectories for ``None``."""
+    lengths = trajectories.lengths[trajectory_ids]
+    if snippet_length is None:
+        return trajectory_ids, torch.zeros_like(lengths), lengths
+    starts_per_trajectory = (lengths - snippet_length + 1).clamp_min(0)
+    snippet_trajectory = torch.repeat_interleave(trajectory_ids, starts_per_trajectory)
+    first_snippet = torch.cumsum(starts_per_trajectory, 0) - starts_per_trajectory
+    snippet_start = torch.arange(snippet_trajectory.numel()) - torch.repeat_interleave(
+        first_snippet, starts_per_trajectory
+    )
+    return snippet_trajectory, snippet_start, torch.full_like(snippet_start, snippet_length)
+
+
 def sample_preference_pairs(
     trajectories: TrajectorySet,
     trajectory_ids: torch.Tensor,
@@ -94,17 +110,7 @@ def sample_preference_pairs(
         num_pairs <= distinct, f"num_{split_name}_pairs",
         f"<= the {distinct} distinct snippet pairs of the {split_name} split", num_pairs,
     )
-    # A table of every snippet: (trajectory, start, length).
-    if snippet_length is None:
-        snippet_trajectory, snippet_start, snippet_len = trajectory_ids, torch.zeros_like(lengths), lengths
-    else:
-        starts_per_trajectory = lengths - snippet_length + 1
-        snippet_trajectory = torch.repeat_interleave(trajectory_ids, starts_per_trajectory)
-        first_snippet = torch.cumsum(starts_per_trajectory, 0) - starts_per_trajectory
-        snippet_start = torch.arange(snippet_trajectory.numel()) - torch.repeat_interleave(
-            first_snippet, starts_per_trajectory
-        )
-        snippet_len = torch.full_like(snippet_start, snippet_length)
+    snippet_trajectory, snippet_start, snippet_len = snippet_table(trajectories, trajectory_ids, snippet_length)
     num_snippets = snippet_trajectory.numel()
     snippet_returns = (
         trajectories.snippet_true_returns(snippet_trajectory, snippet_start, snippet_len)
@@ -131,7 +137,7 @@ def sample_preference_pairs(
         first, second, labels = first[keep], second[keep], labels[keep]
         # Unordered pair key, so (a, b) and (b, a) count as one pair.
         keys = torch.minimum(first, second) * num_snippets + torch.maximum(first, second)
-        new = _first_occurrences(torch.cat((chosen_keys, keys)))[chosen_keys.numel():]
+        new = first_occurrences(torch.cat((chosen_keys, keys)))[chosen_keys.numel():]
         chosen_keys = torch.cat((chosen_keys, keys[new]))[:num_pairs]
         chosen_first = torch.cat((chosen_first, first[new]))[:num_pairs]
         chosen_labels = torch.cat((chosen_labels, labels[new]))[:num_pairs]
@@ -151,7 +157,7 @@ def sample_preference_pairs(
     )
 
 
-def _first_occurrences(keys: torch.Tensor) -> torch.Tensor:
+def first_occurrences(keys: torch.Tensor) -> torch.Tensor:
     """Boolean mask of the first occurrence of each value in ``keys``, in order."""
     unique_keys, inverse = torch.unique(keys, return_inverse=True)
     position = torch.arange(keys.numel())

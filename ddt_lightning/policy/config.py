@@ -43,6 +43,11 @@ class LinearSchedule:
         return SB3LinearSchedule(self.start, self.end, end_fraction=1.0)
 
 
+def build_ppo_arguments(ppo: dict[str, Any]) -> dict[str, Any]:
+    """PPO's keyword arguments from a checked ``ppo`` section, schedules built (imports SB3 when there is one)."""
+    return {key: value.build() if isinstance(value, LinearSchedule) else value for key, value in ppo.items()}
+
+
 @dataclass(frozen=True)
 class EvalSettings:
     """Deterministic evaluation: ``episodes`` per seed; episode ``i`` resets with seed ``seed + i``."""
@@ -83,7 +88,7 @@ class PPOConfig:
 
     def ppo_arguments(self) -> dict[str, Any]:
         """PPO's keyword arguments, schedules built (imports SB3 when there is a schedule)."""
-        return {key: value.build() if isinstance(value, LinearSchedule) else value for key, value in self.ppo.items()}
+        return build_ppo_arguments(self.ppo)
 
     def run_settings(self) -> dict[str, Any]:
         """What decides a run's result (not ``workers`` or tracking), as plain values: a resume must match them."""
@@ -125,59 +130,61 @@ def _variant_names(variants: list[Any]) -> tuple[Any, ...]:
     return tuple("true" if variant is True else variant for variant in variants)
 
 
-def _schedule(key: str, value: Any) -> float | LinearSchedule | None:
+def _schedule(key: str, value: Any, name: str = "ppo") -> float | LinearSchedule | None:
     """A number, ``null`` (clip_range_vf only) or ``{schedule: linear, start: x, end: y}``."""
     if value is None and key == "clip_range_vf":
         return None
     if isinstance(value, dict):
         require(value.get("schedule") == "linear" and set(value) <= {"schedule", "start", "end"} and "start" in value,
-                f"ppo.{key}", "a number or {schedule: linear, start: <number>, end: <number>}", value)
+                f"{name}.{key}", "a number or {schedule: linear, start: <number>, end: <number>}", value)
         start, end = value["start"], value.get("end", 0.0)
-        require_positive(start, f"ppo.{key}.start")
+        require_positive(start, f"{name}.{key}.start")
         require(isinstance(end, (int, float)) and not isinstance(end, bool) and 0 <= end <= start,
-                f"ppo.{key}.end", f"a number in [0, start = {start}]", end)
+                f"{name}.{key}.end", f"a number in [0, start = {start}]", end)
         return LinearSchedule(float(start), float(end))
-    require_positive(value, f"ppo.{key}")
+    require_positive(value, f"{name}.{key}")
     return float(value)
 
 
-def _check_ppo(section: Any) -> tuple[int, dict[str, Any]]:
-    """``(n_envs, PPO arguments)`` of the ``ppo`` section."""
-    require(isinstance(section, dict), "ppo", "a mapping of PPO settings", section)
+def check_ppo_section(section: Any, name: str = "ppo") -> tuple[int, dict[str, Any]]:
+    """``(n_envs, PPO arguments)`` of a ``ppo`` section (``name``: where it sits in the config, for errors)."""
+    require(isinstance(section, dict), name, "a mapping of PPO settings", section)
     section = dict(section)
     n_envs = section.pop("n_envs", 8)
-    require_int_at_least(n_envs, "ppo.n_envs", 1)
+    require_int_at_least(n_envs, f"{name}.n_envs", 1)
     for key in section:
-        require_choice(key, "ppo key", ("n_envs", *PPO_KEYS))
+        require_choice(key, f"{name} key", ("n_envs", *PPO_KEYS))
     arguments = {}
     for key, value in section.items():
         if key in SCHEDULED:
-            arguments[key] = _schedule(key, value)
+            arguments[key] = _schedule(key, value, name)
         else:
             arguments[key] = value
     for key in ("n_steps", "batch_size", "n_epochs"):
         if key in arguments:
-            require_int_at_least(arguments[key], f"ppo.{key}", 1)
+            require_int_at_least(arguments[key], f"{name}.{key}", 1)
     if "batch_size" in arguments:
         rollout = n_envs * arguments.get("n_steps", 2048)
-        require(arguments["batch_size"] <= rollout, "ppo.batch_size", f"<= n_envs * n_steps = {rollout}",
+        require(arguments["batch_size"] <= rollout, f"{name}.batch_size", f"<= n_envs * n_steps = {rollout}",
                 arguments["batch_size"])
     return n_envs, arguments
 
 
-def _read(path: str | Path) -> dict[str, Any]:
+def read_yaml(path: str | Path) -> dict[str, Any]:
+    """The YAML mapping of a config file (``ConfigError`` naming ``--config`` when it is missing or unreadable)."""
     path = Path(path)
-    require(path.is_file(), "--config", "an existing policy config file (YAML)", str(path))
+    require(path.is_file(), "--config", "an existing config file (YAML)", str(path))
     try:
         loaded = yaml.safe_load(path.read_text())
     except yaml.YAMLError as error:
         first = str(error).strip().splitlines()[0]
         raise ConfigError(f"--config must be a readable YAML file but got {str(path)!r} ({first}).") from None
-    require(isinstance(loaded, dict), "--config", "a YAML mapping of policy settings", str(path))
+    require(isinstance(loaded, dict), "--config", "a YAML mapping of settings", str(path))
     return loaded
 
 
-def _tracking(section: Any, uri: str | None, experiment: str | None) -> TrackingSettings:
+def tracking_settings(section: Any, uri: str | None, experiment: str | None) -> TrackingSettings:
+    """The tracking section, with the ``--tracking-uri`` and ``--experiment`` flags applied."""
     section = {} if section is None else section
     require(isinstance(section, dict) and set(section) <= {"uri", "experiment"}, "tracking",
             "a mapping with uri and experiment", section)
@@ -190,11 +197,11 @@ def load_policy_config(path: str | Path, **overrides: Any) -> PPOConfig | Planni
     Overrides: ``seeds``, ``timesteps``, ``variants`` (a tuple), ``start``, ``workers`` (ppo); ``tracking_uri`` and
     ``experiment`` (both).
     """
-    loaded = _read(path)
+    loaded = read_yaml(path)
     given = {key: value for key, value in overrides.items() if value is not None}
     method = loaded.get("method", "ppo")
     require_choice(method, "method", METHODS)
-    tracking = _tracking(loaded.get("tracking"), given.pop("tracking_uri", None), given.pop("experiment", None))
+    tracking = tracking_settings(loaded.get("tracking"), given.pop("tracking_uri", None), given.pop("experiment", None))
     if method == "planning":
         return _planning_config(str(path), loaded, given, tracking)
     for key in loaded:
@@ -208,7 +215,7 @@ def load_policy_config(path: str | Path, **overrides: Any) -> PPOConfig | Planni
     eval_section = loaded.get("eval") or {}
     require(isinstance(eval_section, dict) and set(eval_section) <= {"episodes", "seed"}, "eval",
             "a mapping with episodes and seed", eval_section)
-    n_envs, arguments = _check_ppo(loaded.get("ppo", {}))
+    n_envs, arguments = check_ppo_section(loaded.get("ppo", {}))
     config = replace(config, eval=EvalSettings(**eval_section), n_envs=n_envs, ppo=arguments)
     check_ppo_config(config)
     return config

@@ -43,13 +43,13 @@ def run_line(variant: str, seed: int, true_return: float, learned_return: float,
 
 
 class Progress:
-    """One bar over the call's runs (on a terminal only) and a line for each run as it finishes."""
+    """One bar over the call's runs (or rounds: ``unit``) on a terminal only, and a line for each as it finishes."""
 
-    def __init__(self, total: int, done: int) -> None:
+    def __init__(self, total: int, done: int, desc: str = "policy", unit: str = "run") -> None:
         from tqdm import tqdm
 
         # disable=None: no bar when stderr is not a terminal (a log file gets the run lines only).
-        self.bar = tqdm(total=total, initial=done, unit="run", desc="policy", disable=None, dynamic_ncols=True)
+        self.bar = tqdm(total=total, initial=done, unit=unit, desc=desc, disable=None, dynamic_ncols=True)
 
     def __call__(self, line: str) -> None:
         """Print ``line`` above the bar and count one run."""

@@ -102,11 +102,12 @@ def log_params(client: MlflowClient, run_id: str, params: dict[str, Any]) -> Non
         retry_locked(lambda: client.log_batch(run_id, params=batch))
 
 
-def _differences(stored: Any, current: Any, prefix: str = "") -> list[str]:
+def setting_differences(stored: Any, current: Any, prefix: str = "") -> list[str]:
+    """Each setting that differs between a stored and a current settings dict, as ``key (stored there, here)``."""
     if isinstance(stored, dict) and isinstance(current, dict):
         found = []
         for key in sorted(set(stored) | set(current)):
-            found += _differences(stored.get(key), current.get(key), f"{prefix}{key}.")
+            found += setting_differences(stored.get(key), current.get(key), f"{prefix}{key}.")
         return found
     return [] if stored == current else [f"{prefix.rstrip('.')} ({stored!r} there, {current!r} here)"]
 
@@ -128,7 +129,7 @@ def resume_parent(tracking_uri: str, run_id: str, settings: dict[str, Any], tags
         require(stored == value, "--resume", f"a parent run of this reward ({tag} {stored!r} there, {value!r} here)",
                 run_id)
     stored_settings = mlflow.artifacts.load_dict(f"{run.info.artifact_uri}/{SETTINGS_ARTIFACT}")
-    differences = _differences(stored_settings, settings)
+    differences = setting_differences(stored_settings, settings)
     require(not differences, "--resume", f"a parent run with these settings ({'; '.join(differences)} differ)",
             run_id)
     for tag, value in tags.items():

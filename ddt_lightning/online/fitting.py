@@ -1,0 +1,81 @@
+"""Fitting the round's tree and its bootstrap ensemble together: one batched model, one optimiser, full batches.
+
+Member 0 is the round's reward, fit on every label; members ``1..K`` are fit on bootstrap resamples of the labels
+(as resampling counts, the loss's pair weights). Adam's update is elementwise, so members sharing one optimiser
+train exactly as if each had its own; the loss is the mean of the members' losses, and Adam's scale invariance
+makes that mean train each member as its own loss would.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import torch
+
+from ddt_lightning.checks import require, require_int_at_least, require_positive
+from ddt_lightning.data.batches import PairBatches
+from ddt_lightning.data.trajectories import PreferencePairs, TrajectorySet
+from ddt_lightning.online.ensemble import TreeEnsemble
+from ddt_lightning.preference import bradley_terry_loss, snippet_returns
+
+
+@dataclass(frozen=True)
+class FitSettings:
+    """Each round's fit: ``steps`` full-batch Adam steps (warm-started from the last round's weights)."""
+
+    steps: int = 300
+    lr: float = 0.01
+    weight_decay: float = 0.001
+
+    def __post_init__(self) -> None:
+        require_int_at_least(self.steps, "fit.steps", 1)
+        require_positive(self.lr, "fit.lr")
+        require(isinstance(self.weight_decay, (int, float)) and self.weight_decay >= 0, "fit.weight_decay",
+                "a number >= 0", self.weight_decay)
+
+
+def pair_batch(trajectories: TrajectorySet, pairs: PreferencePairs) -> dict[str, torch.Tensor]:
+    """All pairs as one batch: ``states [M, 2, L, D]`` (flattened states), ``mask [M, 2, L]``, ``labels [M]``."""
+    batch = PairBatches(trajectories, pairs)[torch.arange(len(pairs))]
+    return {**batch, "states": batch["states"].flatten(start_dim=3)}
+
+
+def bootstrap_weights(num_pairs: int, members: int, generator: torch.Generator) -> torch.Tensor:
+    """Row 0 all ones (every label once), rows ``1..members-1`` bootstrap resampling counts: ``[members, M]``."""
+    draws = torch.randint(num_pairs, (members - 1, num_pairs), generator=generator)
+    counts = torch.zeros(members - 1, num_pairs).scatter_add_(1, draws, torch.ones(members - 1, num_pairs))
+    return torch.cat((torch.ones(1, num_pairs), counts))
+
+
+def member_returns(ensemble: TreeEnsemble, batch: dict[str, torch.Tensor], hard: bool = False) -> torch.Tensor:
+    """Every member's predicted snippet returns of a pair batch: ``[K, M, 2]``."""
+    rewards = ensemble.hard_reward(batch["states"]) if hard else ensemble(batch["states"])
+    return snippet_returns(rewards, batch["mask"])
+
+
+def ensemble_loss(ensemble: TreeEnsemble, batch: dict[str, torch.Tensor], weights: torch.Tensor) -> torch.Tensor:
+    """The mean over members of each member's weighted Bradley-Terry loss (weights ``[K, M]``)."""
+    returns = member_returns(ensemble, batch)
+    # Each member's weights summing to 1/K makes the one weighted mean the mean of the members' weighted means.
+    shares = weights / weights.sum(1, keepdim=True).clamp_min(1e-12) / weights.shape[0]
+    labels = batch["labels"].expand(weights.shape[0], -1)
+    return bradley_terry_loss(returns[..., 0].flatten(), returns[..., 1].flatten(), labels.flatten(),
+                              shares.flatten())
+
+
+def fit_ensemble(ensemble: TreeEnsemble, batch: dict[str, torch.Tensor], weights: torch.Tensor,
+                 settings: FitSettings) -> dict[str, float]:
+    """Fit every member on the batch with its weights; returns the final loss and the seconds taken."""
+    started = time.perf_counter()
+    optimizer = torch.optim.Adam(ensemble.parameters(), lr=settings.lr, weight_decay=settings.weight_decay)
+    ensemble.train()
+    for _ in range(settings.steps):
+        optimizer.zero_grad(set_to_none=True)
+        loss = ensemble_loss(ensemble, batch, weights)
+        loss.backward()
+        optimizer.step()
+    ensemble.eval()
+    with torch.no_grad():
+        final = float(ensemble_loss(ensemble, batch, weights))
+    return {"loss": final, "seconds": time.perf_counter() - started}

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import json
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -165,8 +166,9 @@ class OnlineLoop:
 
     # --- one round ----------------------------------------------------------------------------------------------
 
-    def run(self, interrupt: DeferredInterrupt, on_round: Any) -> list[RoundRow]:
-        """Every round after the last finished one; ``on_round(row)`` after each."""
+    def run(self, interrupt: DeferredInterrupt, on_round: Any,
+            until: Callable[[list[RoundRow]], bool] | None = None) -> list[RoundRow]:
+        """Every round after the last finished one; ``on_round(row)`` after each; stops early once ``until(rows)``."""
         start = self.finished_round() + 1
         if start > 0:
             self.restore(start - 1)
@@ -177,6 +179,8 @@ class OnlineLoop:
             state = {"finished": round_index, "rows": [vars(r) for r in self.rows]}
             (self.folder / STATE_FILE).write_text(json.dumps(state, indent=1))
             on_round(row)
+            if until is not None and until(self.rows):
+                break
         return self.rows
 
     def run_round(self, round_index: int, interrupt: DeferredInterrupt) -> RoundRow:

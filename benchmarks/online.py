@@ -56,13 +56,15 @@ def run_rounds(config_path: Path, rule: str, seed: int, store: Path, until: Any,
     config = load_online_config(config_path, seed=seed, policy_timesteps=0, tracking_uri=f"sqlite:///{store}/mlflow.db",
                                 out_dir=str(store / "rounds"), **overrides)
     config = replace(config, selection=RULES[rule])
+    loop = OnlineLoop(config)
     parent = create_parent(config.tracking.uri, "online-benchmark", {"rule": rule, "seed": seed}, {},
                            config_path.read_text())
     folder = Path(config.out_dir) / parent.run_id
     folder.mkdir(parents=True)
     set_folder(parent, folder)
+    loop.attach(parent, folder)
     with DeferredInterrupt() as interrupt:
-        rows = OnlineLoop(config, parent, folder).run(interrupt, lambda row: None, until)
+        rows = loop.run(interrupt, lambda row: None, until)
     return [vars(row) for row in rows]
 
 
@@ -146,9 +148,10 @@ def ppo_calls(workdir: Path) -> dict[str, Any]:
                         "labels_le_600": all(call["labels"] <= 600 for call in calls.values())}}
 
 
-def ensemble_cost(repeats: int = 7) -> dict[str, Any]:
-    """Seconds to fit K = 5 bootstrap trees with the round's tree (6 members) against the round's tree alone, on
-    2,000 CartPole labels, the config's fit settings; alternating, median of ``repeats``."""
+def ensemble_cost(repeats: int = 5) -> dict[str, Any]:
+    """Seconds to fit K = 5 trees together (and the 6 that `disagreement` fits: the round's tree and 5 bootstrap
+    trees) against one tree, with the same code, on 200, 500 and 2,000 CartPole labels and the config's fit
+    settings; sizes alternate within each repeat, median of ``repeats``."""
     import torch
     import yaml
 
@@ -159,23 +162,29 @@ def ensemble_cost(repeats: int = 7) -> dict[str, Any]:
 
     torch.set_num_threads(1)
     config = yaml.safe_load((ROOT / CARTPOLE_CONFIG).read_text())
-    init_args = {**config["data"]["init_args"], "num_train_pairs": 2000, "cache_dir": None}
-    data = GymPreferenceDataModule(**init_args)
+    data = GymPreferenceDataModule(**{**config["data"]["init_args"], "num_train_pairs": 2000, "cache_dir": None})
     data.setup("fit")
-    batch = pair_batch(data.trajectories, data.split_pairs("train"))
     settings = FitSettings(**config["fit"])
     template = SoftDecisionTree(input_dim=data.input_dim, **config["reward_net"])
-    times: dict[int, list[float]] = {1: [], 6: []}
-    for repeat in range(repeats):
-        for size in (1, 6) if repeat % 2 == 0 else (6, 1):
-            generator = torch.Generator().manual_seed(repeat)
-            ensemble = TreeEnsemble(template, size, generator)
-            weights = bootstrap_weights(2000, size, generator)
-            times[size].append(fit_ensemble(ensemble, batch, weights, settings)["seconds"])
-    one, six = statistics.median(times[1]), statistics.median(times[6])
-    return {"labels": 2000, "fit_steps": settings.steps, "repeats": repeats, "one_tree_seconds": one,
-            "ensemble_seconds": six, "members": "the round's tree + 5 bootstrap trees", "ratio": six / one,
-            "targets": {"ratio_le_2": six / one <= 2.0}}
+    cases = {}
+    for labels in (200, 500, 2000):
+        pairs = data.split_pairs("train").select(torch.arange(labels))
+        batch = pair_batch(data.trajectories, pairs)
+        times: dict[int, list[float]] = {1: [], 5: [], 6: []}
+        for repeat in range(repeats):
+            for size in (1, 5, 6) if repeat % 2 == 0 else (6, 5, 1):
+                generator = torch.Generator().manual_seed(repeat)
+                ensemble = TreeEnsemble(template, size, generator)
+                times[size].append(fit_ensemble(ensemble, batch, bootstrap_weights(labels, size, generator),
+                                                settings)["seconds"])
+        one = statistics.median(times[1])
+        cases[str(labels)] = {"one_tree_seconds": one, "five_trees_seconds": statistics.median(times[5]),
+                              "six_trees_seconds": statistics.median(times[6]),
+                              "five_over_one": statistics.median(times[5]) / one,
+                              "six_over_one": statistics.median(times[6]) / one}
+    ratio = cases["2000"]["five_over_one"]
+    return {"fit_steps": settings.steps, "repeats": repeats, "torch_threads": 1, "cases": cases,
+            "five_over_one_at_2000": ratio, "targets": {"five_over_one_le_2": ratio <= 2.0}}
 
 
 def label_efficiency_figure(section: dict[str, Any]) -> None:

@@ -73,6 +73,7 @@ def run(config: OnlineConfig, resume: str | None) -> int:
 
     tracking_uri = resolve_tracking_uri(config.tracking.uri)
     check_tracking_server(tracking_uri)
+    loop = OnlineLoop(config)
     settings = json.loads(json.dumps(config.run_settings()))
     if resume is not None:
         parent, folder = resume_parent(tracking_uri, resume, settings)
@@ -87,7 +88,7 @@ def run(config: OnlineConfig, resume: str | None) -> int:
         set_folder(parent, folder)
     try:
         with DeferredInterrupt() as interrupt:
-            loop = OnlineLoop(config, parent, folder)
+            loop.attach(parent, folder)
             done = loop.finished_round() + 1
             progress = Progress(config.rounds, done, desc="online", unit="round")
             try:

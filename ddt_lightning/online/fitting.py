@@ -14,7 +14,6 @@ from dataclasses import dataclass
 import torch
 
 from ddt_lightning.checks import require, require_int_at_least, require_positive
-from ddt_lightning.data.batches import PairBatches
 from ddt_lightning.data.trajectories import PreferencePairs, TrajectorySet
 from ddt_lightning.online.ensemble import TreeEnsemble
 from ddt_lightning.preference import bradley_terry_loss, snippet_returns
@@ -36,9 +35,16 @@ class FitSettings:
 
 
 def pair_batch(trajectories: TrajectorySet, pairs: PreferencePairs) -> dict[str, torch.Tensor]:
-    """All pairs as one batch: ``states [M, 2, L, D]`` (flattened states), ``mask [M, 2, L]``, ``labels [M]``."""
-    batch = PairBatches(trajectories, pairs)[torch.arange(len(pairs))]
-    return {**batch, "states": batch["states"].flatten(start_dim=3)}
+    """All pairs as one batch over their distinct states: ``states [S, D]`` (flattened, each once), ``index
+    [M, 2, L]`` into them, ``mask [M, 2, L]`` and ``labels [M]``.
+
+    Snippets of one pool overlap (CartPole: 2,000 pairs of 20-step snippets visit about 12,000 distinct states
+    in 80,000 steps), so every member scores each distinct state once and the steps gather from that.
+    """
+    state_ids, mask = trajectories.snippet_steps(pairs.trajectory, pairs.start, pairs.length, pairs.max_length)
+    distinct, index = torch.unique(state_ids, return_inverse=True)
+    return {"states": trajectories.states[distinct].flatten(start_dim=1), "index": index, "mask": mask,
+            "labels": pairs.labels}
 
 
 def bootstrap_weights(num_pairs: int, members: int, generator: torch.Generator) -> torch.Tensor:
@@ -49,9 +55,9 @@ def bootstrap_weights(num_pairs: int, members: int, generator: torch.Generator) 
 
 
 def member_returns(ensemble: TreeEnsemble, batch: dict[str, torch.Tensor], hard: bool = False) -> torch.Tensor:
-    """Every member's predicted snippet returns of a pair batch: ``[K, M, 2]``."""
-    rewards = ensemble.hard_reward(batch["states"]) if hard else ensemble(batch["states"])
-    return snippet_returns(rewards, batch["mask"])
+    """Every member's predicted snippet returns of a :func:`pair_batch`: ``[K, M, 2]``."""
+    rewards = ensemble.hard_reward(batch["states"]) if hard else ensemble(batch["states"])  # [K, S]
+    return snippet_returns(rewards[:, batch["index"]], batch["mask"])
 
 
 def ensemble_loss(ensemble: TreeEnsemble, batch: dict[str, torch.Tensor], weights: torch.Tensor) -> torch.Tensor:

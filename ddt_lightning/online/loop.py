@@ -27,6 +27,7 @@ from ddt_lightning.checks import require
 from ddt_lightning.checkpoints import STATE_PREFIX
 from ddt_lightning.data import GymPreferenceDataModule, NpzPreferenceDataModule, PreferenceDataModule
 from ddt_lightning.data.npz import load_preferences_npz, save_preferences_npz
+from ddt_lightning.data.pairs import count_distinct_pairs
 from ddt_lightning.data.splits import SPLIT_CODES
 from ddt_lightning.data.trajectories import PreferencePairs, TrajectorySet
 from ddt_lightning.diagnostics.alignment import alignment_report
@@ -106,10 +107,17 @@ class RoundRow:
 
 
 class OnlineLoop:
-    """The rounds of one ``online`` call under its parent run, its files in ``folder``."""
+    """The rounds of one ``online`` call; everything is built and checked here, before any run exists.
 
-    def __init__(self, config: OnlineConfig, parent: Parent, folder: Path) -> None:
-        self.config, self.parent, self.folder = config, parent, folder
+    Raises:
+        ConfigError: for a bad class config, a selection rule's bad setting, or a budget larger than the candidates
+            a round can propose.
+    """
+
+    def __init__(self, config: OnlineConfig) -> None:
+        self.config = config
+        self.parent: Parent | None = None
+        self.folder = Path()
         self.data_config = with_seed(config.data, config.seed, PreferenceDataModule)
         self.data: PreferenceDataModule = build_object(self.data_config, PreferenceDataModule, "data")
         self.data.setup("fit")
@@ -129,6 +137,23 @@ class OnlineLoop:
         self.labelled: PreferencePairs | None = None
         self.policy = None
         self.rows: list[RoundRow] = []
+        self.check_budgets()
+
+    def check_budgets(self) -> None:
+        """Fail in one line when a round's candidates (budget x candidate_factor) outnumber the pairs it can draw."""
+        factor = self.config.candidate_factor
+        pool = count_distinct_pairs(self.trajectories.lengths[self.split == SPLIT_CODES["train"]], self.snippet_length)
+        policy = self.config.policy
+        new = count_distinct_pairs(torch.full((policy.trajectories,), policy.horizon), self.snippet_length)
+        for round_index, budget in enumerate(self.budgets):
+            available = new if round_index > 0 and policy.timesteps > 0 else pool
+            where = "the round's new trajectories" if round_index > 0 and policy.timesteps > 0 else "the pool"
+            require(budget * factor <= available, "the candidates (label budget x candidate_factor)",
+                    f"<= the {available} distinct snippet pairs of {where} (round {round_index})", budget * factor)
+
+    def attach(self, parent: Parent, folder: Path) -> None:
+        """Run under ``parent``, with the round files in ``folder``."""
+        self.parent, self.folder = parent, folder
 
     def _snippet_length(self) -> int:
         length = getattr(self.data, "snippet_length", None)

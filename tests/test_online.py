@@ -1,0 +1,295 @@
+"""The online loop's parts against hand-worked values, and ``ddt-lightning online`` end to end on a tiny CartPole:
+round files, MLflow runs, a refit of a round with ``fit``, resume after an interrupt, and the bad-input lines."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import pytest
+import torch
+import yaml
+from mlflow.tracking import MlflowClient
+
+from conftest import REPO, tiny_data_settings
+from ddt_lightning.data.trajectories import TrajectorySet
+from ddt_lightning.online.command import main
+from ddt_lightning.online.ensemble import TreeEnsemble
+from ddt_lightning.online.fitting import bootstrap_weights, ensemble_loss, pair_batch
+from ddt_lightning.online.labellers import Labeller, SyntheticLabeller
+from ddt_lightning.online.queries import Queries, propose_pairs, unlabelled
+from ddt_lightning.online.schedule import round_budgets
+from ddt_lightning.online.selection import (
+    DisagreementSelection, Predictions, RandomSelection, UncertaintySelection, top_scores,
+)
+from ddt_lightning.preference import bradley_terry_loss, snippet_returns
+from ddt_lightning.tree import SoftDecisionTree
+
+ONLINE_CARTPOLE = REPO / "configs" / "online_cartpole.yaml"
+
+
+# --- selection rules --------------------------------------------------------------------------------------------
+
+def test_uncertainty_picks_the_pairs_nearest_a_tie():
+    # Return differences 3, -0.1, 2, 0.5, -4: sigmoid nearest 0.5 are -0.1, then 0.5, then 2.
+    tree = torch.tensor([[3.0, 0.0], [1.0, 1.1], [2.0, 0.0], [0.5, 0.0], [0.0, 4.0]])
+    predictions = Predictions(tree, tree.round())
+    chosen = UncertaintySelection().select(predictions, 3, torch.Generator().manual_seed(0))
+    assert chosen.tolist() == [1, 3, 2]
+
+
+def test_uncertainty_that_discounts_ties_asks_a_predicted_tie_last():
+    # Pair 1 is nearest 0.5 but its hard returns tie (2 = 2); the discounted rule asks pairs 3 and 2 first.
+    soft = torch.tensor([[3.0, 0.0], [1.0, 1.1], [2.0, 0.0], [0.5, 0.0]])
+    hard = torch.tensor([[3.0, 0.0], [2.0, 2.0], [2.0, 0.0], [1.0, 0.0]])
+    chosen = UncertaintySelection(discount_ties=True).select(Predictions(soft, hard), 2,
+                                                             torch.Generator().manual_seed(0))
+    assert chosen.tolist() == [3, 2]
+
+
+def test_disagreement_of_identical_members_is_zero_and_falls_back_to_the_seeded_random_order():
+    returns = torch.randn(1, 40, 2).expand(4, 40, 2)
+    predictions = Predictions(returns[0], returns[0].round(), returns, returns.round())
+    rule = DisagreementSelection(ensemble_size=4)
+    assert torch.equal(rule.scores(predictions), torch.zeros(40))
+    chosen = rule.select(predictions, 10, torch.Generator().manual_seed(7))
+    random = RandomSelection().select(predictions, 10, torch.Generator().manual_seed(7))
+    assert chosen.tolist() == random.tolist() == torch.randperm(40, generator=torch.Generator().manual_seed(7))[
+        :10].tolist()
+
+
+def test_disagreement_is_the_variance_of_the_members_preference_probabilities():
+    # Two members: pair 0 gets p = sigmoid(0) = 0.5 and sigmoid(2); pair 1 agrees exactly.
+    members = torch.tensor([[[0.0, 0.0], [1.0, 0.0]], [[2.0, 0.0], [1.0, 0.0]]])
+    predictions = Predictions(members[0], members[0], members, members)
+    p = torch.sigmoid(torch.tensor([0.0, 2.0]))
+    expected = ((p - p.mean()) ** 2).mean()
+    assert torch.allclose(DisagreementSelection(2).scores(predictions), torch.stack((expected, torch.tensor(0.0))))
+
+
+def test_score_ties_are_broken_by_the_generator_not_by_position():
+    scores = torch.tensor([1.0, 0.0, 1.0, 1.0, 0.0])
+    orders = {tuple(top_scores(scores, 3, torch.Generator().manual_seed(seed)).tolist()) for seed in range(20)}
+    assert all(set(order) == {0, 2, 3} for order in orders) and len(orders) > 1
+
+
+# --- the batched ensemble ---------------------------------------------------------------------------------------
+
+def test_the_ensemble_computes_what_k_separate_trees_with_the_same_weights_compute():
+    torch.manual_seed(0)
+    trees = [SoftDecisionTree(3, depth=3, num_classes=4, reward_range=(-1.0, 2.0), beta=1.5, learn_beta=True)
+             for _ in range(4)]
+    with torch.no_grad():
+        for tree in trees:
+            tree.leaf_logits.normal_()
+            tree.log_beta.add_(torch.randn(()))
+    ensemble = TreeEnsemble.from_trees(trees)
+    states = torch.randn(6, 5, 3)
+    soft, hard = ensemble(states), ensemble.hard_reward(states)
+    assert soft.shape == hard.shape == (4, 6, 5)
+    for k, tree in enumerate(trees):
+        torch.testing.assert_close(soft[k], tree(states), rtol=1e-6, atol=1e-6)
+        assert torch.equal(hard[k], tree.hard_reward(states))
+        torch.testing.assert_close(ensemble.member(k)(states), tree(states), rtol=0, atol=0)
+
+
+def test_the_ensemble_loss_is_the_mean_of_each_members_weighted_loss(tiny_cartpole):
+    data = tiny_cartpole.data()
+    data.setup("fit")
+    pairs = data.split_pairs("train")
+    batch = pair_batch(data.trajectories, pairs)
+    # The batch's distinct states, gathered back, are each snippet's states.
+    from ddt_lightning.data.batches import PairBatches
+
+    direct = PairBatches(data.trajectories, pairs)[torch.arange(len(pairs))]
+    assert torch.equal(batch["states"][batch["index"]], direct["states"])
+    assert batch["states"].shape[0] == torch.unique(batch["states"], dim=0).shape[0] < batch["index"].numel()
+    ensemble = TreeEnsemble(SoftDecisionTree(2, depth=2), 3, torch.Generator().manual_seed(0))
+    weights = bootstrap_weights(batch["labels"].shape[0], 3, torch.Generator().manual_seed(1))
+    assert torch.equal(weights[0], torch.ones(60)) and weights[1:].sum(1).tolist() == [60.0, 60.0]
+    per_member = []
+    for k in range(3):
+        returns = snippet_returns(ensemble.member(k)(batch["states"])[batch["index"]], batch["mask"])
+        per_member.append(bradley_terry_loss(returns[:, 0], returns[:, 1], batch["labels"], weights[k]))
+    torch.testing.assert_close(ensemble_loss(ensemble, batch, weights), torch.stack(per_member).mean())
+
+
+# --- schedules, candidates and labels ---------------------------------------------------------------------------
+
+def test_budgets_follow_the_schedule_and_sum_to_the_total():
+    assert round_budgets(4, per_round=50) == [50, 50, 50, 50]
+    assert round_budgets(3, total=100, initial_share=0.2, schedule="constant") == [20, 40, 40]
+    # Hyperbolic: the 80 after round 0 in proportion 1 : 1/2 = 53.3 : 26.7.
+    assert round_budgets(3, total=100, initial_share=0.2, schedule="hyperbolic") == [20, 53, 27]
+    # Inverse quadratic: 1 : 1/4 : 1/9 of 90 is 66.1 : 16.5 : 7.3, rounded to sum 90.
+    assert round_budgets(4, total=100, initial_share=0.1, schedule="inverse_quadratic") == [10, 66, 17, 7]
+
+
+def _trajectories() -> TrajectorySet:
+    # Two trajectories of 6 steps: rewards 1 1 1 0 0 0 and 0 0 1 1 1 1.
+    rewards = torch.tensor([[1, 1, 1, 0, 0, 0], [0, 0, 1, 1, 1, 1]], dtype=torch.float32)
+    return TrajectorySet.from_padded(torch.randn(2, 6, 2), true_rewards=rewards)
+
+
+def test_the_synthetic_labeller_prefers_the_higher_true_return_and_answers_a_tie_with_half():
+    queries = Queries(torch.tensor([[0, 1], [0, 1], [1, 0]]), torch.tensor([[0, 0], [3, 0], [2, 1]]),
+                      torch.full((3, 2), 3))
+    # Returns: (3 vs 1), (0 vs 1), (3 vs 2).
+    labels = SyntheticLabeller().label(_trajectories(), queries)
+    assert labels.tolist() == [1.0, 0.0, 1.0]
+    tie = Queries(torch.tensor([[0, 1]]), torch.tensor([[1, 3]]), torch.tensor([[2, 2]]))
+    assert SyntheticLabeller().label(_trajectories(), tie).tolist() == [0.5]
+
+
+def test_candidates_are_distinct_pairs_of_snippets_the_same_for_the_same_seed_and_exclude_labelled_ones():
+    trajectories = _trajectories()
+    ids = torch.tensor([0, 1])
+    # 2 trajectories x 4 snippets of 3 steps: 8 snippets, 28 unordered pairs; ask for all of them.
+    first = propose_pairs(trajectories, ids, 28, 3, torch.Generator().manual_seed(3))
+    again = propose_pairs(trajectories, ids, 28, 3, torch.Generator().manual_seed(3))
+    assert torch.equal(first.trajectory, again.trajectory) and torch.equal(first.start, again.start)
+    keys = {frozenset(((int(t0), int(s0)), (int(t1), int(s1))))
+            for (t0, t1), (s0, s1) in zip(first.trajectory, first.start)}
+    assert len(keys) == 28 and all(len(key) == 2 for key in keys)
+    swapped = Queries(first.trajectory[:5].flip(1), first.start[:5].flip(1), first.length[:5])
+    assert unlabelled(first, swapped).tolist() == [False] * 5 + [True] * 23
+
+
+# --- the command end to end -------------------------------------------------------------------------------------
+
+class StopInRoundOne(Labeller):
+    """The synthetic labeller, except that it is interrupted the first time round 1 asks (a Ctrl-C while a
+    person labels)."""
+
+    calls = 0
+
+    def __init__(self, seed: int = 0) -> None:
+        self.inner = SyntheticLabeller(seed=seed)
+
+    def label(self, trajectories, queries):
+        """Answer, or stop on the first ask of round 1."""
+        type(self).calls += 1
+        if type(self).calls == 2:
+            raise KeyboardInterrupt
+        return self.inner.label(trajectories, queries)
+
+
+def tiny_online_config(folder: Path, **changes) -> Path:
+    """configs/online_cartpole.yaml shrunk to seconds: 2 rounds of 10 labels, a tiny pool, a short PPO."""
+    config = yaml.safe_load(ONLINE_CARTPOLE.read_text())
+    config.update({"rounds": 2, "labels": {"per_round": 10}, "candidate_factor": 3, "fit": {"steps": 20, "lr": 0.05},
+                   "tracking": {"uri": f"sqlite:///{folder}/mlflow.db", "experiment": "online-test"},
+                   "out_dir": str(folder / "online")})
+    data = tiny_data_settings(num_trajectories=16, horizon=30, num_train_pairs=1, num_val_pairs=10,
+                              num_test_pairs=10, cache_dir=folder / "cache")
+    data.pop("batch_size")
+    config["data"]["init_args"] = data
+    config["policy"].update({"timesteps": 128, "horizon": 30, "trajectories": 3, "eval": {"episodes": 2,
+                                                                                           "seed": 100}})
+    config["policy"]["ppo"].update({"n_envs": 2, "n_steps": 32, "batch_size": 64, "n_epochs": 1})
+    config.update(changes)
+    path = folder / "online.yaml"
+    path.write_text(yaml.safe_dump(config))
+    return path
+
+
+def test_two_rounds_write_round_files_and_runs_and_resume_after_an_interrupt(tmp_path, capsys):
+    StopInRoundOne.calls = 0
+    config = tiny_online_config(tmp_path, labeller={"class_path": f"{__name__}.StopInRoundOne", "init_args": {}})
+    assert main(["--config", str(config)]) == 130
+    err = capsys.readouterr().err
+    parent_id = err.split("--resume ")[1].split()[0]
+    client = MlflowClient(f"sqlite:///{tmp_path}/mlflow.db")
+    assert client.get_run(parent_id).info.status == "KILLED"
+    folder = tmp_path / "online" / parent_id
+    # Round 0 finished; round 1's queries were saved before the labeller was asked, and not answered.
+    assert (folder / "round_000.npz").is_file() and (folder / "round_001.queries.npz").is_file()
+    assert not (folder / "round_001.npz").exists()
+    saved = yaml.safe_load((folder / "state.json").read_text())
+    assert saved["finished"] == 0
+
+    from ddt_lightning.data.npz import load_preferences_npz
+
+    _, pending, _ = load_preferences_npz(folder / "round_001.queries.npz")
+    assert main(["--config", str(config), "--resume", parent_id]) == 0
+    assert client.get_run(parent_id).info.status == "FINISHED"
+    children = client.search_runs([client.get_run(parent_id).info.experiment_id],
+                                  f"tags.`mlflow.parentRunId` = '{parent_id}'")
+    assert sorted(run.data.tags["ddt_online.round"] for run in children) == ["0", "1"]
+    assert all(run.info.status == "FINISHED" for run in children)
+    trajectories, pairs, split = load_preferences_npz(folder / "round_001.npz")
+    train = split[pairs.trajectory[:, 0]] == 0
+    # Every label of both rounds, and round 1's are the pairs saved before the interrupt.
+    assert int(train.sum()) == 20
+    assert torch.equal(pairs.trajectory[train][10:], pending.trajectory)
+    assert torch.equal(pairs.start[train][10:], pending.start)
+    # The held-out pairs (val and test) are the data module's, never counted in a budget.
+    assert int((~train).sum()) == 20
+    # The parent's curves, against the number of labels.
+    history = client.get_metric_history(parent_id, "pref_acc")
+    assert [point.step for point in history] == [10, 20]
+    assert [point.step for point in client.get_metric_history(parent_id, "true_return")] == [10, 20]
+    assert not (folder / "round_001.queries.npz").exists()
+
+
+def test_a_round_refits_with_fit_alone_and_its_checkpoint_is_a_reward(tmp_path):
+    config = tiny_online_config(tmp_path, rounds=1, policy={**yaml.safe_load(ONLINE_CARTPOLE.read_text())["policy"],
+                                                           "timesteps": 0})
+    assert main(["--config", str(config)]) == 0
+    (round_file,) = (tmp_path / "online").glob("*/round_000.npz")
+    from ddt_lightning.cli import cli_main
+    from ddt_lightning.data import NpzPreferenceDataModule
+    from ddt_lightning.online.loop import write_reward_checkpoint  # noqa: F401 - the writer under test
+    from ddt_lightning.reward import load_reward
+
+    data = NpzPreferenceDataModule(str(round_file))
+    assert len(data.split_pairs("train")) == 10 and len(data.split_pairs("test")) == 10
+    cli = cli_main(["fit", "--config", str(REPO / "configs" / "cartpole.yaml"), "--trainer.accelerator=cpu",
+                    "--trainer.max_epochs=1", "--trainer.enable_progress_bar=false", "--test_after_fit=false",
+                    f"--trainer.logger.init_args.tracking_uri=sqlite:///{tmp_path}/fit.db",
+                    "--trainer.logger.init_args.log_model=false",
+                    "--data=ddt_lightning.data.NpzPreferenceDataModule", f"--data.path={round_file}"])
+    assert cli.trainer.state.finished
+    reward = load_reward(round_file.with_suffix(".ckpt"))
+    states = torch.tensor([[0.0, 0.0, 0.0, 0.0], [2.0, 0.0, 0.5, 0.0]])
+    ensemble_state = torch.load(round_file.with_name("round_000.ensemble.pt"), weights_only=True)
+    tree = SoftDecisionTree(2, depth=2, learn_beta=True)
+    tree.nodes.weight.data, tree.nodes.bias.data = ensemble_state["weight"][0], ensemble_state["bias"][0]
+    tree.leaf_logits.data, tree.log_beta.data = ensemble_state["leaf_logits"][0], ensemble_state["log_beta"][0]
+    torch.testing.assert_close(reward(states), tree(states[:, [0, 2]]).detach())
+
+
+def test_an_equal_answer_costs_a_label_and_is_kept_as_half_and_a_skip_is_left_out(tmp_path):
+    class HalfAndSkip(Labeller):
+        def label(self, trajectories, queries):
+            labels = torch.full((len(queries),), 0.5)
+            labels[0] = math.nan
+            return labels
+
+    globals()["HalfAndSkip"] = HalfAndSkip
+    HalfAndSkip.__qualname__ = "HalfAndSkip"
+    config = tiny_online_config(tmp_path, rounds=1, labeller={"class_path": f"{__name__}.HalfAndSkip"},
+                                policy={"timesteps": 0})
+    assert main(["--config", str(config)]) == 0
+    (state,) = (tmp_path / "online").glob("*/state.json")
+    row = json.loads(state.read_text())["rows"][0]
+    assert (row["labels"], row["new_labels"], row["ties_share"]) == (9, 9, 1.0)
+
+
+@pytest.mark.parametrize(("flags", "changes", "message"), [
+    (["--rounds", "0"], {}, "rounds must be an integer >= 1 but got 0."),
+    ([], {"labels": {"per_round": [10, -1]}}, "labels.per_round must be whole numbers >= 0 but got [10, -1]."),
+    (["--selection", "disagreement"], {"selection": {"class_path": "ddt_lightning.online.DisagreementSelection",
+                                                     "init_args": {"ensemble_size": 1}}},
+     "ensemble_size must be an integer >= 2 but got 1."),
+    (["--labels-per-round", "500"], {"candidate_factor": 100},
+     "the candidates (label budget x candidate_factor) must be <= the "),
+    (["--selection", "best"], {}, "--selection must be one of {'random', 'uncertainty', 'disagreement'} but got "
+                                  "'best'."),
+])
+def test_a_bad_input_is_one_line_and_exit_2(flags, changes, message, tmp_path, capsys):
+    config = tiny_online_config(tmp_path, **changes)
+    assert main(["--config", str(config), *flags]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and err.startswith("error: ") and message in err

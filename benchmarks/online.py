@@ -2,6 +2,7 @@
 and the cost of the batched ensemble.
 
     python -m benchmarks.online --only label_efficiency   # CartPole, offline pool, 50 labels a round, 5 seeds
+    python -m benchmarks.online --only label_efficiency_fine  # the same, 10 labels a round up to 200
     python -m benchmarks.online --only mnist               # MNIST 0-9 gridworld, depth 4, 250 labels a round
     python -m benchmarks.online --only ppo                 # `online` with PPO, <= 600 labels, seeds 0, 1, 2
     python -m benchmarks.online --only ensemble_cost       # K = 5 trees fit together against one tree
@@ -28,7 +29,8 @@ from benchmarks.results_store import RESULTS_PATH, command_line, write_section
 ROOT = Path(__file__).resolve().parent.parent
 CARTPOLE_CONFIG = "configs/online_cartpole.yaml"
 MNIST_CONFIG = "configs/online_mnist.yaml"
-FIGURE = ROOT / "docs" / "online-label-efficiency.png"
+FIGURES = {"label_efficiency": ROOT / "docs" / "online-label-efficiency.png",
+           "label_efficiency_fine": ROOT / "docs" / "online-label-efficiency-fine.png"}
 SEEDS = (0, 1, 2, 3, 4)
 # The rules compared: the three named ones, and the two that discount predicted ties.
 RULES: dict[str, dict[str, Any]] = {
@@ -73,11 +75,13 @@ def labels_needed(rows: list[dict[str, Any]]) -> int | None:
     return next((row["labels"] for row in rows if row["pref_acc"] >= TARGET_ACC), None)
 
 
-def label_efficiency(store: Path) -> dict[str, Any]:
-    """CartPole: per rule and seed, pref_acc after each round of 50 labels, and the labels needed for 0.95."""
+def label_efficiency(store: Path, per_round: int = 50, max_labels: int = MAX_LABELS,
+                     curve_labels: int = CURVE_LABELS) -> dict[str, Any]:
+    """CartPole: per rule and seed, pref_acc after each round of ``per_round`` labels, and the labels needed for
+    0.95 (each run goes on to ``curve_labels`` for the curve, and at most to ``max_labels``)."""
     def until(rows: list[Any]) -> bool:
         last = rows[-1]
-        return last.labels >= MAX_LABELS or (last.labels >= CURVE_LABELS and any(r.pref_acc >= TARGET_ACC
+        return last.labels >= max_labels or (last.labels >= curve_labels and any(r.pref_acc >= TARGET_ACC
                                                                                   for r in rows))
 
     runs: dict[str, dict[str, Any]] = {}
@@ -85,7 +89,7 @@ def label_efficiency(store: Path) -> dict[str, Any]:
         for seed in SEEDS:
             started = time.perf_counter()
             rows = run_rounds(ROOT / CARTPOLE_CONFIG, rule, seed, store, until,
-                              {"rounds": MAX_LABELS // 50, "labels_per_round": 50})
+                              {"rounds": max_labels // per_round, "labels_per_round": per_round})
             runs.setdefault(rule, {})[str(seed)] = {
                 "labels_needed": labels_needed(rows), "seconds": time.perf_counter() - started,
                 "curve": [[row["labels"], row["pref_acc"], row["ties_share"]] for row in rows]}
@@ -97,8 +101,8 @@ def label_efficiency(store: Path) -> dict[str, Any]:
         medians[rule] = statistics.median(needed)
     best = min((rule for rule in RULES if rule != "random"), key=lambda rule: medians[rule])
     ratio = medians[best] / medians["random"]
-    return {"config": CARTPOLE_CONFIG, "labels_per_round": 50, "max_labels": MAX_LABELS, "target_pref_acc": TARGET_ACC,
-            "candidate_factor_from_config": True, "seeds": list(SEEDS), "runs": runs,
+    return {"config": CARTPOLE_CONFIG, "labels_per_round": per_round, "max_labels": max_labels,
+            "target_pref_acc": TARGET_ACC, "seeds": list(SEEDS), "runs": runs,
             "median_labels_needed": medians, "best_rule": best, "best_over_random": ratio,
             "targets": {"best_over_random_le_0.8": ratio <= 0.8}}
 
@@ -187,8 +191,8 @@ def ensemble_cost(repeats: int = 5) -> dict[str, Any]:
             "five_over_one_at_2000": ratio, "targets": {"five_over_one_le_2": ratio <= 2.0}}
 
 
-def label_efficiency_figure(section: dict[str, Any]) -> None:
-    """Median held-out pref_acc against labels, one line per rule, as ``docs/online-label-efficiency.png``."""
+def label_efficiency_figure(section: dict[str, Any], path: Path) -> None:
+    """Median held-out pref_acc against labels, one line per rule, as a PNG at ``path``."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -204,9 +208,9 @@ def label_efficiency_figure(section: dict[str, Any]) -> None:
     axis.axhline(TARGET_ACC, color="grey", linestyle="--", linewidth=1)
     axis.set_xlabel("labels")
     axis.set_ylabel("held-out pref_acc (median of 5 seeds)")
-    axis.set_title("CartPole: label efficiency of the selection rules")
+    axis.set_title(f"CartPole: selection rules, {section['labels_per_round']} labels a round")
     axis.legend(fontsize=8)
-    figure.savefig(FIGURE, dpi=120)
+    figure.savefig(path, dpi=120)
     plt.close(figure)
 
 
@@ -214,18 +218,21 @@ def main(argv: list[str] | None = None) -> int:
     """Run the chosen parts and merge each one's section into the results file."""
     argv = sys.argv[1:] if argv is None else argv
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--only", choices=("label_efficiency", "mnist", "ppo", "ensemble_cost"), action="append")
+    parser.add_argument("--only", action="append",
+                        choices=("label_efficiency", "label_efficiency_fine", "mnist", "ppo", "ensemble_cost"))
     parser.add_argument("--results", default=str(RESULTS_PATH), help="results file to merge the sections into")
     args = parser.parse_args(argv)
-    parts = args.only or ["ensemble_cost", "label_efficiency", "mnist", "ppo"]
+    parts = args.only or ["ensemble_cost", "label_efficiency", "label_efficiency_fine", "mnist", "ppo"]
     command = command_line("benchmarks.online", argv)
     for part in parts:
         with tempfile.TemporaryDirectory(prefix=f"online-{part}-") as folder:
             store = Path(folder)
-            if part == "label_efficiency":
-                section = label_efficiency(store)
-                label_efficiency_figure(section)
-                section["figure"] = str(FIGURE.relative_to(ROOT))
+            if part.startswith("label_efficiency"):
+                # The issue's benchmark: 50 labels a round. The fine one, 10 a round to 200, shows the first 50.
+                section = label_efficiency(store) if part == "label_efficiency" else \
+                    label_efficiency(store, per_round=10, max_labels=200, curve_labels=100)
+                label_efficiency_figure(section, FIGURES[part])
+                section["figure"] = str(FIGURES[part].relative_to(ROOT))
             elif part == "mnist":
                 section = mnist_efficiency(store)
             elif part == "ppo":

@@ -280,6 +280,71 @@ def _policy_rows() -> tuple[Row, ...]:
     return tuple(rows)
 
 
+ONLINE_RULES = ("random", "uncertainty", "disagreement", "uncertainty_discount_ties", "disagreement_discount_ties")
+
+
+def _labels_needed_detail(rule: str) -> Callable[[dict[str, Any]], str | None]:
+    def detail(section: dict[str, Any]) -> str | None:
+        runs = lookup(section, ("runs", rule))
+        if not isinstance(runs, dict) or not runs:
+            return None
+        return "seeds: " + " / ".join(str(run.get("labels_needed") or "–") for run in runs.values())
+    return detail
+
+
+def _label_efficiency_rows(fine: bool) -> tuple[Row, ...]:
+    rows = [Row(rule, _rule_label(rule), ("median_labels_needed", rule), "{:,.0f}",
+                detail=_labels_needed_detail(rule)) for rule in ONLINE_RULES]
+    if not fine:
+        rows.append(Row("best_over_random", "the best rule's median over `random`'s", ("best_over_random",), "{:.2f}",
+                        Target("<=", 0.8), lambda s: f"best: {s.get('best_rule')}"))
+    return tuple(rows)
+
+
+def _rule_label(rule: str) -> str:
+    """A rule's row label, its name in code type."""
+    name = f"`{rule.removesuffix('_discount_ties')}`" + (" discounting ties" if rule.endswith("_ties") else "")
+    return f"{name}: median labels to held-out pref_acc ≥ 0.95"
+
+
+def _figure(section: dict[str, Any]) -> list[str]:
+    figure = section.get("figure")
+    if not isinstance(figure, str):
+        return []
+    return [f"![median held-out pref_acc against labels, one line per rule]({Path(figure).name})"]
+
+
+def _mnist_online_tables(section: dict[str, Any]) -> list[str]:
+    medians = section.get("median_pref_acc")
+    budgets = section.get("budgets") or []
+    if not isinstance(medians, dict):
+        return []
+    rows = [[f"`{rule}`", *(_cell(lookup(medians, (rule, str(b))), "{:.3f}") for b in budgets)]
+            for rule in medians]
+    return ["Median held-out pref_acc over the seeds, by labels:", "",
+            *table(["rule", *(f"{b:,} labels" for b in budgets)], rows, "l" + "r" * len(budgets))]
+
+
+def _ensemble_tables(section: dict[str, Any]) -> list[str]:
+    cases = section.get("cases")
+    if not isinstance(cases, dict):
+        return []
+    rows = [[f"{int(labels):,}", _cell(case.get("one_tree_seconds"), "{:.2f} s"),
+             _cell(case.get("five_trees_seconds"), "{:.2f} s"), _cell(case.get("five_over_one"), "{:.2f}×"),
+             _cell(case.get("six_trees_seconds"), "{:.2f} s"), _cell(case.get("six_over_one"), "{:.2f}×")]
+            for labels, case in cases.items()]
+    return table(["labels", "1 tree", "5 trees", "5 over 1", "6 trees", "6 over 1"], rows, "rrrrrr")
+
+
+def _online_ppo_tables(section: dict[str, Any]) -> list[str]:
+    calls = section.get("calls")
+    if not isinstance(calls, dict):
+        return []
+    rows = [[seed, str(call.get("labels")), _cell(call.get("final_true_return"), "{:.1f}"),
+             _cell(call.get("seconds"), "{:.0f} s")] for seed, call in calls.items()]
+    return table(["seed", "labels", "final true return", "call"], rows, "rrrr")
+
+
 VIEWS: tuple[View, ...] = (
     View(
         "cartpole_fit", "CartPole paper config, end to end",
@@ -456,6 +521,58 @@ VIEWS: tuple[View, ...] = (
         ),
     ),
 )
+VIEWS = (*VIEWS,
+    View(
+        "online_label_efficiency", "Online loop: label efficiency on CartPole",
+        "`ddt-lightning online` with `configs/online_cartpole.yaml` and no policy (the data module's random "
+        "trajectories as the pool), 50 labels a round up to 2,000, 5 seeds per rule; each round refits the depth-2 "
+        "tree, warm-started, for 300 full-batch steps. Labels needed: the first round whose held-out pref_acc on "
+        "the 1,000 test pairs is ≥ 0.95. Round 0 chooses at random for every rule, so 50 is the least any rule can "
+        "need.",
+        "python -m benchmarks.online --only label_efficiency",
+        rows=_label_efficiency_rows(fine=False), tables=_figure,
+    ),
+    View(
+        "online_label_efficiency_fine", "Online loop: label efficiency on CartPole, 10 labels a round",
+        "The same runs with 10 labels a round up to 200: what happens below the 50 labels of the first round "
+        "above. Not a target of its own.",
+        "python -m benchmarks.online --only label_efficiency_fine",
+        rows=_label_efficiency_rows(fine=True), tables=_figure,
+    ),
+    View(
+        "online_mnist", "Online loop: label efficiency on MNIST 0–9",
+        "`configs/online_mnist.yaml`: the ten-digit gridworld, a depth-4 tree, the data module's 1,000 training "
+        "trajectories as the pool, 250 labels a round, 5 seeds per rule; held-out pref_acc on its 500 test pairs. "
+        "No threshold.",
+        "python -m benchmarks.online --only mnist",
+        tables=_mnist_online_tables,
+    ),
+    View(
+        "online_ppo", "Online loop with PPO on CartPole",
+        "`ddt-lightning online --config configs/online_cartpole.yaml --seed S` for S = 0, 1, 2, each in a fresh "
+        "process: 4 rounds, 600 labels (300, then 100 a round from the current policy's trajectories), 25,000 PPO "
+        "steps a round continued across rounds. The final policy's mean true return over 20 deterministic episodes "
+        "(of 200).",
+        "python -m benchmarks.online --only ppo",
+        rows=(
+            Row("median_return", "median of the final policies' mean true return", ("median_final_true_return",),
+                "{:.1f}", Target(">=", 190.0)),
+            Row("max_call_seconds", "the longest call", ("max_call_seconds",), "{:.0f} s", Target("<", 1200.0, " s")),
+            Row("max_labels", "labels in the call with the most", ("max_labels",), "{:.0f}", Target("<=", 600.0)),
+        ),
+        tables=_online_ppo_tables,
+    ),
+    View(
+        "online_ensemble_cost", "Online loop: the batched ensemble's cost",
+        "`fit_ensemble` of K trees as one batched model against one tree, with the same code and settings (300 "
+        "full-batch Adam steps, depth 2, one torch thread), on CartPole labels; sizes alternate, median of 5. "
+        "`disagreement` fits 6: the round's tree and 5 bootstrap trees.",
+        "python -m benchmarks.online --only ensemble_cost",
+        rows=(Row("five_over_one", "5 trees over one tree, 2,000 labels", ("five_over_one_at_2000",), "{:.2f}×",
+                  Target("<=", 2.0, "×")),),
+        tables=_ensemble_tables,
+    ),
+)
 VIEWS_BY_NAME = {view.name: view for view in VIEWS}
 
 # The README's table: (section, row key, label in the README).
@@ -473,6 +590,9 @@ HEADLINES: tuple[tuple[str, str, str], ...] = (
     ("policy_cartpole", "side_soft_over_true", "CartPole side start: soft-reward policy over the true-reward one"),
     ("policy_cartpole", "side_hard_over_true", "CartPole side start: hard-reward policy over the true-reward one"),
     ("policy_mnist", "soft", "MNIST: plans on the learned reward, % of optimal value"),
+    ("online_label_efficiency", "best_over_random", "Online CartPole: labels to 0.95, best rule over random"),
+    ("online_ppo", "median_return", "Online CartPole with PPO, ≤ 600 labels: final true return (of 200)"),
+    ("online_ensemble_cost", "five_over_one", "Online: fitting 5 trees together over one tree (2,000 labels)"),
 )
 
 

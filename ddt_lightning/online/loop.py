@@ -122,6 +122,9 @@ class OnlineLoop:
         self.data: PreferenceDataModule = build_object(self.data_config, PreferenceDataModule, "data")
         self.data.setup("fit")
         self.selector: QuerySelector = build_object(config.selection, QuerySelector, "selection")
+        require(config.policy.reward == "tree" or self.selector.ensemble_size >= 2, "policy.reward",
+                "tree unless the selection rule fits bootstrap trees (DisagreementSelection)",
+                config.policy.reward)
         self.labeller: Labeller = build_object(with_seed(config.labeller, config.seed, Labeller), Labeller,
                                                "labeller")
         self.fit = FitSettings(**config.fit)

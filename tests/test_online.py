@@ -240,7 +240,6 @@ def test_a_round_refits_with_fit_alone_and_its_checkpoint_is_a_reward(tmp_path):
     (round_file,) = (tmp_path / "online").glob("*/round_000.npz")
     from ddt_lightning.cli import cli_main
     from ddt_lightning.data import NpzPreferenceDataModule
-    from ddt_lightning.online.loop import write_reward_checkpoint  # noqa: F401 - the writer under test
     from ddt_lightning.reward import load_reward
 
     data = NpzPreferenceDataModule(str(round_file))

@@ -17,9 +17,6 @@ from ddt_lightning.checks import ConfigError
 if TYPE_CHECKING:
     from ddt_lightning.online.config import OnlineConfig
 
-INTERRUPTED = 130  # the shell's status of a process stopped by Ctrl-C
-
-
 def build_parser() -> argparse.ArgumentParser:
     """The command's arguments; each one, when given, replaces the config's value."""
     parser = argparse.ArgumentParser(prog="ddt-lightning online", description=__doc__.splitlines()[0])
@@ -63,11 +60,10 @@ def main(argv: list[str]) -> int:
 
 def run(config: OnlineConfig, resume: str | None) -> int:
     """Open (or resume) the parent run and run the rounds; Ctrl-C marks it KILLED and says how to go on."""
-    from ddt_lightning.interrupt import DeferredInterrupt
     from ddt_lightning.online.loop import OnlineLoop, results, round_line, summary_table
     from ddt_lightning.online.runs import DEFAULT_EXPERIMENT, create_parent, resume_parent, set_folder
     from ddt_lightning.policy.console import Progress
-    from ddt_lightning.policy.runs import close_run
+    from ddt_lightning.policy.runs import close_run, run_under_parent
     from ddt_lightning.policy.sb3_outputs import retry_locked
     from ddt_lightning.tracking import check_tracking_server, resolve_tracking_uri
 
@@ -86,25 +82,19 @@ def run(config: OnlineConfig, resume: str | None) -> int:
         folder = Path(config.out_dir) / parent.run_id
         folder.mkdir(parents=True, exist_ok=True)
         set_folder(parent, folder)
-    try:
-        with DeferredInterrupt() as interrupt:
-            loop.attach(parent, folder)
-            done = loop.finished_round() + 1
-            progress = Progress(config.rounds, done, desc="online", unit="round")
-            try:
-                rows = loop.run(interrupt, lambda row: progress(round_line(row)))
-            finally:
-                progress.close()
-            retry_locked(lambda: parent.client.log_dict(parent.run_id, results(rows), "online/results.json"))
-    except KeyboardInterrupt:
-        close_run(parent.client, parent.run_id, "KILLED")
-        print(f"interrupted: no answered label is lost; add --resume {parent.run_id} to the same command to go on "
-              "after the last finished round", file=sys.stderr)
-        return INTERRUPTED
-    except BaseException:
-        close_run(parent.client, parent.run_id, "FAILED")
-        raise
-    print(summary_table(rows))
-    print(f"parent run {parent.run_id} (experiment {parent.experiment}); round files in {folder}")
-    close_run(parent.client, parent.run_id, "FINISHED")
-    return 0
+    loop.attach(parent, folder)
+
+    def rounds(interrupt: DeferredInterrupt) -> int:
+        progress = Progress(config.rounds, loop.finished_round() + 1, desc="online", unit="round")
+        try:
+            rows = loop.run(interrupt, lambda row: progress(round_line(row)))
+        finally:
+            progress.close()
+        retry_locked(lambda: parent.client.log_dict(parent.run_id, results(rows), "online/results.json"))
+        print(summary_table(rows))
+        print(f"parent run {parent.run_id} (experiment {parent.experiment}); round files in {folder}")
+        close_run(parent.client, parent.run_id, "FINISHED")
+        return 0
+
+    return run_under_parent(parent, rounds, f"interrupted: no answered label is lost; add --resume {parent.run_id} "
+                            "to the same command to go on after the last finished round")

@@ -11,14 +11,12 @@ import time
 from pathlib import Path
 from typing import Any
 
-import mlflow.artifacts
 from mlflow.entities import Metric
-from mlflow.exceptions import MlflowException
 from mlflow.tracking import MlflowClient
 
-from ddt_lightning.checks import ConfigError, require
+from ddt_lightning.checks import require
 from ddt_lightning.policy.runs import (
-    PARENT_TAG, Parent, setting_differences, close_run, log_metrics, log_params, new_run,
+    PARENT_TAG, Parent, close_run, log_metrics, log_params, new_run, parent_to_resume,
 )
 from ddt_lightning.policy.sb3_outputs import retry_locked
 
@@ -47,19 +45,10 @@ def set_folder(parent: Parent, folder: Path) -> None:
 
 def resume_parent(tracking_uri: str, run_id: str, settings: dict[str, Any]) -> tuple[Parent, Path]:
     """The parent run ``run_id`` and its round folder, once its settings are checked to be this call's."""
-    client = MlflowClient(tracking_uri=tracking_uri)
-    try:
-        run = client.get_run(run_id)
-    except MlflowException:
-        raise ConfigError(f"--resume must be the run id of an online parent run in {tracking_uri} "
-                          f"but got {run_id!r}.") from None
-    require(run.data.tags.get(ROLE_TAG) == "parent", "--resume", "the run id of an online parent run", run_id)
-    stored = mlflow.artifacts.load_dict(f"{run.info.artifact_uri}/{SETTINGS_ARTIFACT}")
-    differences = setting_differences(stored, settings)
-    require(not differences, "--resume", f"a parent run with these settings ({'; '.join(differences)} differ)",
-            run_id)
+    run = parent_to_resume(tracking_uri, run_id, ROLE_TAG, "online", SETTINGS_ARTIFACT, settings)
     folder = Path(run.data.tags.get(FOLDER_TAG, ""))
     require(folder.is_dir(), "--resume", f"a parent run whose round folder is still there ({folder})", run_id)
+    client = MlflowClient(tracking_uri=tracking_uri)
     retry_locked(lambda: client.update_run(run_id, status="RUNNING"))
     return Parent(run_id, client.get_experiment(run.info.experiment_id).name, tracking_uri), folder
 

@@ -3,7 +3,6 @@ the figures and, from the side start, the misalignment check."""
 
 from __future__ import annotations
 
-import sys
 import tempfile
 from pathlib import Path
 from typing import Any
@@ -18,12 +17,12 @@ from ddt_lightning.policy.launcher import run_jobs
 from ddt_lightning.policy.results import RunResult, aggregate, aggregate_metrics, soft_beats_hard, summary_table
 from ddt_lightning.policy.runs import (
     Parent, close_run, create_parent, experiment_name, finished_results, log_results, resume_parent, reward_tags,
+    run_under_parent,
 )
 from ddt_lightning.policy.training import RunJob, evaluate_random
 from ddt_lightning.reward import LearnedReward
 
 MISALIGNMENT_ARTIFACT = "policy/misalignment.md"
-INTERRUPTED = 130  # the shell's status of a process stopped by Ctrl-C
 
 
 def call_settings(config: PPOConfig, reward: LearnedReward) -> dict[str, Any]:
@@ -87,17 +86,10 @@ def run_ppo(config: PPOConfig, reward: LearnedReward, mlp: LearnedReward | None,
     if mlp is not None:
         boxes["mlp"], sources["mlp"] = training_box(mlp.data_module()), mlp.source
     parent = open_parent(config, reward, mlp, tracking_uri, resume)
-    try:
-        with DeferredInterrupt() as interrupt:
-            return _run_under(parent, config, reward, mlp, sources, boxes, verbose, interrupt)
-    except KeyboardInterrupt:
-        close_run(parent.client, parent.run_id, "KILLED")
-        print(f"interrupted: unfinished runs are marked KILLED; add --resume {parent.run_id} to the same command "
-              "to finish them", file=sys.stderr)
-        return INTERRUPTED
-    except BaseException:
-        close_run(parent.client, parent.run_id, "FAILED")
-        raise
+    return run_under_parent(
+        parent, lambda interrupt: _run_under(parent, config, reward, mlp, sources, boxes, verbose, interrupt),
+        f"interrupted: unfinished runs are marked KILLED; add --resume {parent.run_id} to the same command to finish "
+        "them")
 
 
 def _run_under(parent: Parent, config: PPOConfig, reward: LearnedReward, mlp: LearnedReward | None,

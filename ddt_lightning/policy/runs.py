@@ -9,7 +9,9 @@ All writes here come from the launcher process; workers write only their learnin
 from __future__ import annotations
 
 import json
+import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -20,6 +22,7 @@ from mlflow.exceptions import MlflowException
 from mlflow.tracking import MlflowClient
 
 from ddt_lightning.checks import ConfigError, require
+from ddt_lightning.interrupt import DeferredInterrupt
 from ddt_lightning.policy.sb3_outputs import retry_locked
 from ddt_lightning.policy.results import RunResult
 
@@ -34,6 +37,7 @@ SETTINGS_ARTIFACT = "policy/settings.json"
 RESULTS_ARTIFACT = "policy/results.json"
 RESULT_ARTIFACT = "policy/result.json"
 DEFAULT_EXPERIMENT = "policy"
+INTERRUPTED = 130  # the shell's status of a process stopped by Ctrl-C
 
 
 @dataclass(frozen=True)
@@ -112,15 +116,46 @@ def setting_differences(stored: Any, current: Any, prefix: str = "") -> list[str
     return [] if stored == current else [f"{prefix.rstrip('.')} ({stored!r} there, {current!r} here)"]
 
 
-def resume_parent(tracking_uri: str, run_id: str, settings: dict[str, Any], tags: dict[str, str]) -> Parent:
-    """The parent run ``run_id`` to resume, once its reward and settings are checked to be this call's."""
+def parent_to_resume(tracking_uri: str, run_id: str, role_tag: str, command: str,
+                     settings_artifact: str, settings: dict[str, Any]) -> Run:
+    """The ``--resume`` run: a parent run of ``command`` (its ``role_tag`` is ``parent``) with these settings.
+
+    Raises:
+        ConfigError: for a run the store does not hold, another command's run, or other settings.
+    """
     client = MlflowClient(tracking_uri=tracking_uri)
     try:
         run = client.get_run(run_id)
     except MlflowException:
-        raise ConfigError(f"--resume must be the run id of a policy parent run in {tracking_uri} "
+        raise ConfigError(f"--resume must be the run id of a {command} parent run in {tracking_uri} "
                           f"but got {run_id!r}.") from None
-    require(run.data.tags.get(ROLE_TAG) == "parent", "--resume", "the run id of a policy parent run", run_id)
+    require(run.data.tags.get(role_tag) == "parent", "--resume", f"the run id of a {command} parent run", run_id)
+    stored = mlflow.artifacts.load_dict(f"{run.info.artifact_uri}/{settings_artifact}")
+    differences = setting_differences(stored, settings)
+    require(not differences, "--resume", f"a parent run with these settings ({'; '.join(differences)} differ)",
+            run_id)
+    return run
+
+
+def run_under_parent(parent: Parent, body: Callable[[DeferredInterrupt], int], interrupted: str) -> int:
+    """``body(interrupt)``'s status, the parent run ended KILLED on Ctrl-C (printing ``interrupted``, status 130)
+    or FAILED on an error; ``body`` ends it FINISHED itself."""
+    try:
+        with DeferredInterrupt() as interrupt:
+            return body(interrupt)
+    except KeyboardInterrupt:
+        close_run(parent.client, parent.run_id, "KILLED")
+        print(interrupted, file=sys.stderr)
+        return INTERRUPTED
+    except BaseException:
+        close_run(parent.client, parent.run_id, "FAILED")
+        raise
+
+
+def resume_parent(tracking_uri: str, run_id: str, settings: dict[str, Any], tags: dict[str, str]) -> Parent:
+    """The parent run ``run_id`` to resume, once its reward and settings are checked to be this call's."""
+    client = MlflowClient(tracking_uri=tracking_uri)
+    run = parent_to_resume(tracking_uri, run_id, ROLE_TAG, "policy", SETTINGS_ARTIFACT, settings)
     for tag, value in tags.items():
         stored = run.data.tags.get(tag, "")
         # A resume may add the mlp variant to a call that had none.
@@ -128,10 +163,6 @@ def resume_parent(tracking_uri: str, run_id: str, settings: dict[str, Any], tags
             continue
         require(stored == value, "--resume", f"a parent run of this reward ({tag} {stored!r} there, {value!r} here)",
                 run_id)
-    stored_settings = mlflow.artifacts.load_dict(f"{run.info.artifact_uri}/{SETTINGS_ARTIFACT}")
-    differences = setting_differences(stored_settings, settings)
-    require(not differences, "--resume", f"a parent run with these settings ({'; '.join(differences)} differ)",
-            run_id)
     for tag, value in tags.items():
         if tag not in run.data.tags:
             retry_locked(lambda tag=tag, value=value: client.set_tag(run_id, tag, value))

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import torch
 
 from ddt_lightning.checks import require, require_choice, require_fraction, require_int_at_least
@@ -118,43 +120,62 @@ def sample_preference_pairs(
     )
     require(snippet_returns is not None, "true_rewards", "known to label generated pairs", None)
 
-    chosen_keys = torch.empty(0, dtype=torch.long)
-    chosen_first = torch.empty(0, dtype=torch.long)  # orientation matters for the label
-    chosen_labels = torch.empty(0)
+    def label(first: torch.Tensor, second: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        labels = label_preferences(snippet_returns[first], snippet_returns[second], temperature, flip_rate, generator)
+        keep = snippet_returns[first] != snippet_returns[second] if ties == "drop" else torch.ones_like(first).bool()
+        return keep, labels
+
+    sides, labels = draw_distinct_pairs(num_snippets, num_pairs, generator, label)
+    require(
+        sides.shape[0] == num_pairs, f"num_{split_name}_pairs",
+        f"<= the {sides.shape[0]} distinct non-tied snippet pairs found in the {split_name} split "
+        "(lower it, or set ties: half)", num_pairs,
+    )
+    return PreferencePairs(
+        trajectory=snippet_trajectory[sides],
+        start=snippet_start[sides],
+        length=snippet_len[sides],
+        labels=labels,
+    )
+
+
+Labelling = Callable[[torch.Tensor, torch.Tensor], tuple[torch.Tensor, torch.Tensor]]
+
+
+def draw_distinct_pairs(num_snippets: int, num_pairs: int, generator: torch.Generator | None,
+                        label: Labelling | None = None) -> tuple[torch.Tensor, torch.Tensor | None]:
+    """Up to ``num_pairs`` distinct unordered pairs of two different snippets, drawn uniformly: ``sides [P, 2]``.
+
+    Draws go on until ``num_pairs`` are found or :data:`_MAX_SAMPLING_ROUNDS` rounds pass. ``label(first,
+    second)``, called on each draw (it may draw from ``generator`` too), returns which pairs to keep and their labels
+    ``[P]``; without it every pair is kept and the labels are ``None``.
+    """
+    keys = torch.empty(0, dtype=torch.long)
+    first_side = torch.empty(0, dtype=torch.long)  # orientation matters for the label
+    labels = torch.empty(0)
     for _ in range(_MAX_SAMPLING_ROUNDS):
-        wanted = num_pairs - chosen_keys.numel()
+        wanted = num_pairs - keys.numel()
         if wanted <= 0:
             break
         draws = max(2 * wanted, 64)
         first = torch.randint(num_snippets, (draws,), generator=generator)
         second = torch.randint(num_snippets, (draws,), generator=generator)
         keep = first != second
-        labels = label_preferences(
-            snippet_returns[first], snippet_returns[second], temperature, flip_rate, generator
-        )
-        if ties == "drop":
-            keep &= snippet_returns[first] != snippet_returns[second]
-        first, second, labels = first[keep], second[keep], labels[keep]
+        drawn_labels = None
+        if label is not None:
+            labelled_keep, drawn_labels = label(first, second)
+            keep &= labelled_keep
+        first, second = first[keep], second[keep]
         # Unordered pair key, so (a, b) and (b, a) count as one pair.
-        keys = torch.minimum(first, second) * num_snippets + torch.maximum(first, second)
-        new = first_occurrences(torch.cat((chosen_keys, keys)))[chosen_keys.numel():]
-        chosen_keys = torch.cat((chosen_keys, keys[new]))[:num_pairs]
-        chosen_first = torch.cat((chosen_first, first[new]))[:num_pairs]
-        chosen_labels = torch.cat((chosen_labels, labels[new]))[:num_pairs]
-    require(
-        chosen_keys.numel() == num_pairs, f"num_{split_name}_pairs",
-        f"<= the {chosen_keys.numel()} distinct non-tied snippet pairs found in the {split_name} split "
-        "(lower it, or set ties: half)", num_pairs,
-    )
-    low, high = chosen_keys // num_snippets, chosen_keys % num_snippets
-    second_side = torch.where(chosen_first == low, high, low)
-    sides = torch.stack((chosen_first, second_side), dim=1)
-    return PreferencePairs(
-        trajectory=snippet_trajectory[sides],
-        start=snippet_start[sides],
-        length=snippet_len[sides],
-        labels=chosen_labels,
-    )
+        new_keys = torch.minimum(first, second) * num_snippets + torch.maximum(first, second)
+        new = first_occurrences(torch.cat((keys, new_keys)))[keys.numel():]
+        keys = torch.cat((keys, new_keys[new]))[:num_pairs]
+        first_side = torch.cat((first_side, first[new]))[:num_pairs]
+        if drawn_labels is not None:
+            labels = torch.cat((labels, drawn_labels[keep][new]))[:num_pairs]
+    low, high = keys // num_snippets, keys % num_snippets
+    sides = torch.stack((first_side, torch.where(first_side == low, high, low)), dim=1)
+    return sides, labels if label is not None else None
 
 
 def first_occurrences(keys: torch.Tensor) -> torch.Tensor:

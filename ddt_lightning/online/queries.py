@@ -7,11 +7,9 @@ from dataclasses import dataclass
 import torch
 
 from ddt_lightning.checks import require
-from ddt_lightning.data.pairs import count_distinct_pairs, first_occurrences, snippet_table
+from ddt_lightning.data.pairs import count_distinct_pairs, draw_distinct_pairs, snippet_table
 from ddt_lightning.data.trajectories import PreferencePairs, TrajectorySet
 
-# Rejection rounds of drawing distinct pairs before concluding that too few exist.
-_MAX_DRAWS = 50
 
 
 @dataclass(frozen=True)
@@ -67,23 +65,7 @@ def propose_pairs(trajectories: TrajectorySet, trajectory_ids: torch.Tensor, num
     available = count_distinct_pairs(trajectories.lengths[trajectory_ids], snippet_length)
     require(num_pairs <= available, "the candidates (label budget x candidate_factor)",
             f"<= the {available} distinct snippet pairs of the pool", num_pairs)
-    keys = torch.empty(0, dtype=torch.long)
-    first_side = torch.empty(0, dtype=torch.long)
-    for _ in range(_MAX_DRAWS):
-        wanted = num_pairs - first_side.numel()
-        if wanted <= 0:
-            break
-        draws = max(2 * wanted, 64)
-        first = torch.randint(num_snippets, (draws,), generator=generator)
-        second = torch.randint(num_snippets, (draws,), generator=generator)
-        first, second = first[first != second], second[first != second]
-        new_keys = torch.minimum(first, second) * num_snippets + torch.maximum(first, second)
-        new = first_occurrences(torch.cat((keys, new_keys)))[keys.numel():]
-        keys = torch.cat((keys, new_keys[new]))
-        first_side = torch.cat((first_side, first[new]))
-    keys, first_side = keys[:num_pairs], first_side[:num_pairs]
-    require(first_side.numel() == num_pairs, "the candidates (label budget x candidate_factor)",
-            f"<= the {first_side.numel()} distinct pairs found", num_pairs)
-    low, high = keys // num_snippets, keys % num_snippets
-    sides = torch.stack((first_side, torch.where(first_side == low, high, low)), dim=1)
+    sides, _ = draw_distinct_pairs(num_snippets, num_pairs, generator)
+    require(sides.shape[0] == num_pairs, "the candidates (label budget x candidate_factor)",
+            f"<= the {sides.shape[0]} distinct pairs found", num_pairs)
     return Queries(snippet_trajectory[sides], snippet_start[sides], snippet_length_[sides])

@@ -292,3 +292,25 @@ def test_a_bad_input_is_one_line_and_exit_2(flags, changes, message, tmp_path, c
     assert main(["--config", str(config), *flags]) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and err.startswith("error: ") and message in err
+
+
+def test_the_ensemble_mean_reward_is_the_bootstrap_members_mean_plus_alpha_std():
+    from ddt_lightning.online.policy import EnsembleMeanReward
+
+    ensemble = TreeEnsemble(SoftDecisionTree(2, depth=2), 4, torch.Generator().manual_seed(0))
+    states = torch.randn(7, 2)
+    members = torch.stack([ensemble.member(k)(states) for k in range(1, 4)]).detach()
+    expected = members.mean(0) + 0.5 * members.std(0, unbiased=False)
+    torch.testing.assert_close(EnsembleMeanReward(ensemble, 0.5)(states).detach(), expected)
+
+
+def test_selection_flag_keeps_the_configs_settings_of_the_same_rule_and_defaults_another(tmp_path):
+    from ddt_lightning.online.config import load_online_config
+
+    config = tiny_online_config(tmp_path, selection={"class_path": "ddt_lightning.online.DisagreementSelection",
+                                                     "init_args": {"ensemble_size": 3, "discount_ties": True}})
+    same = load_online_config(config, selection="disagreement")
+    assert same.selection["init_args"] == {"ensemble_size": 3, "discount_ties": True}
+    other = load_online_config(config, selection="uncertainty", labels_per_round=7, seed=4)
+    assert other.selection == {"class_path": "ddt_lightning.online.UncertaintySelection", "init_args": {}}
+    assert (other.budgets(), other.seed) == ([7, 7], 4)

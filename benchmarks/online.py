@@ -178,7 +178,7 @@ def ensemble_cost(repeats: int = 5) -> dict[str, Any]:
         for repeat in range(repeats):
             for size in (1, 5, 6) if repeat % 2 == 0 else (6, 5, 1):
                 generator = torch.Generator().manual_seed(repeat)
-                ensemble = TreeEnsemble(template, size, generator)
+                ensemble = TreeEnsemble(template, size, seed=repeat)
                 times[size].append(fit_ensemble(ensemble, batch, bootstrap_weights(labels, size, generator),
                                                 settings)["seconds"])
         one = statistics.median(times[1])

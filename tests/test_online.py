@@ -94,7 +94,7 @@ def test_the_ensemble_computes_what_k_separate_trees_with_the_same_weights_compu
         torch.testing.assert_close(ensemble.member(k)(states), tree(states), rtol=0, atol=0)
 
 
-def test_the_ensemble_loss_is_the_mean_of_each_members_weighted_loss(tiny_cartpole):
+def test_the_ensemble_loss_is_the_sum_of_each_members_weighted_loss(tiny_cartpole):
     data = tiny_cartpole.data()
     data.setup("fit")
     pairs = data.split_pairs("train")
@@ -105,14 +105,14 @@ def test_the_ensemble_loss_is_the_mean_of_each_members_weighted_loss(tiny_cartpo
     direct = PairBatches(data.trajectories, pairs)[torch.arange(len(pairs))]
     assert torch.equal(batch["states"][batch["index"]], direct["states"])
     assert batch["states"].shape[0] == torch.unique(batch["states"], dim=0).shape[0] < batch["index"].numel()
-    ensemble = TreeEnsemble(SoftDecisionTree(2, depth=2), 3, torch.Generator().manual_seed(0))
+    ensemble = TreeEnsemble(SoftDecisionTree(2, depth=2), 3, seed=0)
     weights = bootstrap_weights(batch["labels"].shape[0], 3, torch.Generator().manual_seed(1))
     assert torch.equal(weights[0], torch.ones(60)) and weights[1:].sum(1).tolist() == [60.0, 60.0]
     per_member = []
     for k in range(3):
         returns = snippet_returns(ensemble.member(k)(batch["states"])[batch["index"]], batch["mask"])
         per_member.append(bradley_terry_loss(returns[:, 0], returns[:, 1], batch["labels"], weights[k]))
-    torch.testing.assert_close(ensemble_loss(ensemble, batch, weights), torch.stack(per_member).mean())
+    torch.testing.assert_close(ensemble_loss(ensemble, batch, weights), torch.stack(per_member).sum())
 
 
 # --- schedules, candidates and labels ---------------------------------------------------------------------------
@@ -297,7 +297,7 @@ def test_a_bad_input_is_one_line_and_exit_2(flags, changes, message, tmp_path, c
 def test_the_ensemble_mean_reward_is_the_bootstrap_members_mean_plus_alpha_std():
     from ddt_lightning.online.policy import EnsembleMeanReward
 
-    ensemble = TreeEnsemble(SoftDecisionTree(2, depth=2), 4, torch.Generator().manual_seed(0))
+    ensemble = TreeEnsemble(SoftDecisionTree(2, depth=2), 4, seed=0)
     states = torch.randn(7, 2)
     members = torch.stack([ensemble.member(k)(states) for k in range(1, 4)]).detach()
     expected = members.mean(0) + 0.5 * members.std(0, unbiased=False)
@@ -314,3 +314,61 @@ def test_selection_flag_keeps_the_configs_settings_of_the_same_rule_and_defaults
     other = load_online_config(config, selection="uncertainty", labels_per_round=7, seed=4)
     assert other.selection == {"class_path": "ddt_lightning.online.UncertaintySelection", "init_args": {}}
     assert (other.budgets(), other.seed) == ([7, 7], 4)
+
+
+def test_member_zero_fits_alike_alone_and_beside_five_bootstrap_trees_weight_decay_included(tiny_cartpole):
+    from ddt_lightning.online.fitting import FitSettings, fit_ensemble
+
+    data = tiny_cartpole.data()
+    data.setup("fit")
+    batch = pair_batch(data.trajectories, data.split_pairs("train"))
+    template = SoftDecisionTree(2, depth=2, learn_beta=True)
+    alone, beside = TreeEnsemble(template, 1, seed=3), TreeEnsemble(template, 6, seed=3)
+    assert torch.equal(alone.weight[0], beside.weight[0]) and torch.equal(alone.leaf_logits[0], beside.leaf_logits[0])
+    settings = FitSettings(steps=50, lr=0.05, weight_decay=0.01)
+    fit_ensemble(alone, batch, bootstrap_weights(60, 1, torch.Generator().manual_seed(0)), settings)
+    fit_ensemble(beside, batch, bootstrap_weights(60, 6, torch.Generator().manual_seed(0)), settings)
+    for name in ("weight", "bias", "leaf_logits", "log_beta"):
+        torch.testing.assert_close(getattr(alone, name)[0], getattr(beside, name)[0], rtol=1e-4, atol=1e-5)
+
+
+class CountingLabeller(SyntheticLabeller):
+    """The synthetic labeller, counting its calls."""
+
+    calls = 0
+
+    def label(self, trajectories, queries):
+        """Answer, and count."""
+        type(self).calls += 1
+        return super().label(trajectories, queries)
+
+
+def test_a_stop_after_the_answers_resumes_without_asking_again_and_closes_the_round_run(tmp_path, capsys,
+                                                                                         monkeypatch):
+    from ddt_lightning.online.loop import OnlineLoop
+
+    CountingLabeller.calls = 0
+    refit = OnlineLoop.refit
+
+    def stop_in_round_one(self, round_index):
+        if round_index == 1 and not getattr(OnlineLoop, "stopped", False):
+            OnlineLoop.stopped = True
+            raise KeyboardInterrupt
+        return refit(self, round_index)
+
+    monkeypatch.setattr(OnlineLoop, "refit", stop_in_round_one)
+    monkeypatch.setattr(OnlineLoop, "stopped", False, raising=False)
+    config = tiny_online_config(tmp_path, labeller={"class_path": f"{__name__}.CountingLabeller", "init_args": {}},
+                                policy={"timesteps": 0})
+    assert main(["--config", str(config)]) == 130
+    parent_id = capsys.readouterr().err.split("--resume ")[1].split()[0]
+    assert CountingLabeller.calls == 2
+    assert main(["--config", str(config), "--resume", parent_id]) == 0
+    assert CountingLabeller.calls == 2  # round 1's answers were read back, not asked again
+    client = MlflowClient(f"sqlite:///{tmp_path}/mlflow.db")
+    children = client.search_runs([client.get_run(parent_id).info.experiment_id],
+                                  f"tags.`mlflow.parentRunId` = '{parent_id}'")
+    statuses = sorted((run.data.tags["ddt_online.round"], run.info.status) for run in children)
+    assert statuses == [("0", "FINISHED"), ("1", "FINISHED"), ("1", "KILLED")]
+    (state,) = (tmp_path / "online").glob("*/state.json")
+    assert json.loads(state.read_text())["rows"][-1]["labels"] == 20

@@ -23,10 +23,11 @@ class TreeEnsemble(nn.Module):
         template: the tree whose settings (input size, depth, classes, beta and whether it is learned) every member
             shares; its weights are not used.
         size: the number of members ``K >= 1``.
-        generator: seeds the members' initial weights (each as a fresh ``SoftDecisionTree`` would draw them).
+        seed: seeds the members' initial weights, member ``k`` from ``(seed, k)`` alone, so member 0 starts alike
+            whatever the size (``None``: torch's global generator).
     """
 
-    def __init__(self, template: SoftDecisionTree, size: int, generator: torch.Generator | None = None) -> None:
+    def __init__(self, template: SoftDecisionTree, size: int, seed: int | None = None) -> None:
         super().__init__()
         require_int_at_least(size, "ensemble size", 1)
         self.config = dict(template.init_args)
@@ -34,12 +35,17 @@ class TreeEnsemble(nn.Module):
         self.level_sizes = list(template.level_sizes)
         internal, leaves, classes = template.num_internal, template.num_leaves, template.num_classes
         self.register_buffer("class_values", template.class_values.clone())
-        # nn.Linear's default initialisation, drawn per member: uniform in +-1/sqrt(D).
+        # nn.Linear's default initialisation, uniform in +-1/sqrt(D), and the tree's leaf logits, drawn per member.
         bound = 1 / math.sqrt(self.input_dim)
-        self.weight = nn.Parameter(torch.empty(size, internal, self.input_dim).uniform_(-bound, bound,
-                                                                                        generator=generator))
-        self.bias = nn.Parameter(torch.empty(size, internal).uniform_(-bound, bound, generator=generator))
-        self.leaf_logits = nn.Parameter(0.01 * torch.randn(size, leaves, classes, generator=generator))
+        weights, biases, leaf_logits = [], [], []
+        for k in range(size):
+            generator = None if seed is None else torch.Generator().manual_seed(seed * 1_000_003 + k)
+            weights.append(torch.empty(internal, self.input_dim).uniform_(-bound, bound, generator=generator))
+            biases.append(torch.empty(internal).uniform_(-bound, bound, generator=generator))
+            leaf_logits.append(0.01 * torch.randn(leaves, classes, generator=generator))
+        self.weight = nn.Parameter(torch.stack(weights))
+        self.bias = nn.Parameter(torch.stack(biases))
+        self.leaf_logits = nn.Parameter(torch.stack(leaf_logits))
         log_beta = template.log_beta.detach().clone().expand(size).clone()
         if template.learn_beta:
             self.log_beta = nn.Parameter(log_beta)

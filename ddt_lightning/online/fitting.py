@@ -1,9 +1,9 @@
 """Fitting the round's tree and its bootstrap ensemble together: one batched model, one optimiser, full batches.
 
 Member 0 is the round's reward, fit on every label; members ``1..K`` are fit on bootstrap resamples of the labels
-(as resampling counts, the loss's pair weights). Adam's update is elementwise, so members sharing one optimiser
-train exactly as if each had its own; the loss is the mean of the members' losses, and Adam's scale invariance
-makes that mean train each member as its own loss would.
+(as resampling counts, the loss's pair weights). The loss is the sum of the members' losses, so each member's
+gradient is its own loss's; Adam's update (weight decay included) is elementwise, so members sharing one optimiser
+train exactly as if each had its own.
 """
 
 from __future__ import annotations
@@ -61,18 +61,19 @@ def member_returns(ensemble: TreeEnsemble, batch: dict[str, torch.Tensor], hard:
 
 
 def ensemble_loss(ensemble: TreeEnsemble, batch: dict[str, torch.Tensor], weights: torch.Tensor) -> torch.Tensor:
-    """The mean over members of each member's weighted Bradley-Terry loss (weights ``[K, M]``)."""
+    """The sum over members of each member's weighted Bradley-Terry loss (weights ``[K, M]``)."""
     returns = member_returns(ensemble, batch)
-    # Each member's weights summing to 1/K makes the one weighted mean the mean of the members' weighted means.
-    shares = weights / weights.sum(1, keepdim=True).clamp_min(1e-12) / weights.shape[0]
-    labels = batch["labels"].expand(weights.shape[0], -1)
-    return bradley_terry_loss(returns[..., 0].flatten(), returns[..., 1].flatten(), labels.flatten(),
-                              shares.flatten())
+    members = weights.shape[0]
+    # Each member's weights summing to 1 make the one weighted mean (1/K) times the sum of the members' means.
+    shares = weights / weights.sum(1, keepdim=True).clamp_min(1e-12)
+    labels = batch["labels"].expand(members, -1)
+    return members * bradley_terry_loss(returns[..., 0].flatten(), returns[..., 1].flatten(), labels.flatten(),
+                                        shares.flatten())
 
 
 def fit_ensemble(ensemble: TreeEnsemble, batch: dict[str, torch.Tensor], weights: torch.Tensor,
                  settings: FitSettings) -> dict[str, float]:
-    """Fit every member on the batch with its weights; returns the final loss and the seconds taken."""
+    """Fit every member on the batch with its weights; returns the final loss (member 0's) and the seconds taken."""
     started = time.perf_counter()
     optimizer = torch.optim.Adam(ensemble.parameters(), lr=settings.lr, weight_decay=settings.weight_decay)
     ensemble.train()
@@ -83,5 +84,6 @@ def fit_ensemble(ensemble: TreeEnsemble, batch: dict[str, torch.Tensor], weights
         optimizer.step()
     ensemble.eval()
     with torch.no_grad():
-        final = float(ensemble_loss(ensemble, batch, weights))
+        returns = member_returns(ensemble, batch)[0]
+        final = float(bradley_terry_loss(returns[:, 0], returns[:, 1], batch["labels"], weights[0]))
     return {"loss": final, "seconds": time.perf_counter() - started}

@@ -27,6 +27,10 @@ class Labeller(ABC):
     def label(self, trajectories: TrajectorySet, queries: Queries) -> torch.Tensor:
         """The labels ``[M]`` of ``queries`` over ``trajectories``."""
 
+    def start_round(self, round_index: int) -> None:
+        """Called before a round's ``label``: a labeller that draws at random reseeds here, so that a resumed
+        round's answers are the ones the uninterrupted call would have drawn."""
+
 
 class SyntheticLabeller(Labeller):
     """The true reward's answer: the snippet with the higher true return is preferred (ties: 0.5), at once.
@@ -39,8 +43,12 @@ class SyntheticLabeller(Labeller):
 
     def __init__(self, temperature: float = 0.0, flip_rate: float = 0.0, seed: int = 0) -> None:
         check_preference_settings(temperature, flip_rate, "half")
-        self.temperature, self.flip_rate = temperature, flip_rate
+        self.temperature, self.flip_rate, self.seed = temperature, flip_rate, seed
         self.generator = torch.Generator().manual_seed(seed)
+
+    def start_round(self, round_index: int) -> None:
+        """Draw this round's answers from ``(seed, round)`` alone."""
+        self.generator = torch.Generator().manual_seed(self.seed * 1_000_003 + round_index)
 
     def label(self, trajectories: TrajectorySet, queries: Queries) -> torch.Tensor:
         """Labels from the snippets' true returns."""

@@ -40,6 +40,7 @@ from ddt_lightning.online.labellers import Labeller
 from ddt_lightning.online.pool import append_trajectories
 from ddt_lightning.online.queries import Queries, propose_pairs, unlabelled
 from ddt_lightning.online.runs import create_round, finish_round, log_curves, round_runs
+from ddt_lightning.policy.runs import close_run
 from ddt_lightning.online.selection import Predictions, QuerySelector, RandomSelection
 from ddt_lightning.policy.evaluation import StateBox
 from ddt_lightning.policy.runs import Parent
@@ -122,6 +123,8 @@ class OnlineLoop:
         self.data: PreferenceDataModule = build_object(self.data_config, PreferenceDataModule, "data")
         self.data.setup("fit")
         self.selector: QuerySelector = build_object(config.selection, QuerySelector, "selection")
+        require(config.policy.timesteps == 0 or isinstance(self.data, GymPreferenceDataModule), "policy.timesteps",
+                "0 for data made in no gymnasium env (GymPreferenceDataModule's)", config.policy.timesteps)
         require(config.policy.reward == "tree" or self.selector.ensemble_size >= 2, "policy.reward",
                 "tree unless the selection rule fits bootstrap trees (DisagreementSelection)",
                 config.policy.reward)
@@ -130,8 +133,7 @@ class OnlineLoop:
         self.fit = FitSettings(**config.fit)
         self.budgets = config.budgets()
         self.template = SoftDecisionTree(input_dim=self.data.input_dim, **config.reward_net)
-        self.ensemble = TreeEnsemble(self.template, 1 + self.selector.ensemble_size,
-                                     round_generator(config.seed, 0, 9))
+        self.ensemble = TreeEnsemble(self.template, 1 + self.selector.ensemble_size, seed=config.seed)
         self.snippet_length = int(self._snippet_length())
         self.trajectories: TrajectorySet = self.data.trajectories
         self.split: torch.Tensor = self.data.trajectory_split.clone()
@@ -148,9 +150,12 @@ class OnlineLoop:
         pool = count_distinct_pairs(self.trajectories.lengths[self.split == SPLIT_CODES["train"]], self.snippet_length)
         policy = self.config.policy
         new = count_distinct_pairs(torch.full((policy.trajectories,), policy.horizon), self.snippet_length)
+        # Policy rounds draw from their new trajectories, every one of the policy horizon (the env never ends
+        # early); other rounds draw from the pool, which also holds the pairs labelled before.
         for round_index, budget in enumerate(self.budgets):
-            available = new if round_index > 0 and policy.timesteps > 0 else pool
-            where = "the round's new trajectories" if round_index > 0 and policy.timesteps > 0 else "the pool"
+            from_new = round_index > 0 and policy.timesteps > 0
+            available = new if from_new else pool - (0 if policy.timesteps > 0 else sum(self.budgets[:round_index]))
+            where = "the round's new trajectories" if from_new else "the pool not labelled before"
             require(budget * factor <= available, "the candidates (label budget x candidate_factor)",
                     f"<= the {available} distinct snippet pairs of {where} (round {round_index})", budget * factor)
 
@@ -206,6 +211,9 @@ class OnlineLoop:
             self.rows.append(row)
             state = {"finished": round_index, "rows": [vars(r) for r in self.rows]}
             (self.folder / STATE_FILE).write_text(json.dumps(state, indent=1))
+            # The round's answers are in its round file now.
+            for suffix in (".queries.npz", ".answers.npz"):
+                round_path(self.folder, round_index, suffix).unlink(missing_ok=True)
             on_round(row)
             if until is not None and until(self.rows):
                 break
@@ -214,6 +222,37 @@ class OnlineLoop:
     def run_round(self, round_index: int, interrupt: DeferredInterrupt) -> RoundRow:
         """Collect, propose, select, save, label, refit, evaluate and log one round."""
         started = time.perf_counter()
+        new = self.answers(round_index, interrupt)
+        self.labelled = new if self.labelled is None else concat_pairs(self.labelled, new)
+        interrupt.check()
+        run_id = create_round(self.parent, round_index, {"budget": self.budgets[round_index],
+                                                          "selection": self.config.selection["class_path"]})
+        try:
+            metrics, held_out, true_return, files = self.refit_and_evaluate(round_index, new, interrupt)
+        except KeyboardInterrupt:
+            close_run(self.parent.client, run_id, "KILLED")
+            raise
+        except BaseException:
+            close_run(self.parent.client, run_id, "FAILED")
+            raise
+        finish_round(self.parent, run_id, metrics, files)
+        curves = {"pref_acc": held_out["pref_acc"]}
+        if held_out.get("epic_distance") is not None:
+            curves["epic_distance"] = held_out["epic_distance"]
+        if true_return is not None:
+            curves["true_return"] = true_return
+        log_curves(self.parent, len(self.labelled), curves)
+        return RoundRow(round_index, len(self.labelled), len(new), metrics["labels/ties_share"],
+                        held_out["pref_acc"], held_out["pref_acc_hard"], held_out.get("epic_distance"), true_return,
+                        time.perf_counter() - started)
+
+    def answers(self, round_index: int, interrupt: DeferredInterrupt) -> PreferencePairs:
+        """The round's answered pairs: read back when a stopped call got them already, else chosen (or read back
+        when they were saved), asked, and saved at once."""
+        answers_file = round_path(self.folder, round_index, ".answers.npz")
+        if answers_file.is_file():
+            self.trajectories, new, self.split = load_preferences_npz(answers_file)
+            return new
         pending = round_path(self.folder, round_index, ".queries.npz")
         if pending.is_file():
             self.trajectories, saved, self.split = load_preferences_npz(pending)
@@ -223,13 +262,18 @@ class OnlineLoop:
             placeholder = queries.with_labels(torch.full((len(queries),), 0.5))
             save_preferences_npz(pending, self.trajectories, placeholder, self.split)
         interrupt.check()
+        self.labeller.start_round(round_index)
         labels = self.labeller.label(self.trajectories, queries)
         require(labels.shape == (len(queries),), "the labeller's answer", f"{len(queries)} labels", tuple(labels.shape))
         answered = ~torch.isnan(labels)
         new = queries.select(answered).with_labels(labels[answered])
-        self.labelled = new if self.labelled is None else concat_pairs(self.labelled, new)
-        run_id = create_round(self.parent, round_index, {"budget": self.budgets[round_index],
-                                                          "selection": self.config.selection["class_path"]})
+        # Saved before anything else runs: a call stopped from here on loses no answer.
+        save_preferences_npz(answers_file, self.trajectories, new, self.split)
+        return new
+
+    def refit_and_evaluate(self, round_index: int, new: PreferencePairs, interrupt: DeferredInterrupt
+                           ) -> tuple[dict[str, float], dict[str, float | None], float | None, list[Path]]:
+        """Write the round file, refit, write the checkpoint, evaluate, and train the policy."""
         data_file = round_path(self.folder, round_index, ".npz")
         save_preferences_npz(data_file, self.trajectories, concat_pairs(self.labelled, self.held_out), self.split)
         fit = self.refit(round_index)
@@ -248,23 +292,14 @@ class OnlineLoop:
             true_return = evaluation.true_return_mean
             metrics.update(evaluation.metrics("policy/"))
         torch.save(self.ensemble.state_dict(), round_path(self.folder, round_index, ".ensemble.pt"))
-        finish_round(self.parent, run_id, metrics, [data_file, checkpoint])
-        curves = {"pref_acc": held_out["pref_acc"]}
-        if held_out.get("epic_distance") is not None:
-            curves["epic_distance"] = held_out["epic_distance"]
-        if true_return is not None:
-            curves["true_return"] = true_return
-        log_curves(self.parent, len(self.labelled), curves)
-        pending.unlink(missing_ok=True)
-        return RoundRow(round_index, len(self.labelled), len(new), metrics["labels/ties_share"],
-                        held_out["pref_acc"], held_out["pref_acc_hard"], held_out.get("epic_distance"), true_return,
-                        time.perf_counter() - started)
+        return metrics, held_out, true_return, [data_file, checkpoint]
 
     def choose(self, round_index: int) -> Queries:
         """The round's queries: candidates from its trajectories, ranked by the rule (random while nothing is
         labelled: there is no reward to rank by)."""
         budget = self.budgets[round_index]
         train_ids = torch.nonzero(self.split == SPLIT_CODES["train"]).flatten()
+        new_ids = None
         if round_index > 0 and self.policy is not None:
             episodes = self.policy.collect(round_index)
             first_new = self.trajectories.num_trajectories
@@ -273,11 +308,15 @@ class OnlineLoop:
             self.trajectories = append_trajectories(self.trajectories, features, lengths,
                                                     torch.from_numpy(episodes.rewards).float())
             self.split = torch.cat((self.split, torch.full((len(lengths),), SPLIT_CODES["train"])))
-            train_ids = torch.arange(first_new, self.trajectories.num_trajectories)
-        candidates = propose_pairs(self.trajectories, train_ids, budget * self.config.candidate_factor,
-                                   self.snippet_length, round_generator(self.config.seed, round_index, 1))
-        candidates = candidates.select(unlabelled(candidates, None if self.labelled is None
-                                                  else Queries.of(self.labelled)))
+            train_ids = new_ids = torch.arange(first_new, self.trajectories.num_trajectories)
+        wanted = budget * self.config.candidate_factor
+        labelled = None if self.labelled is None else Queries.of(self.labelled)
+        # Drawn from the pool, the candidates may hold labelled pairs: draw that many more, then take them out.
+        # The draw is the rule's neither, so every rule sees the same candidates but for pairs it labelled.
+        extra = len(labelled) if labelled is not None and new_ids is None else 0
+        candidates = propose_pairs(self.trajectories, train_ids, wanted + extra, self.snippet_length,
+                                   round_generator(self.config.seed, round_index, 1))
+        candidates = candidates.select(torch.nonzero(unlabelled(candidates, labelled)).flatten()[:wanted])
         order = round_generator(self.config.seed, round_index, 2)
         if self.labelled is None or not len(self.labelled):
             return candidates.select(RandomSelection().select(Predictions(torch.zeros(len(candidates), 2),
@@ -295,6 +334,8 @@ class OnlineLoop:
 
     def refit(self, round_index: int) -> dict[str, float]:
         """Fit the round's tree (every label) and the bootstrap members (resampled labels), warm-started."""
+        if not len(self.labelled):
+            return {"loss": float("nan"), "seconds": 0.0}  # nothing answered yet: the trees stay as they are
         weights = bootstrap_weights(len(self.labelled), self.ensemble.size,
                                     round_generator(self.config.seed, round_index, 3))
         return fit_ensemble(self.ensemble, pair_batch(self.trajectories, self.labelled), weights, self.fit)
@@ -323,8 +364,6 @@ class OnlineLoop:
         if self.policy is None:
             from ddt_lightning.online.policy import ContinuedPPO
 
-            require(isinstance(self.data, GymPreferenceDataModule), "policy.timesteps",
-                    "0 for data made in no gymnasium env (GymPreferenceDataModule's)", self.config.policy.timesteps)
             self.policy = ContinuedPPO(self.config.policy, self.data.env_id, self.data.true_reward, reward,
                                        self.config.seed)
         return self.policy

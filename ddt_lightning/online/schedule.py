@@ -33,6 +33,8 @@ def round_budgets(rounds: int, total: int | None = None, initial_share: float | 
     """
     require_int_at_least(rounds, "rounds", 1)
     if per_round is not None:
+        require(isinstance(per_round, (int, list, tuple)) and not isinstance(per_round, bool), "labels.per_round",
+                "a whole number or a list of them", per_round)
         budgets = [per_round] * rounds if isinstance(per_round, int) else list(per_round)
         require(len(budgets) == rounds, "labels.per_round", f"one number or a list of {rounds} (one per round)",
                 budgets)

@@ -1,0 +1,187 @@
+"""``ddt-lightning label``: a local page where a person says which of two snippets is better, and the export of
+the answers as a ``.npz`` that ``fit`` (or the next ``online`` round) learns from.
+
+Every bad input is one ``error:`` line and exit status 2, before the server starts.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import secrets
+import sys
+from pathlib import Path
+from typing import Any
+
+from ddt_lightning.checks import ConfigError, require
+
+DEFAULT_PORT = 8765
+LOCALHOST = "127.0.0.1"
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The command's arguments."""
+    parser = argparse.ArgumentParser(prog="ddt-lightning label", description=__doc__.splitlines()[0])
+    parser.add_argument("--store", help="the answers' SQLite store (created when missing)")
+    parser.add_argument("--config", help="a fit config (configs/cartpole.yaml): its data module's trajectories")
+    parser.add_argument("--pairs", type=int, help="pairs to draw from those trajectories (a new store only)")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the drawn pairs and of the export's split")
+    parser.add_argument("--online-run", metavar="PARENT_RUN_ID",
+                        help="serve the pairs an `online` call with the StoreLabeller is waiting on")
+    parser.add_argument("--tracking-uri", help="MLflow store of --online-run (default: MLFLOW_TRACKING_URI)")
+    parser.add_argument("--export", metavar="NPZ", help="write the store's answers to this .npz and exit")
+    parser.add_argument("--host", default=LOCALHOST, help="address to bind (default 127.0.0.1; others need --token)")
+    parser.add_argument("--port", type=int, default=DEFAULT_PORT, help="port (0: any free one)")
+    parser.add_argument("--token", help="a secret every request must carry (needed with --host)")
+    return parser
+
+
+def read_data_config(path: str) -> dict[str, Any]:
+    """The ``data`` section (class_path and init_args) of a fit config."""
+    import yaml
+
+    file = Path(path)
+    require(file.is_file(), "--config", "an existing fit config file (YAML)", path)
+    loaded = yaml.safe_load(file.read_text()) or {}
+    data = loaded.get("data") if isinstance(loaded, dict) else None
+    require(isinstance(data, dict) and isinstance(data.get("class_path"), str), "--config",
+            "a fit config with a data section (class_path and init_args)", path)
+    return {"class_path": data["class_path"], "init_args": dict(data.get("init_args") or {})}
+
+
+def online_store(run_id: str, tracking_uri: str | None) -> tuple[str, dict[str, Any], str]:
+    """``(store path, data config, config path)`` of an online parent run whose labeller is the page's."""
+    import mlflow.artifacts
+    from mlflow.exceptions import MlflowException
+    from mlflow.tracking import MlflowClient
+
+    from ddt_lightning.online.runs import SETTINGS_ARTIFACT
+    from ddt_lightning.tracking import resolve_tracking_uri
+
+    uri = resolve_tracking_uri(tracking_uri)
+    try:
+        run = MlflowClient(tracking_uri=uri).get_run(run_id)
+        settings = mlflow.artifacts.load_dict(f"{run.info.artifact_uri}/{SETTINGS_ARTIFACT}")
+    except MlflowException:
+        raise ConfigError(f"--online-run must be the run id of an online parent run in {uri} but got "
+                          f"{run_id!r}.") from None
+    labeller = settings.get("labeller") or {}
+    require(labeller.get("class_path", "").endswith("StoreLabeller"), "--online-run",
+            "an online run whose labeller is ddt_lightning.label.StoreLabeller", run_id)
+    store = (labeller.get("init_args") or {}).get("store", "labels/online.sqlite")
+    return store, settings["data"], run.data.tags.get("ddt_online.config", "<the online config>")
+
+
+def main(argv: list[str]) -> int:
+    """Run ``ddt-lightning label``; a bad input is one ``error:`` line and exit status 2."""
+    args = build_parser().parse_args(argv)
+    try:
+        return run(args)
+    except ConfigError as error:
+        print(f"error: {error}", file=sys.stderr)
+        return 2
+
+
+def run(args: argparse.Namespace) -> int:
+    """Check the flags, fill or open the store, then export or serve."""
+    require(0 <= args.port <= 65535, "--port", "a port number in [0, 65535] (0: any free one)", args.port)
+    require(args.host == LOCALHOST or bool(args.token), "--token", f"given when --host is not {LOCALHOST} (every "
+            "request must then carry it)", args.token)
+    require(args.pairs is None or args.config is not None, "--config", "given with --pairs (the trajectories to "
+            "draw them from)", None)
+    require(args.pairs is None or args.pairs >= 1, "--pairs", "an integer >= 1", args.pairs)
+    require(args.online_run is None or args.config is None, "--config", "left out with --online-run (the run "
+            "says what it labels)", args.config)
+    config_path = args.config
+    if args.online_run is not None:
+        store_path, data_config, config_path = online_store(args.online_run, args.tracking_uri)
+        store_path = args.store or store_path
+    else:
+        require(args.store is not None, "--store", "given (or --online-run)", None)
+        store_path = args.store
+        data_config = read_data_config(args.config) if args.config else None
+    from ddt_lightning.label.store import LabelStore
+
+    if args.export is None and data_config is None:
+        require(Path(store_path).is_file(), "--store", "an existing store, or give --config and --pairs to make one",
+                store_path)
+    store = LabelStore(store_path)
+    if data_config is not None:
+        store.set_meta("data_config", json.dumps(data_config))
+        store.set_meta("config", str(config_path))
+        init_args = data_config["init_args"]
+        store.set_meta("val_fraction", str(init_args.get("val_fraction", 0.2)))
+        store.set_meta("test_fraction", str(init_args.get("test_fraction", 0.2)))
+        store.set_meta("seed", str(args.seed))
+    if args.pairs is not None:
+        fill(store, data_config, args.pairs, args.seed)
+    if args.export is not None:
+        from ddt_lightning.label.export import export_store
+
+        written, agreement = export_store(store, args.export)
+        print(f"wrote {written} labelled pairs to {args.export}")
+        print(agreement.line())
+        return 0
+    return serve(store, store_path, args)
+
+
+def fill(store: Any, data_config: dict[str, Any], count: int, seed: int) -> None:
+    """Draw ``count`` pairs from the data module's trajectories, without reading any reward (a new store only)."""
+    existing = len(store.pairs())
+    if existing:
+        print(f"the store holds {existing} pairs already: serving those (--pairs is used for a new store only)")
+        return
+    import torch
+
+    from ddt_lightning.data import PreferenceDataModule
+    from ddt_lightning.online.queries import propose_pairs
+    from ddt_lightning.reward.loading import build_object
+
+    data = build_object(data_config, PreferenceDataModule, "--config's data")
+    data.setup("fit")
+    length = getattr(data, "snippet_length", None)
+    require(isinstance(length, int), "--config's data", "a data module with a snippet_length", type(data).__name__)
+    pool = data.trajectories
+    queries = propose_pairs(pool, torch.arange(pool.num_trajectories), count, length,
+                            torch.Generator().manual_seed(seed))
+    store.add_pairs(pool, queries.trajectory, queries.start, queries.length)
+
+
+def fit_command(store_path: str, config: str | None) -> str:
+    """The lines the finished page shows: export the answers, then fit on them."""
+    export = str(Path(store_path).with_suffix(".npz"))
+    return (f"ddt-lightning label --store {store_path} --export {export}\n"
+            f"ddt-lightning fit --config {config or '<your fit config>'} "
+            f"--data ddt_lightning.data.NpzPreferenceDataModule --data.path {export}")
+
+
+def serve(store: Any, store_path: str, args: argparse.Namespace) -> int:
+    """Serve the page until Ctrl-C."""
+    from werkzeug.serving import make_server
+
+    from ddt_lightning.label.render import domain_of
+    from ddt_lightning.label.server import create_app
+
+    data_config = json.loads(store.meta("data_config") or "{}")
+    domain = domain_of(data_config, store.pool.state_shape)
+    app = create_app(store, domain, fit_command(store_path, store.meta("config")), args.token)
+    try:
+        server = make_server(args.host, args.port, app, threaded=True)
+    except OSError as error:
+        raise ConfigError(f"--port must be a free port on {args.host} but got {args.port} ({error.strerror}).") \
+            from None
+    query = f"?token={args.token}" if args.token else ""
+    print(f"labelling page: http://{args.host}:{server.server_port}/{query}  (Ctrl-C to stop)", flush=True)
+    try:
+        server.serve_forever()
+    except KeyboardInterrupt:
+        pass
+    finally:
+        server.server_close()
+        app.extensions["ddt_media"].close()
+    return 0
+
+
+def new_token() -> str:
+    """A random token, for users who bind elsewhere than 127.0.0.1."""
+    return secrets.token_urlsafe(16)

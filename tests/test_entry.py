@@ -63,7 +63,7 @@ def test_an_unknown_command_fails_in_one_line_with_status_2(monkeypatch, capsys)
         entry.main()
     assert exit_info.value.code == 2
     assert capsys.readouterr().err == (
-        "error: command must be one of {'fit', 'validate', 'test', 'predict', 'explain', 'sweep', 'policy', 'online', 'ui'} but got 'fitt'.\n")
+        "error: command must be one of {'fit', 'validate', 'test', 'predict', 'explain', 'sweep', 'policy', 'online', 'label', 'ui'} but got 'fitt'.\n")
 
 
 @pytest.mark.parametrize("name", list(COMMANDS))

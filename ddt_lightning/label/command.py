@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import secrets
 import sys
 from pathlib import Path
 from typing import Any
@@ -84,6 +83,19 @@ def main(argv: list[str]) -> int:
 
 def run(args: argparse.Namespace) -> int:
     """Check the flags, fill or open the store, then export or serve."""
+    store, store_path = prepare_store(args)
+    if args.export is not None:
+        from ddt_lightning.label.export import export_store
+
+        written, agreement = export_store(store, args.export)
+        print(f"wrote {written} labelled pairs to {args.export}")
+        print(agreement.line())
+        return 0
+    return serve(store, store_path, args)
+
+
+def prepare_store(args: argparse.Namespace) -> tuple[Any, str]:
+    """Check the flags, then open the store (and fill a new one with ``--pairs``); returns it and its path."""
     require(0 <= args.port <= 65535, "--port", "a port number in [0, 65535] (0: any free one)", args.port)
     require(args.host == LOCALHOST or bool(args.token), "--token", f"given when --host is not {LOCALHOST} (every "
             "request must then carry it)", args.token)
@@ -115,14 +127,7 @@ def run(args: argparse.Namespace) -> int:
         store.set_meta("seed", str(args.seed))
     if args.pairs is not None:
         fill(store, data_config, args.pairs, args.seed)
-    if args.export is not None:
-        from ddt_lightning.label.export import export_store
-
-        written, agreement = export_store(store, args.export)
-        print(f"wrote {written} labelled pairs to {args.export}")
-        print(agreement.line())
-        return 0
-    return serve(store, store_path, args)
+    return store, store_path
 
 
 def fill(store: Any, data_config: dict[str, Any], count: int, seed: int) -> None:
@@ -180,8 +185,3 @@ def serve(store: Any, store_path: str, args: argparse.Namespace) -> int:
         server.server_close()
         app.extensions["ddt_media"].close()
     return 0
-
-
-def new_token() -> str:
-    """A random token, for users who bind elsewhere than 127.0.0.1."""
-    return secrets.token_urlsafe(16)

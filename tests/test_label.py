@@ -1,0 +1,222 @@
+"""The labelling page's store, API and export, through the page's own HTTP API (Flask's test client): several
+labellers' soft labels, every bad request refused with the store unchanged, the token, a 100-pair round trip
+against the synthetic labeller, and a paused online round that goes on once a person has answered."""
+
+from __future__ import annotations
+
+import json
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+import yaml
+
+from conftest import tiny_data_settings
+from ddt_lightning.data.npz import load_preferences_npz
+from ddt_lightning.label.command import build_parser, main, prepare_store
+from ddt_lightning.label.export import export_store, write_labels
+from ddt_lightning.label.render import Domain, domain_of
+from ddt_lightning.label.server import create_app
+from ddt_lightning.label.store import MAX_NAME_LENGTH, LabelStore
+from ddt_lightning.online.labellers import SyntheticLabeller
+from ddt_lightning.online.queries import Queries
+
+ANSWER_OF_LABEL = {1.0: "left", 0.0: "right", 0.5: "equal"}
+
+
+def tiny_fit_config(folder: Path, **changes: object) -> Path:
+    """A fit config whose data section is the tiny CartPole (12 rollouts of 30 steps, 5-step snippets)."""
+    data = tiny_data_settings(cache_dir=folder / "cache", **changes)
+    data.pop("batch_size")
+    path = folder / "fit.yaml"
+    path.write_text(yaml.safe_dump({"data": {"class_path": "ddt_lightning.data.GymPreferenceDataModule",
+                                             "init_args": data}}))
+    return path
+
+
+def filled_store(folder: Path, pairs: int = 20) -> LabelStore:
+    """A store of ``pairs`` pairs drawn by the command from the tiny CartPole's trajectories."""
+    args = build_parser().parse_args(["--config", str(tiny_fit_config(folder)), "--store",
+                                      str(folder / "labels.sqlite"), "--pairs", str(pairs)])
+    return prepare_store(args)[0]
+
+
+def client_of(store: LabelStore, token: str | None = None):
+    data = json.loads(store.meta("data_config"))
+    return create_app(store, domain_of(data, store.pool.state_shape), "ddt-lightning fit ...", token).test_client()
+
+
+def snapshot(store: LabelStore) -> list:
+    return store.answers()
+
+
+def test_the_command_draws_pairs_without_reading_a_reward_and_a_restart_keeps_them(tmp_path, capsys):
+    store = filled_store(tmp_path)
+    pairs = store.pairs()
+    assert len(pairs) == 20 and all(side[2] == 5 for pair in pairs for side in pair.sides)
+    # Run again on the same store: the pairs stay as they are; an export of no answers is one line.
+    assert main(["--config", str(tiny_fit_config(tmp_path)), "--store", str(store.path), "--pairs", "20",
+                 "--export", str(tmp_path / "none.npz")]) == 2
+    assert [p.sides for p in LabelStore(store.path).pairs()] == [p.sides for p in pairs]
+    captured = capsys.readouterr()
+    assert "holds 20 pairs already" in captured.out
+    assert captured.err == "error: the labelled pairs must be at least 3 (one each for train, val and test) but got 0.\n"
+
+
+def test_each_labeller_goes_on_at_their_own_first_unanswered_pair_and_skips_are_not_shown_again(tmp_path):
+    store = filled_store(tmp_path)
+    client = client_of(store)
+    first = client.get("/api/state?labeller=ann").get_json()
+    assert (first["pair"]["id"], first["answered"], first["total"]) == (1, 0, 20)
+    assert client.post("/api/answer", json={"pair": 1, "labeller": "ann", "answer": "left"}).status_code == 200
+    after_skip = client.post("/api/answer", json={"pair": 2, "labeller": "ann", "answer": "skip"}).get_json()
+    assert after_skip["pair"]["id"] == 3 and after_skip["answered"] == 2
+    assert client.get("/api/state?labeller=bob").get_json()["pair"]["id"] == 1
+    # Undo takes back ann's latest answer (the skip); an edit changes an earlier one.
+    assert client.post("/api/undo", json={"labeller": "ann"}).get_json()["pair"]["id"] == 2
+    assert client.post("/api/edit", json={"pair": 1, "labeller": "ann", "answer": "right"}).status_code == 200
+    assert store.answers("ann") == [(1, "ann", "right", 0.0)]
+
+
+def test_two_labellers_answers_average_into_soft_labels_and_their_agreement_is_reported(tmp_path):
+    store = filled_store(tmp_path)
+    client = client_of(store)
+    ann = ["left", "left", "equal", "right", "skip", "left"]
+    bob = ["left", "right", "left", "right", "right", "skip"]
+    for pair, (a, b) in enumerate(zip(ann, bob), start=1):
+        client.post("/api/answer", json={"pair": pair, "labeller": "ann", "answer": a})
+        client.post("/api/answer", json={"pair": pair, "labeller": "bob", "answer": b})
+    written, agreement = export_store(store, tmp_path / "labels.npz")
+    # Means by hand: (1+1)/2, (1+0)/2, (0.5+1)/2, (0+0)/2, bob's 0 alone, ann's 1 alone.
+    expected = [1.0, 0.5, 0.75, 0.0, 0.0, 1.0]
+    trajectories, pairs, split = load_preferences_npz(tmp_path / "labels.npz")
+    assert written == 6 and sorted(pairs.labels.tolist()) == sorted(expected)
+    # Pairs 1 to 4 have two answers each; 1 and 4 agree.
+    assert (agreement.pairs_with_several, agreement.unanimous_share, agreement.pairwise_share) == (4, 0.5, 0.5)
+    # Each side is its own trajectory, and its states are the pool's snippet.
+    pool = store.pool
+    for i, stored in enumerate(store.pairs()[:6]):
+        for side in range(2):
+            t, s, n = stored.sides[side]
+            assert torch.equal(trajectories.states[trajectories.state_index[pairs.trajectory[i, side], :n]],
+                               pool.states[pool.state_index[t, s:s + n]])
+    assert pairs.labels.tolist() == expected
+    assert set(split.tolist()) == {0, 1, 2} and torch.equal(split[0::2], split[1::2])
+
+
+@pytest.mark.parametrize(("method", "path", "payload", "status", "message"), [
+    ("post", "/api/answer", {"pair": 999, "labeller": "ann", "answer": "left"}, 404, "pair must be the id of a pair"),
+    ("post", "/api/answer", {"pair": 1, "labeller": "ann", "answer": "left"}, 409, "has not answered"),
+    ("post", "/api/answer", {"pair": 1, "labeller": "ann", "answer": "better"}, 400, "answer must be one of"),
+    ("post", "/api/answer", {"pair": "one", "labeller": "ann", "answer": "left"}, 400, "pair must be an integer"),
+    ("post", "/api/answer", "not json", 400, "request must be a JSON object"),
+    ("post", "/api/answer", {"pair": 2, "labeller": "x" * (MAX_NAME_LENGTH + 1), "answer": "left"}, 400,
+     f"labeller must be at most {MAX_NAME_LENGTH} characters"),
+    ("post", "/api/edit", {"pair": 3, "labeller": "ann", "answer": "left"}, 409, "has answered, to edit"),
+    ("get", "/api/state?labeller=", None, 400, "labeller must be a non-empty name"),
+    ("get", "/media/1/7", None, 404, "media must be side 0 or 1"),
+    ("get", "/nowhere", None, 404, "path must be one of the page's"),
+])
+def test_every_bad_request_gets_its_4xx_in_one_line_and_leaves_the_store_unchanged(tmp_path, method, path,
+                                                                                      payload, status, message):
+    store = filled_store(tmp_path)
+    client = client_of(store)
+    client.post("/api/answer", json={"pair": 1, "labeller": "ann", "answer": "left"})
+    before = snapshot(store)
+    if method == "get":
+        response = client.get(path)
+    elif isinstance(payload, str):
+        response = client.post(path, data=payload, content_type="application/json")
+    else:
+        response = client.post(path, json=payload)
+    assert response.status_code == status
+    error = response.get_json()["error"]
+    assert message in error and "\n" not in error and error.endswith(".")
+    assert snapshot(store) == before
+
+
+def test_with_a_token_every_request_must_carry_it(tmp_path):
+    store = filled_store(tmp_path)
+    client = client_of(store, token="s3cret")
+    assert client.get("/").status_code == 401
+    assert client.get("/api/state?labeller=ann").status_code == 401
+    assert client.post("/api/answer", json={"pair": 1, "labeller": "ann", "answer": "left"},
+                       headers={"X-Token": "wrong"}).status_code == 401
+    assert store.answers() == []
+    assert client.get("/?token=s3cret").status_code == 200
+    assert client.post("/api/answer", json={"pair": 1, "labeller": "ann", "answer": "left"},
+                       headers={"X-Token": "s3cret"}).status_code == 200
+
+
+def test_binding_elsewhere_than_localhost_needs_a_token(tmp_path, capsys):
+    assert main(["--store", str(tmp_path / "s.sqlite"), "--host", "0.0.0.0"]) == 2
+    assert capsys.readouterr().err.strip() == (
+        "error: --token must be given when --host is not 127.0.0.1 (every request must then carry it) but got None.")
+
+
+def test_100_pairs_answered_through_the_api_export_exactly_what_the_synthetic_labeller_writes(tmp_path):
+    store = filled_store(tmp_path, pairs=100)
+    client = client_of(store)
+    pairs = store.pairs()
+    queries = Queries(torch.tensor([[p.sides[0][0], p.sides[1][0]] for p in pairs]),
+                      torch.tensor([[p.sides[0][1], p.sides[1][1]] for p in pairs]),
+                      torch.tensor([[p.sides[0][2], p.sides[1][2]] for p in pairs]))
+    synthetic = SyntheticLabeller().label(store.pool, queries).tolist()
+    state = client.get("/api/state?labeller=script").get_json()
+    while state["pair"] is not None:
+        label = synthetic[state["pair"]["id"] - 1]
+        state = client.post("/api/answer", json={"pair": state["pair"]["id"], "labeller": "script",
+                                                 "answer": ANSWER_OF_LABEL[label]}).get_json()
+    assert state["answered"] == 100
+    export_store(store, tmp_path / "page.npz")
+    write_labels(tmp_path / "synthetic.npz", store.pool, pairs, synthetic, 0.25, 0.25, 0)
+    with np.load(tmp_path / "page.npz") as page, np.load(tmp_path / "synthetic.npz") as reference:
+        assert sorted(page.files) == sorted(reference.files)
+        for key in page.files:
+            assert np.array_equal(page[key], reference[key]), key
+        assert page["labels"].tolist() == synthetic
+
+
+def test_a_paused_online_round_waits_for_the_page_and_goes_on_once_answered(tmp_path):
+    from test_online import tiny_online_config
+
+    from ddt_lightning.online.command import main as online_main
+
+    store_path = tmp_path / "online.sqlite"
+    config = tiny_online_config(tmp_path, rounds=1, policy={"timesteps": 0}, labeller={
+        "class_path": "ddt_lightning.label.StoreLabeller", "init_args": {"store": str(store_path),
+                                                                         "poll_seconds": 0.1}})
+    status: list[int] = []
+    loop = threading.Thread(target=lambda: status.append(online_main(["--config", str(config)])))
+    loop.start()
+    deadline = time.monotonic() + 60
+    while not (store_path.is_file() and LabelStore(store_path).pairs()) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    store = LabelStore(store_path)
+    assert len(store.pairs()) == 10
+    time.sleep(0.5)
+    assert loop.is_alive() and not status  # the round waits for the person
+    store.set_meta("data_config", json.dumps(yaml.safe_load(config.read_text())["data"]))
+    client = client_of(store)
+    state = client.get("/api/state?labeller=ann").get_json()
+    while state["pair"] is not None:
+        state = client.post("/api/answer", json={"pair": state["pair"]["id"], "labeller": "ann",
+                                                 "answer": "left"}).get_json()
+    loop.join(timeout=120)
+    assert status == [0]
+    (round_file,) = (tmp_path / "online").glob("*/round_000.npz")
+    _, pairs, split = load_preferences_npz(round_file)
+    assert pairs.labels[split[pairs.trajectory[:, 0]] == 0].tolist() == [1.0] * 10
+
+
+def test_domains_cartpole_animates_mnist_strips_and_others_plot_features():
+    cartpole = {"class_path": "ddt_lightning.data.GymPreferenceDataModule",
+                "init_args": {"env_id": "CartPole-v1", "features": [2, 0]}}
+    assert domain_of(cartpole, (2,)) == Domain("cartpole", position_feature=1, angle_feature=0)
+    mnist = {"class_path": "ddt_lightning.data.MNISTPreferenceDataModule", "init_args": {}}
+    assert domain_of(mnist, (1, 28, 28)).kind == "image"
+    pendulum = {"class_path": "ddt_lightning.data.GymPreferenceDataModule", "init_args": {"env_id": "Pendulum-v1"}}
+    assert domain_of(pendulum, (3,)).media_type is None

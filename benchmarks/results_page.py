@@ -563,6 +563,18 @@ VIEWS = (*VIEWS,
         tables=_online_ppo_tables,
     ),
     View(
+        "label_page", "Labelling page: answer to next pair",
+        "`ddt-lightning label` on `configs/cartpole.yaml` in a fresh process, headless Chromium (Playwright) "
+        "answering 50 pairs by key as fast as each pair appears; the page's `performance.now()` from each answer to "
+        "the next pair shown, its animations decoded.",
+        "python -m benchmarks.label_page",
+        rows=(
+            Row("p95", "answer to next pair, p95", ("p95_ms",), "{:.0f} ms", Target("<", 300.0, " ms")),
+            Row("p50", "answer to next pair, median", ("p50_ms",), "{:.0f} ms"),
+            Row("max", "answer to next pair, slowest", ("max_ms",), "{:.0f} ms"),
+        ),
+    ),
+    View(
         "online_ensemble_cost", "Online loop: the batched ensemble's cost",
         "`fit_ensemble` of K trees as one batched model against one tree, with the same code and settings (300 "
         "full-batch Adam steps, depth 2, one torch thread), on CartPole labels; sizes alternate, median of 5. "
@@ -593,6 +605,7 @@ HEADLINES: tuple[tuple[str, str, str], ...] = (
     ("online_label_efficiency", "best_over_random", "Online CartPole: labels to 0.95, best rule over random"),
     ("online_ppo", "median_return", "Online CartPole with PPO, ≤ 600 labels: final true return (of 200)"),
     ("online_ensemble_cost", "five_over_one", "Online: fitting 5 trees together over one tree (2,000 labels)"),
+    ("label_page", "p95", "Labelling page: answer to next pair, p95"),
 )
 
 

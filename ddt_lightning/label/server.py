@@ -16,7 +16,7 @@ from flask import Flask, Response, jsonify, request
 from ddt_lightning.label.render import Domain, MediaCache
 from ddt_lightning.label.store import AnswerError, LabelStore, StoredPair, check_labeller
 
-AHEAD = 3  # pairs rendered ahead of the one a labeller sees
+AHEAD = 8  # pairs rendered ahead of the one a labeller sees (the page prefetches the first 3 of them)
 
 
 def page_html() -> str:
@@ -67,7 +67,7 @@ def create_app(store: LabelStore, domain: Domain, fit_command: str, token: str |
         done, total = store.progress(labeller)
         return {"labeller": labeller, "answered": done, "total": total,
                 "pair": pair_json(upcoming[0], done + 1) if upcoming else None,
-                "upcoming": [pair_json(pair) for pair in upcoming[1:]], "fit_command": fit_command}
+                "upcoming": [pair_json(pair) for pair in upcoming[1:4]], "fit_command": fit_command}
 
     def body() -> dict[str, Any]:
         payload = request.get_json(silent=True)

@@ -199,7 +199,16 @@ def test_a_paused_online_round_waits_for_the_page_and_goes_on_once_answered(tmp_
     assert len(store.pairs()) == 10
     time.sleep(0.5)
     assert loop.is_alive() and not status  # the round waits for the person
-    store.set_meta("data_config", json.dumps(yaml.safe_load(config.read_text())["data"]))
+    # `label --online-run <parent>` finds the store the waiting round writes to, and what its data are.
+    from mlflow.tracking import MlflowClient
+
+    uri = f"sqlite:///{tmp_path}/mlflow.db"
+    experiment = MlflowClient(uri).get_experiment_by_name("online-test")
+    (parent,) = [run for run in MlflowClient(uri).search_runs([experiment.experiment_id])
+                 if run.data.tags.get("ddt_online.role") == "parent"]
+    served, _ = prepare_store(build_parser().parse_args(["--online-run", parent.info.run_id, "--tracking-uri", uri]))
+    assert served.path == store_path
+    assert json.loads(served.meta("data_config"))["init_args"]["num_trajectories"] == 16
     client = client_of(store)
     state = client.get("/api/state?labeller=ann").get_json()
     while state["pair"] is not None:

@@ -99,7 +99,10 @@ def label_efficiency(store: Path, per_round: int = 50, max_labels: int = MAX_LAB
         needed = [run["labels_needed"] if run["labels_needed"] is not None else float("inf")
                   for run in by_seed.values()]
         medians[rule] = statistics.median(needed)
-    best = min((rule for rule in RULES if rule != "random"), key=lambda rule: medians[rule])
+    # Ties (every rule at the first round, say) are broken by the median labels to 0.99 on the same curves.
+    strict = {rule: statistics.median(next((labels for labels, acc, _ in run["curve"] if acc >= 0.99), float("inf"))
+                                      for run in by_seed.values()) for rule, by_seed in runs.items()}
+    best = min((rule for rule in RULES if rule != "random"), key=lambda rule: (medians[rule], strict[rule]))
     ratio = medians[best] / medians["random"]
     return {"config": CARTPOLE_CONFIG, "labels_per_round": per_round, "max_labels": max_labels,
             "target_pref_acc": TARGET_ACC, "seeds": list(SEEDS), "runs": runs,

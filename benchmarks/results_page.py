@@ -292,13 +292,37 @@ def _labels_needed_detail(rule: str) -> Callable[[dict[str, Any]], str | None]:
     return detail
 
 
+def _labels_to(rule: str, accuracy: float) -> Callable[[dict[str, Any]], Any]:
+    """The median over seeds of the labels of the first round at ``accuracy`` or more, from the recorded curves
+    (``None`` when a seed never got there within its curve)."""
+    def value(section: dict[str, Any]) -> Any:
+        runs = lookup(section, ("runs", rule))
+        if not isinstance(runs, dict) or not runs:
+            return None
+        needed = [next((labels for labels, acc, _ in run["curve"] if acc >= accuracy), math.inf)
+                  for run in runs.values()]
+        median = sorted(needed)[len(needed) // 2]
+        return None if math.isinf(median) else median
+    return value
+
+
 def _label_efficiency_rows(fine: bool) -> tuple[Row, ...]:
     rows = [Row(rule, _rule_label(rule), ("median_labels_needed", rule), "{:,.0f}",
                 detail=_labels_needed_detail(rule)) for rule in ONLINE_RULES]
+    # A stricter level, from the same curves: where the rules part ways above 0.95 (reported, not a target).
+    rows += [Row(f"{rule}_099", _rule_label(rule).replace("0.95", "0.99"), _labels_to(rule, 0.99), "{:,.0f}",
+                 when_null="not reached") for rule in ONLINE_RULES]
     if not fine:
         rows.append(Row("best_over_random", "the best rule's median over `random`'s", ("best_over_random",), "{:.2f}",
-                        Target("<=", 0.8), lambda s: f"best: {s.get('best_rule')}"))
+                        Target("<=", 0.8), _best_rule_detail))
     return tuple(rows)
+
+
+def _best_rule_detail(section: dict[str, Any]) -> str | None:
+    medians = section.get("median_labels_needed")
+    if isinstance(medians, dict) and len(set(medians.values())) == 1:
+        return f"every rule needs {next(iter(medians.values())):,.0f}: the first round"
+    return f"best: {section.get('best_rule')}"
 
 
 def _rule_label(rule: str) -> str:
@@ -637,7 +661,10 @@ def _status(value: Any, target: Target | None) -> str:
 
 
 def _missing_text(row: Row, section: dict[str, Any]) -> str:
-    if callable(row.path) or not row.path:
+    if callable(row.path):
+        # A computed number whose section is there: measured, but there is no number (when the row says so).
+        return row.when_null if row.when_null != "none" else NOT_MEASURED
+    if not row.path:
         return NOT_MEASURED
     parent = lookup(section, row.path[:-1])
     held = isinstance(parent, dict) and row.path[-1] in parent and parent[row.path[-1]] is None

@@ -61,8 +61,9 @@ class CartPoleRenderer:
     """Frames of gymnasium's CartPole ``rgb_array`` rendering, drawn from a cart position and a pole angle."""
 
     def __init__(self) -> None:
-        # pygame draws off screen; no display is needed.
+        # pygame draws off screen (no display is needed), and without its greeting on stdout.
         os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
+        os.environ.setdefault("PYGAME_HIDE_SUPPORT_PROMPT", "1")
         import gymnasium as gym
 
         self.env = gym.make("CartPole-v1", render_mode="rgb_array")

@@ -213,14 +213,14 @@ class SoftDecisionTree(RewardNet):
         logits = self.node_logits(x)
         path = self.path_log_probs(x).exp()  # [N, L]
         # Probability of reaching node i is the sum of its leaves' path probabilities.
-        reach = self._node_reach(path)  # [N, num_internal]
+        reach = self.node_reach(path)  # [N, num_internal]
         left = torch.sigmoid(logits)
         alpha = (reach * left).sum(0) / reach.sum(0).clamp_min(1e-12)
         alpha = alpha.clamp(1e-6, 1 - 1e-6)
         weights = torch.pow(2.0, -self.node_depth)
         return -(weights * 0.5 * (alpha.log() + (1 - alpha).log())).sum()
 
-    def _node_reach(self, leaf_probs: torch.Tensor) -> torch.Tensor:
+    def node_reach(self, leaf_probs: torch.Tensor) -> torch.Tensor:
         """Probability of reaching each internal node from the leaf path probabilities ``[N, L]``."""
         reaches = []
         level_probs = leaf_probs

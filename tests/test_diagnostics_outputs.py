@@ -20,7 +20,8 @@ from ddt_lightning.explain import run_id_of
 from ddt_lightning.module import DDTRewardModel
 from ddt_lightning.tree import SoftDecisionTree
 
-VECTOR_FILES = {"tree.txt", "tree.json", "figures/tree.png", "figures/routing_maps.png", "figures/reward_maps.png",
+VECTOR_FILES = {"tree.txt", "tree_full.txt", "tree.json", "tree_effective.json", "figures/tree.png",
+                "figures/routing_maps.png", "figures/reward_maps.png",
                 "figures/returns_scatter.png", "alignment/report.json", "alignment/report.md"}
 
 
@@ -79,12 +80,18 @@ def test_gym_true_state_reward_reads_the_selected_features(tiny_cartpole):
 
 def test_image_inputs_get_pixel_maps_and_class_rewards(tmp_path):
     tree = SoftDecisionTree(20, depth=1)
+    with torch.no_grad():
+        tree.leaf_logits.copy_(torch.tensor([[0.0, 1.0], [0.0, 2.0]]))  # both leaves' most probable class is 1
     diagnostics = write_diagnostics(tree, TinyImages(), tmp_path)
-    assert set(diagnostics.files) == {"tree.txt", "tree.json", "figures/tree.png", "figures/pixel_toggle.png",
-                                      "figures/weight_maps.png", "figures/class_rewards.png",
+    assert set(diagnostics.files) == {"tree.txt", "tree_full.txt", "tree.json", "tree_effective.json",
+                                      "figures/tree.png", "figures/pixel_toggle.png", "figures/weight_maps.png", "figures/class_rewards.png",
                                       "figures/returns_scatter.png", "alignment/report.json", "alignment/report.md"}
     assert "feature_reliance" not in diagnostics.report  # pixels are summarised by the heatmaps
-    assert "x19" in (tmp_path / "tree.txt").read_text() or "smaller terms" in (tmp_path / "tree.txt").read_text()
+    full = (tmp_path / "tree_full.txt").read_text()
+    assert "x19" in full or "smaller terms" in full
+    # The two leaves have one most probable class: the effective tree is one merged leaf.
+    assert (tmp_path / "tree.txt").read_text().endswith("leaves 0+1 (merged: each one's most probable reward is 1): "
+                                                         "hard reward 1\n")
 
 
 class UnknownTruth(PreferenceDataModule):

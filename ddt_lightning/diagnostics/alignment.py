@@ -14,6 +14,9 @@ from typing import Any
 import torch
 
 from ddt_lightning.data.batches import PairBatches, TrajectoryBatches
+from ddt_lightning.diagnostics.effective import (
+    effective_hard_reward, effective_sentence, effective_summary, effective_tree,
+)
 from ddt_lightning.diagnostics.epic import StateReward, epic_distance
 from ddt_lightning.diagnostics.held_out import HeldOutData
 from ddt_lightning.diagnostics.reliance import feature_reliance, reliance_findings
@@ -121,9 +124,27 @@ def alignment_report(
             "mean_gap": float((soft - hard).abs().double().mean()),
         }
 
+    if isinstance(net, SoftDecisionTree):
+        report["effective_tree"] = effective_section(net, data)
     if len(trajectories.state_shape) == 1:
         report["feature_reliance"] = _reliance_section(net, data, true_state_reward)
     return report
+
+
+def effective_section(tree: SoftDecisionTree, data: HeldOutData) -> dict[str, Any]:
+    """The effective tree (found on the training states) and its fidelity and accuracy on the held-out data."""
+    flat = data.trajectories.states.flatten(1)
+    effective = effective_tree(tree, flat[data.train_states])
+    section = effective_summary(tree, effective, flat[data.test_states])
+    pairs = PairBatches(data.trajectories, data.test_pairs)[torch.arange(len(data.test_pairs))]
+    states = pairs["states"].flatten(3)
+    for name, reward in (("full_hard", tree.hard_reward(states)),
+                         ("effective", effective_hard_reward(tree, effective, states))):
+        returns = snippet_returns(reward, pairs["mask"])
+        correct, count = preference_scores(returns[:, 0], returns[:, 1], pairs["labels"])
+        section[f"pref_acc_{name}"] = float(correct / count)
+    section["sentence"] = effective_sentence(section)
+    return section
 
 
 def _reliance_section(net: RewardNet, data: HeldOutData,
@@ -175,6 +196,11 @@ def headline_metrics(report: dict[str, Any], prefix: str = "test/") -> dict[str,
     if "soft_vs_hard" in report:
         metrics["soft_hard_agreement"] = report["soft_vs_hard"]["agreement"]
         metrics["soft_hard_gap"] = report["soft_vs_hard"]["mean_gap"]
+    if "effective_tree" in report:
+        effective = report["effective_tree"]
+        metrics["effective_nodes"] = effective["effective_internal_nodes"]
+        metrics["effective_agreement"] = effective["hard_agreement"]
+        metrics["pref_acc_effective"] = effective["pref_acc_effective"]
     reliance = report.get("feature_reliance", {}).get("held_out_states", {})
     for name, share in (reliance.get("learned") or {}).items():
         metrics[f"reliance_{name}"] = share

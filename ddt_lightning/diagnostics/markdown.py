@@ -36,6 +36,12 @@ def report_markdown(report: dict[str, Any], title: str = "Alignment report") -> 
         lines += [f"Soft and hard rewards agree (soft rounded to the nearest hard value) on "
                   f"{report['soft_vs_hard']['agreement']:.1%} of held-out states; mean gap "
                   f"{report['soft_vs_hard']['mean_gap']:.3f}.", ""]
+    if "effective_tree" in report:
+        effective = report["effective_tree"]
+        lines += [f"Effective tree: {effective['sentence']} on held-out states (a node sending ≥ "
+                  f"{effective['threshold']:.0%} of the states' path mass one way is removed, and leaves of one class "
+                  f"merge); preference accuracy {effective['pref_acc_effective']:.3f} against "
+                  f"{effective['pref_acc_full_hard']:.3f} for the full tree's hard reward.", ""]
     if "returns" in report:
         lines += ["| correlation with the true reward | Pearson | Spearman | Kendall |", "|---|---|---|---|"]
         for section, label in (("returns", "held-out trajectory returns"), ("state_rewards", "per-state rewards")):

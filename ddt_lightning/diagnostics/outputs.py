@@ -19,6 +19,7 @@ from matplotlib.figure import Figure
 
 from ddt_lightning.checks import require
 from ddt_lightning.diagnostics.alignment import alignment_report, headline_metrics, held_out_returns
+from ddt_lightning.diagnostics.effective import effective_to_dict, effective_tree
 from ddt_lightning.diagnostics.held_out import HeldOutData, held_out_data
 from ddt_lightning.diagnostics.markdown import report_markdown
 from ddt_lightning.diagnostics.node_maps import feature_grid, pixel_toggle_maps, routing_grids, weight_maps
@@ -136,12 +137,16 @@ def diagnostic_figures(
 
 
 def _write_tree_files(tree: SoftDecisionTree, data: HeldOutData, folder: Path) -> str:
-    """Write ``tree.txt`` and ``tree.json`` (features standardised over the training states); return the rules."""
+    """Write ``tree.txt`` (the effective tree on the training states), ``tree_full.txt``, ``tree.json`` (the full
+    tree, which rebuilds a SoftDecisionTree) and ``tree_effective.json``; return the rules of ``tree.txt``."""
     train = data.trajectories.states[data.train_states].flatten(1)
     mean, std = train.mean(0), train.std(0)
-    rules = rules_text(tree, data.feature_names, mean, std)
+    effective = effective_tree(tree, train)
+    rules = rules_text(tree, data.feature_names, mean, std, effective=effective)
     (folder / "tree.txt").write_text(rules)
+    (folder / "tree_full.txt").write_text(rules_text(tree, data.feature_names, mean, std))
     save_tree_json(folder / "tree.json", tree, feature_names=data.feature_names, feature_mean=mean, feature_std=std)
+    (folder / "tree_effective.json").write_text(json.dumps(effective_to_dict(tree, effective), indent=1))
     return rules
 
 
@@ -168,7 +173,7 @@ def write_diagnostics(
     rules, notes = "", ()
     if isinstance(net, SoftDecisionTree):
         rules = _write_tree_files(net, data, folder)
-        files += ["tree.txt", "tree.json"]
+        files += ["tree.txt", "tree_full.txt", "tree.json", "tree_effective.json"]
     else:
         notes = (tree_only_note(net),)
 

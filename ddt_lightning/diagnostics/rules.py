@@ -10,6 +10,7 @@ from typing import Any
 import torch
 
 from ddt_lightning.checks import require
+from ddt_lightning.diagnostics.effective import EffectiveLeaf, EffectiveNode, EffectiveTree
 from ddt_lightning.tree import SoftDecisionTree
 
 TREE_JSON_FORMAT = "ddt_lightning.tree/1"
@@ -68,8 +69,13 @@ def rules_text(
     feature_mean: torch.Tensor,
     feature_std: torch.Tensor,
     max_terms: int = 8,
+    effective: EffectiveTree | None = None,
 ) -> str:
-    """The whole tree as indented text: one linear rule per internal node, class distribution per leaf."""
+    """The tree as indented text: one linear rule per internal node, class distribution per leaf.
+
+    With ``effective`` (:func:`~ddt_lightning.diagnostics.effective.effective_tree`), only its kept nodes and
+    merged leaves are written, and the removed nodes are listed in the header.
+    """
     require(len(feature_names) == tree.input_dim, "feature_names", f"{tree.input_dim} names", len(feature_names))
     weights, biases = scaled_node_weights(tree, feature_mean, feature_std)
     values = tree.class_values.tolist()
@@ -88,22 +94,53 @@ def rules_text(
         )
         lines.append(f"# {spreads}")
 
+    def leaf_line(leaf: int) -> str:
+        q = ", ".join(f"{p:.2f}" for p in distributions[leaf])
+        return f"leaf {leaf}: Q = [{q}], expected reward {rewards[leaf]:.3f}"
+
+    def node_line(node: int, left: str, right: str) -> str:
+        rule, steepness = node_rule(weights[node], float(biases[node]), feature_names, max_terms)
+        return (f"node {node}: if {rule} go left ({left}), else right ({right})   "
+                f"[steepness {steepness * float(tree.beta):.3g}]")
+
     def visit(child: int, level: int) -> None:
         indent = "  " * level
         if child >= tree.num_internal:
-            leaf = child - tree.num_internal
-            q = ", ".join(f"{p:.2f}" for p in distributions[leaf])
-            lines.append(f"{indent}leaf {leaf}: Q = [{q}], expected reward {rewards[leaf]:.3f}")
+            lines.append(indent + leaf_line(child - tree.num_internal))
             return
-        rule, steepness = node_rule(weights[child], float(biases[child]), feature_names, max_terms)
-        lines.append(
-            f"{indent}node {child}: if {rule} go left ({child_name(tree, 2 * child + 1)}), "
-            f"else right ({child_name(tree, 2 * child + 2)})   [steepness {steepness * float(tree.beta):.3g}]"
-        )
+        lines.append(indent + node_line(child, child_name(tree, 2 * child + 1), child_name(tree, 2 * child + 2)))
         visit(2 * child + 1, level + 1)
         visit(2 * child + 2, level + 1)
 
-    visit(0, 0)
+    def name(part: EffectiveNode | EffectiveLeaf) -> str:
+        if isinstance(part, EffectiveNode):
+            return f"node {part.node}"
+        return f"leaf {part.leaves[0]}" if len(part.leaves) == 1 else "leaves " + "+".join(map(str, part.leaves))
+
+    def visit_effective(part: EffectiveNode | EffectiveLeaf, level: int) -> None:
+        indent = "  " * level
+        if isinstance(part, EffectiveNode):
+            lines.append(indent + node_line(part.node, name(part.left), name(part.right)))
+            visit_effective(part.left, level + 1)
+            visit_effective(part.right, level + 1)
+        elif len(part.leaves) == 1:
+            lines.append(indent + leaf_line(part.leaves[0]))
+        else:
+            lines.append(f"{indent}{name(part)} (merged: each one's most probable reward is "
+                         f"{values[part.hard_class]:g}): hard reward {values[part.hard_class]:g}")
+
+    if effective is None:
+        visit(0, 0)
+    else:
+        kept = len(effective.nodes())
+        lines.append(f"# Effective tree: {kept} of {tree.num_internal} internal nodes kept and "
+                     f"{len(effective.leaves())} leaves; a node sending >= {effective.threshold:.0%} of the training "
+                     "states' path mass one way is replaced by that child, and leaves of one class merge.")
+        removed = [f"node {node} (sends {100 * float(effective.left_share[node] if way else 1 - effective.left_share[node]):.1f}% "
+                   f"{'left' if way else 'right'})" for node, way in sorted(effective.forced.items())]
+        if removed:
+            lines.append("# Removed: " + ", ".join(removed) + ".  The full tree is in tree_full.txt.")
+        visit_effective(effective.root, 0)
     return "\n".join(lines) + "\n"
 
 

@@ -1,0 +1,67 @@
+"""The effective tree of hand-set trees: saturated splits removed, leaves of one class merged, fidelity measured,
+and how tree.txt and the alignment report say it."""
+
+from __future__ import annotations
+
+import torch
+
+from ddt_lightning.diagnostics.effective import (
+    EffectiveLeaf, EffectiveNode, effective_hard_reward, effective_sentence, effective_soft_reward,
+    effective_summary, effective_to_dict, effective_tree,
+)
+from ddt_lightning.diagnostics.rules import rules_text
+from ddt_lightning.tree import SoftDecisionTree
+
+
+def hand_set(weights, biases, leaf_classes, beta=1.0) -> SoftDecisionTree:
+    """A depth-2 tree over one feature with the given node weights, biases and each leaf's most probable class."""
+    tree = SoftDecisionTree(1, depth=2, beta=beta)
+    with torch.no_grad():
+        tree.nodes.weight.copy_(torch.tensor(weights, dtype=torch.float32)[:, None])
+        tree.nodes.bias.copy_(torch.tensor(biases, dtype=torch.float32))
+        tree.leaf_logits.copy_(torch.nn.functional.one_hot(torch.tensor(leaf_classes), 2).float() * 4)
+    return tree
+
+
+STATES = torch.linspace(-3, 3, 601)[:, None]
+
+
+def test_saturated_splits_are_removed_and_the_effective_tree_agrees_with_the_full_one():
+    # Root splits at x = 0; node 1 (reached by x > 0) always goes left; node 2 (reached by x < 0) splits at x = 1,
+    # so every state reaching it goes right. Leaves' classes: 1, 0, 1, 0.
+    tree = hand_set([1.0, 0.0, 1.0], [0.0, 20.0, -1.0], [1, 0, 1, 0], beta=10.0)
+    effective = effective_tree(tree, STATES)
+    assert effective.forced == {1: True, 2: False}
+    assert effective.root == EffectiveNode(0, EffectiveLeaf((0,), 1), EffectiveLeaf((3,), 0))
+    summary = effective_summary(tree, effective, STATES)
+    assert (summary["effective_internal_nodes"], summary["effective_leaves"]) == (1, 2)
+    assert summary["hard_agreement"] == 1.0 and summary["soft_pearson"] > 0.9999
+    # The hard reward is 1 right of 0 and 0 left of it.
+    assert torch.equal(effective_hard_reward(tree, effective, STATES), (STATES[:, 0] >= 0).float())
+    assert effective_sentence(summary) == "depth 2 (3 nodes) reads as 1 nodes, with 100.0% agreement"
+
+
+def test_two_leaves_of_one_class_merge_and_keep_their_soft_mixture():
+    # No split is saturated on states spread around 0; leaves 2 and 3 share class 1.
+    tree = hand_set([1.0, 1.0, 1.0], [0.0, 0.0, 0.0], [0, 1, 1, 1])
+    effective = effective_tree(tree, STATES)
+    assert effective.forced == {}
+    assert effective.root == EffectiveNode(0, EffectiveNode(1, EffectiveLeaf((0,), 0), EffectiveLeaf((1,), 1)),
+                                           EffectiveLeaf((2, 3), 1))
+    # Nothing was removed, so the soft reward is the full tree's, exactly.
+    torch.testing.assert_close(effective_soft_reward(tree, effective, STATES), tree(STATES).detach())
+    assert effective_to_dict(tree, effective)["root"]["right"] == {"leaves": [2, 3], "hard_class": 1,
+                                                                    "hard_reward": 1.0}
+    text = rules_text(tree, ["x"], torch.zeros(1), torch.ones(1), effective=effective)
+    assert "node 0: if" in text and "go left (node 1), else right (leaves 2+3)" in text
+    assert "leaves 2+3 (merged: each one's most probable reward is 1): hard reward 1" in text
+    assert "# Effective tree: 2 of 3 internal nodes kept and 3 leaves" in text
+
+
+def test_the_left_share_weighs_each_state_by_the_path_mass_reaching_the_node():
+    # Node 1 is reached with probability sigmoid(x) and sends left with probability sigmoid(x).
+    tree = hand_set([1.0, 1.0, 1.0], [0.0, 0.0, 0.0], [0, 1, 0, 1])
+    effective = effective_tree(tree, STATES)
+    reach = torch.sigmoid(STATES[:, 0])
+    torch.testing.assert_close(effective.left_share[1], (reach * reach).sum() / reach.sum())
+    torch.testing.assert_close(effective.mass[0], torch.tensor(601.0))

@@ -65,3 +65,25 @@ def test_the_left_share_weighs_each_state_by_the_path_mass_reaching_the_node():
     reach = torch.sigmoid(STATES[:, 0])
     torch.testing.assert_close(effective.left_share[1], (reach * reach).sum() / reach.sum())
     torch.testing.assert_close(effective.mass[0], torch.tensor(601.0))
+
+
+def test_the_routing_table_of_a_depth_one_tree_over_two_classes_is_the_hand_computed_shares():
+    from ddt_lightning.diagnostics.routing_table import plot_routing_table, routing_table
+
+    tree = SoftDecisionTree(1, depth=1)
+    with torch.no_grad():
+        tree.nodes.weight.fill_(1.0)
+        tree.nodes.bias.fill_(0.0)
+    # Class 0 at x = -2 (three states), class 1 at x = 1 (two states); the root sends x left with sigmoid(x).
+    states = torch.tensor([[-2.0], [-2.0], [-2.0], [1.0], [1.0]])
+    table = routing_table(tree, states, torch.tensor([0, 0, 0, 1, 1]))
+    low, high = torch.sigmoid(torch.tensor(-2.0)), torch.sigmoid(torch.tensor(1.0))
+    torch.testing.assert_close(table.left_share[0], torch.stack((low, high)))
+    torch.testing.assert_close(table.mass[0], torch.tensor([3.0, 2.0]))
+    left = torch.stack((3 * low, 2 * high))
+    right = torch.stack((3 * (1 - low), 2 * (1 - high)))
+    torch.testing.assert_close(table.leaf_mix, torch.stack((left / left.sum(), right / right.sum())))
+    assert table.sent_left(0) == [1]
+    figure = plot_routing_table(table)
+    assert [axes.get_title() for axes in figure.axes[:2]] == ["share of each class sent left",
+                                                             "class mix arriving at each leaf"]

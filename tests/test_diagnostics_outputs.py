@@ -84,7 +84,8 @@ def test_image_inputs_get_pixel_maps_and_class_rewards(tmp_path):
         tree.leaf_logits.copy_(torch.tensor([[0.0, 1.0], [0.0, 2.0]]))  # both leaves' most probable class is 1
     diagnostics = write_diagnostics(tree, TinyImages(), tmp_path)
     assert set(diagnostics.files) == {"tree.txt", "tree_full.txt", "tree.json", "tree_effective.json",
-                                      "figures/tree.png", "figures/pixel_toggle.png", "figures/weight_maps.png", "figures/class_rewards.png",
+                                      "figures/tree.png", "figures/pixel_toggle.png", "figures/weight_maps.png",
+                                      "figures/routing_table.png", "figures/class_rewards.png",
                                       "figures/returns_scatter.png", "alignment/report.json", "alignment/report.md"}
     assert "feature_reliance" not in diagnostics.report  # pixels are summarised by the heatmaps
     full = (tmp_path / "tree_full.txt").read_text()

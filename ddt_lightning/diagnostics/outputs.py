@@ -31,6 +31,7 @@ from ddt_lightning.diagnostics.plots import (
     plot_routing_maps,
     plot_weight_maps,
 )
+from ddt_lightning.diagnostics.routing_table import plot_routing_table, routing_table
 from ddt_lightning.diagnostics.rules import rules_text, save_tree_json
 from ddt_lightning.diagnostics.tree_diagram import plot_tree_pages
 from ddt_lightning.reward_nets import RewardNet
@@ -131,9 +132,19 @@ def diagnostic_figures(
         yield from _image_figures(net, datamodule, data)
     elif state_shape[0] >= 2:
         yield from _map_figures(net, datamodule, data, map_features, resolution)
+    labels = datamodule.state_labels
+    if isinstance(net, SoftDecisionTree) and labels is not None:
+        yield "figures/routing_table.png", _routing_table_figure(net, data, labels)
     if data.state_true_reward is not None:
         with torch.no_grad():
             yield "figures/returns_scatter.png", plot_returns_scatter(*held_out_returns(net, data))
+
+
+def _routing_table_figure(tree: SoftDecisionTree, data: HeldOutData, labels: torch.Tensor) -> Figure:
+    """Which classes each kept node of the effective tree sends left, and each leaf's class mix (training states)."""
+    train = data.trajectories.states[data.train_states].flatten(1)
+    kept = sorted(node.node for node in effective_tree(tree, train).nodes())
+    return plot_routing_table(routing_table(tree, train, labels[data.train_states]), kept or None)
 
 
 def _write_tree_files(tree: SoftDecisionTree, data: HeldOutData, folder: Path) -> str:

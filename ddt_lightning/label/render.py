@@ -81,13 +81,13 @@ class CartPoleRenderer:
 
 
 def gif_bytes(frames: list[np.ndarray], scale: int = 2) -> bytes:
-    """A looping GIF of the frames, every ``scale``-th pixel kept."""
+    """A looping GIF of the frames, ``scale`` times smaller (box-averaged, so one-pixel lines stay)."""
     from PIL import Image
 
-    # A few flat colours: a fast palette loses nothing, and the GIF is made 8x faster than by the default one
-    # (about 30 ms for 20 frames, against 240 ms).
-    images = [Image.fromarray(np.ascontiguousarray(frame[::scale, ::scale])).quantize(
-        colors=16, method=Image.Quantize.FASTOCTREE, dither=Image.Dither.NONE) for frame in frames]
+    # A few flat colours: a fast palette loses nothing, and the GIF is made several times faster than by the
+    # default one (about 40 ms for 20 frames, against 240 ms).
+    images = [Image.fromarray(frame).reduce(scale).quantize(colors=16, method=Image.Quantize.FASTOCTREE,
+                                                            dither=Image.Dither.NONE) for frame in frames]
     buffer = io.BytesIO()
     images[0].save(buffer, format="GIF", save_all=True, append_images=images[1:], duration=FRAME_MS, loop=0)
     return buffer.getvalue()

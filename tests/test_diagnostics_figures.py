@@ -158,10 +158,38 @@ def test_routing_and_reward_maps_cover_the_range_of_the_data(tmp_path):
     rewards = plot_reward_maps(tree(grid), tree.hard_reward(grid), torch.zeros(20, 20), x_axis, y_axis,
                                ("cart_position", "pole_angle"), (0.0, 1.0))
     render(rewards, tmp_path)
-    assert [t for t in titles(rewards) if t] == ["learned soft reward", "learned hard reward", "true reward"]
+    full = ", over the range the data covers"
+    assert [t for t in titles(rewards) if t] == [f"learned soft reward{full}", f"learned hard reward{full}",
+                                                 f"true reward{full}"]
     assert all(axes.images[0].get_clim() == (0.0, 1.0) for axes in rewards.axes if axes.images)
     no_truth = plot_reward_maps(tree(grid), tree.hard_reward(grid), None, x_axis, y_axis, ("a", "b"), (0.0, 1.0))
-    assert [t for t in titles(no_truth) if t] == ["learned soft reward", "learned hard reward"]
+    assert [t for t in titles(no_truth) if t] == [f"learned soft reward{full}", f"learned hard reward{full}"]
+
+
+def test_reward_maps_zoom_to_the_true_region_and_outline_it_on_the_learned_panels(tmp_path):
+    from ddt_lightning.diagnostics.plots import zoom_window
+
+    x_axis, y_axis = torch.linspace(-4, 4, 81), torch.linspace(-2, 2, 41)
+    xs, ys = torch.meshgrid(x_axis, y_axis, indexing="xy")
+    # The true reward is 1 in |x| <= 1, |y| <= 0.5; the learned one steps at y = 0 only (it ignores x).
+    true = ((xs.abs() <= 1) & (ys.abs() <= 0.5)).float()
+    learned = (ys > 0).float()
+    window = zoom_window(x_axis, y_axis, learned, true)
+    # The marked cells span x in [-4, 4] (the learned step runs across) and y in [-0.5, 0.5]; 25% margin in y.
+    assert window == pytest.approx((-4.0, 4.0, -0.75, 0.75))
+    assert zoom_window(x_axis, y_axis, torch.zeros_like(learned), None) is None
+    zoom_x, zoom_y = torch.linspace(-4, 4, 81), torch.linspace(-0.75, 0.75, 31)
+    zx, zy = torch.meshgrid(zoom_x, zoom_y, indexing="xy")
+    zoom = ((zy > 0).float(), None, ((zx.abs() <= 1) & (zy.abs() <= 0.5)).float(), zoom_x, zoom_y)
+    figure = plot_reward_maps(learned, None, true, x_axis, y_axis, ("x", "y"), (0.0, 1.0), zoom)
+    render(figure, tmp_path)
+    panels = [axes for axes in figure.axes if axes.images]
+    assert [axes.get_title() for axes in panels] == [
+        "learned soft reward, zoomed to where the reward changes", "true reward, zoomed to where the reward changes",
+        "learned soft reward, over the range the data covers", "true reward, over the range the data covers"]
+    # The learned panels carry the true region's outline; the true panels do not.
+    assert [len(axes.collections) > 0 for axes in panels] == [True, False, True, False]
+    assert panels[0].images[0].get_extent() == [-4.0, 4.0, -0.75, 0.75]
 
 
 def test_returns_scatter_and_class_rewards(tmp_path):

@@ -36,8 +36,10 @@ def weight_maps(tree: SoftDecisionTree, state_shape: Sequence[int]) -> torch.Ten
 
 
 def feature_grid(states: torch.Tensor, features: tuple[int, int], resolution: int = 100,
-                 margin: float = 0.05) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """A grid over two features spanning the range ``states [N, D]`` covers, the rest at their median.
+                 margin: float = 0.05, window: tuple[float, float, float, float] | None = None
+                 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """A grid over two features spanning the range ``states [N, D]`` covers (or ``window``: x low, x high, y low,
+    y high), the rest at their median.
 
     Returns the grid axes ``[resolution]`` for each feature and the grid states ``[resolution, resolution, D]``
     (row = second feature, column = first).
@@ -46,7 +48,10 @@ def feature_grid(states: torch.Tensor, features: tuple[int, int], resolution: in
             tuple(states.shape))
     first, second = features
     axes = []
-    for feature in (first, second):
+    for index, feature in enumerate((first, second)):
+        if window is not None:
+            axes.append(torch.linspace(window[2 * index], window[2 * index + 1], resolution, dtype=states.dtype))
+            continue
         low, high = float(states[:, feature].min()), float(states[:, feature].max())
         pad = margin * (high - low) if high > low else 0.5
         axes.append(torch.linspace(low - pad, high + pad, resolution, dtype=states.dtype))

@@ -30,6 +30,7 @@ from ddt_lightning.diagnostics.plots import (
     plot_reward_maps,
     plot_routing_maps,
     plot_weight_maps,
+    zoom_window,
 )
 from ddt_lightning.diagnostics.routing_table import plot_routing_table, routing_table
 from ddt_lightning.diagnostics.rules import rules_text, save_tree_json
@@ -107,9 +108,17 @@ def _map_figures(net: RewardNet, datamodule: Any, data: HeldOutData, map_feature
         extent = (float(x_axis[0]), float(x_axis[-1]), float(y_axis[0]), float(y_axis[-1]))
         yield from _tree_pages(plot_tree_pages(net, maps, extent=extent, axis_labels=axis_names))
         value_range = (float(net.class_values.min()), float(net.class_values.max()))
+    soft = net(grid)
     hard = net.hard_reward(grid) if net.has_hard_reward else None
-    yield "figures/reward_maps.png", plot_reward_maps(net(grid), hard, datamodule.true_state_reward(grid), x_axis,
-                                                      y_axis, axis_names, value_range)
+    true = datamodule.true_state_reward(grid)
+    zoom = None
+    window = zoom_window(x_axis, y_axis, soft, true)
+    if window is not None:
+        zoom_x, zoom_y, zoom_grid = feature_grid(train, (first, second), resolution, window=window)
+        zoom = (net(zoom_grid), net.hard_reward(zoom_grid) if net.has_hard_reward else None,
+                datamodule.true_state_reward(zoom_grid), zoom_x, zoom_y)
+    yield "figures/reward_maps.png", plot_reward_maps(soft, hard, true, x_axis, y_axis, axis_names, value_range,
+                                                      zoom)
 
 
 def diagnostic_figures(

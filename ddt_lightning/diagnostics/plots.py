@@ -84,27 +84,73 @@ def plot_routing_maps(maps: torch.Tensor, x_axis: torch.Tensor, y_axis: torch.Te
                           points=points)
 
 
+def zoom_window(x_axis: torch.Tensor, y_axis: torch.Tensor, soft: torch.Tensor, true: torch.Tensor | None,
+                margin: float = 0.25, change: float = 0.05) -> tuple[float, float, float, float] | None:
+    """Where a reward map is worth reading: the box around the cells where the learned reward changes (a step of more
+    than ``change`` of its range to a neighbour) and where the true reward is non-zero, widened by ``margin`` of its
+    size and kept inside the grid; ``None`` when that is (nearly) the whole grid."""
+    values = soft.detach().double()
+    spread = float(values.max() - values.min())
+    marked = torch.zeros_like(values, dtype=torch.bool)
+    if spread > 0:
+        steps_x = (values[:, 1:] - values[:, :-1]).abs() > change * spread
+        steps_y = (values[1:, :] - values[:-1, :]).abs() > change * spread
+        marked[:, 1:] |= steps_x
+        marked[:, :-1] |= steps_x
+        marked[1:, :] |= steps_y
+        marked[:-1, :] |= steps_y
+    if true is not None:
+        marked |= true.detach() != 0
+    if not marked.any():
+        return None
+    rows, columns = torch.nonzero(marked, as_tuple=True)
+    box = [float(x_axis[columns.min()]), float(x_axis[columns.max()]), float(y_axis[rows.min()]),
+           float(y_axis[rows.max()])]
+    width, height = box[1] - box[0], box[3] - box[2]
+    full_width, full_height = float(x_axis[-1] - x_axis[0]), float(y_axis[-1] - y_axis[0])
+    box = [max(box[0] - margin * width, float(x_axis[0])), min(box[1] + margin * width, float(x_axis[-1])),
+           max(box[2] - margin * height, float(y_axis[0])), min(box[3] + margin * height, float(y_axis[-1]))]
+    if (box[1] - box[0]) > 0.9 * full_width and (box[3] - box[2]) > 0.9 * full_height:
+        return None
+    return box[0], box[1], box[2], box[3]
+
+
 def plot_reward_maps(soft: torch.Tensor, hard: torch.Tensor | None, true: torch.Tensor | None, x_axis: torch.Tensor,
                      y_axis: torch.Tensor, feature_names: tuple[str, str],
-                     value_range: tuple[float, float] | None = None) -> Figure:
+                     value_range: tuple[float, float] | None = None,
+                     zoom: tuple[torch.Tensor, torch.Tensor | None, torch.Tensor | None, torch.Tensor, torch.Tensor]
+                     | None = None) -> Figure:
     """Learned soft, learned hard and true reward over the same grid ``[len(y), len(x)]``, side by side.
 
     ``hard`` and ``true`` are left out when ``None``. All panels share ``value_range``; without one,
-    each panel spans its own values (a learned reward's scale is arbitrary).
+    each panel spans its own values (a learned reward's scale is arbitrary). The true reward's region (where it is
+    at least half its largest value) is outlined on the learned panels. ``zoom`` (soft, hard, true, x axis, y axis
+    of a grid over a smaller window) adds that view as the first row, the full range below it.
     """
-    panels = [("learned soft reward", soft), ("learned hard reward", hard), ("true reward", true)]
-    panels = [(title, values) for title, values in panels if values is not None]
-    figure = Figure(figsize=(4.6 * len(panels), 4.0), layout="constrained")
-    figure.suptitle("Reward over the range the data covers (other features at their median)")
-    extent = (float(x_axis[0]), float(x_axis[-1]), float(y_axis[0]), float(y_axis[-1]))
-    for axes, (title, values) in zip(figure.subplots(1, len(panels), squeeze=False)[0], panels):
-        low, high = value_range if value_range is not None else (None, None)
-        image = axes.imshow(values.detach().numpy(), origin="lower", aspect="auto", extent=extent, cmap="magma",
-                            vmin=low, vmax=high)
-        axes.set_title(title)
-        axes.set_xlabel(feature_names[0])
-        axes.set_ylabel(feature_names[1])
-        figure.colorbar(image, ax=axes, label="reward")
+    views = ([("zoomed to where the reward changes", *zoom)] if zoom is not None else []) + [
+        ("over the range the data covers", soft, hard, true, x_axis, y_axis)]
+    names = ["learned soft reward", "learned hard reward", "true reward"]
+    columns = sum(values is not None for values in (soft, hard, true))
+    figure = Figure(figsize=(4.6 * columns, 4.0 * len(views)), layout="constrained")
+    figure.suptitle("Reward maps (other features at their median)" + (
+        "; the true reward's region outlined" if true is not None else ""))
+    grid = figure.subplots(len(views), columns, squeeze=False)
+    for row, (view, *maps, xs, ys) in enumerate(views):
+        extent = (float(xs[0]), float(xs[-1]), float(ys[0]), float(ys[-1]))
+        panels = [(name, values) for name, values in zip(names, maps) if values is not None]
+        true_map = maps[2]
+        for axes, (title, values) in zip(grid[row], panels):
+            low, high = value_range if value_range is not None else (None, None)
+            image = axes.imshow(values.detach().numpy(), origin="lower", aspect="auto", extent=extent, cmap="magma",
+                                vmin=low, vmax=high)
+            if true_map is not None and title != "true reward" and float(true_map.max()) > float(true_map.min()):
+                level = 0.5 * (float(true_map.max()) + float(true_map.min()))
+                axes.contour(xs.numpy(), ys.numpy(), true_map.detach().double().numpy(), levels=[level],
+                             colors="cyan", linewidths=1.2)
+            axes.set_title(f"{title}, {view}", fontsize=9)
+            axes.set_xlabel(feature_names[0])
+            axes.set_ylabel(feature_names[1])
+            figure.colorbar(image, ax=axes, label="reward")
     return figure
 
 

@@ -124,13 +124,35 @@ def test_pixel_toggle_maps_match_a_hand_computation():
     assert torch.allclose(weight_maps(tree, (2, 3, 4))[0], tree.nodes.weight.detach().reshape(2, 3, 4).sum(0))
 
 
+def test_boundary_toggles_average_over_the_images_nearest_each_nodes_boundary_and_prototypes_go_each_way():
+    from ddt_lightning.diagnostics.node_maps import boundary_pixel_toggle_maps, node_prototypes
+
+    tree = SoftDecisionTree(4, depth=1)
+    with torch.no_grad():
+        tree.nodes.weight.copy_(torch.tensor([[1.0, 0.0, 0.0, 0.0]]))
+        tree.nodes.bias.zero_()
+    # Images 1x2x2 whose first pixel is -6, -0.1, 0.2 and 5: the two nearest the boundary are 1 and 2.
+    images = torch.zeros(4, 1, 2, 2)
+    images[:, 0, 0, 0] = torch.tensor([-6.0, -0.1, 0.2, 5.0])
+    maps = boundary_pixel_toggle_maps(tree, images, on_value=1.0, off_value=0.0, count=2)
+    expected = (pixel_toggle_maps(tree, images[1], 1.0, 0.0)[0] + pixel_toggle_maps(tree, images[2], 1.0, 0.0)[0]) / 2
+    torch.testing.assert_close(maps[0], expected)
+    left, right = node_prototypes(tree, images, count=1)
+    assert (left.tolist(), right.tolist()) == ([[3]], [[0]])
+
+
 def test_image_figures_have_one_titled_map_and_colour_bar_per_node(tmp_path):
     tree = SoftDecisionTree(1 * 5 * 6, depth=2)
-    toggle = plot_pixel_toggle_maps(pixel_toggle_maps(tree, torch.rand(1, 5, 6)))
+    maps = pixel_toggle_maps(tree, torch.rand(1, 5, 6))
+    maps[2] *= 0.001  # a node whose toggles barely move it: marked blank
+    toggle = plot_pixel_toggle_maps(maps)
     weights = plot_weight_maps(weight_maps(tree, (1, 5, 6)))
+    largest = maps.flatten(1).abs().max(1).values.tolist()
+    expected = {toggle: [f"node 0 (max |Δp| {largest[0]:.3f})", f"node 1 (max |Δp| {largest[1]:.3f})",
+                         f"node 2: blank (max |Δp| {largest[2]:.3f})"], weights: ["node 0", "node 1", "node 2"]}
     for figure in (toggle, weights):
         render(figure, tmp_path)
-        assert [t for t in titles(figure) if t] == ["node 0", "node 1", "node 2"]
+        assert [t for t in titles(figure) if t] == expected[figure]
         images = [axes.images[0] for axes in figure.axes if axes.images]
         assert len(images) == 3 and images[0].get_array().shape == (5, 6)
         low, high = images[0].get_clim()

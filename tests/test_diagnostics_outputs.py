@@ -85,7 +85,7 @@ def test_image_inputs_get_pixel_maps_and_class_rewards(tmp_path):
     diagnostics = write_diagnostics(tree, TinyImages(), tmp_path)
     assert set(diagnostics.files) == {"tree.txt", "tree_full.txt", "tree.json", "tree_effective.json",
                                       "figures/tree.png", "figures/pixel_toggle.png", "figures/weight_maps.png",
-                                      "figures/routing_table.png", "figures/class_rewards.png",
+                                      "figures/routing_table.png", "figures/prototypes.png", "figures/class_rewards.png",
                                       "figures/returns_scatter.png", "alignment/report.json", "alignment/report.md"}
     assert "feature_reliance" not in diagnostics.report  # pixels are summarised by the heatmaps
     full = (tmp_path / "tree_full.txt").read_text()

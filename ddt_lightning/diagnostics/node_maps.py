@@ -29,6 +29,39 @@ def pixel_toggle_maps(tree: SoftDecisionTree, baseline: torch.Tensor, on_value: 
     return difference.T.reshape(tree.num_internal, height, width)
 
 
+@torch.no_grad()
+def node_prototypes(tree: SoftDecisionTree, states: torch.Tensor, count: int = 8) -> tuple[torch.Tensor, torch.Tensor]:
+    """Per node, the ``count`` states (rows of ``states [N, ...]``) that reach it with the most mass and go most surely
+    left, and the ``count`` that go most surely right: two index tensors ``[num_internal, count]``.
+
+    A state's left score at node ``i`` is its path mass there times P(left); its right score, times P(right).
+    """
+    flat = states.reshape(states.shape[0], -1)
+    reach = tree.node_reach(tree.path_probs(flat))
+    left = tree.routing_probs(flat)
+    count = min(count, flat.shape[0])
+    return (reach * left).topk(count, dim=0).indices.T, (reach * (1 - left)).topk(count, dim=0).indices.T
+
+
+@torch.no_grad()
+def boundary_pixel_toggle_maps(tree: SoftDecisionTree, images: torch.Tensor, on_value: float = 1.0,
+                               off_value: float = 0.0, count: int = 8) -> torch.Tensor:
+    """Per node, the pixel-toggle map averaged over the ``count`` images ``[N, C, H, W]`` that reach it with the most
+    mass and sit nearest its decision boundary: ``[num_internal, H, W]``.
+
+    A state's score at node ``i`` is its path mass there times ``p (1 - p)`` of its routing: saturated states
+    (p near 0 or 1) give no signal to a toggle, so they are not the base.
+    """
+    require(images.dim() == 4, "images", "a tensor [N, C, H, W]", tuple(images.shape))
+    flat = images.flatten(1)
+    reach = tree.node_reach(tree.path_probs(flat))
+    left = tree.routing_probs(flat)
+    bases = (reach * left * (1 - left)).topk(min(count, flat.shape[0]), dim=0).indices.T  # [num_internal, count]
+    maps = [torch.stack([pixel_toggle_maps(tree, images[base], on_value, off_value)[node] for base in bases[node]])
+            .mean(0) for node in range(tree.num_internal)]
+    return torch.stack(maps)
+
+
 def weight_maps(tree: SoftDecisionTree, state_shape: Sequence[int]) -> torch.Tensor:
     """Each node's weights laid out as the image, summed over channels: ``[num_internal, H, W]``."""
     require(len(state_shape) == 3, "state_shape", "an image shape (C, H, W)", tuple(state_shape))

@@ -22,10 +22,13 @@ from ddt_lightning.diagnostics.alignment import alignment_report, headline_metri
 from ddt_lightning.diagnostics.effective import effective_to_dict, effective_tree
 from ddt_lightning.diagnostics.held_out import HeldOutData, held_out_data
 from ddt_lightning.diagnostics.markdown import report_markdown
-from ddt_lightning.diagnostics.node_maps import feature_grid, pixel_toggle_maps, routing_grids, weight_maps
+from ddt_lightning.diagnostics.node_maps import (
+    boundary_pixel_toggle_maps, feature_grid, node_prototypes, routing_grids, weight_maps,
+)
 from ddt_lightning.diagnostics.plots import (
     plot_class_rewards,
     plot_pixel_toggle_maps,
+    plot_prototype_images,
     plot_returns_scatter,
     plot_reward_maps,
     plot_routing_maps,
@@ -78,8 +81,11 @@ def _image_figures(net: RewardNet, datamodule: Any, data: HeldOutData) -> Iterat
     states = data.trajectories.states
     train = states[data.train_states]
     if isinstance(net, SoftDecisionTree):
-        toggles = pixel_toggle_maps(net, train.mean(0), on_value=float(train.max()), off_value=float(train.min()))
-        yield "figures/pixel_toggle.png", plot_pixel_toggle_maps(toggles)
+        toggles = boundary_pixel_toggle_maps(net, train, on_value=float(train.max()), off_value=float(train.min()))
+        yield "figures/pixel_toggle.png", plot_pixel_toggle_maps(
+            toggles, "the 8 training images nearest each node's boundary (by path mass times p(1 − p))")
+        left, right = node_prototypes(net, train)
+        yield "figures/prototypes.png", plot_prototype_images(train, left, right)
         yield "figures/weight_maps.png", plot_weight_maps(weight_maps(net, data.trajectories.state_shape))
         bound = float(toggles.abs().max()) or 1.0
         yield from _tree_pages(plot_tree_pages(net, toggles, map_label="P(left | pixel on) − P(left | off)",
@@ -104,7 +110,10 @@ def _map_figures(net: RewardNet, datamodule: Any, data: HeldOutData, map_feature
         maps = routing_grids(net, grid)
         overlay = train[torch.randperm(train.shape[0], generator=torch.Generator().manual_seed(0))
                         [:MAX_OVERLAY_POINTS]][:, [first, second]]
-        yield "figures/routing_maps.png", plot_routing_maps(maps, x_axis, y_axis, axis_names, overlay)
+        left, right = node_prototypes(net, train)
+        prototypes = [(train[left[node]][:, [first, second]], train[right[node]][:, [first, second]])
+                      for node in range(net.num_internal)]
+        yield "figures/routing_maps.png", plot_routing_maps(maps, x_axis, y_axis, axis_names, overlay, prototypes)
         extent = (float(x_axis[0]), float(x_axis[-1]), float(y_axis[0]), float(y_axis[-1]))
         yield from _tree_pages(plot_tree_pages(net, maps, extent=extent, axis_labels=axis_names))
         value_range = (float(net.class_values.min()), float(net.class_values.max()))

@@ -27,8 +27,11 @@ def plot_node_maps(
     extent: Sequence[float] | None = None,
     axis_labels: tuple[str, str] | None = None,
     points: torch.Tensor | None = None,
+    titles: Sequence[str] | None = None,
+    node_points: Sequence[tuple[torch.Tensor, torch.Tensor]] | None = None,
 ) -> Figure:
-    """One heatmap per node from ``maps [K, H, W]``, each with a colour bar; ``points [N, 2]`` are overlaid."""
+    """One heatmap per node from ``maps [K, H, W]``, each with a colour bar; ``points [N, 2]`` are overlaid, and per
+    node ``node_points[k]`` (its prototypes going left and right, ``[n, 2]`` each) as blue and red markers."""
     require(maps.dim() == 3, "maps", "a tensor [num_nodes, H, W]", tuple(maps.shape))
     rows, columns = _grid_shape(maps.shape[0])
     figure = Figure(figsize=(max(4.2 * columns, 6.5), 3.6 * rows + 0.4), layout="constrained")
@@ -54,20 +57,63 @@ def plot_node_maps(
         if points is not None:
             axes.scatter(points[:, 0].numpy(), points[:, 1].numpy(), s=2, c="white", edgecolors="black",
                          linewidths=0.2, alpha=0.5, label="training states")
+        if node_points is not None:
+            for (side_points, colour, label) in zip(node_points[node], ("tab:blue", "tab:red"),
+                                                    ("most surely left", "most surely right")):
+                axes.scatter(side_points[:, 0].numpy(), side_points[:, 1].numpy(), s=18, c=colour, marker="x",
+                             linewidths=1.2, label=label)
         if axis_labels is not None:
             axes.set_xlabel(axis_labels[0])
             axes.set_ylabel(axis_labels[1])
         else:
             axes.set_xticks([])
             axes.set_yticks([])
-        axes.set_title(f"node {node}")
+        axes.set_title(titles[node] if titles is not None else f"node {node}", fontsize=9)
         figure.colorbar(image, ax=axes, label=colorbar_label)
     return figure
 
 
+#: A toggle map whose largest |change of P(left)| is below this says nothing: it is marked blank.
+BLANK_TOGGLE = 0.01
+
+
+def toggle_titles(maps: torch.Tensor) -> list[str]:
+    """Each node's title with its map's largest |Δp| (its colour scale's range), ``blank`` below 0.01."""
+    largest = maps.flatten(1).abs().max(1).values.tolist()
+    return [f"node {node}: blank (max |Δp| {value:.3f})" if value < BLANK_TOGGLE else
+            f"node {node} (max |Δp| {value:.3f})" for node, value in enumerate(largest)]
+
+
 def plot_pixel_toggle_maps(maps: torch.Tensor, baseline: str = "the mean training image") -> Figure:
-    """The paper's pixel-toggle heatmap per node ``[K, H, W]``: P(left | pixel on) − P(left | pixel off)."""
-    return plot_node_maps(maps, f"Pixel toggle per node, on {baseline}", "P(left | on) − P(left | off)")
+    """The paper's pixel-toggle heatmap per node ``[K, H, W]``: P(left | pixel on) − P(left | pixel off), each node on
+    its own colour scale, its range in the title."""
+    return plot_node_maps(maps, f"Pixel toggle per node, on {baseline}", "P(left | on) − P(left | off)",
+                          titles=toggle_titles(maps))
+
+
+def plot_prototype_images(images: torch.Tensor, left: torch.Tensor, right: torch.Tensor,
+                          nodes: Sequence[int] | None = None) -> Figure:
+    """Per node (a row), the images ``[N, C, H, W]`` at ``left [num_internal, k]`` then at ``right``: the states that
+    reach it with the most mass and go most surely left, and most surely right."""
+    nodes = list(range(left.shape[0])) if nodes is None else list(nodes)
+    count = left.shape[1]
+    figure = Figure(figsize=(0.75 * (2 * count + 1) + 1.2, 0.85 * len(nodes) + 0.8), layout="constrained")
+    figure.suptitle("Prototypes per node: most surely left | most surely right")
+    grid = figure.subplots(len(nodes), 2 * count + 1, squeeze=False)
+    for row, node in enumerate(nodes):
+        ids = [*left[node].tolist(), None, *right[node].tolist()]
+        for column, index in enumerate(ids):
+            axes = grid[row][column]
+            axes.set_xticks([])
+            axes.set_yticks([])
+            if index is None:
+                axes.set_axis_off()
+                continue
+            axes.imshow(images[index].mean(0).numpy(), cmap="gray")
+            for spine in axes.spines.values():
+                spine.set_color("tab:blue" if column < count else "tab:red")
+        grid[row][0].set_ylabel(f"node {node}", fontsize=8)
+    return figure
 
 
 def plot_weight_maps(maps: torch.Tensor) -> Figure:
@@ -76,12 +122,14 @@ def plot_weight_maps(maps: torch.Tensor) -> Figure:
 
 
 def plot_routing_maps(maps: torch.Tensor, x_axis: torch.Tensor, y_axis: torch.Tensor,
-                      feature_names: tuple[str, str], points: torch.Tensor | None = None) -> Figure:
-    """P(left) of each node over a grid of two features ``[K, len(y), len(x)]``, training states overlaid."""
+                      feature_names: tuple[str, str], points: torch.Tensor | None = None,
+                      prototypes: Sequence[tuple[torch.Tensor, torch.Tensor]] | None = None) -> Figure:
+    """P(left) of each node over a grid of two features ``[K, len(y), len(x)]``, training states overlaid, and each
+    node's prototypes (``[n, 2]`` going most surely left, and right) marked."""
     extent = (float(x_axis[0]), float(x_axis[-1]), float(y_axis[0]), float(y_axis[-1]))
     return plot_node_maps(maps, "Routing probability per node (other features at their median)", "P(go left)",
                           cmap="viridis", value_range=(0.0, 1.0), extent=extent, axis_labels=feature_names,
-                          points=points)
+                          points=points, node_points=prototypes)
 
 
 def zoom_window(x_axis: torch.Tensor, y_axis: torch.Tensor, soft: torch.Tensor, true: torch.Tensor | None,

@@ -87,3 +87,15 @@ def test_the_routing_table_of_a_depth_one_tree_over_two_classes_is_the_hand_comp
     figure = plot_routing_table(table)
     assert [axes.get_title() for axes in figure.axes[:2]] == ["share of each class sent left",
                                                              "class mix arriving at each leaf"]
+
+
+def test_the_effective_tree_figure_draws_the_kept_nodes_and_the_merged_leaves(tmp_path):
+    from ddt_lightning.diagnostics.tree_diagram import plot_effective_tree
+
+    tree = hand_set([1.0, 1.0, 1.0], [0.0, 0.0, 0.0], [0, 1, 1, 1])
+    effective = effective_tree(tree, STATES)
+    figure = plot_effective_tree(tree, effective, torch.rand(3, 4, 4))
+    figure.savefig(tmp_path / "tree.png")
+    titles = [axes.get_title() for axes in figure.axes if axes.get_title()]
+    assert titles == ["node 0", "node 1", "leaf 0\nhard r = 0", "leaf 1\nhard r = 1", "leaves 2+3\nhard r = 1"]
+    assert figure.get_suptitle() == "Effective reward tree: 2 of 3 nodes, 3 leaves (full tree in tree_full.png)"

@@ -21,6 +21,7 @@ from ddt_lightning.module import DDTRewardModel
 from ddt_lightning.tree import SoftDecisionTree
 
 VECTOR_FILES = {"tree.txt", "tree_full.txt", "tree.json", "tree_effective.json", "figures/tree.png",
+                "figures/tree_full.png",
                 "figures/routing_maps.png", "figures/reward_maps.png",
                 "figures/returns_scatter.png", "alignment/report.json", "alignment/report.md"}
 
@@ -84,7 +85,8 @@ def test_image_inputs_get_pixel_maps_and_class_rewards(tmp_path):
         tree.leaf_logits.copy_(torch.tensor([[0.0, 1.0], [0.0, 2.0]]))  # both leaves' most probable class is 1
     diagnostics = write_diagnostics(tree, TinyImages(), tmp_path)
     assert set(diagnostics.files) == {"tree.txt", "tree_full.txt", "tree.json", "tree_effective.json",
-                                      "figures/tree.png", "figures/pixel_toggle.png", "figures/weight_maps.png",
+                                      "figures/tree.png", "figures/tree_full.png", "figures/pixel_toggle.png",
+                                      "figures/weight_maps.png",
                                       "figures/routing_table.png", "figures/prototypes.png", "figures/class_rewards.png",
                                       "figures/returns_scatter.png", "alignment/report.json", "alignment/report.md"}
     assert "feature_reliance" not in diagnostics.report  # pixels are summarised by the heatmaps
@@ -189,7 +191,7 @@ def test_fit_logs_the_diagnostics_and_explain_adds_to_the_same_run(in_tmp_path, 
     assert {a.path for a in client.list_artifacts(run_id, "alignment")} == {"alignment/report.json",
                                                                              "alignment/report.md"}
     assert {a.path for a in client.list_artifacts(run_id, "figures")} == {
-        f"figures/{name}.png" for name in ("tree", "routing_maps", "reward_maps", "returns_scatter")}
+        f"figures/{name}.png" for name in ("tree", "tree_full", "routing_maps", "reward_maps", "returns_scatter")}
     metrics = client.get_run(run_id).data.metrics
     assert 0.0 <= metrics["test/epic_distance"] <= 1.0 and "test/reliance_pole_angle" in metrics
     report = json.loads(Path(client.download_artifacts(run_id, "alignment/report.json", str(in_tmp_path))).read_text())

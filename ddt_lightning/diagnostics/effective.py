@@ -3,8 +3,8 @@
 - A node that sends at least ``threshold`` (default 99%) of the states' path mass one way is replaced by that child.
 - A subtree whose leaves all have the same most probable class is merged into one leaf with that (hard) output.
 
-The effective tree's hard reward walks it, going left where a kept node's routing probability is at least 0.5;
-its soft reward is the full tree's mixture with each removed node's routing set to the way it sends the states
+The effective tree's hard reward is the class of its most probable leaf, as the full tree's is, with each removed
+node routing all the way it sends the states; its soft reward is the full tree's mixture with each removed node's routing set to the way it sends the states
 (merged leaves keep their mixture). Counts and accuracies are taken from the hard output.
 """
 
@@ -17,9 +17,10 @@ import torch
 
 from ddt_lightning.checks import require
 from ddt_lightning.metrics import pearson
-from ddt_lightning.tree import SoftDecisionTree, mix_bottom_up
+from ddt_lightning.tree import SoftDecisionTree, leaf_log_probs, mix_bottom_up
 
 DEFAULT_THRESHOLD = 0.99
+_FORCED_LOGIT = 1e6
 
 
 @dataclass(frozen=True)
@@ -124,22 +125,20 @@ def effective_tree(tree: SoftDecisionTree, states: torch.Tensor, threshold: floa
 
 @torch.no_grad()
 def effective_hard_reward(tree: SoftDecisionTree, effective: EffectiveTree, states: torch.Tensor) -> torch.Tensor:
-    """The effective tree's hard reward: walk it (left where routing >= 0.5) to a leaf's class value."""
+    """The effective tree's hard reward: the class of its most probable leaf, as the full tree's hard reward is.
+
+    Path probabilities are the full tree's with each removed node routing all one way; a merged leaf scores as its
+    most probable member, so that without removed nodes this is exactly the full tree's hard reward.
+    """
     flat = states.reshape(-1, tree.input_dim)
-    left = tree.routing_probs(flat) >= 0.5  # [N, I]
-    classes = torch.empty(flat.shape[0], dtype=torch.long)
-
-    def assign(part: EffectiveNode | EffectiveLeaf, rows: torch.Tensor) -> None:
-        if rows.numel() == 0:
-            return
-        if isinstance(part, EffectiveLeaf):
-            classes[rows] = part.hard_class
-            return
-        goes_left = left[rows, part.node]
-        assign(part.left, rows[goes_left])
-        assign(part.right, rows[~goes_left])
-
-    assign(effective.root, torch.arange(flat.shape[0]))
+    logits = tree.node_logits(flat)
+    for node, goes_left in effective.forced.items():
+        # A large finite logit: log-sigmoid gives 0 one way and a huge negative number the other, never NaN.
+        logits[:, node] = _FORCED_LOGIT if goes_left else -_FORCED_LOGIT
+    path = leaf_log_probs(logits, tree.level_sizes)  # [N, L]
+    leaves = effective.leaves()
+    scores = torch.stack([path[:, list(leaf.leaves)].max(1).values for leaf in leaves], dim=1)
+    classes = torch.tensor([leaf.hard_class for leaf in leaves])[scores.argmax(1)]
     return tree.class_values[classes].reshape(states.shape[:-1])
 
 

@@ -37,7 +37,7 @@ from ddt_lightning.diagnostics.plots import (
 )
 from ddt_lightning.diagnostics.routing_table import plot_routing_table, routing_table
 from ddt_lightning.diagnostics.rules import rules_text, save_tree_json
-from ddt_lightning.diagnostics.tree_diagram import plot_tree_pages
+from ddt_lightning.diagnostics.tree_diagram import plot_effective_tree, plot_tree_pages
 from ddt_lightning.reward_nets import RewardNet
 from ddt_lightning.tree import SoftDecisionTree
 
@@ -70,9 +70,12 @@ class Diagnostics:
     notes: tuple[str, ...] = ()
 
 
-def _tree_pages(pages: list[Figure]) -> Iterator[tuple[str, Figure]]:
-    for page, figure in enumerate(pages):
-        yield ("figures/tree.png" if page == 0 else f"figures/tree_page{page}.png"), figure
+def _tree_figures(tree: SoftDecisionTree, train: torch.Tensor, maps: torch.Tensor, **options: Any
+                  ) -> Iterator[tuple[str, Figure]]:
+    """The effective tree on the training states (``tree.png``), then the full tree's pages (``tree_full*.png``)."""
+    yield "figures/tree.png", plot_effective_tree(tree, effective_tree(tree, train.flatten(1)), maps, **options)
+    for page, figure in enumerate(plot_tree_pages(tree, maps, **options)):
+        yield ("figures/tree_full.png" if page == 0 else f"figures/tree_full_page{page}.png"), figure
 
 
 @torch.no_grad()
@@ -88,8 +91,8 @@ def _image_figures(net: RewardNet, datamodule: Any, data: HeldOutData) -> Iterat
         yield "figures/prototypes.png", plot_prototype_images(train, left, right)
         yield "figures/weight_maps.png", plot_weight_maps(weight_maps(net, data.trajectories.state_shape))
         bound = float(toggles.abs().max()) or 1.0
-        yield from _tree_pages(plot_tree_pages(net, toggles, map_label="P(left | pixel on) − P(left | off)",
-                                               cmap="RdBu_r", value_range=(-bound, bound)))
+        yield from _tree_figures(net, train, toggles, map_label="P(left | pixel on) − P(left | off)", cmap="RdBu_r",
+                                 value_range=(-bound, bound))
     labels = datamodule.state_labels
     if labels is not None:
         ids = data.test_states
@@ -115,7 +118,7 @@ def _map_figures(net: RewardNet, datamodule: Any, data: HeldOutData, map_feature
                       for node in range(net.num_internal)]
         yield "figures/routing_maps.png", plot_routing_maps(maps, x_axis, y_axis, axis_names, overlay, prototypes)
         extent = (float(x_axis[0]), float(x_axis[-1]), float(y_axis[0]), float(y_axis[-1]))
-        yield from _tree_pages(plot_tree_pages(net, maps, extent=extent, axis_labels=axis_names))
+        yield from _tree_figures(net, train, maps, extent=extent, axis_labels=axis_names)
         value_range = (float(net.class_values.min()), float(net.class_values.max()))
     soft = net(grid)
     hard = net.hard_reward(grid) if net.has_hard_reward else None

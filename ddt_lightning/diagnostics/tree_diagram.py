@@ -15,10 +15,12 @@ import torch
 from matplotlib.axes import Axes
 from matplotlib.backend_bases import RendererBase
 from matplotlib.figure import Figure
+from matplotlib.lines import Line2D
 from matplotlib.text import Annotation
 from matplotlib.transforms import Bbox
 
 from ddt_lightning.checks import require, require_int_at_least
+from ddt_lightning.diagnostics.effective import EffectiveLeaf, EffectiveNode, EffectiveTree
 from ddt_lightning.tree import SoftDecisionTree
 
 # Levels of internal nodes drawn on one page; deeper trees continue on one page per subtree.
@@ -172,3 +174,83 @@ def plot_tree_pages(tree: SoftDecisionTree, node_maps: torch.Tensor, **options) 
             first = (2**next_level - 1) + (root - (2 ** _level(root) - 1)) * span
             roots.extend(range(first, first + span))
     return pages
+
+
+def plot_effective_tree(
+    tree: SoftDecisionTree,
+    effective: EffectiveTree,
+    node_maps: torch.Tensor,
+    extent: Sequence[float] | None = None,
+    axis_labels: tuple[str, str] | None = None,
+    map_label: str = "P(go left)",
+    cmap: str = "viridis",
+    value_range: tuple[float, float] | None = (0.0, 1.0),
+) -> Figure:
+    """Draw the effective tree: its kept nodes with their maps ``node_maps [num_internal, H, W]`` and its (merged)
+    leaves with their class distributions, each leaf in a column of its own and each node above its children."""
+    require(node_maps.dim() == 3 and node_maps.shape[0] == tree.num_internal, "node_maps",
+            f"a tensor [{tree.num_internal}, H, W]", tuple(node_maps.shape))
+    leaves = effective.leaves()
+    positions: dict[int, tuple[float, int]] = {}  # id(part) -> (column, depth)
+    order = iter(range(len(leaves)))
+
+    def place(part: EffectiveNode | EffectiveLeaf, depth: int) -> float:
+        if isinstance(part, EffectiveLeaf):
+            column = float(next(order))
+        else:
+            column = (place(part.left, depth + 1) + place(part.right, depth + 1)) / 2
+        positions[id(part)] = (column, depth)
+        return column
+
+    place(effective.root, 0)
+    depth = max(level for _, level in positions.values()) + 1
+    columns = len(leaves)
+    figure = Figure(figsize=(max(6.0, 2.0 * columns), 2.6 * depth + 0.8))
+    kept = len(effective.nodes())
+    figure.suptitle(f"Effective reward tree: {kept} of {tree.num_internal} nodes, {columns} leaves "
+                    f"(full tree in tree_full.png)", fontsize=11)
+    width, height = 0.8 / columns, 0.55 / depth
+    low, high = value_range if value_range is not None else (float(node_maps.min()), float(node_maps.max()))
+    values = tree.class_values.tolist()
+    distributions = tree.leaf_distributions().detach()
+    image = None
+    centres: dict[int, tuple[float, float, float]] = {}  # id(part) -> (x centre, top, bottom) in figure fractions
+
+    def draw(part: EffectiveNode | EffectiveLeaf) -> None:
+        nonlocal image
+        column, level = positions[id(part)]
+        left = 0.1 + (column + 0.5) / columns * 0.8 - width / 2
+        bottom = 0.92 - (level + 1) * (0.85 / depth) + 0.1 / depth
+        axes = figure.add_axes((left + width * 0.1, bottom, width * 0.8, height))
+        centres[id(part)] = (left + width / 2, bottom + height + 0.03, bottom - 0.045)
+        if isinstance(part, EffectiveNode):
+            image = axes.imshow(node_maps[part.node].detach().numpy(), origin="lower" if extent is not None else "upper",
+                                aspect="auto" if extent is not None else "equal", cmap=cmap, vmin=low, vmax=high,
+                                extent=tuple(extent) if extent is not None else None)
+            axes.set_title(f"node {part.node}", fontsize=9)
+            if axis_labels is not None:
+                axes.set_xlabel(axis_labels[0], fontsize=7)
+                axes.set_ylabel(axis_labels[1], fontsize=7)
+                axes.tick_params(labelsize=6)
+            else:
+                axes.set_xticks([])
+                axes.set_yticks([])
+            for child, side in ((part.left, "L"), (part.right, "R")):
+                draw(child)
+                start, end = centres[id(part)], centres[id(child)]
+                figure.add_artist(Line2D([start[0], end[0]], [start[2], end[1]], color="0.4", linewidth=1))
+                figure.text((start[0] + end[0]) / 2, (start[2] + end[1]) / 2, side, fontsize=9, ha="center",
+                            va="center", color="tab:blue" if side == "L" else "tab:red", fontweight="bold")
+        else:
+            mix = distributions[list(part.leaves)].mean(0)
+            axes.bar(range(len(values)), mix.numpy(), color="tab:orange")
+            axes.set_xticks(range(len(values)), [f"{v:g}" for v in values], fontsize=6)
+            axes.set_ylim(0, 1)
+            axes.tick_params(labelsize=6)
+            name = f"leaf {part.leaves[0]}" if len(part.leaves) == 1 else "leaves " + "+".join(map(str, part.leaves))
+            axes.set_title(f"{name}\nhard r = {values[part.hard_class]:g}", fontsize=8)
+
+    draw(effective.root)
+    if image is not None:
+        figure.colorbar(image, cax=figure.add_axes((0.93, 0.55, 0.012, 0.3)), label=map_label)
+    return figure

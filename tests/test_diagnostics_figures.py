@@ -200,6 +200,12 @@ def test_reward_maps_zoom_to_the_true_region_and_outline_it_on_the_learned_panel
     # The marked cells span x in [-4, 4] (the learned step runs across) and y in [-0.5, 0.5]; 25% margin in y.
     assert window == pytest.approx((-4.0, 4.0, -0.75, 0.75))
     assert zoom_window(x_axis, y_axis, torch.zeros_like(learned), None) is None
+    # From states: the true region's box (|x| <= 1, |y| <= 0.5) widened by its own size, inside the grid.
+    from ddt_lightning.diagnostics.plots import true_region_window
+
+    points = torch.stack((xs.flatten(), ys.flatten()), dim=1)
+    assert true_region_window(points, true.flatten(), (-4.0, 4.0, -2.0, 2.0)) == pytest.approx((-3.0, 3.0, -1.5, 1.5))
+    assert true_region_window(points, torch.zeros(points.shape[0]), (-4.0, 4.0, -2.0, 2.0)) is None
     zoom_x, zoom_y = torch.linspace(-4, 4, 81), torch.linspace(-0.75, 0.75, 31)
     zx, zy = torch.meshgrid(zoom_x, zoom_y, indexing="xy")
     zoom = ((zy > 0).float(), None, ((zx.abs() <= 1) & (zy.abs() <= 0.5)).float(), zoom_x, zoom_y)

@@ -33,6 +33,7 @@ from ddt_lightning.diagnostics.plots import (
     plot_reward_maps,
     plot_routing_maps,
     plot_weight_maps,
+    true_region_window,
     zoom_window,
 )
 from ddt_lightning.diagnostics.routing_table import plot_routing_table, routing_table
@@ -124,7 +125,12 @@ def _map_figures(net: RewardNet, datamodule: Any, data: HeldOutData, map_feature
     hard = net.hard_reward(grid) if net.has_hard_reward else None
     true = datamodule.true_state_reward(grid)
     zoom = None
-    window = zoom_window(x_axis, y_axis, soft, true)
+    # Around the true reward's region when it is known (where the learned reward should change), else around
+    # where the learned reward changes.
+    train_true = datamodule.true_state_reward(train)
+    full = (float(x_axis[0]), float(x_axis[-1]), float(y_axis[0]), float(y_axis[-1]))
+    window = true_region_window(train[:, [first, second]], train_true, full) if train_true is not None else None
+    window = window or zoom_window(x_axis, y_axis, soft, true)
     if window is not None:
         zoom_x, zoom_y, zoom_grid = feature_grid(train, (first, second), resolution, window=window)
         zoom = (net(zoom_grid), net.hard_reward(zoom_grid) if net.has_hard_reward else None,

@@ -132,8 +132,29 @@ def plot_routing_maps(maps: torch.Tensor, x_axis: torch.Tensor, y_axis: torch.Te
                           points=points, node_points=prototypes)
 
 
+Window = tuple[float, float, float, float]  # x low, x high, y low, y high
+
+
+def widened(box: Window, margin: float, within: Window) -> Window:
+    """``box`` widened by ``margin`` of its width and height on each side, kept inside ``within``."""
+    width, height = box[1] - box[0], box[3] - box[2]
+    return (max(box[0] - margin * width, within[0]), min(box[1] + margin * width, within[1]),
+            max(box[2] - margin * height, within[2]), min(box[3] + margin * height, within[3]))
+
+
+def true_region_window(points: torch.Tensor, true: torch.Tensor, within: Window, margin: float = 1.0
+                       ) -> Window | None:
+    """The box of the states ``points [N, 2]`` where the true reward ``true [N]`` is non-zero, widened by ``margin``
+    of its size on each side (so what the learned reward does at its edges shows), inside ``within``."""
+    inside = points[true != 0]
+    if inside.shape[0] == 0:
+        return None
+    box = (float(inside[:, 0].min()), float(inside[:, 0].max()), float(inside[:, 1].min()), float(inside[:, 1].max()))
+    return widened(box, margin, within)
+
+
 def zoom_window(x_axis: torch.Tensor, y_axis: torch.Tensor, soft: torch.Tensor, true: torch.Tensor | None,
-                margin: float = 0.25, change: float = 0.05) -> tuple[float, float, float, float] | None:
+                margin: float = 0.25, change: float = 0.05) -> Window | None:
     """Where a reward map is worth reading: the box around the cells where the learned reward changes (a step of more
     than ``change`` of its range to a neighbour) and where the true reward is non-zero, widened by ``margin`` of its
     size and kept inside the grid; ``None`` when that is (nearly) the whole grid."""
@@ -152,15 +173,12 @@ def zoom_window(x_axis: torch.Tensor, y_axis: torch.Tensor, soft: torch.Tensor, 
     if not marked.any():
         return None
     rows, columns = torch.nonzero(marked, as_tuple=True)
-    box = [float(x_axis[columns.min()]), float(x_axis[columns.max()]), float(y_axis[rows.min()]),
-           float(y_axis[rows.max()])]
-    width, height = box[1] - box[0], box[3] - box[2]
-    full_width, full_height = float(x_axis[-1] - x_axis[0]), float(y_axis[-1] - y_axis[0])
-    box = [max(box[0] - margin * width, float(x_axis[0])), min(box[1] + margin * width, float(x_axis[-1])),
-           max(box[2] - margin * height, float(y_axis[0])), min(box[3] + margin * height, float(y_axis[-1]))]
-    if (box[1] - box[0]) > 0.9 * full_width and (box[3] - box[2]) > 0.9 * full_height:
+    full = (float(x_axis[0]), float(x_axis[-1]), float(y_axis[0]), float(y_axis[-1]))
+    box = widened((float(x_axis[columns.min()]), float(x_axis[columns.max()]), float(y_axis[rows.min()]),
+                   float(y_axis[rows.max()])), margin, full)
+    if (box[1] - box[0]) > 0.9 * (full[1] - full[0]) and (box[3] - box[2]) > 0.9 * (full[3] - full[2]):
         return None
-    return box[0], box[1], box[2], box[3]
+    return box
 
 
 def plot_reward_maps(soft: torch.Tensor, hard: torch.Tensor | None, true: torch.Tensor | None, x_axis: torch.Tensor,

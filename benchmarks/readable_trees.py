@@ -44,6 +44,13 @@ def toggle_maxima(checkpoint: Path) -> list[float]:
     return maps.flatten(1).abs().max(1).values.tolist()
 
 
+def kept_nodes(part: dict[str, Any]) -> list[int]:
+    """The node ids of a ``tree_effective.json`` structure."""
+    if "node" not in part:
+        return []
+    return sorted([part["node"], *kept_nodes(part["left"]), *kept_nodes(part["right"])])
+
+
 def measure(part: str, workdir: Path) -> dict[str, Any]:
     """Fit, explain and read the effective tree of one part."""
     config = PARTS[part]
@@ -60,11 +67,17 @@ def measure(part: str, workdir: Path) -> dict[str, Any]:
     result = {"config": config, "depth": 4, "explain_seconds": seconds, "effective": effective,
               "test_pref_acc": report["pref_acc"]["soft"], "test_pref_acc_hard": report["pref_acc"]["hard"],
               "tree_txt": (out / "tree.txt").read_text()}
-    result["pref_acc_gap_to_full"] = abs(effective["pref_acc_effective"] - result["test_pref_acc"])
+    # The effective tree's accuracy is its hard output's: against the full tree's hard output (like for like), and,
+    # reported beside it, against the full tree's soft test/pref_acc.
+    result["pref_acc_gap_to_full_hard"] = abs(effective["pref_acc_effective"] - effective["pref_acc_full_hard"])
+    result["pref_acc_gap_to_full_soft"] = abs(effective["pref_acc_effective"] - result["test_pref_acc"])
+    kept = kept_nodes(json.loads((out / "tree_effective.json").read_text())["root"])
+    result["kept_nodes"] = kept
     if part == "mnist":
         maxima = toggle_maxima(checkpoint)
         result["toggle_max_abs_dp"] = maxima
         result["blank_toggle_maps"] = sum(value < 0.01 for value in maxima)
+        result["blank_toggle_maps_of_kept_nodes"] = sum(maxima[node] < 0.01 for node in kept)
         for figure, destination in DOCS_FIGURES.items():
             shutil.copy(out / figure, ROOT / destination)
     else:
@@ -91,7 +104,8 @@ def main(argv: list[str] | None = None) -> int:
     section["targets"] = {
         "cartpole_effective_le_7_nodes": cartpole.get("effective", {}).get("effective_internal_nodes", 99) <= 7,
         "cartpole_agreement_ge_0.99": cartpole.get("effective", {}).get("hard_agreement", 0) >= 0.99,
-        "mnist_pref_acc_within_0.005": mnist.get("pref_acc_gap_to_full", 1) <= 0.005,
+        "mnist_pref_acc_within_0.005_of_full_hard": mnist.get("pref_acc_gap_to_full_hard", 1) <= 0.005,
+        "mnist_pref_acc_within_0.005_of_full_soft": mnist.get("pref_acc_gap_to_full_soft", 1) <= 0.005,
         "mnist_no_blank_toggle_map": mnist.get("blank_toggle_maps", 1) == 0}
     merge_section(args.results, "readable_trees", stamp(section, command_line("benchmarks.readable_trees", argv)))
     print(f"targets: {section['targets']}")

@@ -66,8 +66,9 @@ def plot_routing_table(table: RoutingTable, nodes: list[int] | None = None):
         axes.set_title(title)
         for (row, column), value in zip(((r, c) for r in range(len(rows)) for c in range(len(table.classes))),
                                         values.flatten().tolist()):
+            dark = abs(value - 0.5) > 0.3 if cmap == "RdBu" else value > 0.6
             axes.text(column, row, f"{value:.2f}", ha="center", va="center", fontsize=7,
-                      color="white" if abs(value - 0.5) > 0.3 else "black")
+                      color="white" if dark else "black")
         figure.colorbar(image, ax=axes, shrink=0.8)
     bottom.set_xlabel("class")
     return figure

@@ -599,6 +599,37 @@ VIEWS = (*VIEWS,
         ),
     ),
     View(
+        "readable_trees", "Readable deep trees: the effective tree",
+        "The paper's CartPole config and the MNIST ten-digit config fit at depth 4 (`--model.reward_net.init_args.depth "
+        "4`, CPU) in fresh folders, then `ddt-lightning explain` on each best checkpoint: the effective tree (threshold "
+        "0.99) found on the training states, its agreement with the full tree's hard reward and its preference "
+        "accuracy (hard output) on the test split; for MNIST, each node's largest pixel-toggle |Δp| (blank below 0.01).",
+        "python -m benchmarks.readable_trees",
+        rows=(
+            Row("cartpole_nodes", "CartPole depth 4: effective internal nodes (of 15)",
+                ("cartpole", "effective", "effective_internal_nodes"), "{:.0f}", Target("<=", 7.0)),
+            Row("cartpole_agreement", "CartPole depth 4: hard agreement with the full tree",
+                ("cartpole", "effective", "hard_agreement"), "{:.3f}", Target(">=", 0.99)),
+            Row("mnist_nodes", "MNIST depth 4: effective internal nodes (of 15)",
+                ("mnist", "effective", "effective_internal_nodes"), "{:.0f}"),
+            Row("mnist_gap_hard", "MNIST depth 4: pref_acc of the effective tree against the full tree's hard reward",
+                ("mnist", "pref_acc_gap_to_full_hard"), "{:.3f}", Target("<=", 0.005),
+                lambda s: f"{lookup(s, ('mnist', 'effective', 'pref_acc_effective')):.3f} against "
+                          f"{lookup(s, ('mnist', 'effective', 'pref_acc_full_hard')):.3f}"
+                if is_number(lookup(s, ("mnist", "effective", "pref_acc_effective"))) else None),
+            Row("mnist_gap_soft", "MNIST depth 4: the same against the full tree's soft `test/pref_acc`",
+                ("mnist", "pref_acc_gap_to_full_soft"), "{:.3f}", Target("<=", 0.005),
+                lambda s: f"against {lookup(s, ('mnist', 'test_pref_acc')):.3f}"
+                if is_number(lookup(s, ("mnist", "test_pref_acc"))) else None),
+            Row("mnist_blank", "MNIST depth 4: blank pixel-toggle maps (of 15 nodes)", ("mnist", "blank_toggle_maps"),
+                "{:.0f}", Target("<=", 0.0)),
+            Row("mnist_blank_kept", "MNIST depth 4: blank maps among the effective tree's kept nodes",
+                ("mnist", "blank_toggle_maps_of_kept_nodes"), "{:.0f}"),
+        ),
+        tables=lambda s: ["![MNIST depth 4: which digits each node sends left, and each leaf's digit mix]"
+                          "(mnist-routing-table.png)"],
+    ),
+    View(
         "online_ensemble_cost", "Online loop: the batched ensemble's cost",
         "`fit_ensemble` of K trees as one batched model against one tree, with the same code and settings (300 "
         "full-batch Adam steps, depth 2, one torch thread), on CartPole labels; sizes alternate, median of 5. "
@@ -630,6 +661,7 @@ HEADLINES: tuple[tuple[str, str, str], ...] = (
     ("online_ppo", "median_return", "Online CartPole with PPO, ≤ 600 labels: final true return (of 200)"),
     ("online_ensemble_cost", "five_over_one", "Online: fitting 5 trees together over one tree (2,000 labels)"),
     ("label_page", "p95", "Labelling page: answer to next pair, p95"),
+    ("readable_trees", "cartpole_nodes", "CartPole depth 4: effective nodes of 15"),
 )
 
 

@@ -36,16 +36,21 @@ def tiny_sweep_base(folder: Path, max_epochs: int = 2, test_after_fit: bool = Fa
 
 
 def write_sweep(folder: Path, study: str, n_trials: int, pruner: dict | None = None, max_epochs: int = 2,
-                grace_period: int = 30, test_after_fit: bool = False) -> Path:
-    """Write ``tiny.yaml`` and a sweep file over :data:`SPACE` on the CartPole config; return the sweep file."""
+                grace_period: int = 30, test_after_fit: bool = False, objectives: list[dict] | None = None,
+                space: dict | None = None) -> Path:
+    """Write ``tiny.yaml`` and a sweep file over ``space`` (default :data:`SPACE`) on the CartPole config, with
+    ``objectives`` when given (else the default objective); return the sweep file."""
     (folder / "tiny.yaml").write_text(yaml.safe_dump(tiny_sweep_base(folder, max_epochs, test_after_fit)))
     path = folder / f"{study}.yaml"
-    path.write_text(yaml.safe_dump({
+    spec = {
         "base_configs": [CARTPOLE, "tiny.yaml"], "study_name": study, "n_trials": n_trials,
-        "search_space": SPACE,
+        "search_space": space or SPACE,
         "sampler": {"name": "tpe", "seed": 0, "n_startup_trials": 2, "multivariate": True, "constant_liar": True},
         "pruner": pruner or {"name": "none"},
         "storage": {"heartbeat_interval": 1, "grace_period": grace_period},
         "mlflow": {"experiment_name": f"{study}-sweep"},
-    }))
+    }
+    if objectives is not None:
+        spec["objectives"] = objectives
+    path.write_text(yaml.safe_dump(spec))
     return path

@@ -22,7 +22,10 @@ if TYPE_CHECKING:
 
 def build_parser() -> argparse.ArgumentParser:
     """The command's arguments; each one, when given, replaces the sweep file's value."""
-    parser = argparse.ArgumentParser(prog="ddt-lightning sweep", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(
+        prog="ddt-lightning sweep", description=__doc__.splitlines()[0],
+        epilog="A sweep file with several objectives (objectives:) runs a multi-objective study, which Optuna does "
+               "not prune: its trials run without a pruner, and a sweep file that names one is refused.")
     parser.add_argument("--config", required=True, help="the sweep file (YAML)")
     parser.add_argument("--n-trials", type=int, default=None,
                         help="finished (COMPLETE or PRUNED) trials the study should hold in total")

@@ -26,9 +26,13 @@ PRUNERS = {
     "hyperband": optuna.pruners.HyperbandPruner,
 }
 DIRECTIONS = ("maximize", "minimize")
-TOP_KEYS = {"base_configs", "overrides", "study_name", "n_trials", "objective", "search_space", "sampler", "pruner",
-            "storage", "mlflow", "torch_threads"}
+TOP_KEYS = {"base_configs", "overrides", "study_name", "n_trials", "objective", "objectives", "search_space", "sampler",
+            "pruner", "storage", "mlflow", "torch_threads"}
 LOGGER_CLASS = "ddt_lightning.tracking.MLFlowLogger"
+# An objective measured after the fit, not logged by it: the best checkpoint's effective internal nodes.
+EFFECTIVE_NODES = "effective_nodes"
+# Optuna raises on trial.report in a multi-objective study, so no pruner can ever act there.
+NO_PRUNER = {"name": "none"}
 
 
 @dataclass(frozen=True)
@@ -81,6 +85,13 @@ class SweepConfig:
     logger_tracking_uri: str | None
     torch_threads: int = 1
     timeout: float | None = None
+    # Two or more for a multi-objective study, ``objective`` then being the first; empty for one objective.
+    objectives: tuple[Objective, ...] = ()
+
+    @property
+    def directions(self) -> list[str]:
+        """The study's direction of each objective, in order."""
+        return [objective.direction for objective in self.objectives] or [self.objective.direction]
 
     @property
     def tracking_uri(self) -> str:
@@ -166,9 +177,31 @@ def parse_objective(spec: Any) -> Objective:
     )
     require(isinstance(objective.metric, str) and objective.metric != "", "objective.metric", "a metric name",
             objective.metric)
+    require(objective.metric != EFFECTIVE_NODES, "objective.metric",
+            f"a metric the fit logs ({EFFECTIVE_NODES} is measured after the fit: name it under objectives)",
+            objective.metric)
     require_choice(objective.direction, "objective.direction", DIRECTIONS)
     require_choice(objective.tie_break_direction, "objective.tie_break_direction", DIRECTIONS)
     return objective
+
+
+def parse_objectives(spec: Any) -> tuple[Objective, ...]:
+    """Check the ``objectives`` list: two or more ``{metric, direction}`` mappings, each naming a metric once."""
+    require(isinstance(spec, list) and len(spec) >= 2, "objectives",
+            "a list of at least two {metric, direction} mappings (one objective goes under objective)", spec)
+    objectives = []
+    for index, entry in enumerate(spec):
+        arg = f"objectives[{index}]"
+        require(isinstance(entry, dict) and set(entry) == {"metric", "direction"}, arg,
+                "a mapping of metric and direction", entry)
+        require(isinstance(entry["metric"], str) and entry["metric"] != "", f"{arg}.metric", "a metric name",
+                entry["metric"])
+        require_choice(entry["direction"], f"{arg}.direction", DIRECTIONS)
+        # No tie-break: a multi-objective study ranks trials by the Pareto front, not by one value.
+        objectives.append(Objective(entry["metric"], entry["direction"], tie_break_metric=None))
+    metrics = [objective.metric for objective in objectives]
+    require(len(set(metrics)) == len(metrics), "objectives", "a list naming each metric once", metrics)
+    return tuple(objectives)
 
 
 def parse_storage(spec: Any) -> StorageSettings:
@@ -228,6 +261,14 @@ def load_sweep_config(
     settings = parse_storage(spec.get("storage"))
     if storage is not None:
         settings = StorageSettings(storage, settings.heartbeat_interval, settings.grace_period, settings.max_retry)
+    objectives: tuple[Objective, ...] = ()
+    if "objectives" in spec:
+        require("objective" not in spec, "objective", "absent when objectives is given (one or several objectives)",
+                spec.get("objective"))
+        objectives = parse_objectives(spec["objectives"])
+        require(spec.get("pruner", NO_PRUNER) == NO_PRUNER, "pruner",
+                "absent or {name: none} with several objectives (Optuna does not prune multi-objective studies)",
+                spec.get("pruner"))
     mlflow_spec = spec.get("mlflow") or {}
     require(isinstance(mlflow_spec, dict) and set(mlflow_spec) <= {"experiment_name"}, "mlflow",
             "a mapping with only 'experiment_name'", mlflow_spec)
@@ -239,7 +280,7 @@ def load_sweep_config(
         overrides=dict(overrides),
         study_name=name,
         n_trials=trials,
-        objective=parse_objective(spec.get("objective")),
+        objective=objectives[0] if objectives else parse_objective(spec.get("objective")),
         space=space,
         sampler=parse_sampler(spec.get("sampler")),
         pruner=parse_pruner(spec.get("pruner", {"name": "none"})),
@@ -248,4 +289,5 @@ def load_sweep_config(
         logger_tracking_uri=(logger.get("init_args") or {}).get("tracking_uri"),
         torch_threads=threads,
         timeout=timeout,
+        objectives=objectives,
     )

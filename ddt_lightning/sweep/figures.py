@@ -1,17 +1,22 @@
-"""The study figures of a sweep's parent run: Optuna's matplotlib plots, labelled with the metric and short keys."""
+"""The study figures of a sweep's parent run: Optuna's matplotlib plots, labelled with the metric and short keys,
+and with several objectives the Pareto front."""
 
 from __future__ import annotations
 
 import warnings
-from collections.abc import Callable
+from collections import defaultdict
+from collections.abc import Callable, Collection, Sequence
 
 import matplotlib
 
 matplotlib.use("Agg")
 
+import matplotlib.pyplot as plt  # noqa: E402
 import optuna  # noqa: E402
 from matplotlib.figure import Figure  # noqa: E402
-from optuna.trial import TrialState, create_trial  # noqa: E402
+from matplotlib.ticker import MaxNLocator  # noqa: E402
+from optuna.study import StudyDirection  # noqa: E402
+from optuna.trial import FrozenTrial, TrialState, create_trial  # noqa: E402
 from optuna.visualization import matplotlib as optuna_plots  # noqa: E402
 
 from ddt_lightning.sweep.space import short_names  # noqa: E402
@@ -22,6 +27,8 @@ STUDY_FIGURES: dict[str, Callable[..., object]] = {
     "parallel_coordinate": optuna_plots.plot_parallel_coordinate,
     "slice": optuna_plots.plot_slice,
 }
+
+PED_ANOVA_TARGET_WARNING = "PedAnovaImportanceEvaluator computes the importances of params to achieve low `target`"
 
 
 def labelled_copy(study: optuna.Study) -> optuna.Study:
@@ -38,7 +45,7 @@ def labelled_copy(study: optuna.Study) -> optuna.Study:
             copy.add_trial(create_trial(state=TrialState.FAIL))
             continue
         copy.add_trial(create_trial(
-            state=trial.state, value=trial.value,
+            state=trial.state, values=trial.values,
             params={names[key]: value for key, value in trial.params.items()},
             distributions={names[key]: value for key, value in trial.distributions.items()},
             intermediate_values=trial.intermediate_values,
@@ -46,18 +53,29 @@ def labelled_copy(study: optuna.Study) -> optuna.Study:
     return copy
 
 
-def study_figures(study: optuna.Study, metric: str) -> dict[str, Figure]:
+def study_figures(study: optuna.Study, metric: str, target: Callable[[FrozenTrial], float] | None = None
+                  ) -> dict[str, Figure]:
     """Each study figure that the study's trials allow, its axes naming ``metric``; warn for each one skipped.
 
-    The figures use constrained layout, so every label is placed inside the figure, on screen and in a saved file.
+    ``target`` picks the plotted value of a multi-objective study's trial. The figures use constrained layout, so
+    every label is placed inside the figure, on screen and in a saved file.
     """
     copy = labelled_copy(study)
     figures = {}
     for name, plot in STUDY_FIGURES.items():
+        options: dict = {"target_name": metric}
+        if target is not None:
+            options["target"] = target
+            if name == "param_importances" and copy.directions[0] == StudyDirection.MAXIMIZE:
+                # Given a target, Optuna's importances rate the params by how they reach *low* values of it.
+                options["target"] = lambda trial: -target(trial)
         # rc_context also undoes the style sheet that some of Optuna's plots switch to.
-        with matplotlib.rc_context({"figure.constrained_layout.use": True}):
+        with matplotlib.rc_context({"figure.constrained_layout.use": True}), warnings.catch_warnings():
+            # Optuna warns whenever importances get a target, that they rate low values; the target above is negated
+            # where that matters.
+            warnings.filterwarnings("ignore", message=PED_ANOVA_TARGET_WARNING, category=UserWarning)
             try:
-                axes = plot(copy, target_name=metric)
+                axes = plot(copy, **options)
             except (ValueError, RuntimeError, ZeroDivisionError) as error:
                 # Importances need two complete trials with varied params; the others need one.
                 warnings.warn(f"study figure {name} skipped: {error}", stacklevel=2)
@@ -67,3 +85,30 @@ def study_figures(study: optuna.Study, metric: str) -> dict[str, Figure]:
         figure.set_layout_engine("constrained")
         figures[name] = figure
     return figures
+
+
+def pareto_front_figure(trials: Sequence[FrozenTrial], front: Collection[int], metrics: Sequence[str]) -> Figure:
+    """The first objective against the second for COMPLETE ``trials``: the front (trial numbers ``front``) joined
+    and highlighted, every point labelled with its trial numbers."""
+    points: dict[tuple[float, float], list[int]] = defaultdict(list)
+    for trial in trials:
+        points[(trial.values[1], trial.values[0])].append(trial.number)
+    on_front = sorted(point for point, numbers in points.items() if set(numbers) & set(front))
+    others = [point for point in points if point not in on_front]
+    figure, axes = plt.subplots(figsize=(6.4, 4.4), layout="constrained")
+    if others:
+        axes.scatter(*zip(*others), color="0.6", s=28, label=f"dominated ({sum(len(points[p]) for p in others)})")
+    axes.plot(*zip(*on_front), "-o", color="C3", markersize=7,
+              label=f"Pareto front ({sum(len(points[p]) for p in on_front)})")
+    for point, numbers in points.items():
+        # Trials with the same values share one point, so they share one label too.
+        axes.annotate(", ".join(map(str, sorted(numbers))), point, textcoords="offset points", xytext=(4, 4),
+                      fontsize=8, color="C3" if point in on_front else "0.35")
+    if all(float(x).is_integer() for x, _ in points):
+        axes.xaxis.set_major_locator(MaxNLocator(integer=True))
+    axes.set_xlabel(metrics[1])
+    axes.set_ylabel(metrics[0])
+    axes.set_title(f"Pareto front: {len(front)} of {len(trials)} trials")
+    axes.legend(loc="best", fontsize=8)
+    axes.margins(0.08)
+    return figure

@@ -1,4 +1,8 @@
-"""One trial: sample the search space, then run an ordinary ``fit`` through the CLI with those overrides."""
+"""One trial: sample the search space, then run an ordinary ``fit`` through the CLI with those overrides.
+
+With several objectives the trial also measures its best checkpoint after the fit: the effective tree's internal
+nodes (on the training states) and the EPIC distance to the true reward (on the test split).
+"""
 
 from __future__ import annotations
 
@@ -11,10 +15,14 @@ from optuna_integration import PyTorchLightningPruningCallback
 
 from ddt_lightning.checks import require
 from ddt_lightning.cli import cli_main
-from ddt_lightning.sweep.config import Objective, SweepConfig
+from ddt_lightning.diagnostics.alignment import alignment_report, headline_metrics
+from ddt_lightning.diagnostics.callback import best_reward_net
+from ddt_lightning.diagnostics.held_out import held_out_data
+from ddt_lightning.sweep.config import EFFECTIVE_NODES, Objective, SweepConfig
 from ddt_lightning.sweep.runs import CHILD_RUN_ATTR, create_child_run, finish_child_run
 from ddt_lightning.sweep.space import override_args
-from ddt_lightning.sweep.trials import TIE_BREAK_ATTR
+from ddt_lightning.sweep.trials import EPIC_ATTR, TIE_BREAK_ATTR
+from ddt_lightning.tree import SoftDecisionTree
 
 
 class EpochMetrics(Callback):
@@ -53,11 +61,49 @@ def trial_fit_args(sweep: SweepConfig, params: dict[str, Any], run_id: str) -> l
     ]
 
 
-def run_trial(trial: optuna.Trial, sweep: SweepConfig, parent_run_id: str) -> float:
-    """Fit one trial, logged to its own child run; raise :class:`optuna.TrialPruned` when pruned."""
+def best_checkpoint_measures(trainer: Trainer, model: LightningModule, need_tree: bool) -> dict[str, float]:
+    """The best checkpoint's ``effective_nodes`` (a tree's only) and ``epic_distance`` (where the data has a true
+    reward), from its alignment report on the trainer's data module."""
+    net = best_reward_net(trainer, model)
+    if need_tree:
+        require(isinstance(net, SoftDecisionTree), f"objectives metric {EFFECTIVE_NODES!r}",
+                "measured on a SoftDecisionTree reward net", type(net).__name__)
+    metrics = headline_metrics(alignment_report(net, held_out_data(trainer.datamodule)))
+    named = {EFFECTIVE_NODES: "test/effective_nodes", EPIC_ATTR: "test/epic_distance"}
+    return {name: metrics[metric] for name, metric in named.items() if metric in metrics}
+
+
+def _run_multi_objective(trial: optuna.Trial, sweep: SweepConfig, params: dict[str, Any], run_id: str
+                         ) -> list[float]:
+    # No pruning callback: Optuna cannot prune a multi-objective study (trial.report raises there).
+    epochs = {objective.metric: EpochMetrics(objective) for objective in sweep.objectives
+              if objective.metric != EFFECTIVE_NODES}
+    try:
+        cli = cli_main(trial_fit_args(sweep, params, run_id), trainer_defaults={"callbacks": list(epochs.values())})
+        measured = {metric: recorder.best()[0] for metric, recorder in epochs.items()}
+        need_tree = EFFECTIVE_NODES in [objective.metric for objective in sweep.objectives]
+        measured.update(best_checkpoint_measures(cli.trainer, cli.model, need_tree))
+    except BaseException:
+        finish_child_run(sweep, run_id, TrialState.FAIL, None)
+        raise
+    if EPIC_ATTR in measured:
+        trial.set_user_attr(EPIC_ATTR, measured[EPIC_ATTR])
+    values = [measured[objective.metric] for objective in sweep.objectives]
+    logged = {f"sweep/{objective.metric}": value for objective, value in zip(sweep.objectives, values)}
+    if EPIC_ATTR in measured:
+        logged[f"sweep/{EPIC_ATTR}"] = measured[EPIC_ATTR]
+    finish_child_run(sweep, run_id, TrialState.COMPLETE, None, logged)
+    return values
+
+
+def run_trial(trial: optuna.Trial, sweep: SweepConfig, parent_run_id: str) -> float | list[float]:
+    """Fit one trial, logged to its own child run: its objective value, or one value per objective of several;
+    raise :class:`optuna.TrialPruned` when pruned (one objective only)."""
     params = {param.key: param.suggest(trial) for param in sweep.space}
     run_id = create_child_run(sweep, parent_run_id, trial, params)
     trial.set_user_attr(CHILD_RUN_ATTR, run_id)
+    if sweep.objectives:
+        return _run_multi_objective(trial, sweep, params, run_id)
     epochs = EpochMetrics(sweep.objective)
     # The recorder goes first so the epoch that prunes a trial is still recorded.
     callbacks = [epochs, PyTorchLightningPruningCallback(trial, monitor=sweep.objective.metric)]

@@ -10,7 +10,7 @@ from tqdm import tqdm
 from ddt_lightning.sweep.config import SweepConfig
 from ddt_lightning.sweep.runs import CHILD_RUN_ATTR
 from ddt_lightning.sweep.space import short_names
-from ddt_lightning.sweep.trials import TIE_BREAK_ATTR, count_trials, rank_trials
+from ddt_lightning.sweep.trials import EPIC_ATTR, TIE_BREAK_ATTR, count_trials, rank_front_first, rank_trials
 from ddt_lightning.sweep.worker import Session
 
 
@@ -20,36 +20,64 @@ def _format_value(value: object) -> str:
     return "" if value is None else str(value)
 
 
-def summary_table(session: Session, top: int) -> str:
-    """The top trials, best first: number, state, objective, tie-break, params, MLflow run id."""
+def _front_rows(session: Session, trials: list[FrozenTrial], top: int) -> tuple[list[list[str]], list[int]]:
+    """With several objectives: the header and the top trials, the Pareto front (``*``) first; the front's numbers."""
     sweep = session.sweep
-    trials = session.study.get_trials(deepcopy=False)
-    ranked = rank_trials(trials, sweep.objective)[:top]
+    front = sorted(trial.number for trial in session.study.best_trials)
     keys = [param.key for param in sweep.space]
-    header = ["trial", "state", sweep.objective.metric, sweep.objective.tie_break_metric or "tie-break", *keys,
-              "run_id"]
-    rows = [header]
-    for trial in ranked:
-        tie = trial.user_attrs.get(TIE_BREAK_ATTR)
+    rows = [["trial", "state", "front", *(o.metric for o in sweep.objectives), "EPIC", *keys, "run_id"]]
+    for trial in rank_front_first(trials, front, sweep.objectives)[:top]:
+        values = trial.values or [None] * len(sweep.objectives)
         rows.append([
-            str(trial.number), trial.state.name,
-            "" if trial.value is None else f"{trial.value:.4f}", "" if tie is None else f"{tie:.4f}",
+            str(trial.number), trial.state.name, "*" if trial.number in front else "",
+            *(_format_value(value) for value in values), _format_value(trial.user_attrs.get(EPIC_ATTR)),
             *(_format_value(trial.params.get(key)) for key in keys), str(trial.user_attrs.get(CHILD_RUN_ATTR, "")),
         ])
-    widths = [max(len(row[i]) for row in rows) for i in range(len(header))]
+    return rows, front
+
+
+def summary_table(session: Session, top: int) -> str:
+    """The top trials, best first: number, state, objective, tie-break, params, MLflow run id; with several
+    objectives the Pareto front first, each objective's value and EPIC in place of objective and tie-break."""
+    sweep = session.sweep
+    trials = session.study.get_trials(deepcopy=False)
+    front: list[int] | None = None
+    if sweep.objectives:
+        rows, front = _front_rows(session, trials, top)
+    else:
+        keys = [param.key for param in sweep.space]
+        rows = [["trial", "state", sweep.objective.metric, sweep.objective.tie_break_metric or "tie-break", *keys,
+                 "run_id"]]
+        for trial in rank_trials(trials, sweep.objective)[:top]:
+            tie = trial.user_attrs.get(TIE_BREAK_ATTR)
+            rows.append([
+                str(trial.number), trial.state.name,
+                "" if trial.value is None else f"{trial.value:.4f}", "" if tie is None else f"{tie:.4f}",
+                *(_format_value(trial.params.get(key)) for key in keys),
+                str(trial.user_attrs.get(CHILD_RUN_ATTR, "")),
+            ])
+    widths = [max(len(row[i]) for row in rows) for i in range(len(rows[0]))]
     lines = ["  ".join(cell.ljust(width) for cell, width in zip(row, widths)).rstrip() for row in rows]
     lines.insert(1, "  ".join("-" * width for width in widths))
     tally = count_trials(trials).tally()
+    if front is not None:
+        lines.insert(0, f"Pareto front: {len(front)} trials ({', '.join(map(str, front))})")
     return f"study {sweep.study_name!r}: {tally}; parent run {session.parent_run_id}\n" + "\n".join(lines)
 
 
 def trial_line(trial: FrozenTrial, sweep: SweepConfig) -> str:
-    """One finished trial in a line: number, state, objective, the searched params (short names), seconds."""
+    """One finished trial in a line: number, state, objective (or each one), the searched params (short names),
+    seconds."""
     names = short_names([param.key for param in sweep.space])
-    value = "-" if trial.value is None else f"{trial.value:.4f}"
+    if sweep.objectives:
+        values = trial.values or [None] * len(sweep.objectives)
+        scores = " ".join(f"{o.metric}={'-' if v is None else _format_value(v)}" for o, v in zip(sweep.objectives,
+                                                                                                    values))
+    else:
+        scores = f"{sweep.objective.metric}={'-' if trial.value is None else f'{trial.value:.4f}'}"
     params = " ".join(f"{names[key]}={_format_value(trial.params[key])}" for key in names if key in trial.params)
     seconds = trial.duration.total_seconds() if trial.duration is not None else 0.0
-    return f"trial {trial.number} {trial.state.name} {sweep.objective.metric}={value} {params} {seconds:.1f}s"
+    return f"trial {trial.number} {trial.state.name} {scores} {params} {seconds:.1f}s"
 
 
 class Progress:

@@ -49,13 +49,16 @@ def join_study(sweep: SweepConfig) -> Session:
     storage = open_storage(sweep.storage, sweep.study_name)
     with study_lock(sweep.storage, sweep.study_name):
         study = optuna.create_study(
-            storage=storage, study_name=sweep.study_name, direction=sweep.objective.direction,
+            storage=storage, study_name=sweep.study_name, directions=sweep.directions,
             sampler=sweep.make_sampler(), pruner=sweep.make_pruner(), load_if_exists=True,
         )
-        existing = study.direction.name.lower()
-        if existing != sweep.objective.direction:
-            raise ConfigError(f"objective.direction must be {existing!r} (the stored study's) "
+        existing = [direction.name.lower() for direction in study.directions]
+        if existing != sweep.directions and len(existing) == len(sweep.directions) == 1:
+            raise ConfigError(f"objective.direction must be {existing[0]!r} (the stored study's) "
                              f"but got {sweep.objective.direction!r}.")
+        if existing != sweep.directions:
+            raise ConfigError(f"objectives must have the stored study's directions {existing} "
+                             f"but got {sweep.directions}.")
         parent_run_id = study.user_attrs.get(PARENT_RUN_ATTR)
         if parent_run_id is None:
             url = describe_url(storage_location(sweep.storage, sweep.study_name))

@@ -200,6 +200,14 @@ def _memory_modes_table(section: dict[str, Any]) -> list[str]:
                  "lrrrrl")
 
 
+def _pareto_front_table(section: dict[str, Any]) -> list[str]:
+    rows = [[str(row.get("trial")), _cell(row.get("effective_nodes"), "{:.0f}"), _cell(row.get("val/pref_acc")),
+             _cell(row.get("epic_distance")), _cell(row.get("run_id"))] for row in section.get("front") or []]
+    if not rows:
+        return []
+    return table(["front trial", "effective nodes", "val/pref_acc", "EPIC", "child run"], rows, "lrrrl")
+
+
 def _training_rows(config: str, label: str) -> list[Row]:
     return [
         Row(f"{config}_pairs_per_s", f"{label}: steady-state training pairs/s", (config, "pairs_per_s"), "{:,.0f}"),
@@ -482,6 +490,19 @@ VIEWS: tuple[View, ...] = (
         "python -m benchmarks.sweep_bench --part workers",
         rows=(Row("median_ratio", "wall time of 2 workers over 1 (median over repeats)", ("median_ratio",),
                   "{:.2f}", Target("<=", 0.65)),),
+    ),
+    View(
+        "sweep_pareto", "Accuracy against size: the CartPole Pareto sweep",
+        "`ddt-lightning sweep --config sweeps/cartpole_pareto.yaml`: 20 trials, one worker, in a fresh folder (the "
+        "data made there too), maximising val/pref_acc and minimising the best checkpoint's effective internal "
+        "nodes; the front from the parent run's `pareto_front.json` (trials with equal values share a point).",
+        "python -m benchmarks.sweep_pareto --figure docs/pareto-cartpole.png",
+        rows=(
+            Row("seconds", "wall time of the sweep", ("seconds",), "{:.0f} s", Target("<", 600.0, " s")),
+            Row("front_points", "distinct points on the Pareto front", ("front_points",), "{:.0f}",
+                Target(">=", 3.0), lambda s: f"{s.get('front_size')} trials"),
+        ),
+        tables=_pareto_front_table,
     ),
     View(
         "kernel", "Tree kernel",

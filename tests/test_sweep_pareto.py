@@ -18,7 +18,7 @@ from sweep_cartpole import SPACE, write_sweep
 
 from ddt_lightning.sweep.command import main
 from ddt_lightning.sweep.config import Objective, load_sweep_config
-from ddt_lightning.sweep.figures import pareto_front_figure
+from ddt_lightning.sweep.figures import LABEL_OFFSETS, pareto_front_figure
 from ddt_lightning.sweep.trials import rank_front_first
 
 REPO = Path(__file__).resolve().parents[1]
@@ -90,8 +90,10 @@ def _two_objective_study(points: dict[int, tuple[float, float]]) -> optuna.Study
     return study
 
 
-# (accuracy, effective nodes) per trial number; trial 2 is missing (FAIL). The front: 0, 3, 5 and 6 (5 and 6 tie).
-POINTS = {0: (0.90, 1.0), 1: (0.85, 3.0), 3: (0.97, 3.0), 4: (0.95, 7.0), 5: (0.99, 7.0), 6: (0.99, 7.0)}
+# (accuracy, effective nodes) per trial number; trial 2 is missing (FAIL). The front: 0, 3, 5 and 6 (5 and 6 tie);
+# trial 7 sits just below trial 3.
+POINTS = {0: (0.90, 1.0), 1: (0.85, 3.0), 3: (0.97, 3.0), 4: (0.95, 7.0), 5: (0.99, 7.0), 6: (0.99, 7.0),
+          7: (0.968, 3.0)}
 FRONT = {0, 3, 5, 6}
 
 
@@ -101,7 +103,7 @@ def test_the_front_is_ranked_first_best_first_by_the_objectives_in_order():
     objectives = [Objective("val/pref_acc", "maximize", None), Objective("effective_nodes", "minimize", None)]
     ranked = rank_front_first(study.get_trials(), FRONT, objectives)
     # Front by accuracy (5 and 6 tie: by number), then the dominated trials by accuracy, then the failed one.
-    assert [t.number for t in ranked] == [5, 6, 3, 0, 4, 1, 2]
+    assert [t.number for t in ranked] == [5, 6, 3, 0, 7, 4, 1, 2]
 
 
 def test_the_front_figure_joins_the_front_and_labels_every_point_with_its_trials():
@@ -113,16 +115,21 @@ def test_the_front_figure_joins_the_front_and_labels_every_point_with_its_trials
     # The front's points, by effective nodes; 5 and 6 share a point.
     assert list(zip(line.get_xdata(), line.get_ydata())) == [(1.0, 0.90), (3.0, 0.97), (7.0, 0.99)]
     dominated_points = sorted(map(tuple, axes.collections[0].get_offsets().tolist()))
-    assert dominated_points == [(3.0, 0.85), (7.0, 0.95)]
+    assert dominated_points == [(3.0, 0.85), (3.0, 0.968), (7.0, 0.95)]
     labels = {text.get_text(): text.xy for text in axes.texts}
-    assert labels == {"0": (1.0, 0.90), "1": (3.0, 0.85), "3": (3.0, 0.97), "4": (7.0, 0.95), "5, 6": (7.0, 0.99)}
+    assert labels == {"0": (1.0, 0.90), "1": (3.0, 0.85), "3": (3.0, 0.97), "4": (7.0, 0.95), "5, 6": (7.0, 0.99),
+                      "7": (3.0, 0.968)}
     assert (axes.get_xlabel(), axes.get_ylabel()) == ("effective_nodes", "val/pref_acc")
-    assert axes.get_title() == "Pareto front: 4 of 6 trials"
+    assert axes.get_title() == "Pareto front: 4 of 7 trials (labels: trial numbers)"
     figure.canvas.draw()
     inside = figure.bbox.padded(1.0)
-    for text in axes.texts:
-        extent = text.get_window_extent(figure.canvas.get_renderer())
+    extents = [text.get_window_extent(figure.canvas.get_renderer()) for text in axes.texts]
+    for text, extent in zip(axes.texts, extents):
         assert inside.contains(extent.x0, extent.y0) and inside.contains(extent.x1, extent.y1), text.get_text()
+    # Trials 3 and 7 are a pixel or two apart: the front's label keeps the first place, 7's moves until clear.
+    assert not [(a, b) for i, a in enumerate(extents) for b in extents[i + 1:] if a.overlaps(b)]
+    offsets = {text.get_text(): text.xyann for text in axes.texts}
+    assert offsets["3"] == LABEL_OFFSETS[0] and offsets["7"] != LABEL_OFFSETS[0]
     matplotlib.pyplot.close(figure)
 
 

@@ -13,6 +13,7 @@ matplotlib.use("Agg")
 
 import matplotlib.pyplot as plt  # noqa: E402
 import optuna  # noqa: E402
+from matplotlib.axes import Axes  # noqa: E402
 from matplotlib.figure import Figure  # noqa: E402
 from matplotlib.ticker import MaxNLocator  # noqa: E402
 from optuna.study import StudyDirection  # noqa: E402
@@ -87,6 +88,30 @@ def study_figures(study: optuna.Study, metric: str, target: Callable[[FrozenTria
     return figures
 
 
+# Where a point's label may go, in points from the point, tried in turn until it overlaps no label placed before.
+LABEL_OFFSETS = ((4, 3), (4, -11), (-4, 3), (-4, -11), (4, 12), (-4, 12), (4, -20), (-4, -20))
+
+
+def _label_points(axes: Axes, labels: Sequence[tuple[str, tuple[float, float], dict]]) -> None:
+    """Annotate each ``(text, point, style)`` in order, each at the first offset clear of the labels before it."""
+    axes.figure.canvas.draw()  # lay the figure out first, so the labels' extents are final
+    renderer = axes.figure.canvas.get_renderer()
+    placed: list = []
+    for text, point, style in labels:
+        # Where every offset overlaps, the label goes at the first one after all.
+        candidates = (*LABEL_OFFSETS, LABEL_OFFSETS[0])
+        for tried, (dx, dy) in enumerate(candidates, start=1):
+            note = axes.annotate(text, point, textcoords="offset points", xytext=(dx, dy),
+                                 ha="left" if dx > 0 else "right", fontsize=8, **style)
+            # Kept out of the layout, which would otherwise move the axes and every label already placed.
+            note.set_in_layout(False)
+            extent = note.get_window_extent(renderer)
+            if tried == len(candidates) or not any(extent.overlaps(other) for other in placed):
+                break
+            note.remove()
+        placed.append(extent)
+
+
 def pareto_front_figure(trials: Sequence[FrozenTrial], front: Collection[int], metrics: Sequence[str]) -> Figure:
     """The first objective against the second for COMPLETE ``trials``: the front (trial numbers ``front``) joined
     and highlighted, every point labelled with its trial numbers."""
@@ -100,15 +125,15 @@ def pareto_front_figure(trials: Sequence[FrozenTrial], front: Collection[int], m
         axes.scatter(*zip(*others), color="0.6", s=28, label=f"dominated ({sum(len(points[p]) for p in others)})")
     axes.plot(*zip(*on_front), "-o", color="C3", markersize=7,
               label=f"Pareto front ({sum(len(points[p]) for p in on_front)})")
-    for point, numbers in points.items():
-        # Trials with the same values share one point, so they share one label too.
-        axes.annotate(", ".join(map(str, sorted(numbers))), point, textcoords="offset points", xytext=(4, 4),
-                      fontsize=8, color="C3" if point in on_front else "0.35")
     if all(float(x).is_integer() for x, _ in points):
         axes.xaxis.set_major_locator(MaxNLocator(integer=True))
     axes.set_xlabel(metrics[1])
     axes.set_ylabel(metrics[0])
-    axes.set_title(f"Pareto front: {len(front)} of {len(trials)} trials")
+    axes.set_title(f"Pareto front: {len(front)} of {len(trials)} trials (labels: trial numbers)")
     axes.legend(loc="best", fontsize=8)
     axes.margins(0.08)
+    # Trials with the same values share one point, so they share one label; the front's labels are placed first.
+    front_style, other_style = {"color": "C3", "fontweight": "bold"}, {"color": "0.35"}
+    _label_points(axes, [(", ".join(map(str, sorted(points[point]))), point, front_style) for point in on_front]
+                  + [(", ".join(map(str, sorted(points[point]))), point, other_style) for point in sorted(others)])
     return figure

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import shutil
 import sys
 import tempfile
@@ -33,6 +34,7 @@ def parent_front(workdir: Path, figure: Path | None) -> dict[str, Any]:
     """The store's one sweep parent run: its id, trial counts and ``pareto_front.json``; its figure to ``figure``."""
     from mlflow.tracking import MlflowClient
 
+    os.environ.setdefault("MLFLOW_ENABLE_ARTIFACTS_PROGRESS_BAR", "false")  # a bar per tiny file read back
     client = MlflowClient(environment(workdir)["MLFLOW_TRACKING_URI"])
     experiments = [e.experiment_id for e in client.search_experiments()]
     (parent,) = client.search_runs(experiments, "tags.`ddt_sweep.role` = 'parent'")
@@ -71,7 +73,8 @@ def main(argv: list[str] | None = None) -> int:
     section["targets"] = {"seconds_lt_600": seconds < TARGETS["seconds"],
                           "front_points_ge_3": section["front_points"] >= TARGETS["front_points"]}
     path = write_section("sweep_pareto", section, command_line("benchmarks.sweep_pareto", argv), args.results)
-    print(f"{section['trials']} trials in {seconds:.0f} s; Pareto front of {section['front_size']} trials at "
+    trials = ", ".join(f"{count} {state.upper()}" for state, count in section["trials"].items())
+    print(f"{trials} trials in {seconds:.0f} s; Pareto front of {section['front_size']} trials at "
           f"{section['front_points']} points: "
           + ", ".join(f"trial {row['trial']} ({row['effective_nodes']:.0f} nodes, {row['val/pref_acc']:.3f})"
                       for row in section["front"]))

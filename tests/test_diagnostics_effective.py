@@ -98,4 +98,4 @@ def test_the_effective_tree_figure_draws_the_kept_nodes_and_the_merged_leaves(tm
     figure.savefig(tmp_path / "tree.png")
     titles = [axes.get_title() for axes in figure.axes if axes.get_title()]
     assert titles == ["node 0", "node 1", "leaf 0\nhard r = 0", "leaf 1\nhard r = 1", "leaves 2+3\nhard r = 1"]
-    assert figure.get_suptitle() == "Effective reward tree: 2 of 3 nodes, 3 leaves (full tree in tree_full.png)"
+    assert figure.get_suptitle() == "Effective reward tree: 2 of 3 nodes, 3 leaves (the full tree: tree_full.png)"

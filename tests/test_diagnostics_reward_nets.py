@@ -84,7 +84,9 @@ def test_a_reward_without_a_hard_reading_gets_soft_numbers_and_one_note(cartpole
 def test_reward_maps_of_a_reward_without_a_hard_reading_have_no_hard_panel(cartpole):
     figures = dict(diagnostic_figures(LinearReward([1.0, 1.0]), cartpole))
     maps = figures["figures/reward_maps.png"]
-    assert [axes.get_title() for axes in maps.axes if axes.get_title()] == ["learned soft reward", "true reward"]
+    # The zoomed row, then the full range: a soft and a true panel in each, no hard one.
+    assert [axes.get_title().split(",")[0] for axes in maps.axes if axes.get_title()] == [
+        "learned soft reward", "true reward", "learned soft reward", "true reward"]
 
 
 def test_a_hard_reading_that_is_not_a_tree_gets_the_hard_numbers(cartpole):

@@ -15,7 +15,6 @@ import torch
 from matplotlib.axes import Axes
 from matplotlib.backend_bases import RendererBase
 from matplotlib.figure import Figure
-from matplotlib.lines import Line2D
 from matplotlib.text import Annotation
 from matplotlib.transforms import Bbox
 
@@ -187,42 +186,44 @@ def plot_effective_tree(
     value_range: tuple[float, float] | None = (0.0, 1.0),
 ) -> Figure:
     """Draw the effective tree: its kept nodes with their maps ``node_maps [num_internal, H, W]`` and its (merged)
-    leaves with their class distributions, each leaf in a column of its own and each node above its children."""
+    leaves with their class distributions, each leaf in a column of its own and each node over its leaves' columns."""
     require(node_maps.dim() == 3 and node_maps.shape[0] == tree.num_internal, "node_maps",
             f"a tensor [{tree.num_internal}, H, W]", tuple(node_maps.shape))
     leaves = effective.leaves()
-    positions: dict[int, tuple[float, int]] = {}  # id(part) -> (column, depth)
-    order = iter(range(len(leaves)))
+    spans: dict[int, tuple[int, int, int]] = {}  # id(part) -> (first leaf column, last leaf column, depth)
+    counter = iter(range(len(leaves)))
 
-    def place(part: EffectiveNode | EffectiveLeaf, depth: int) -> float:
+    def place(part: EffectiveNode | EffectiveLeaf, depth: int) -> tuple[int, int]:
         if isinstance(part, EffectiveLeaf):
-            column = float(next(order))
+            column = next(counter)
+            first, last = column, column
         else:
-            column = (place(part.left, depth + 1) + place(part.right, depth + 1)) / 2
-        positions[id(part)] = (column, depth)
-        return column
+            first, _ = place(part.left, depth + 1)
+            _, last = place(part.right, depth + 1)
+        spans[id(part)] = (first, last, depth)
+        return first, last
 
     place(effective.root, 0)
-    depth = max(level for _, level in positions.values()) + 1
+    rows = max(depth for _, _, depth in spans.values()) + 1
     columns = len(leaves)
-    figure = Figure(figsize=(max(6.0, 2.0 * columns), 2.6 * depth + 0.8))
-    kept = len(effective.nodes())
-    figure.suptitle(f"Effective reward tree: {kept} of {tree.num_internal} nodes, {columns} leaves "
-                    f"(full tree in tree_full.png)", fontsize=11)
-    width, height = 0.8 / columns, 0.55 / depth
+    figure = Figure(figsize=(max(6.5, 2.1 * columns), 2.7 * rows + 0.6), layout="constrained")
+    figure.suptitle(f"Effective reward tree: {len(effective.nodes())} of {tree.num_internal} nodes, {columns} leaves "
+                    "(the full tree: tree_full.png)", fontsize=11)
+    # Two grid columns per leaf: a part over leaves a..b takes the two columns centred on them, one leaf wide. One
+    # flat grid, not a grid per part: constrained layout slows down sharply with nested grids.
+    grid = figure.add_gridspec(2 * rows - 1, 2 * columns, height_ratios=[1.0, EDGE_GAP] * (rows - 1) + [1.0])
     low, high = value_range if value_range is not None else (float(node_maps.min()), float(node_maps.max()))
     values = tree.class_values.tolist()
     distributions = tree.leaf_distributions().detach()
     image = None
-    centres: dict[int, tuple[float, float, float]] = {}  # id(part) -> (x centre, top, bottom) in figure fractions
 
-    def draw(part: EffectiveNode | EffectiveLeaf) -> None:
+    def panel(part: EffectiveNode | EffectiveLeaf) -> Axes:
+        first, last, depth = spans[id(part)]
+        return figure.add_subplot(grid[2 * depth, first + last:first + last + 2])
+
+    def draw(part: EffectiveNode | EffectiveLeaf) -> Axes:
         nonlocal image
-        column, level = positions[id(part)]
-        left = 0.1 + (column + 0.5) / columns * 0.8 - width / 2
-        bottom = 0.92 - (level + 1) * (0.85 / depth) + 0.1 / depth
-        axes = figure.add_axes((left + width * 0.1, bottom, width * 0.8, height))
-        centres[id(part)] = (left + width / 2, bottom + height + 0.03, bottom - 0.045)
+        axes = panel(part)
         if isinstance(part, EffectiveNode):
             image = axes.imshow(node_maps[part.node].detach().numpy(), origin="lower" if extent is not None else "upper",
                                 aspect="auto" if extent is not None else "equal", cmap=cmap, vmin=low, vmax=high,
@@ -236,11 +237,7 @@ def plot_effective_tree(
                 axes.set_xticks([])
                 axes.set_yticks([])
             for child, side in ((part.left, "L"), (part.right, "R")):
-                draw(child)
-                start, end = centres[id(part)], centres[id(child)]
-                figure.add_artist(Line2D([start[0], end[0]], [start[2], end[1]], color="0.4", linewidth=1))
-                figure.text((start[0] + end[0]) / 2, (start[2] + end[1]) / 2, side, fontsize=9, ha="center",
-                            va="center", color="tab:blue" if side == "L" else "tab:red", fontweight="bold")
+                _draw_edge(figure, axes, draw(child), side)
         else:
             mix = distributions[list(part.leaves)].mean(0)
             axes.bar(range(len(values)), mix.numpy(), color="tab:orange")
@@ -249,8 +246,9 @@ def plot_effective_tree(
             axes.tick_params(labelsize=6)
             name = f"leaf {part.leaves[0]}" if len(part.leaves) == 1 else "leaves " + "+".join(map(str, part.leaves))
             axes.set_title(f"{name}\nhard r = {values[part.hard_class]:g}", fontsize=8)
+        return axes
 
-    draw(effective.root)
+    root = draw(effective.root)
     if image is not None:
-        figure.colorbar(image, cax=figure.add_axes((0.93, 0.55, 0.012, 0.3)), label=map_label)
+        figure.colorbar(image, ax=root, label=map_label, shrink=0.9)
     return figure

@@ -1,4 +1,4 @@
-"""Loading checkpoints without running code from them, and the trained reward network in one."""
+"""Loading checkpoints without running code from them, the trained reward network in one, and writing one."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ from typing import Any
 import torch
 
 from ddt_lightning.checks import ConfigError, require
-from ddt_lightning.reward_nets import RewardNet, build_reward_net
+from ddt_lightning.reward_nets import RewardNet, build_reward_net, reward_net_config
 
 #: Where a DDTRewardModel's state dict keeps its network's weights (the module attribute ``reward_net``).
 STATE_PREFIX = "reward_net."
@@ -75,3 +75,21 @@ def reward_net_from_checkpoint(checkpoint: dict[str, Any], path: str | Path = "t
         raise ConfigError(f"{arg} must hold the weights of its model.reward_net but got {str(path)!r} "
                           f"({details})") from None
     return net
+
+
+def write_reward_checkpoint(path: str | Path, net: RewardNet, data_config: dict[str, Any], lr: float,
+                            weight_decay: float) -> None:
+    """A checkpoint of ``net`` in the layout ``fit`` writes, readable by ``load_reward``, ``explain`` and ``policy``.
+
+    ``data_config`` is the ``{"class_path", "init_args"}`` of the data ``net`` was trained on; ``lr`` and
+    ``weight_decay`` are recorded as the model's hyperparameters.
+    """
+    checkpoint = {
+        "state_dict": {f"{STATE_PREFIX}{key}": value for key, value in net.state_dict().items()},
+        "hyper_parameters": {"reward_net": reward_net_config(net), "lr": lr, "weight_decay": weight_decay,
+                             "balance_penalty": 0.0},
+        # LightningCLI's layout of the data module's settings, which load_reward reads back.
+        "datamodule_hyper_parameters": {"_class_path": data_config["class_path"],
+                                        **(data_config.get("init_args") or {})},
+    }
+    torch.save(checkpoint, path)

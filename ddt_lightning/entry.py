@@ -59,6 +59,8 @@ COMMANDS: dict[str, Command] = {
                       "ddt_lightning.policy.command:main"),
     "online": Command("ask for the labels that teach the tree most, round after round, and refit on them",
                       "ddt_lightning.online.command:main"),
+    "distill": Command("train a soft decision tree to match a trained (neural) reward; log its fidelity",
+                       "ddt_lightning.distill.command:main"),
     "label": Command("serve a local page where a person says which snippet is better; export the answers",
                      "ddt_lightning.label.command:main"),
     "ui": Command("serve the MLflow UI and print each experiment's runs-table link", "ddt_lightning.ui:main"),

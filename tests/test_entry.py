@@ -63,7 +63,7 @@ def test_an_unknown_command_fails_in_one_line_with_status_2(monkeypatch, capsys)
         entry.main()
     assert exit_info.value.code == 2
     assert capsys.readouterr().err == (
-        "error: command must be one of {'fit', 'validate', 'test', 'predict', 'explain', 'sweep', 'policy', 'online', 'label', 'ui'} but got 'fitt'.\n")
+        "error: command must be one of {'fit', 'validate', 'test', 'predict', 'explain', 'sweep', 'policy', 'online', 'distill', 'label', 'ui'} but got 'fitt'.\n")
 
 
 @pytest.mark.parametrize("name", list(COMMANDS))
@@ -79,6 +79,7 @@ def test_every_listed_command_resolves_to_a_function_of_its_arguments(name):
     (["explain", "--help"], "--ckpt"),
     (["sweep", "--help"], "--config"),
     (["policy", "--help"], "--reward-ckpt"),
+    (["distill", "--help"], "--teacher-ckpt"),
 ])
 def test_a_command_help_comes_from_its_own_parser(argv, expected, monkeypatch, capsys):
     monkeypatch.setattr(sys, "argv", ["ddt-lightning", *argv])

@@ -24,7 +24,7 @@ from typing import Any
 import torch
 
 from ddt_lightning.checks import require
-from ddt_lightning.checkpoints import STATE_PREFIX
+from ddt_lightning.checkpoints import write_reward_checkpoint
 from ddt_lightning.data import GymPreferenceDataModule, NpzPreferenceDataModule, PreferenceDataModule
 from ddt_lightning.data.npz import load_preferences_npz, save_preferences_npz
 from ddt_lightning.data.pairs import count_distinct_pairs
@@ -46,7 +46,6 @@ from ddt_lightning.policy.evaluation import StateBox
 from ddt_lightning.policy.runs import Parent
 from ddt_lightning.reward import LearnedReward
 from ddt_lightning.reward.loading import build_object
-from ddt_lightning.reward_nets import reward_net_config
 from ddt_lightning.tree import SoftDecisionTree
 
 STATE_FILE = "state.json"
@@ -72,18 +71,6 @@ def with_seed(config: dict[str, Any], seed: int, base: type) -> dict[str, Any]:
     if "seed" not in inspect.signature(cls).parameters:
         return config
     return {"class_path": config["class_path"], "init_args": {**config["init_args"], "seed": seed}}
-
-
-def write_reward_checkpoint(path: Path, tree: SoftDecisionTree, data_config: dict[str, Any],
-                            fit: FitSettings) -> None:
-    """A checkpoint of the round's tree in the layout ``fit`` writes, readable by ``load_reward`` and ``explain``."""
-    checkpoint = {
-        "state_dict": {f"{STATE_PREFIX}{key}": value for key, value in tree.state_dict().items()},
-        "hyper_parameters": {"reward_net": reward_net_config(tree), "lr": fit.lr, "weight_decay": fit.weight_decay,
-                             "balance_penalty": 0.0},
-        "datamodule_hyper_parameters": {"_class_path": data_config["class_path"], **data_config["init_args"]},
-    }
-    torch.save(checkpoint, path)
 
 
 def concat_pairs(*parts: PreferencePairs) -> PreferencePairs:
@@ -279,7 +266,7 @@ class OnlineLoop:
         fit = self.refit(round_index)
         tree = self.ensemble.member(0).eval()
         checkpoint = round_path(self.folder, round_index, ".ckpt")
-        write_reward_checkpoint(checkpoint, tree, self.data_config, self.fit)
+        write_reward_checkpoint(checkpoint, tree, self.data_config, self.fit.lr, self.fit.weight_decay)
         held_out = self.evaluate(tree, data_file)
         metrics = {"train/loss": fit["loss"], "time/fit_seconds": fit["seconds"],
                    "labels/total": len(self.labelled), "labels/round": len(new),

@@ -101,7 +101,7 @@ def run(config: DistillConfig, teacher_source: str) -> int:
     datamodule = build_object(data_config, PreferenceDataModule, "data")
     datamodule.setup("fit")
     require(datamodule.input_dim == teacher.net.input_dim, "data",
-            f"data whose states have the teacher's {teacher.net.input_dim} features", datamodule.input_dim)
+            f"a data module with the teacher's {teacher.net.input_dim} input features", datamodule.input_dim)
     torch.manual_seed(config.seed)
     student = SoftDecisionTree(input_dim=datamodule.input_dim, **config.student)
     objective = build_object(config.objective, DistillObjective, "objective")

@@ -113,7 +113,9 @@ class TeacherPreferences(DistillObjective):
         require(isinstance(hard, bool), "objective.hard", "true or false", hard)
         self.temperature = temperature
         self.hard = hard
+        #: After :meth:`prepare`: the temperature used (``None`` for hard labels) and each training pair's label.
         self.used_temperature: float | None = None
+        self.labels: torch.Tensor | None = None
 
     def prepare(self, teacher: RewardNet, student: SoftDecisionTree, data: TrainingData) -> int:
         """Label the training pairs by the teacher's snippet returns."""
@@ -125,7 +127,7 @@ class TeacherPreferences(DistillObjective):
             returns = snippet_returns(teacher(data.states[distinct])[index], data.pair_mask)
         difference = returns[:, 0] - returns[:, 1]
         if self.hard:
-            self._labels = (torch.sign(difference) + 1) / 2
+            self.labels = (torch.sign(difference) + 1) / 2
         else:
             temperature = self.temperature
             if temperature is None:
@@ -133,16 +135,16 @@ class TeacherPreferences(DistillObjective):
                 values = student.class_values
                 temperature = max(span, _MIN_STD) / float(values.max() - values.min())
             self.used_temperature = temperature
-            self._labels = torch.sigmoid(difference / temperature)
-        return int(self._labels.numel())
+            self.labels = torch.sigmoid(difference / temperature)
+        return int(self.labels.numel())
 
     def loss(self, student: SoftDecisionTree, items: torch.Tensor | None) -> torch.Tensor:
         """Bradley-Terry loss of the student's snippet returns against the teacher's labels."""
         if items is None:
-            (distinct, index), mask, labels = self._all, self._mask, self._labels
+            (distinct, index), mask, labels = self._all, self._mask, self.labels
         else:
             (distinct, index), mask, labels = (torch.unique(self._steps[items], return_inverse=True),
-                                               self._mask[items], self._labels[items])
+                                               self._mask[items], self.labels[items])
         returns = snippet_returns(student(self._states[distinct])[index], mask)
         return bradley_terry_loss(returns[:, 0], returns[:, 1], labels)
 

@@ -1,0 +1,231 @@
+"""``ddt-lightning distill``: the fidelity metrics and the two objectives against hand-worked values, a tree teacher
+distilled into a tree of its own shape end to end on a tiny CartPole, and the one-line answer to each bad input."""
+
+from __future__ import annotations
+
+import math
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+import yaml
+from mlflow.tracking import MlflowClient
+
+from conftest import REPO, tiny_data_settings
+from ddt_lightning import entry
+from ddt_lightning.checkpoints import write_reward_checkpoint
+from ddt_lightning.data.trajectories import PreferencePairs, TrajectorySet
+from ddt_lightning.diagnostics.held_out import HeldOutData, held_out_data
+from ddt_lightning.distill.command import main
+from ddt_lightning.distill.config import load_distill_config
+from ddt_lightning.distill.fidelity import fidelity, held_out_pref_acc
+from ddt_lightning.distill.objectives import RewardRegression, TeacherPreferences, TrainingData, batches
+from ddt_lightning.reward import load_reward
+from ddt_lightning.reward_nets import RewardNet
+from ddt_lightning.tree import SoftDecisionTree
+
+DISTILL_CARTPOLE = REPO / "configs" / "distill_cartpole.yaml"
+DISTILL_MNIST = REPO / "configs" / "distill_mnist_digits.yaml"
+UPRIGHT = {"class_path": "ddt_lightning.data.CartPoleUprightReward",
+           "init_args": {"x_limit": 2.4, "angle_limit_deg": 12.0}}
+
+
+class PowerReward(RewardNet):
+    """``r(x) = x_0 ** power``: a reward whose numbers can be worked by hand."""
+
+    def __init__(self, input_dim: int = 1, power: int = 1, offset: float = 0.0, scale: float = 1.0) -> None:
+        super().__init__(input_dim)
+        self.power, self.offset, self.scale = power, offset, scale
+
+    def forward(self, states: torch.Tensor) -> torch.Tensor:
+        """``[..., D] -> [...]``."""
+        return self.offset + self.scale * states[..., 0] ** self.power
+
+
+def hand_held_out() -> HeldOutData:
+    """Three held-out trajectories of two 1-D steps, (0, 5), (1, 3) and (2, 4), each step its own state."""
+    obs = torch.tensor([[[0.0], [5.0]], [[1.0], [3.0]], [[2.0], [4.0]]])
+    trajectories = TrajectorySet.from_padded(obs, true_rewards=torch.zeros(3, 2))
+    # Pairs of whole trajectories: 1 over 2, 3 over 2, 3 over 1, and a tie (left out of accuracy).
+    pairs = PreferencePairs(trajectory=torch.tensor([[0, 1], [1, 2], [0, 2], [0, 0]]), start=torch.zeros(4, 2).long(),
+                            length=torch.full((4, 2), 2), labels=torch.tensor([1.0, 0.0, 0.0, 0.5]))
+    every = torch.arange(6)
+    return HeldOutData(trajectories, every, every, torch.arange(3), pairs, torch.tensor([[0, 1], [2, 3], [4, 5]]),
+                       None, ("x",))
+
+
+# --- fidelity -----------------------------------------------------------------------------------------------------
+
+def test_fidelity_of_a_squared_student_to_a_linear_teacher_matches_the_hand_worked_values():
+    close = fidelity(PowerReward(power=2), PowerReward(power=1), hand_held_out())
+    # States 0..5 against their squares: cov = sum x^3 - 6 * 2.5 * 55/6 = 87.5, var x = 17.5,
+    # var x^2 = sum x^4 - 6 (55/6)^2 = 979 - 3025/6.
+    assert close.pearson == pytest.approx(87.5 / math.sqrt(17.5 * (979 - 3025 / 6)))
+    # Returns: teacher (5, 4, 6), student (25, 10, 20); ranks (2, 1, 3) and (3, 1, 2): 1 - 6 * 2 / (3 * 8).
+    assert close.spearman == pytest.approx(0.5)
+    # EPIC of state rewards compares r(s') over the transitions: next states 5, 3, 4 give (5, 3, 4) and
+    # (25, 9, 16), rho = 16 / sqrt(2 * 1158 / 9), distance sqrt((1 - rho) / 2).
+    rho = 16 / math.sqrt(2 * 1158 / 9)
+    assert close.epic_distance == pytest.approx(math.sqrt((1 - rho) / 2))
+    assert close.metrics() == {"distill/pearson": close.pearson, "distill/spearman": close.spearman,
+                               "distill/epic_distance": close.epic_distance}
+
+
+def test_a_positive_affine_copy_has_fidelity_one_and_a_negated_one_epic_one():
+    data, teacher = hand_held_out(), PowerReward(power=1)
+    copy = fidelity(PowerReward(power=1, offset=3.0, scale=0.5), teacher, data)
+    assert (copy.pearson, copy.spearman, copy.epic_distance) == pytest.approx((1.0, 1.0, 0.0), abs=1e-7)
+    negated = fidelity(PowerReward(power=1, scale=-1.0), teacher, data)
+    assert (negated.pearson, negated.spearman, negated.epic_distance) == pytest.approx((-1.0, -1.0, 1.0))
+
+
+def test_held_out_pref_acc_counts_the_decided_pairs_a_reward_orders_as_labelled():
+    data = hand_held_out()
+    # Teacher returns 5, 4, 6 order all three decided pairs right; the student's 25, 10, 20 put 1 over 3.
+    assert held_out_pref_acc(PowerReward(power=1), data) == pytest.approx(1.0)
+    assert held_out_pref_acc(PowerReward(power=2), data) == pytest.approx(2 / 3)
+
+
+# --- objectives -------------------------------------------------------------------------------------------------
+
+def line_data() -> TrainingData:
+    """States 0..3 (1-D), all training states, one pair: steps (0, 1) against (2, 3)."""
+    return TrainingData(torch.arange(4.0)[:, None], torch.arange(4), torch.tensor([[[0, 1], [2, 3]]]),
+                        torch.ones(1, 2, 2, dtype=torch.bool))
+
+
+def test_regression_loss_is_zero_for_an_affine_copy_and_two_times_one_minus_rho_otherwise():
+    objective = RewardRegression()
+    assert objective.prepare(PowerReward(power=1), SoftDecisionTree(1), line_data()) == 4
+    # Standardising both sides removes the scale and offset a tree cannot copy.
+    assert float(objective.loss(PowerReward(power=1, offset=7.0, scale=3.0), None)) == pytest.approx(0.0, abs=1e-6)
+    # x against x^2 over 0..3: cov = 36 - 4 * 1.5 * 3.5 = 15, var x = 5, var x^2 = 98 - 4 * 3.5^2 = 49.
+    rho = 15 / math.sqrt(5 * 49)
+    assert float(objective.loss(PowerReward(power=2), None)) == pytest.approx(2 * (1 - rho), rel=1e-5)
+    # A batch standardises the student over its own states: states 0 and 3 against their targets +-1.5/sqrt(1.25).
+    batch = objective.loss(PowerReward(power=2), torch.tensor([0, 3]))
+    assert float(batch) == pytest.approx(((1 - 1.5 / math.sqrt(1.25)) ** 2 + (1 - 1.5 / math.sqrt(1.25)) ** 2) / 2,
+                                         rel=1e-5)
+
+
+@pytest.mark.parametrize(("settings", "label"), [
+    # Teacher returns 0 + 1 and 2 + 3: difference -4. Auto: teacher span 3 over the student's span 2.
+    ({}, 1 / (1 + math.exp(4 / 1.5))),
+    ({"temperature": 2.0}, 1 / (1 + math.exp(2.0))),
+    ({"hard": True}, 0.0),
+])
+def test_teacher_preferences_label_each_pair_by_the_teachers_returns(settings, label):
+    objective = TeacherPreferences(**settings)
+    assert objective.prepare(PowerReward(power=1), SoftDecisionTree(1, reward_range=(0.0, 2.0)), line_data()) == 1
+    assert objective.labels.tolist() == pytest.approx([label])
+    # The teacher itself as the student: returns differ by -4, so the loss is the cross-entropy of sigmoid(-4).
+    p = 1 / (1 + math.exp(4.0))
+    expected = -(label * math.log(p) + (1 - label) * math.log(1 - p))
+    assert float(objective.loss(PowerReward(power=1), None)) == pytest.approx(expected, rel=1e-5)
+    assert float(objective.loss(PowerReward(power=1), torch.tensor([0]))) == pytest.approx(expected, rel=1e-5)
+
+
+def test_batches_are_every_item_for_a_full_batch_and_each_item_once_per_pass_otherwise():
+    generator = torch.Generator().manual_seed(0)
+    assert next(batches(5, None, generator)) is None
+    assert next(batches(5, 5, generator)) is None
+    drawn = batches(5, 2, generator)
+    first_pass = [next(drawn) for _ in range(3)]
+    assert [batch.numel() for batch in first_pass] == [2, 2, 1]
+    assert sorted(torch.cat(first_pass).tolist()) == [0, 1, 2, 3, 4]
+
+
+# --- end to end ---------------------------------------------------------------------------------------------------
+
+@pytest.fixture(scope="module")
+def tree_teacher(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A depth-2 tree teacher on the tiny CartPole data, written directly: low reward once the pole leans past
+    about 0.1 rad either way, high while it is near upright."""
+    teacher = SoftDecisionTree(2, depth=2, learn_beta=True)
+    with torch.no_grad():
+        teacher.nodes.weight.copy_(torch.tensor([[0.0, 20.0], [5.0, 0.0], [0.0, -20.0]]))
+        teacher.nodes.bias.copy_(torch.tensor([-2.0, 0.0, -2.0]))
+        teacher.leaf_logits.copy_(torch.tensor([[2.0, -2.0], [3.0, -3.0], [2.5, -2.5], [-3.0, 3.0]]))
+    data = {"class_path": "ddt_lightning.data.GymPreferenceDataModule",
+            "init_args": {**tiny_data_settings(), "cache_dir": None, "true_reward": UPRIGHT}}
+    path = tmp_path_factory.mktemp("teacher") / "teacher.ckpt"
+    write_reward_checkpoint(path, teacher, data, 0.01, 0.0)
+    return path
+
+
+def tiny_config(folder: Path, **changes: object) -> Path:
+    """configs/distill_cartpole.yaml on the teacher's own (tiny) data, 2,000 steps, with ``changes`` applied."""
+    config = yaml.safe_load(DISTILL_CARTPOLE.read_text())
+    config["data"] = None
+    config["fit"]["steps"] = 2000
+    config.update(changes)
+    path = folder / "distill.yaml"
+    path.write_text(yaml.safe_dump(config))
+    return path
+
+
+@pytest.mark.parametrize("objective", ["regression", "preferences"])
+def test_a_tree_teacher_is_distilled_into_its_own_shape_with_fidelity_at_least_099(objective, tree_teacher,
+                                                                                    in_tmp_path, capsys):
+    uri = f"sqlite:///{in_tmp_path}/mlruns/mlflow.db"
+    assert main(["--teacher-ckpt", str(tree_teacher), "--config", str(tiny_config(in_tmp_path)),
+                 "--objective", objective, "--tracking-uri", uri]) == 0
+    client = MlflowClient(uri)
+    (run,) = client.search_runs([client.get_experiment_by_name("distill").experiment_id])
+    metrics = run.data.metrics
+    # The student follows the teacher on the held-out states.
+    assert metrics["distill/pearson"] >= 0.99
+    assert run.info.status == "FINISHED"
+    assert run.data.params["objective"] == {"regression": "RewardRegression",
+                                            "preferences": "TeacherPreferences"}[objective]
+    # The student's checkpoint is a fit's: load_reward reads it, and it is the student the metrics describe.
+    (checkpoint,) = (in_tmp_path / "mlruns" / "distill" / run.info.run_id / "checkpoints").glob("best-*.ckpt")
+    student, teacher = load_reward(checkpoint), load_reward(tree_teacher)
+    data = held_out_data(student.data_module())
+    assert isinstance(student.net, SoftDecisionTree) and student.data_config == teacher.data_config
+    assert fidelity(student.net, teacher.net, data).pearson == pytest.approx(metrics["distill/pearson"])
+    assert held_out_pref_acc(student.net, data) == pytest.approx(metrics["test/pref_acc"])
+    assert held_out_pref_acc(teacher.net, data) == pytest.approx(metrics["test/teacher_pref_acc"])
+    # A fit's figures and report, the checkpoint (where load_reward looks by run id) and the results.
+    artifacts = {item.path for item in client.list_artifacts(run.info.run_id)}
+    assert {"figures", "alignment", "tree.txt", "best-distilled", "distill"} <= artifacts
+    assert load_reward(run.info.run_id, tracking_uri=uri).net.state_dict().keys() == student.net.state_dict().keys()
+    out = capsys.readouterr().out
+    assert f"  {'trajectory returns, Spearman':<42}{'':>9}{metrics['distill/spearman']:>9.3f}" in out.splitlines()
+
+
+@pytest.mark.parametrize(("flags", "changes", "message"), [
+    (["--teacher-ckpt", "missing.ckpt"], {},
+     "--teacher-ckpt must be an existing checkpoint file but got 'missing.ckpt'."),
+    (["--steps", "0"], {}, "fit.steps must be an integer >= 1 but got 0."),
+    (["--objective", "distil"], {}, "--objective must be one of {'regression', 'preferences'} but got 'distil'."),
+    ([], {"studnet": {"depth": 2}},
+     "distill config key must be one of {'data', 'fit', 'objective', 'seed', 'student', 'tracking'} but got "
+     "'studnet'."),
+    ([], {"fit": {"batch_size": 0}}, "fit.batch_size must be an integer >= 1 but got 0."),
+    ([], {"objective": {"class_path": "ddt_lightning.distill.TeacherPreferences", "init_args": {"temperature": -1}}},
+     "objective.temperature must be a finite number > 0 but got -1."),
+    ([], {"data": {"class_path": "ddt_lightning.data.GymPreferenceDataModule",
+                   "init_args": {**tiny_data_settings(features=[0, 1, 2]), "cache_dir": None}}},
+     "data must be a data module with the teacher's 2 input features but got 3."),
+])
+def test_a_bad_input_fails_in_one_line_with_status_2_before_any_run(flags, changes, message, tree_teacher,
+                                                                     in_tmp_path, monkeypatch, capsys):
+    config = tiny_config(in_tmp_path, **changes)
+    argv = ["--teacher-ckpt", str(tree_teacher), "--config", str(config), *flags]
+    monkeypatch.setattr(sys, "argv", ["ddt-lightning", "distill", *argv])
+    with pytest.raises(SystemExit) as exit_info:
+        entry.main()
+    assert exit_info.value.code == 2
+    assert capsys.readouterr().err == f"error: {message}\n"
+    # Nothing was started: no store was even created.
+    assert not (in_tmp_path / "mlruns").exists()
+
+
+@pytest.mark.parametrize(("path", "objective", "depth"), [(DISTILL_CARTPOLE, "TeacherPreferences", 2),
+                                                          (DISTILL_MNIST, "TeacherPreferences", 6)])
+def test_the_shipped_configs_load(path, objective, depth):
+    config = load_distill_config(path)
+    assert config.objective_name == objective and config.student["depth"] == depth
+    assert config.data is not None

@@ -369,6 +369,62 @@ def _online_ppo_tables(section: dict[str, Any]) -> list[str]:
     return table(["seed", "labels", "final true return", "call"], rows, "rrrr")
 
 
+def _abs_gap(objective: str) -> Callable[[dict[str, Any]], Any]:
+    """The absolute difference of teacher and student test pref_acc in one objective's call."""
+    def value(section: dict[str, Any]) -> Any:
+        gap = lookup(section, ("objectives", objective, "pref_acc_gap"))
+        return abs(gap) if is_number(gap) else None
+    return value
+
+
+def _pref_acc_detail(objective: str) -> Callable[[dict[str, Any]], str | None]:
+    def detail(section: dict[str, Any]) -> str | None:
+        teacher = lookup(section, ("objectives", objective, "teacher_pref_acc"))
+        student = lookup(section, ("objectives", objective, "student_pref_acc"))
+        if not (is_number(teacher) and is_number(student)):
+            return None
+        return f"teacher {teacher:.3f}, student {student:.3f}"
+    return detail
+
+
+def _distill_seed_table(section: dict[str, Any]) -> list[str]:
+    rows = []
+    for objective, call in (section.get("objectives") or {}).items():
+        for run in call.get("by_seed") or []:
+            gap = run.get("pref_acc_gap")
+            rows.append([f"`{objective}`", str(run.get("seed")), _cell(run.get("spearman"), "{:.3f}"),
+                         _cell(run.get("pearson"), "{:.3f}"), _cell(run.get("epic_distance"), "{:.3f}"),
+                         _cell(run.get("student_pref_acc"), "{:.3f}"), _cell(abs(gap) if is_number(gap) else None,
+                                                                             "{:.3f}")])
+    if not rows:
+        return []
+    return ["Every seed (`--seed`, the student's initial weights), the rows above being seed 0's:", "",
+            *table(["objective", "seed", "return Spearman", "state Pearson", "EPIC", "student pref_acc",
+                    "\\|gap\\|"], rows, "lrrrrrr")]
+
+
+def _distill_rows() -> tuple[Row, ...]:
+    rows = []
+    for objective, name in (("preferences", "`TeacherPreferences` (the config's)"),
+                            ("regression", "`RewardRegression`")):
+        call = ("objectives", objective)
+        rows += [
+            Row(f"{objective}_spearman", f"{name}: Spearman of student and teacher held-out trajectory returns",
+                (*call, "spearman"), target=Target(">=", 0.95)),
+            Row(f"{objective}_pearson", f"{name}: Pearson of their per-state rewards, held-out states",
+                (*call, "pearson")),
+            Row(f"{objective}_epic", f"{name}: EPIC distance of student to teacher", (*call, "epic_distance")),
+            Row(f"{objective}_gap", f"{name}: \\|teacher − student\\| test pref_acc", _abs_gap(objective),
+                target=Target("<=", 0.02), detail=_pref_acc_detail(objective)),
+            Row(f"{objective}_seconds", f"{name}: the whole `distill` call", (*call, "call_seconds"), "{:.1f} s",
+                detail=lambda s, c=call: (f"training {lookup(s, (*c, 'train_seconds')):.1f} s"
+                                          if is_number(lookup(s, (*c, "train_seconds"))) else None)),
+        ]
+    rows.append(Row("teacher_fit_seconds", "fitting the MLP teacher (`fit --config configs/cartpole_mlp.yaml`)",
+                    ("teacher_fit_seconds",), "{:.1f} s"))
+    return tuple(rows)
+
+
 VIEWS: tuple[View, ...] = (
     View(
         "cartpole_fit", "CartPole paper config, end to end",
@@ -607,6 +663,16 @@ VIEWS = (*VIEWS,
         rows=(Row("five_over_one", "5 trees over one tree, 2,000 labels", ("five_over_one_at_2000",), "{:.2f}×",
                   Target("<=", 2.0, "×")),),
         tables=_ensemble_tables,
+    ),
+    View(
+        "distill_cartpole", "Distilling the MLP CartPole reward into the paper's tree",
+        "`ddt-lightning distill --config configs/distill_cartpole.yaml` on the MLP reward of "
+        "`configs/cartpole_mlp.yaml` fit in the same run: the paper config's depth-2 tree trained for 3,000 "
+        "full-batch Adam steps on the training split, once per objective, each call in a fresh process. Fidelity "
+        "is the student against the teacher on the test split (40 trajectories, their states and transitions); "
+        "pref_acc is against the true labels of the 500 test pairs.",
+        "python -m benchmarks.distill_cartpole --seeds 0,1,2,3,4",
+        rows=_distill_rows(), tables=_distill_seed_table,
     ),
 )
 VIEWS_BY_NAME = {view.name: view for view in VIEWS}

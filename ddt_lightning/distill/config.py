@@ -10,7 +10,9 @@ from pathlib import Path
 from typing import Any
 
 from ddt_lightning.checks import require, require_choice, require_int_at_least, require_positive
-from ddt_lightning.policy.config import TrackingSettings, read_yaml, tracking_settings
+from ddt_lightning.config_files import (
+    TrackingSettings, class_config, config_section, named_class_config, read_yaml, tracking_settings,
+)
 
 #: The objectives by the name ``--objective`` takes.
 OBJECTIVE_NAMES = {"regression": "ddt_lightning.distill.RewardRegression",
@@ -64,27 +66,9 @@ class DistillConfig:
         return flat
 
 
-def _section(loaded: dict[str, Any], key: str, allowed: set[str]) -> dict[str, Any]:
-    section = loaded.get(key) or {}
-    require(isinstance(section, dict), key, "a mapping", section)
-    for name in section:
-        require_choice(name, f"{key} key", sorted(allowed))
-    return dict(section)
-
-
-def _class_config(value: Any, key: str) -> dict[str, Any]:
-    require(isinstance(value, dict) and isinstance(value.get("class_path"), str)
-            and isinstance(value.get("init_args") or {}, dict), key, "a {class_path, init_args} mapping", value)
-    return {"class_path": value["class_path"], "init_args": dict(value.get("init_args") or {})}
-
-
 def objective_config(name: str, current: dict[str, Any]) -> dict[str, Any]:
     """The objective for ``--objective name``: the config's own settings when it names that objective already."""
-    require_choice(name, "--objective", OBJECTIVE_NAMES)
-    class_path = OBJECTIVE_NAMES[name]
-    if current.get("class_path", "").rpartition(".")[2] == class_path.rpartition(".")[2]:
-        return current
-    return {"class_path": class_path, "init_args": {}}
+    return named_class_config(name, current, OBJECTIVE_NAMES, "--objective")
 
 
 def load_distill_config(path: str | Path, **overrides: Any) -> DistillConfig:
@@ -98,14 +82,14 @@ def load_distill_config(path: str | Path, **overrides: Any) -> DistillConfig:
     for key in loaded:
         require_choice(key, "distill config key", sorted(TOP_KEYS))
     tracking = tracking_settings(loaded.get("tracking"), given.pop("tracking_uri", None), given.pop("experiment", None))
-    fit = FitSettings(**_section(loaded, "fit", FIT_KEYS))
+    fit = FitSettings(**config_section(loaded, "fit", FIT_KEYS))
     if "steps" in given:
         fit = replace(fit, steps=given.pop("steps"))
     data = loaded.get("data")
     config = DistillConfig(
         path=str(path), seed=given.pop("seed", loaded.get("seed", 0)), fit=fit, tracking=tracking,
-        objective=_class_config(loaded.get("objective", {"class_path": OBJECTIVE_NAMES["preferences"]}), "objective"),
-        student=_section(loaded, "student", STUDENT_KEYS), data=None if data is None else _class_config(data, "data"))
+        objective=class_config(loaded.get("objective", {"class_path": OBJECTIVE_NAMES["preferences"]}), "objective"),
+        student=config_section(loaded, "student", STUDENT_KEYS), data=None if data is None else class_config(data, "data"))
     if "objective" in given:
         config = replace(config, objective=objective_config(given.pop("objective"), config.objective))
     check_distill_config(config)

@@ -10,7 +10,10 @@ from pathlib import Path
 from typing import Any
 
 from ddt_lightning.checks import require, require_choice, require_fraction, require_int_at_least
-from ddt_lightning.policy.config import EvalSettings, TrackingSettings, check_ppo_section, read_yaml, tracking_settings
+from ddt_lightning.config_files import (
+    TrackingSettings, class_config, config_section, named_class_config, read_yaml, tracking_settings,
+)
+from ddt_lightning.policy.config import EvalSettings, check_ppo_section
 
 SELECTION_NAMES = {"random": "ddt_lightning.online.RandomSelection",
                    "uncertainty": "ddt_lightning.online.UncertaintySelection",
@@ -83,27 +86,9 @@ class OnlineConfig:
                              self.labels.per_round)
 
 
-def _section(loaded: dict[str, Any], key: str, allowed: set[str]) -> dict[str, Any]:
-    section = loaded.get(key) or {}
-    require(isinstance(section, dict), key, "a mapping", section)
-    for name in section:
-        require_choice(name, f"{key} key", sorted(allowed))
-    return dict(section)
-
-
-def _class_config(value: Any, key: str) -> dict[str, Any]:
-    require(isinstance(value, dict) and isinstance(value.get("class_path"), str)
-            and isinstance(value.get("init_args") or {}, dict), key, "a {class_path, init_args} mapping", value)
-    return {"class_path": value["class_path"], "init_args": dict(value.get("init_args") or {})}
-
-
 def selection_config(name: str, current: dict[str, Any]) -> dict[str, Any]:
     """The selection config for ``--selection name``: the config's own settings when it names that rule already."""
-    require_choice(name, "--selection", SELECTION_NAMES)
-    class_path = SELECTION_NAMES[name]
-    if current.get("class_path", "").rpartition(".")[2] == class_path.rpartition(".")[2]:
-        return current
-    return {"class_path": class_path, "init_args": {}}
+    return named_class_config(name, current, SELECTION_NAMES, "--selection")
 
 
 def load_online_config(path: str | Path, **overrides: Any) -> OnlineConfig:
@@ -117,10 +102,10 @@ def load_online_config(path: str | Path, **overrides: Any) -> OnlineConfig:
     for key in loaded:
         require_choice(key, "online config key", sorted(TOP_KEYS))
     tracking = tracking_settings(loaded.get("tracking"), given.pop("tracking_uri", None), given.pop("experiment", None))
-    labels = LabelSettings(**_section(loaded, "labels", LABEL_KEYS))
+    labels = LabelSettings(**config_section(loaded, "labels", LABEL_KEYS))
     if "labels_per_round" in given:
         labels = LabelSettings(per_round=given.pop("labels_per_round"))
-    policy_section = _section(loaded, "policy", POLICY_KEYS)
+    policy_section = config_section(loaded, "policy", POLICY_KEYS)
     eval_section = policy_section.pop("eval", None) or {}
     require(isinstance(eval_section, dict) and set(eval_section) <= {"episodes", "seed"}, "policy.eval",
             "a mapping with episodes and seed", eval_section)
@@ -134,12 +119,12 @@ def load_online_config(path: str | Path, **overrides: Any) -> OnlineConfig:
     values.update({key: given.pop(key) for key in ("seed", "rounds", "out_dir") if key in given})
     config = OnlineConfig(
         path=str(path), labels=labels, policy=policy, tracking=tracking,
-        selection=_class_config(loaded.get("selection", {"class_path": SELECTION_NAMES["random"]}), "selection"),
-        labeller=_class_config(loaded.get("labeller", {"class_path": "ddt_lightning.online.SyntheticLabeller"}),
+        selection=class_config(loaded.get("selection", {"class_path": SELECTION_NAMES["random"]}), "selection"),
+        labeller=class_config(loaded.get("labeller", {"class_path": "ddt_lightning.online.SyntheticLabeller"}),
                                "labeller"),
-        reward_net=_section(loaded, "reward_net", {"depth", "num_classes", "reward_range", "reward_values", "beta",
+        reward_net=config_section(loaded, "reward_net", {"depth", "num_classes", "reward_range", "reward_values", "beta",
                                                    "learn_beta"}),
-        fit=_section(loaded, "fit", FIT_KEYS), data=_class_config(loaded["data"], "data"), **values)
+        fit=config_section(loaded, "fit", FIT_KEYS), data=class_config(loaded["data"], "data"), **values)
     if "selection" in given:
         config = replace(config, selection=selection_config(given.pop("selection"), config.selection))
     check_online_config(config)

@@ -11,9 +11,8 @@ from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
-import yaml
-
-from ddt_lightning.checks import ConfigError, require, require_choice, require_int_at_least, require_positive
+from ddt_lightning.checks import require, require_choice, require_int_at_least, require_positive
+from ddt_lightning.config_files import TrackingSettings, read_yaml, tracking_settings
 
 METHODS = ("ppo", "planning")
 VARIANTS = ("true", "soft", "hard", "mlp")
@@ -54,14 +53,6 @@ class EvalSettings:
 
     episodes: int = 20
     seed: int = 10_000
-
-
-@dataclass(frozen=True)
-class TrackingSettings:
-    """The MLflow store and experiment (``None``: the store's default, and ``<reward experiment>-policy``)."""
-
-    uri: str | None = None
-    experiment: str | None = None
 
 
 @dataclass(frozen=True)
@@ -168,27 +159,6 @@ def check_ppo_section(section: Any, name: str = "ppo") -> tuple[int, dict[str, A
         require(arguments["batch_size"] <= rollout, f"{name}.batch_size", f"<= n_envs * n_steps = {rollout}",
                 arguments["batch_size"])
     return n_envs, arguments
-
-
-def read_yaml(path: str | Path) -> dict[str, Any]:
-    """The YAML mapping of a config file (``ConfigError`` naming ``--config`` when it is missing or unreadable)."""
-    path = Path(path)
-    require(path.is_file(), "--config", "an existing config file (YAML)", str(path))
-    try:
-        loaded = yaml.safe_load(path.read_text())
-    except yaml.YAMLError as error:
-        first = str(error).strip().splitlines()[0]
-        raise ConfigError(f"--config must be a readable YAML file but got {str(path)!r} ({first}).") from None
-    require(isinstance(loaded, dict), "--config", "a YAML mapping of settings", str(path))
-    return loaded
-
-
-def tracking_settings(section: Any, uri: str | None, experiment: str | None) -> TrackingSettings:
-    """The tracking section, with the ``--tracking-uri`` and ``--experiment`` flags applied."""
-    section = {} if section is None else section
-    require(isinstance(section, dict) and set(section) <= {"uri", "experiment"}, "tracking",
-            "a mapping with uri and experiment", section)
-    return TrackingSettings(uri=uri or section.get("uri"), experiment=experiment or section.get("experiment"))
 
 
 def load_policy_config(path: str | Path, **overrides: Any) -> PPOConfig | PlanningConfig:

@@ -1,0 +1,69 @@
+"""What the commands' YAML configs share: reading the file, checking a section's keys, a ``{class_path, init_args}``
+plug-in config, and the tracking section. Importing it imports neither torch nor SB3."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from ddt_lightning.checks import ConfigError, require, require_choice
+
+
+def read_yaml(path: str | Path) -> dict[str, Any]:
+    """The YAML mapping of a config file (``ConfigError`` naming ``--config`` when it is missing or unreadable)."""
+    path = Path(path)
+    require(path.is_file(), "--config", "an existing config file (YAML)", str(path))
+    try:
+        loaded = yaml.safe_load(path.read_text())
+    except yaml.YAMLError as error:
+        first = str(error).strip().splitlines()[0]
+        raise ConfigError(f"--config must be a readable YAML file but got {str(path)!r} ({first}).") from None
+    require(isinstance(loaded, dict), "--config", "a YAML mapping of settings", str(path))
+    return loaded
+
+
+@dataclass(frozen=True)
+class TrackingSettings:
+    """The MLflow store and experiment (``None``: the store's default, and ``<reward experiment>-policy``)."""
+
+    uri: str | None = None
+    experiment: str | None = None
+
+
+def tracking_settings(section: Any, uri: str | None, experiment: str | None) -> TrackingSettings:
+    """The tracking section, with the ``--tracking-uri`` and ``--experiment`` flags applied."""
+    section = {} if section is None else section
+    require(isinstance(section, dict) and set(section) <= {"uri", "experiment"}, "tracking",
+            "a mapping with uri and experiment", section)
+    return TrackingSettings(uri=uri or section.get("uri"), experiment=experiment or section.get("experiment"))
+
+
+
+
+def config_section(loaded: dict[str, Any], key: str, allowed: set[str]) -> dict[str, Any]:
+    """The mapping ``loaded[key]`` (empty when absent), every key in it one of ``allowed``."""
+    section = loaded.get(key) or {}
+    require(isinstance(section, dict), key, "a mapping", section)
+    for name in section:
+        require_choice(name, f"{key} key", sorted(allowed))
+    return dict(section)
+
+
+def class_config(value: Any, key: str) -> dict[str, Any]:
+    """A checked ``{class_path, init_args}`` plug-in config (``init_args`` may be left out)."""
+    require(isinstance(value, dict) and isinstance(value.get("class_path"), str)
+            and isinstance(value.get("init_args") or {}, dict), key, "a {class_path, init_args} mapping", value)
+    return {"class_path": value["class_path"], "init_args": dict(value.get("init_args") or {})}
+
+
+def named_class_config(name: str, current: dict[str, Any], names: dict[str, str], flag: str) -> dict[str, Any]:
+    """The plug-in config a flag names (``names``: flag value -> class path): the config's own settings when it names
+    that class already, else the class with its defaults."""
+    require_choice(name, flag, names)
+    class_path = names[name]
+    if current.get("class_path", "").rpartition(".")[2] == class_path.rpartition(".")[2]:
+        return current
+    return {"class_path": class_path, "init_args": {}}

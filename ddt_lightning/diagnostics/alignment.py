@@ -93,27 +93,16 @@ def alignment_report(
                               "num_test_states": int(data.test_states.numel()),
                               "num_test_trajectories": int(data.test_trajectories.numel())}
 
-    pairs = PairBatches(trajectories, data.test_pairs)[torch.arange(len(data.test_pairs))]
-    accuracy = {}
-    for name, reward in rewards.items():
-        returns = snippet_returns(reward(pairs["states"].flatten(3)), pairs["mask"])
-        correct, count = preference_scores(returns[:, 0], returns[:, 1], pairs["labels"])
-        accuracy[name] = float(correct / count)
-    report["pref_acc"] = accuracy
+    pairs = test_pair_batch(data)
+    report["pref_acc"] = {name: pair_accuracy(reward, pairs) for name, reward in rewards.items()}
 
     if data.state_true_reward is not None:
         report["returns"] = _correlations(*held_out_returns(net, data))
         sample = _subsample(data.test_states, MAX_CORRELATION_STATES, seed)
         report["state_rewards"] = _correlations(net(flat[sample]), data.state_true_reward[sample])
-        coverage = _subsample(data.test_states, EPIC_COVERAGE_STATES, seed + 1)
-        # Both rewards are functions of the state, looked up by state id.
-        true_of_ids = StateReward(lambda ids: data.state_true_reward[ids])
-        epic = {}
-        for name, reward in rewards.items():
-            learned_of_ids = StateReward(lambda ids, reward=reward: reward(flat[ids]))
-            epic[name] = _finite_or_none(epic_distance(learned_of_ids, true_of_ids, data.transitions[:, 0],
-                                                       data.transitions[:, 1], coverage, gamma))
-        report["epic_distance"] = {**epic, "gamma": gamma, "coverage_states": int(coverage.numel()),
+        epic = {name: held_out_epic(reward, data, gamma, seed) for name, reward in rewards.items()}
+        report["epic_distance"] = {**epic, "gamma": gamma,
+                                   "coverage_states": int(_epic_coverage(data, seed).numel()),
                                    "transitions": int(data.transitions.shape[0])}
 
     if net.has_hard_reward:
@@ -125,26 +114,54 @@ def alignment_report(
         }
 
     if isinstance(net, SoftDecisionTree):
-        report["effective_tree"] = effective_section(net, data)
+        report["effective_tree"] = effective_section(net, data, pairs, report["pref_acc"]["hard"])
     if len(trajectories.state_shape) == 1:
         report["feature_reliance"] = _reliance_section(net, data, true_state_reward)
     return report
 
 
-def effective_section(tree: SoftDecisionTree, data: HeldOutData) -> dict[str, Any]:
-    """The effective tree (found on the training states) and its fidelity and accuracy on the held-out data."""
+def effective_section(tree: SoftDecisionTree, data: HeldOutData, pairs: dict[str, torch.Tensor],
+                      full_hard_accuracy: float) -> dict[str, Any]:
+    """The effective tree (found on the training states) and its fidelity and accuracy on the held-out data
+    (``pairs``: :func:`test_pair_batch`; ``full_hard_accuracy``: the full tree's hard reading's, measured on them)."""
     flat = data.trajectories.states.flatten(1)
     effective = effective_tree(tree, flat[data.train_states])
     section = effective_summary(tree, effective, flat[data.test_states])
-    pairs = PairBatches(data.trajectories, data.test_pairs)[torch.arange(len(data.test_pairs))]
-    states = pairs["states"].flatten(3)
-    for name, reward in (("full_hard", tree.hard_reward(states)),
-                         ("effective", effective_hard_reward(tree, effective, states))):
-        returns = snippet_returns(reward, pairs["mask"])
-        correct, count = preference_scores(returns[:, 0], returns[:, 1], pairs["labels"])
-        section[f"pref_acc_{name}"] = float(correct / count)
+    section["pref_acc_full_hard"] = full_hard_accuracy
+    section["pref_acc_effective"] = pair_accuracy(lambda states: effective_hard_reward(tree, effective, states), pairs)
     section["sentence"] = effective_sentence(section)
     return section
+
+
+def test_pair_batch(data: HeldOutData) -> dict[str, torch.Tensor]:
+    """Every test pair in one batch (``states [M, 2, L, *S]``, ``mask``, ``labels``)."""
+    return PairBatches(data.trajectories, data.test_pairs)[torch.arange(len(data.test_pairs))]
+
+
+@torch.no_grad()
+def pair_accuracy(reward: Callable[[torch.Tensor], torch.Tensor], pairs: dict[str, torch.Tensor]) -> float:
+    """The share of a pair batch's decided labels that a per-state reward's snippet returns agree with."""
+    returns = snippet_returns(reward(pairs["states"].flatten(3)), pairs["mask"])
+    correct, count = preference_scores(returns[:, 0], returns[:, 1], pairs["labels"])
+    return float(correct / count)
+
+
+def _epic_coverage(data: HeldOutData, seed: int) -> torch.Tensor:
+    """The test states EPIC's canonicalisation averages over."""
+    return _subsample(data.test_states, EPIC_COVERAGE_STATES, seed + 1)
+
+
+@torch.no_grad()
+def held_out_epic(reward: Callable[[torch.Tensor], torch.Tensor], data: HeldOutData, gamma: float = 0.99,
+                  seed: int = 0) -> float | None:
+    """EPIC distance of a per-state reward (of flattened states) to the stored true reward over the test
+    transitions (``None`` when undefined)."""
+    flat = data.trajectories.states.flatten(1)
+    # Both rewards are functions of the state, looked up by state id.
+    true_of_ids = StateReward(lambda ids: data.state_true_reward[ids])
+    learned_of_ids = StateReward(lambda ids: reward(flat[ids]))
+    return _finite_or_none(epic_distance(learned_of_ids, true_of_ids, data.transitions[:, 0], data.transitions[:, 1],
+                                         _epic_coverage(data, seed), gamma))
 
 
 def _reliance_section(net: RewardNet, data: HeldOutData,

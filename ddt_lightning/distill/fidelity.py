@@ -6,12 +6,10 @@ from dataclasses import asdict, dataclass
 
 import torch
 
-from ddt_lightning.data.batches import PairBatches
-from ddt_lightning.diagnostics.alignment import held_out_returns
+from ddt_lightning.diagnostics.alignment import held_out_returns, pair_accuracy, test_pair_batch
 from ddt_lightning.diagnostics.epic import StateReward, epic_distance
 from ddt_lightning.diagnostics.held_out import HeldOutData
 from ddt_lightning.metrics import pearson, spearman
-from ddt_lightning.preference import pair_returns, preference_accuracy
 from ddt_lightning.reward_nets import RewardNet
 
 
@@ -49,9 +47,6 @@ def fidelity(student: RewardNet, teacher: RewardNet, data: HeldOutData, gamma: f
     return Fidelity(pearson(student(states), teacher(states)), spearman(student_returns, teacher_returns), epic)
 
 
-@torch.no_grad()
 def held_out_pref_acc(net: RewardNet, data: HeldOutData) -> float:
     """The share of the held-out (test) pairs whose true label ``net``'s soft returns agree with (ties left out)."""
-    batch = PairBatches(data.trajectories, data.test_pairs)[torch.arange(len(data.test_pairs))]
-    returns = pair_returns(net, batch)
-    return float(preference_accuracy(returns[:, 0], returns[:, 1], batch["labels"]))
+    return pair_accuracy(net, test_pair_batch(data))

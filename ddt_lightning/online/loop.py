@@ -30,7 +30,7 @@ from ddt_lightning.data.npz import load_preferences_npz, save_preferences_npz
 from ddt_lightning.data.pairs import count_distinct_pairs
 from ddt_lightning.data.splits import SPLIT_CODES
 from ddt_lightning.data.trajectories import PreferencePairs, TrajectorySet
-from ddt_lightning.diagnostics.alignment import alignment_report
+from ddt_lightning.diagnostics.alignment import held_out_epic, pair_accuracy, test_pair_batch
 from ddt_lightning.diagnostics.held_out import held_out_data
 from ddt_lightning.interrupt import DeferredInterrupt
 from ddt_lightning.online.config import OnlineConfig
@@ -328,11 +328,13 @@ class OnlineLoop:
         return fit_ensemble(self.ensemble, pair_batch(self.trajectories, self.labelled), weights, self.fit)
 
     def evaluate(self, tree: SoftDecisionTree, data_file: Path) -> dict[str, float | None]:
-        """Held-out preference accuracy (soft and hard) and EPIC to the true reward, on the round file's test split."""
-        report = alignment_report(tree, held_out_data(NpzPreferenceDataModule(str(data_file))), seed=self.config.seed)
-        epic = report.get("epic_distance", {})
-        return {"pref_acc": report["pref_acc"]["soft"], "pref_acc_hard": report["pref_acc"]["hard"],
-                "epic_distance": epic.get("soft")}
+        """Held-out preference accuracy (soft and hard) and EPIC to the true reward, on the round file's test split,
+        as the alignment report computes them."""
+        data = held_out_data(NpzPreferenceDataModule(str(data_file)))
+        pairs = test_pair_batch(data)
+        epic = held_out_epic(tree, data, seed=self.config.seed) if data.state_true_reward is not None else None
+        return {"pref_acc": pair_accuracy(tree, pairs), "pref_acc_hard": pair_accuracy(tree.hard_reward, pairs),
+                "epic_distance": epic}
 
     # --- the policy ---------------------------------------------------------------------------------------------
 

@@ -81,5 +81,4 @@ def sample_pairs_per_split(
         )
         for name, code in SPLIT_CODES.items()
     ]
-    return PreferencePairs(*(torch.cat([getattr(p, f) for p in pairs]) for f in
-                             ("trajectory", "start", "length", "labels")))
+    return PreferencePairs.concat(pairs)

@@ -110,12 +110,18 @@ class TrajectorySet:
         steps, mask = self._snippet_positions(start, length, max_length)
         return self.state_index[trajectory[..., None], steps], mask
 
+    def snippet_true_rewards(
+        self, trajectory: torch.Tensor, start: torch.Tensor, length: torch.Tensor, max_length: int
+    ) -> torch.Tensor:
+        """True reward of each step of snippets ``[..., max_length]``, 0 past a snippet's length."""
+        require(self.true_rewards is not None, "true_rewards", "known to label or score snippets", None)
+        steps, mask = self._snippet_positions(start, length, max_length)
+        return self.true_rewards[trajectory[..., None], steps] * mask
+
     def snippet_true_returns(self, trajectory: torch.Tensor, start: torch.Tensor, length: torch.Tensor) -> torch.Tensor:
         """Sum of true rewards over each snippet (same shape as the index tensors)."""
-        require(self.true_rewards is not None, "true_rewards", "known to label or score snippets", None)
         max_length = int(length.max()) if length.numel() else 0
-        steps, mask = self._snippet_positions(start, length, max_length)
-        return (self.true_rewards[trajectory[..., None], steps] * mask).sum(-1)
+        return self.snippet_true_rewards(trajectory, start, length, max_length).sum(-1)
 
     def _snippet_positions(
         self, start: torch.Tensor, length: torch.Tensor, max_length: int
@@ -162,6 +168,12 @@ class PreferencePairs:
     def max_length(self) -> int:
         """Longest snippet on either side (the padded batch length)."""
         return int(self.length.max()) if len(self) else 0
+
+    @classmethod
+    def concat(cls, parts: Sequence[PreferencePairs]) -> PreferencePairs:
+        """The pairs of every part, in order."""
+        return cls(*(torch.cat([getattr(part, name) for part in parts])
+                     for name in ("trajectory", "start", "length", "labels")))
 
     def select(self, keep: torch.Tensor) -> PreferencePairs:
         """The pairs at a boolean mask or index tensor."""

@@ -39,12 +39,9 @@ def snippet_trajectories(pool: TrajectorySet, pairs: list[StoredPair]) -> tuple[
     start = torch.tensor([side[1] for side in sides])
     length = torch.tensor([side[2] for side in sides])
     horizon = int(length.max())
-    state_ids, mask = pool.snippet_steps(trajectory, start, length, horizon)
+    state_ids, _ = pool.snippet_steps(trajectory, start, length, horizon)
     states = pool.states[state_ids]
-    rewards = None
-    if pool.true_rewards is not None:
-        steps = (start[:, None] + torch.arange(horizon)).clamp_max(pool.horizon - 1)
-        rewards = pool.true_rewards[trajectory[:, None], steps] * mask
+    rewards = pool.snippet_true_rewards(trajectory, start, length, horizon) if pool.true_rewards is not None else None
     snippets = TrajectorySet.from_padded(states, length, rewards, pool.feature_names)
     count = len(pairs)
     index = torch.arange(2 * count).reshape(count, 2)

@@ -73,12 +73,6 @@ def with_seed(config: dict[str, Any], seed: int, base: type) -> dict[str, Any]:
     return {"class_path": config["class_path"], "init_args": {**config["init_args"], "seed": seed}}
 
 
-def concat_pairs(*parts: PreferencePairs) -> PreferencePairs:
-    """The pairs of every part, in order."""
-    return PreferencePairs(*(torch.cat([getattr(p, name) for p in parts]) for name in
-                             ("trajectory", "start", "length", "labels")))
-
-
 @dataclass
 class RoundRow:
     """One finished round's numbers, as the console table and ``online/results.json`` show them."""
@@ -210,7 +204,7 @@ class OnlineLoop:
         """Collect, propose, select, save, label, refit, evaluate and log one round."""
         started = time.perf_counter()
         new = self.answers(round_index, interrupt)
-        self.labelled = new if self.labelled is None else concat_pairs(self.labelled, new)
+        self.labelled = new if self.labelled is None else PreferencePairs.concat([self.labelled, new])
         interrupt.check()
         run_id = create_round(self.parent, round_index, {"budget": self.budgets[round_index],
                                                           "selection": self.config.selection["class_path"]})
@@ -262,7 +256,7 @@ class OnlineLoop:
                            ) -> tuple[dict[str, float], dict[str, float | None], float | None, list[Path]]:
         """Write the round file, refit, write the checkpoint, evaluate, and train the policy."""
         data_file = round_path(self.folder, round_index, ".npz")
-        save_preferences_npz(data_file, self.trajectories, concat_pairs(self.labelled, self.held_out), self.split)
+        save_preferences_npz(data_file, self.trajectories, PreferencePairs.concat([self.labelled, self.held_out]), self.split)
         fit = self.refit(round_index)
         tree = self.ensemble.member(0).eval()
         checkpoint = round_path(self.folder, round_index, ".ckpt")

@@ -15,7 +15,7 @@ import torch
 
 from ddt_lightning.data.batches import PairBatches, TrajectoryBatches
 from ddt_lightning.diagnostics.effective import (
-    effective_hard_reward, effective_sentence, effective_summary, effective_tree,
+    EffectiveTree, effective_hard_reward, effective_sentence, effective_summary, effective_tree,
 )
 from ddt_lightning.diagnostics.epic import StateReward, epic_distance
 from ddt_lightning.diagnostics.held_out import HeldOutData
@@ -80,11 +80,13 @@ def alignment_report(
     true_state_reward: Callable[[torch.Tensor], torch.Tensor | None] | None = None,
     gamma: float = 0.99,
     seed: int = 0,
+    effective: EffectiveTree | None = None,
 ) -> dict[str, Any]:
     """Preference accuracy, return and per-state correlations, EPIC, feature reliance, and soft against hard.
 
     ``true_state_reward`` maps states ``[N, *S]`` to the true reward (or ``None``); it is needed only
-    for the true reward's feature reliance.  Everything else uses the stored true rewards.
+    for the true reward's feature reliance.  Everything else uses the stored true rewards.  A tree's
+    ``effective`` tree (:func:`training_effective_tree`) is found here when not given.
     """
     trajectories = data.trajectories
     flat = trajectories.states.flatten(1)
@@ -114,18 +116,23 @@ def alignment_report(
         }
 
     if isinstance(net, SoftDecisionTree):
-        report["effective_tree"] = effective_section(net, data, pairs, report["pref_acc"]["hard"])
+        report["effective_tree"] = effective_section(net, data, pairs, report["pref_acc"]["hard"], effective)
     if len(trajectories.state_shape) == 1:
         report["feature_reliance"] = _reliance_section(net, data, true_state_reward)
     return report
 
 
+def training_effective_tree(tree: SoftDecisionTree, data: HeldOutData) -> EffectiveTree:
+    """The effective tree on the training states: the one ``tree.txt``, the figures and the report show."""
+    return effective_tree(tree, data.trajectories.states[data.train_states].flatten(1))
+
+
 def effective_section(tree: SoftDecisionTree, data: HeldOutData, pairs: dict[str, torch.Tensor],
-                      full_hard_accuracy: float) -> dict[str, Any]:
-    """The effective tree (found on the training states) and its fidelity and accuracy on the held-out data
-    (``pairs``: :func:`test_pair_batch`; ``full_hard_accuracy``: the full tree's hard reading's, measured on them)."""
+                      full_hard_accuracy: float, effective: EffectiveTree | None = None) -> dict[str, Any]:
+    """The effective tree (found on the training states unless given) and its fidelity and accuracy on the held-out
+    data (``pairs``: :func:`test_pair_batch`; ``full_hard_accuracy``: the full tree's hard reading's on them)."""
     flat = data.trajectories.states.flatten(1)
-    effective = effective_tree(tree, flat[data.train_states])
+    effective = training_effective_tree(tree, data) if effective is None else effective
     section = effective_summary(tree, effective, flat[data.test_states])
     section["pref_acc_full_hard"] = full_hard_accuracy
     section["pref_acc_effective"] = pair_accuracy(lambda states: effective_hard_reward(tree, effective, states), pairs)

@@ -18,8 +18,10 @@ import torch
 from matplotlib.figure import Figure
 
 from ddt_lightning.checks import require
-from ddt_lightning.diagnostics.alignment import alignment_report, headline_metrics, held_out_returns
-from ddt_lightning.diagnostics.effective import effective_to_dict, effective_tree
+from ddt_lightning.diagnostics.alignment import (
+    alignment_report, headline_metrics, held_out_returns, training_effective_tree,
+)
+from ddt_lightning.diagnostics.effective import EffectiveTree, effective_to_dict
 from ddt_lightning.diagnostics.held_out import HeldOutData, held_out_data
 from ddt_lightning.diagnostics.markdown import report_markdown
 from ddt_lightning.diagnostics.node_maps import (
@@ -71,16 +73,17 @@ class Diagnostics:
     notes: tuple[str, ...] = ()
 
 
-def _tree_figures(tree: SoftDecisionTree, train: torch.Tensor, maps: torch.Tensor, **options: Any
+def _tree_figures(tree: SoftDecisionTree, effective: EffectiveTree, maps: torch.Tensor, **options: Any
                   ) -> Iterator[tuple[str, Figure]]:
-    """The effective tree on the training states (``tree.png``), then the full tree's pages (``tree_full*.png``)."""
-    yield "figures/tree.png", plot_effective_tree(tree, effective_tree(tree, train.flatten(1)), maps, **options)
+    """The effective tree (``tree.png``), then the full tree's pages (``tree_full*.png``)."""
+    yield "figures/tree.png", plot_effective_tree(tree, effective, maps, **options)
     for page, figure in enumerate(plot_tree_pages(tree, maps, **options)):
         yield ("figures/tree_full.png" if page == 0 else f"figures/tree_full_page{page}.png"), figure
 
 
 @torch.no_grad()
-def _image_figures(net: RewardNet, datamodule: Any, data: HeldOutData) -> Iterator[tuple[str, Figure]]:
+def _image_figures(net: RewardNet, datamodule: Any, data: HeldOutData, effective: EffectiveTree | None
+                   ) -> Iterator[tuple[str, Figure]]:
     """Pixel-toggle and weight maps and the tree diagram (a tree only), and the mean reward per class."""
     states = data.trajectories.states
     train = states[data.train_states]
@@ -91,7 +94,7 @@ def _image_figures(net: RewardNet, datamodule: Any, data: HeldOutData) -> Iterat
         yield "figures/prototypes.png", plot_prototype_images(train, left, right)
         yield "figures/weight_maps.png", plot_weight_maps(weight_maps(net, data.trajectories.state_shape))
         bound = float(toggles.abs().max()) or 1.0
-        yield from _tree_figures(net, train, toggles, map_label="P(left | pixel on) − P(left | off)", cmap="RdBu_r",
+        yield from _tree_figures(net, effective, toggles, map_label="P(left | pixel on) − P(left | off)", cmap="RdBu_r",
                                  value_range=(-bound, bound))
     labels = datamodule.state_labels
     if labels is not None:
@@ -101,8 +104,8 @@ def _image_figures(net: RewardNet, datamodule: Any, data: HeldOutData) -> Iterat
 
 
 @torch.no_grad()
-def _map_figures(net: RewardNet, datamodule: Any, data: HeldOutData, map_features: tuple[int, int],
-                 resolution: int) -> Iterator[tuple[str, Figure]]:
+def _map_figures(net: RewardNet, datamodule: Any, data: HeldOutData, effective: EffectiveTree | None,
+                 map_features: tuple[int, int], resolution: int) -> Iterator[tuple[str, Figure]]:
     """Maps over two features: routing maps and the tree diagram (a tree only), and the reward maps."""
     train = data.trajectories.states[data.train_states]
     first, second = map_features
@@ -118,7 +121,7 @@ def _map_figures(net: RewardNet, datamodule: Any, data: HeldOutData, map_feature
                       for node in range(net.num_internal)]
         yield "figures/routing_maps.png", plot_routing_maps(maps, x_axis, y_axis, axis_names, overlay, prototypes)
         extent = (float(x_axis[0]), float(x_axis[-1]), float(y_axis[0]), float(y_axis[-1]))
-        yield from _tree_figures(net, train, maps, extent=extent, axis_labels=axis_names)
+        yield from _tree_figures(net, effective, maps, extent=extent, axis_labels=axis_names)
         value_range = (float(net.class_values.min()), float(net.class_values.max()))
     soft = net(grid)
     hard = net.hard_reward(grid) if net.has_hard_reward else None
@@ -144,41 +147,45 @@ def diagnostic_figures(
     data: HeldOutData | None = None,
     map_features: tuple[int, int] = (0, 1),
     resolution: int = 120,
+    effective: EffectiveTree | None = None,
 ) -> Iterator[tuple[str, Figure]]:
     """Every figure of the diagnostics, one at a time, as ``(path under the folder, figure)``.
 
-    ``data`` is :func:`held_out_data` of ``datamodule`` (collected here when not given).  Vector
-    states get maps over the two ``map_features``; image states ``(C, H, W)`` get per-pixel maps.
+    ``data`` is :func:`held_out_data` of ``datamodule`` (collected here when not given), and ``effective`` a tree's
+    :func:`training_effective_tree` (found here when not given).  Vector states get maps over the two
+    ``map_features``; image states ``(C, H, W)`` get per-pixel maps.
     """
     net = net.eval()
     data = held_out_data(datamodule) if data is None else data
+    if isinstance(net, SoftDecisionTree) and effective is None:
+        effective = training_effective_tree(net, data)
     state_shape = data.trajectories.state_shape
     require(len(state_shape) in (1, 3), "state_shape", "a vector (D,) or an image (C, H, W)", state_shape)
     if len(state_shape) == 3:
-        yield from _image_figures(net, datamodule, data)
+        yield from _image_figures(net, datamodule, data, effective)
     elif state_shape[0] >= 2:
-        yield from _map_figures(net, datamodule, data, map_features, resolution)
+        yield from _map_figures(net, datamodule, data, effective, map_features, resolution)
     labels = datamodule.state_labels
     if isinstance(net, SoftDecisionTree) and labels is not None:
-        yield "figures/routing_table.png", _routing_table_figure(net, data, labels)
+        yield "figures/routing_table.png", _routing_table_figure(net, data, labels, effective)
     if data.state_true_reward is not None:
         with torch.no_grad():
             yield "figures/returns_scatter.png", plot_returns_scatter(*held_out_returns(net, data))
 
 
-def _routing_table_figure(tree: SoftDecisionTree, data: HeldOutData, labels: torch.Tensor) -> Figure:
+def _routing_table_figure(tree: SoftDecisionTree, data: HeldOutData, labels: torch.Tensor,
+                          effective: EffectiveTree) -> Figure:
     """Which classes each kept node of the effective tree sends left, and each leaf's class mix (training states)."""
     train = data.trajectories.states[data.train_states].flatten(1)
-    kept = sorted(node.node for node in effective_tree(tree, train).nodes())
+    kept = sorted(node.node for node in effective.nodes())
     return plot_routing_table(routing_table(tree, train, labels[data.train_states]), kept or None)
 
 
-def _write_tree_files(tree: SoftDecisionTree, data: HeldOutData, folder: Path) -> str:
+def _write_tree_files(tree: SoftDecisionTree, data: HeldOutData, effective: EffectiveTree, folder: Path) -> str:
     """Write ``tree.txt`` (the effective tree on the training states), ``tree_full.txt``, ``tree.json`` (the full
     tree, which rebuilds a SoftDecisionTree) and ``tree_effective.json``; return the rules of ``tree.txt``."""
     train = data.trajectories.states[data.train_states].flatten(1)
     mean, std = train.mean(0), train.std(0)
-    effective = effective_tree(tree, train)
     rules = rules_text(tree, data.feature_names, mean, std, effective=effective)
     (folder / "tree.txt").write_text(rules)
     (folder / "tree_full.txt").write_text(rules_text(tree, data.feature_names, mean, std))
@@ -208,13 +215,14 @@ def write_diagnostics(
     data = held_out_data(datamodule)
     files: list[str] = []
     rules, notes = "", ()
-    if isinstance(net, SoftDecisionTree):
-        rules = _write_tree_files(net, data, folder)
+    effective = training_effective_tree(net, data) if isinstance(net, SoftDecisionTree) else None
+    if effective is not None:
+        rules = _write_tree_files(net, data, effective, folder)
         files += ["tree.txt", "tree_full.txt", "tree.json", "tree_effective.json"]
     else:
         notes = (tree_only_note(net),)
 
-    for name, figure in diagnostic_figures(net, datamodule, data, map_features, resolution):
+    for name, figure in diagnostic_figures(net, datamodule, data, map_features, resolution, effective):
         path = folder / name
         path.parent.mkdir(parents=True, exist_ok=True)
         # Constrained layout places every label inside the figure, so the saved PNG is the figure as drawn.
@@ -222,7 +230,7 @@ def write_diagnostics(
         files.append(name)
 
     true_reward = datamodule.true_state_reward if len(data.trajectories.state_shape) == 1 else None
-    report = alignment_report(net, data, true_reward, gamma=gamma)
+    report = alignment_report(net, data, true_reward, gamma=gamma, effective=effective)
     if notes:
         report["notes"] = list(notes)
     (folder / "alignment").mkdir(exist_ok=True)

@@ -3,9 +3,9 @@
 - A node that sends at least ``threshold`` (default 99%) of the states' path mass one way is replaced by that child.
 - A subtree whose leaves all have the same most probable class is merged into one leaf with that (hard) output.
 
-The effective tree's hard reward is the class of its most probable leaf, as the full tree's is, with each removed
-node routing all the way it sends the states; its soft reward is the full tree's mixture with each removed node's routing set to the way it sends the states
-(merged leaves keep their mixture). Counts and accuracies are taken from the hard output.
+Both readings route each removed node all the way it sends the states. The hard reward is the class of the most
+probable leaf, as the full tree's is; the soft reward is the full tree's mixture (merged leaves keep theirs).
+Counts and accuracies are taken from the hard output.
 """
 
 from __future__ import annotations

@@ -94,8 +94,8 @@ def _image_figures(net: RewardNet, datamodule: Any, data: HeldOutData, effective
         yield "figures/prototypes.png", plot_prototype_images(train, left, right)
         yield "figures/weight_maps.png", plot_weight_maps(weight_maps(net, data.trajectories.state_shape))
         bound = float(toggles.abs().max()) or 1.0
-        yield from _tree_figures(net, effective, toggles, map_label="P(left | pixel on) − P(left | off)", cmap="RdBu_r",
-                                 value_range=(-bound, bound))
+        yield from _tree_figures(net, effective, toggles, map_label="P(left | pixel on) − P(left | off)",
+                                 cmap="RdBu_r", value_range=(-bound, bound))
     labels = datamodule.state_labels
     if labels is not None:
         ids = data.test_states

@@ -136,8 +136,10 @@ def rules_text(
         lines.append(f"# Effective tree: {kept} of {tree.num_internal} internal nodes kept and "
                      f"{len(effective.leaves())} leaves; a node sending >= {effective.threshold:.0%} of the training "
                      "states' path mass one way is replaced by that child, and leaves of one class merge.")
-        removed = [f"node {node} (sends {100 * float(effective.left_share[node] if way else 1 - effective.left_share[node]):.1f}% "
-                   f"{'left' if way else 'right'})" for node, way in sorted(effective.forced.items())]
+        removed = []
+        for node, way in sorted(effective.forced.items()):
+            share = float(effective.left_share[node]) if way else 1 - float(effective.left_share[node])
+            removed.append(f"node {node} (sends {100 * share:.1f}% {'left' if way else 'right'})")
         if removed:
             lines.append("# Removed: " + ", ".join(removed) + ".  The full tree is in tree_full.txt.")
         visit_effective(effective.root, 0)

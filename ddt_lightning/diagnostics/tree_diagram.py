@@ -225,7 +225,8 @@ def plot_effective_tree(
         nonlocal image
         axes = panel(part)
         if isinstance(part, EffectiveNode):
-            image = axes.imshow(node_maps[part.node].detach().numpy(), origin="lower" if extent is not None else "upper",
+            image = axes.imshow(node_maps[part.node].detach().numpy(),
+                                origin="lower" if extent is not None else "upper",
                                 aspect="auto" if extent is not None else "equal", cmap=cmap, vmin=low, vmax=high,
                                 extent=tuple(extent) if extent is not None else None)
             axes.set_title(f"node {part.node}", fontsize=9)

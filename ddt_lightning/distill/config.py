@@ -89,7 +89,8 @@ def load_distill_config(path: str | Path, **overrides: Any) -> DistillConfig:
     config = DistillConfig(
         path=str(path), seed=given.pop("seed", loaded.get("seed", 0)), fit=fit, tracking=tracking,
         objective=class_config(loaded.get("objective", {"class_path": OBJECTIVE_NAMES["preferences"]}), "objective"),
-        student=config_section(loaded, "student", STUDENT_KEYS), data=None if data is None else class_config(data, "data"))
+        student=config_section(loaded, "student", STUDENT_KEYS),
+        data=None if data is None else class_config(data, "data"))
     if "objective" in given:
         config = replace(config, objective=objective_config(given.pop("objective"), config.objective))
     check_distill_config(config)

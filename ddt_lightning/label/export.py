@@ -45,7 +45,8 @@ def snippet_trajectories(pool: TrajectorySet, pairs: list[StoredPair]) -> tuple[
     snippets = TrajectorySet.from_padded(states, length, rewards, pool.feature_names)
     count = len(pairs)
     index = torch.arange(2 * count).reshape(count, 2)
-    return snippets, PreferencePairs(index, torch.zeros_like(index), length.reshape(count, 2), torch.full((count,), 0.5))
+    placeholder = torch.full((count,), 0.5)
+    return snippets, PreferencePairs(index, torch.zeros_like(index), length.reshape(count, 2), placeholder)
 
 
 def write_labels(path: str | Path, pool: TrajectorySet, pairs: list[StoredPair], labels: list[float],

@@ -121,9 +121,9 @@ def load_online_config(path: str | Path, **overrides: Any) -> OnlineConfig:
         path=str(path), labels=labels, policy=policy, tracking=tracking,
         selection=class_config(loaded.get("selection", {"class_path": SELECTION_NAMES["random"]}), "selection"),
         labeller=class_config(loaded.get("labeller", {"class_path": "ddt_lightning.online.SyntheticLabeller"}),
-                               "labeller"),
-        reward_net=config_section(loaded, "reward_net", {"depth", "num_classes", "reward_range", "reward_values", "beta",
-                                                   "learn_beta"}),
+                              "labeller"),
+        reward_net=config_section(loaded, "reward_net", {"depth", "num_classes", "reward_range", "reward_values",
+                                                         "beta", "learn_beta"}),
         fit=config_section(loaded, "fit", FIT_KEYS), data=class_config(loaded["data"], "data"), **values)
     if "selection" in given:
         config = replace(config, selection=selection_config(given.pop("selection"), config.selection))

@@ -256,7 +256,8 @@ class OnlineLoop:
                            ) -> tuple[dict[str, float], dict[str, float | None], float | None, list[Path]]:
         """Write the round file, refit, write the checkpoint, evaluate, and train the policy."""
         data_file = round_path(self.folder, round_index, ".npz")
-        save_preferences_npz(data_file, self.trajectories, PreferencePairs.concat([self.labelled, self.held_out]), self.split)
+        every_pair = PreferencePairs.concat([self.labelled, self.held_out])
+        save_preferences_npz(data_file, self.trajectories, every_pair, self.split)
         fit = self.refit(round_index)
         tree = self.ensemble.member(0).eval()
         checkpoint = round_path(self.folder, round_index, ".ckpt")

@@ -25,7 +25,8 @@ def append_trajectories(pool: TrajectorySet, states: torch.Tensor, lengths: torc
     valid = torch.arange(new_horizon) < lengths[:, None]
     rewards = None
     if pool.true_rewards is not None:
-        rewards = torch.cat((pad_rewards(pool.true_rewards), pad_rewards(torch.where(valid, true_rewards.float(), 0.0))))
+        new_rewards = torch.where(valid, true_rewards.float(), 0.0)
+        rewards = torch.cat((pad_rewards(pool.true_rewards), pad_rewards(new_rewards)))
     return TrajectorySet(
         states=torch.cat((pool.states, states.reshape(count * new_horizon, *states.shape[2:]).float())),
         state_index=torch.cat((pad(pool.state_index), pad(new_index))),

@@ -53,6 +53,14 @@ class StoredPair:
     sides: tuple[tuple[int, int, int], tuple[int, int, int]]
 
 
+_PAIR_COLUMNS = "id, trajectory0, start0, length0, trajectory1, start1, length1"
+
+
+def _stored_pair(row: tuple) -> StoredPair:
+    """A ``pairs`` row (:data:`_PAIR_COLUMNS`) as a :class:`StoredPair`."""
+    return StoredPair(row[0], (tuple(row[1:4]), tuple(row[4:7])))
+
+
 def check_labeller(name: object) -> str:
     """The labeller's name, checked: a non-empty string of at most :data:`MAX_NAME_LENGTH` characters."""
     if not isinstance(name, str) or not name.strip():
@@ -145,34 +153,29 @@ class LabelStore:
         self._pool = pool
         return ids
 
-    def pairs(self, ids: list[int] | None = None) -> list[StoredPair]:
-        """Every pair in order (or those of ``ids``, in that order)."""
+    def pairs(self) -> list[StoredPair]:
+        """Every pair, in order."""
         with self._connect() as connection:
-            rows = connection.execute("SELECT id, trajectory0, start0, length0, trajectory1, start1, length1 "
-                                      "FROM pairs ORDER BY id").fetchall()
-        found = {row[0]: StoredPair(row[0], (tuple(row[1:4]), tuple(row[4:7]))) for row in rows}
-        return list(found.values()) if ids is None else [found[i] for i in ids]
+            return [_stored_pair(row) for row in connection.execute(f"SELECT {_PAIR_COLUMNS} FROM pairs ORDER BY id")]
 
     def pair(self, pair_id: object) -> StoredPair:
         """One pair by id (``AnswerError`` 404 for an unknown one)."""
         if not isinstance(pair_id, int) or isinstance(pair_id, bool):
             raise AnswerError(400, f"pair must be an integer pair id but got {pair_id!r}.")
         with self._connect() as connection:
-            row = connection.execute("SELECT id, trajectory0, start0, length0, trajectory1, start1, length1 "
-                                     "FROM pairs WHERE id = ?", (pair_id,)).fetchone()
+            row = connection.execute(f"SELECT {_PAIR_COLUMNS} FROM pairs WHERE id = ?", (pair_id,)).fetchone()
         if row is None:
             raise AnswerError(404, f"pair must be the id of a pair in the store but got {pair_id}.")
-        return StoredPair(row[0], (tuple(row[1:4]), tuple(row[4:7])))
+        return _stored_pair(row)
 
     # --- answers ----------------------------------------------------------------------------------------------
 
     def next_pairs(self, labeller: str, count: int = 1) -> list[StoredPair]:
         """The labeller's next ``count`` pairs: the first they have neither answered nor skipped."""
         with self._connect() as connection:
-            ids = [row[0] for row in connection.execute(
-                "SELECT id FROM pairs WHERE id NOT IN (SELECT pair FROM answers WHERE labeller = ?) ORDER BY id "
-                "LIMIT ?", (labeller, count))]
-        return self.pairs(ids)
+            return [_stored_pair(row) for row in connection.execute(
+                f"SELECT {_PAIR_COLUMNS} FROM pairs WHERE id NOT IN (SELECT pair FROM answers WHERE labeller = ?) "
+                "ORDER BY id LIMIT ?", (labeller, count))]
 
     def progress(self, labeller: str) -> tuple[int, int]:
         """``(answered or skipped by the labeller, pairs in all)``."""

@@ -16,7 +16,7 @@ from conftest import REPO, tiny_data_settings
 from ddt_lightning.data.trajectories import TrajectorySet
 from ddt_lightning.online.command import main
 from ddt_lightning.online.ensemble import TreeEnsemble
-from ddt_lightning.online.fitting import bootstrap_weights, ensemble_loss, pair_batch
+from ddt_lightning.online.fitting import bootstrap_weights, ensemble_loss, member_returns, pair_batch
 from ddt_lightning.online.labellers import Labeller, SyntheticLabeller
 from ddt_lightning.online.queries import Queries, propose_pairs, unlabelled
 from ddt_lightning.online.schedule import round_budgets
@@ -99,20 +99,30 @@ def test_the_ensemble_loss_is_the_sum_of_each_members_weighted_loss(tiny_cartpol
     data.setup("fit")
     pairs = data.split_pairs("train")
     batch = pair_batch(data.trajectories, pairs)
-    # The batch's distinct states, gathered back, are each snippet's states.
     from ddt_lightning.data.batches import PairBatches
 
     direct = PairBatches(data.trajectories, pairs)[torch.arange(len(pairs))]
-    assert torch.equal(batch["states"][batch["index"]], direct["states"])
-    assert batch["states"].shape[0] == torch.unique(batch["states"], dim=0).shape[0] < batch["index"].numel()
+    # Each distinct state once, fewer than the steps, and each snippet's step count is its length.
+    assert batch["states"].shape[0] == torch.unique(batch["states"], dim=0).shape[0] < int(direct["mask"].sum())
+    assert batch["step_counts"].to_dense().sum(1).tolist() == direct["mask"].sum(-1).flatten().tolist()
+    torch.testing.assert_close(batch["step_counts_t"].to_dense(), batch["step_counts"].to_dense().T, rtol=0, atol=0)
     ensemble = TreeEnsemble(SoftDecisionTree(2, depth=2), 3, seed=0)
     weights = bootstrap_weights(batch["labels"].shape[0], 3, torch.Generator().manual_seed(1))
     assert torch.equal(weights[0], torch.ones(60)) and weights[1:].sum(1).tolist() == [60.0, 60.0]
-    per_member = []
-    for k in range(3):
-        returns = snippet_returns(ensemble.member(k)(batch["states"])[batch["index"]], batch["mask"])
+    per_member, members = [], [ensemble.member(k) for k in range(3)]
+    for k, member in enumerate(members):
+        # Each member's returns summed step by step over the snippets' own states, as the Lightning fit sums them.
+        returns = snippet_returns(member(direct["states"].flatten(3)), direct["mask"])
+        torch.testing.assert_close(member_returns(ensemble, batch)[k], returns, rtol=1e-5, atol=1e-5)
         per_member.append(bradley_terry_loss(returns[:, 0], returns[:, 1], batch["labels"], weights[k]))
-    torch.testing.assert_close(ensemble_loss(ensemble, batch, weights), torch.stack(per_member).sum())
+    loss = ensemble_loss(ensemble, batch, weights)
+    torch.testing.assert_close(loss, torch.stack(per_member).sum())
+    # The sparse sum's backward gives each member the gradient of its own loss.
+    loss.backward()
+    torch.stack(per_member).sum().backward()
+    for k, member in enumerate(members):
+        torch.testing.assert_close(ensemble.weight.grad[k], member.nodes.weight.grad, rtol=1e-4, atol=1e-6)
+        torch.testing.assert_close(ensemble.leaf_logits.grad[k], member.leaf_logits.grad, rtol=1e-4, atol=1e-6)
 
 
 # --- schedules, candidates and labels ---------------------------------------------------------------------------

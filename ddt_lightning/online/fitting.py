@@ -9,6 +9,7 @@ train exactly as if each had its own.
 from __future__ import annotations
 
 import time
+import warnings
 from dataclasses import dataclass
 
 import torch
@@ -16,7 +17,7 @@ import torch
 from ddt_lightning.checks import require, require_int_at_least, require_positive
 from ddt_lightning.data.trajectories import PreferencePairs, TrajectorySet
 from ddt_lightning.online.ensemble import TreeEnsemble
-from ddt_lightning.preference import bradley_terry_loss, snippet_returns
+from ddt_lightning.preference import bradley_terry_loss
 
 
 @dataclass(frozen=True)
@@ -35,16 +36,48 @@ class FitSettings:
 
 
 def pair_batch(trajectories: TrajectorySet, pairs: PreferencePairs) -> dict[str, torch.Tensor]:
-    """All pairs as one batch over their distinct states: ``states [S, D]`` (flattened, each once), ``index
-    [M, 2, L]`` into them, ``mask [M, 2, L]`` and ``labels [M]``.
+    """All pairs as one batch over their distinct states: ``states [S, D]`` (flattened, each once), ``step_counts``
+    (sparse ``[2M, S]``: how many steps of snippet ``2m + side`` are state ``s``), its transpose ``step_counts_t``
+    and ``labels [M]``.
 
     Snippets of one pool overlap (CartPole: 2,000 pairs of 20-step snippets visit about 12,000 distinct states
-    in 80,000 steps), so every member scores each distinct state once and the steps gather from that.
+    in 80,000 steps), so every member scores each distinct state once, and the snippet returns are one sparse
+    product with the rewards rather than a gather of every step of every member.
     """
     state_ids, mask = trajectories.snippet_steps(pairs.trajectory, pairs.start, pairs.length, pairs.max_length)
     distinct, index = torch.unique(state_ids, return_inverse=True)
-    return {"states": trajectories.states[distinct].flatten(start_dim=1), "index": index, "mask": mask,
-            "labels": pairs.labels}
+    snippet = torch.arange(mask[..., 0].numel()).reshape(mask.shape[:-1])[..., None].expand_as(mask)
+    rows, columns = snippet[mask], index[mask]
+    shape = (snippet[..., 0].numel(), distinct.numel())
+    return {"states": trajectories.states[distinct].flatten(start_dim=1), "labels": pairs.labels,
+            "step_counts": count_matrix(rows, columns, shape), "step_counts_t": count_matrix(columns, rows, shape[::-1])}
+
+
+def count_matrix(rows: torch.Tensor, columns: torch.Tensor, shape: tuple[int, int]) -> torch.Tensor:
+    """A sparse CSR matrix of ``shape`` holding, at each (row, column), how often the pair occurs in the inputs."""
+    entries = torch.sparse_coo_tensor(torch.stack((rows, columns)), torch.ones(rows.numel()), shape,
+                                      check_invariants=True).coalesce()
+    with warnings.catch_warnings():
+        # torch calls its CSR layout beta on first use; matrix products with a dense right side are all we use.
+        warnings.filterwarnings("ignore", message="Sparse CSR tensor support is in beta")
+        return entries.to_sparse_csr()
+
+
+class ConstantSparseProduct(torch.autograd.Function):
+    """``matrix @ dense`` for a constant sparse ``matrix`` whose transpose is given, differentiable in ``dense``."""
+
+    @staticmethod
+    def forward(ctx: torch.autograd.function.FunctionCtx, dense: torch.Tensor, matrix: torch.Tensor,
+                transpose: torch.Tensor) -> torch.Tensor:
+        """The product, keeping the transpose for the backward pass."""
+        ctx.transpose = transpose
+        return matrix @ dense
+
+    @staticmethod
+    def backward(ctx: torch.autograd.function.FunctionCtx, grad: torch.Tensor) -> tuple[torch.Tensor | None, ...]:
+        """``transpose @ grad``: torch's own backward of a CSR product transposes the matrix on every step, which
+        made a CartPole fit 2-3x slower; the transpose is built once by :func:`pair_batch` instead."""
+        return ctx.transpose @ grad, None, None
 
 
 def bootstrap_weights(num_pairs: int, members: int, generator: torch.Generator) -> torch.Tensor:
@@ -57,7 +90,8 @@ def bootstrap_weights(num_pairs: int, members: int, generator: torch.Generator) 
 def member_returns(ensemble: TreeEnsemble, batch: dict[str, torch.Tensor], hard: bool = False) -> torch.Tensor:
     """Every member's predicted snippet returns of a :func:`pair_batch`: ``[K, M, 2]``."""
     rewards = ensemble.hard_reward(batch["states"]) if hard else ensemble(batch["states"])  # [K, S]
-    return snippet_returns(rewards[:, batch["index"]], batch["mask"])
+    returns = ConstantSparseProduct.apply(rewards.T.contiguous(), batch["step_counts"], batch["step_counts_t"])
+    return returns.T.reshape(rewards.shape[0], -1, 2)
 
 
 def ensemble_loss(ensemble: TreeEnsemble, batch: dict[str, torch.Tensor], weights: torch.Tensor) -> torch.Tensor:

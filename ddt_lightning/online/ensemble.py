@@ -80,10 +80,13 @@ class TreeEnsemble(nn.Module):
     def node_logits(self, x: torch.Tensor) -> torch.Tensor:
         """Routing logits of every member: ``[..., D] -> [K, ..., num_internal]``."""
         require(x.shape[-1] == self.input_dim, "x.shape[-1]", f"input_dim={self.input_dim}", tuple(x.shape))
-        flat = x.reshape(1, -1, self.input_dim)
-        logits = torch.baddbmm(self.bias[:, None, :], flat.expand(self.size, -1, -1), self.weight.transpose(1, 2))
+        flat = x.reshape(-1, self.input_dim)
+        # Computed node-major, [K, num_internal, N], and returned as a transposed view: each node's logits are then
+        # contiguous over the states, so the elementwise routing ops after it run over contiguous memory (a K = 5
+        # CartPole fit: 1.7x one tree's time, against 2.1x with state-major logits).
+        logits = torch.baddbmm(self.bias[:, :, None], self.weight, flat.T.expand(self.size, -1, -1))
         logits = self.log_beta.exp()[:, None, None] * logits
-        return logits.reshape(self.size, *x.shape[:-1], logits.shape[-1])
+        return logits.transpose(1, 2).reshape(self.size, *x.shape[:-1], logits.shape[1])
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """Soft reward of every member: ``[..., D] -> [K, ...]``."""

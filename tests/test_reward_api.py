@@ -5,6 +5,7 @@ from __future__ import annotations
 import os
 import subprocess
 import sys
+import tempfile
 from pathlib import Path
 
 import gymnasium as gym
@@ -248,8 +249,9 @@ def store(sqlite_store):
     return uri, client, client.create_run(experiment).info.run_id
 
 
-def test_a_run_id_gives_the_best_logged_checkpoint_or_the_last(store, tmp_path):
+def test_a_run_id_gives_the_best_logged_checkpoint_or_the_last(store, tmp_path, monkeypatch):
     uri, client, run_id = store
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))  # where the downloads go
     trees = [sharp_tree(), SoftDecisionTree(2, depth=2), SoftDecisionTree(2, depth=2)]
     for name, tree, score in (("best-epoch=1", trees[0], 0.9), ("best-epoch=0", trees[1], 0.7),
                               ("last", trees[2], 0.8)):
@@ -257,6 +259,8 @@ def test_a_run_id_gives_the_best_logged_checkpoint_or_the_last(store, tmp_path):
     states = np.random.default_rng(0).normal(size=(5, 4)).astype(np.float32)
     best, last = load_reward(run_id, uri), load_reward(run_id, uri, which="last")
     assert best.run_id == run_id and Path(best.source).name == "best-epoch=1.ckpt"
+    # A second load reuses the run's download folder rather than making another copy.
+    assert load_reward(run_id, uri).source == best.source and f"ddt_lightning-reward-{run_id}-best" in best.source
     np.testing.assert_array_equal(best(states).numpy(), tree_reward_of(trees[0], states, False))
     np.testing.assert_array_equal(last(states).numpy(), tree_reward_of(trees[2], states, False))
 
@@ -380,5 +384,6 @@ def test_the_docs_example_runs(tree_reward, tmp_path, monkeypatch):
     # The page's script, on this test's checkpoint and for one PPO update (8 envs x 32 steps).
     code = code.replace('"RUN_ID"', repr(reward.source)).replace("100_000", "256").replace("verbose=1", "verbose=0")
     monkeypatch.chdir(tmp_path)
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))  # SB3's default logger makes a folder there
     exec(compile(code, "docs/reward.md", "exec"), {})
     assert (tmp_path / "reward.pt").is_file()

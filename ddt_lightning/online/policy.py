@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 import torch
 from stable_baselines3 import PPO
+from stable_baselines3.common.logger import Logger
 from stable_baselines3.common.vec_env import DummyVecEnv, VecMonitor
 
 from ddt_lightning.data.rewards import TrueReward
@@ -65,7 +66,7 @@ class ContinuedPPO:
         self.make_env = true_env_factory(env_id, settings.horizon, "standard", true_reward)
         venv = VecMonitor(DummyVecEnv([self.make_env] * settings.n_envs))
         self.venv = LearnedRewardVecEnvWrapper(venv, reward)
-        self.model = PPO(env=self.venv, seed=seed, verbose=0, **build_ppo_arguments(settings.ppo))
+        self.model = quiet(PPO(env=self.venv, seed=seed, verbose=0, **build_ppo_arguments(settings.ppo)))
         env = self.make_env()
         self.random = RandomPolicy(env.action_space, seed)
         env.close()
@@ -107,5 +108,12 @@ class ContinuedPPO:
 
     def load(self, path: Path) -> None:
         """Read back a model :meth:`save` wrote, on this env."""
-        self.model = PPO.load(path, env=self.venv)
+        self.model = quiet(PPO.load(path, env=self.venv))
+
+
+def quiet(model: PPO) -> PPO:
+    """``model`` with a logger that writes nothing: SB3's default one makes a new folder in the temp dir on every
+    ``learn`` call, one per round."""
+    model.set_logger(Logger(folder=None, output_formats=[]))
+    return model
 

@@ -1,12 +1,14 @@
 """Readable deep trees, measured on recorded fits: the effective tree of a depth-4 CartPole tree and of a depth-4
-MNIST ten-digit tree, the MNIST routing table, and whether any node's pixel-toggle map is blank.
+MNIST ten-digit tree (without and with the balance penalty), the MNIST routing tables, and whether any node's
+pixel-toggle map is blank.
 
-    python -m benchmarks.readable_trees [--only cartpole|mnist]
+    python -m benchmarks.readable_trees [--only cartpole|mnist|mnist_balanced]
 
-Each part fits its config (CPU) in a fresh working folder with ``--model.reward_net.init_args.depth 4``, then runs
-``ddt-lightning explain`` on the best checkpoint and reads ``alignment/report.json``. The MNIST part also copies its
-routing table and pixel-toggle figure into ``docs/``. The result is merged into ``benchmarks/results.json`` as the
-section ``readable_trees``.
+Each part fits its config (CPU) in a fresh working folder with ``--model.reward_net.init_args.depth 4`` (and its
+own flags: ``mnist_balanced`` adds ``--model.balance_penalty 0.01``), then runs ``ddt-lightning explain`` on the
+best checkpoint and reads ``alignment/report.json``. The MNIST parts also copy their routing table and
+pixel-toggle figure into ``docs/``. The result is merged into ``benchmarks/results.json`` as the section
+``readable_trees``.
 """
 
 from __future__ import annotations
@@ -24,9 +26,13 @@ import yaml
 from benchmarks.policy_cartpole import ROOT, fit_reward, run_command
 from benchmarks.results_store import RESULTS_PATH, command_line, merge_section, stamp
 
-PARTS = {"cartpole": "configs/cartpole.yaml", "mnist": "configs/mnist_digits.yaml"}
-DOCS_FIGURES = {"figures/routing_table.png": "docs/mnist-routing-table.png",
-                "figures/pixel_toggle.png": "docs/mnist-pixel-toggle.png"}
+PARTS = {"cartpole": "configs/cartpole.yaml", "mnist": "configs/mnist_digits.yaml",
+         "mnist_balanced": "configs/mnist_digits.yaml"}
+# Flags beyond depth 4. Frosst & Hinton's balance penalty keeps every node splitting its states, where the plain
+# fit leaves a node sending all of them one way (a node with no pixel a toggle can flip).
+PART_FLAGS = {"mnist_balanced": ["--model.balance_penalty", "0.01"]}
+DOCS_FIGURES = {"figures/routing_table.png": "docs/{part}-routing-table.png",
+                "figures/pixel_toggle.png": "docs/{part}-pixel-toggle.png"}
 
 
 def toggle_maxima(checkpoint: Path) -> list[float]:
@@ -54,8 +60,8 @@ def kept_nodes(part: dict[str, Any]) -> list[int]:
 def measure(part: str, workdir: Path) -> dict[str, Any]:
     """Fit, explain and read the effective tree of one part."""
     config = PARTS[part]
-    extra = ["--model.reward_net.init_args.depth", "4"]
-    if part == "mnist":
+    extra = ["--model.reward_net.init_args.depth", "4", *PART_FLAGS.get(part, [])]
+    if part.startswith("mnist"):
         root = (ROOT / yaml.safe_load((ROOT / config).read_text())["data"]["init_args"]["root"]).resolve()
         extra.append(f"--data.init_args.root={root}")
     checkpoint = fit_reward(config, workdir, extra)
@@ -64,7 +70,8 @@ def measure(part: str, workdir: Path) -> dict[str, Any]:
                           workdir / f"explain-{part}.log")
     report = json.loads((out / "alignment" / "report.json").read_text())
     effective = report["effective_tree"]
-    result = {"config": config, "depth": 4, "explain_seconds": seconds, "effective": effective,
+    result = {"config": config, "depth": 4, "flags": PART_FLAGS.get(part, []), "explain_seconds": seconds,
+              "effective": effective,
               "test_pref_acc": report["pref_acc"]["soft"], "test_pref_acc_hard": report["pref_acc"]["hard"],
               "tree_txt": (out / "tree.txt").read_text()}
     # The effective tree's accuracy is its hard output's: against the full tree's hard output (like for like), and,
@@ -73,13 +80,13 @@ def measure(part: str, workdir: Path) -> dict[str, Any]:
     result["pref_acc_gap_to_full_soft"] = abs(effective["pref_acc_effective"] - result["test_pref_acc"])
     kept = kept_nodes(json.loads((out / "tree_effective.json").read_text())["root"])
     result["kept_nodes"] = kept
-    if part == "mnist":
+    if part.startswith("mnist"):
         maxima = toggle_maxima(checkpoint)
         result["toggle_max_abs_dp"] = maxima
         result["blank_toggle_maps"] = sum(value < 0.01 for value in maxima)
         result["blank_toggle_maps_of_kept_nodes"] = sum(maxima[node] < 0.01 for node in kept)
         for figure, destination in DOCS_FIGURES.items():
-            shutil.copy(out / figure, ROOT / destination)
+            shutil.copy(out / figure, ROOT / destination.format(part=part.replace("_", "-")))
     else:
         shutil.copy(out / "figures" / "reward_maps.png", ROOT / "docs" / "cartpole-depth4-reward-maps.png")
     return result
@@ -100,13 +107,16 @@ def main(argv: list[str] | None = None) -> int:
             section[part] = measure(part, Path(folder))
         print(f"{part}: {section[part]['effective']['sentence']}; pref_acc {section[part]['test_pref_acc']:.3f} "
               f"full, {section[part]['effective']['pref_acc_effective']:.3f} effective", flush=True)
-    cartpole, mnist = section.get("cartpole", {}), section.get("mnist", {})
+    cartpole, mnist, balanced = (section.get(part, {}) for part in PARTS)
     section["targets"] = {
         "cartpole_effective_le_7_nodes": cartpole.get("effective", {}).get("effective_internal_nodes", 99) <= 7,
         "cartpole_agreement_ge_0.99": cartpole.get("effective", {}).get("hard_agreement", 0) >= 0.99,
         "mnist_pref_acc_within_0.005_of_full_hard": mnist.get("pref_acc_gap_to_full_hard", 1) <= 0.005,
         "mnist_pref_acc_within_0.005_of_full_soft": mnist.get("pref_acc_gap_to_full_soft", 1) <= 0.005,
-        "mnist_no_blank_toggle_map": mnist.get("blank_toggle_maps", 1) == 0}
+        "mnist_no_blank_toggle_map": mnist.get("blank_toggle_maps", 1) == 0,
+        "mnist_balanced_pref_acc_within_0.005_of_full_hard": balanced.get("pref_acc_gap_to_full_hard", 1) <= 0.005,
+        "mnist_balanced_pref_acc_within_0.005_of_full_soft": balanced.get("pref_acc_gap_to_full_soft", 1) <= 0.005,
+        "mnist_balanced_no_blank_toggle_map": balanced.get("blank_toggle_maps", 1) == 0}
     merge_section(args.results, "readable_trees", stamp(section, command_line("benchmarks.readable_trees", argv)))
     print(f"targets: {section['targets']}")
     return 0

@@ -680,7 +680,9 @@ VIEWS = (*VIEWS,
         "The paper's CartPole config and the MNIST ten-digit config fit at depth 4 (`--model.reward_net.init_args.depth "
         "4`, CPU) in fresh folders, then `ddt-lightning explain` on each best checkpoint: the effective tree (threshold "
         "0.99) found on the training states, its agreement with the full tree's hard reward and its preference "
-        "accuracy (hard output) on the test split; for MNIST, each node's largest pixel-toggle |Δp| (blank below 0.01).",
+        "accuracy (hard output) on the test split; for MNIST, each node's largest pixel-toggle |Δp| (blank below "
+        "0.01). The MNIST config is fit twice: as it is, and with the balance penalty (`--model.balance_penalty "
+        "0.01`).",
         "python -m benchmarks.readable_trees",
         rows=(
             Row("cartpole_nodes", "CartPole depth 4: effective internal nodes (of 15)",
@@ -702,9 +704,29 @@ VIEWS = (*VIEWS,
                 "{:.0f}", Target("<=", 0.0)),
             Row("mnist_blank_kept", "MNIST depth 4: blank maps among the effective tree's kept nodes",
                 ("mnist", "blank_toggle_maps_of_kept_nodes"), "{:.0f}"),
+            Row("balanced_pref_acc", "MNIST depth 4, balance penalty 0.01: the full tree's soft `test/pref_acc`",
+                ("mnist_balanced", "test_pref_acc"), "{:.3f}", None,
+                lambda s: f"hard {lookup(s, ('mnist_balanced', 'test_pref_acc_hard')):.3f}; without the penalty "
+                          f"{lookup(s, ('mnist', 'test_pref_acc')):.3f}, "
+                          f"hard {lookup(s, ('mnist', 'test_pref_acc_hard')):.3f}"
+                if is_number(lookup(s, ("mnist_balanced", "test_pref_acc_hard"))) else None),
+            Row("balanced_nodes", "MNIST depth 4, balance penalty 0.01: effective internal nodes (of 15)",
+                ("mnist_balanced", "effective", "effective_internal_nodes"), "{:.0f}"),
+            Row("balanced_gap_hard", "MNIST depth 4, balance penalty 0.01: pref_acc of the effective tree against the "
+                "full tree's hard reward", ("mnist_balanced", "pref_acc_gap_to_full_hard"), "{:.3f}",
+                Target("<=", 0.005)),
+            Row("balanced_gap_soft", "MNIST depth 4, balance penalty 0.01: the same against the full tree's soft "
+                "`test/pref_acc`", ("mnist_balanced", "pref_acc_gap_to_full_soft"), "{:.3f}", Target("<=", 0.005)),
+            Row("balanced_blank", "MNIST depth 4, balance penalty 0.01: blank pixel-toggle maps (of 15 nodes)",
+                ("mnist_balanced", "blank_toggle_maps"), "{:.0f}", Target("<=", 0.0),
+                lambda s: f"smallest largest-|Δp| {min(lookup(s, ('mnist_balanced', 'toggle_max_abs_dp'))):.2f}"
+                if isinstance(lookup(s, ("mnist_balanced", "toggle_max_abs_dp")), list) else None),
         ),
         tables=lambda s: ["![MNIST depth 4: which digits each node sends left, and each leaf's digit mix]"
-                          "(mnist-routing-table.png)"],
+                          "(mnist-routing-table.png)",
+                          "With the balance penalty (0.01):",
+                          "![MNIST depth 4 with the balance penalty: which digits each node sends left, and each "
+                          "leaf's digit mix](mnist-balanced-routing-table.png)"],
     ),
     View(
         "online_ensemble_cost", "Online loop: the batched ensemble's cost",

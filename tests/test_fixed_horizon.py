@@ -129,8 +129,8 @@ def test_cartpole_maps_to_the_fixed_horizon_env(env_id):
 
 def test_a_side_start_elsewhere_fails_in_one_line():
     assert not has_side_start("MountainCar-v0")
-    with pytest.raises(ConfigError, match=r"^start must be 'standard' for MountainCar-v0 \(only CartPole has a side "
-                                          r"start\) but got 'side'\.$"):
+    with pytest.raises(ConfigError, match=r"^start must be 'standard' for MountainCar-v0, which has no side start "
+                                          r"but got 'side'\.$"):
         policy_env("MountainCar-v0", horizon=10, start="side")
     with pytest.raises(ConfigError, match=r"^start must be one of \{'standard', 'side'\} but got 'edge'\.$"):
         policy_env("CartPole-v1", horizon=10, start="edge")

@@ -98,5 +98,5 @@ def policy_env(env_id: str, horizon: int, start: str = "standard") -> gym.Env:
     require_choice(start, "start", STARTS)
     if has_side_start(env_id):
         return gym.make(FIXED_HORIZON_CARTPOLE_ID, horizon=horizon, start=start)
-    require(start == "standard", "start", f"'standard' for {env_id} (only CartPole has a side start)", start)
+    require(start == "standard", "start", f"'standard' for {env_id}, which has no side start", start)
     return NeverTerminate(make_env(env_id, horizon))

@@ -56,15 +56,13 @@ def reward_argument(args: argparse.Namespace) -> tuple[str, str]:
 
 def check_ppo_reward(config: PPOConfig, reward: LearnedReward, mlp: LearnedReward | None, flag: str) -> None:
     """Fail in one line unless the reward (and the MLP reward) can train PPO policies as configured."""
-    from ddt_lightning.envs.fixed_horizon import has_side_start
     from ddt_lightning.policy.envs import make_true_env
     from ddt_lightning.reward.wrappers import require_env_fits
 
     data_class = reward.data_config.get("class_path", "").rpartition(".")[2]
     require(reward.env_id is not None, flag, "a reward fit on a gymnasium env (GymPreferenceDataModule data) for "
             f"a ppo config (a {data_class} reward plans with configs/policy_mnist.yaml)", reward.source)
-    require(config.start == "standard" or has_side_start(reward.env_id), "start",
-            f"'standard' for {reward.env_id}, which has no side start", config.start)
+    # Making the env refuses a side start on an env that has none.
     env = make_true_env(reward.env_id, config.horizon, config.start, reward.true_reward())
     try:
         # The tree scores every evaluation (its learned return), whichever variants train.

@@ -78,6 +78,8 @@ def measure(part: str, workdir: Path) -> dict[str, Any]:
     # reported beside it, against the full tree's soft test/pref_acc.
     result["pref_acc_gap_to_full_hard"] = abs(effective["pref_acc_effective"] - effective["pref_acc_full_hard"])
     result["pref_acc_gap_to_full_soft"] = abs(effective["pref_acc_effective"] - result["test_pref_acc"])
+    # And the effective tree's soft reading against the full tree's (not a target: the issue reads the hard one).
+    result["pref_acc_soft_gap_to_full_soft"] = abs(effective["pref_acc_effective_soft"] - result["test_pref_acc"])
     kept = kept_nodes(json.loads((out / "tree_effective.json").read_text())["root"])
     result["kept_nodes"] = kept
     if part.startswith("mnist"):

@@ -700,6 +700,11 @@ VIEWS = (*VIEWS,
                 ("mnist", "pref_acc_gap_to_full_soft"), "{:.3f}", Target("<=", 0.005),
                 lambda s: f"against {lookup(s, ('mnist', 'test_pref_acc')):.3f}"
                 if is_number(lookup(s, ("mnist", "test_pref_acc"))) else None),
+            Row("mnist_soft_gap_soft", "MNIST depth 4: the effective tree's soft reading against the full tree's",
+                ("mnist", "pref_acc_soft_gap_to_full_soft"), "{:.3f}", None,
+                lambda s: f"{lookup(s, ('mnist', 'effective', 'pref_acc_effective_soft')):.3f} against "
+                          f"{lookup(s, ('mnist', 'test_pref_acc')):.3f}"
+                if is_number(lookup(s, ("mnist", "effective", "pref_acc_effective_soft"))) else None),
             Row("mnist_blank", "MNIST depth 4: blank pixel-toggle maps (of 15 nodes)", ("mnist", "blank_toggle_maps"),
                 "{:.0f}", Target("<=", 0.0)),
             Row("mnist_blank_kept", "MNIST depth 4: blank maps among the effective tree's kept nodes",

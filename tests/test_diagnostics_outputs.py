@@ -54,6 +54,10 @@ class TinyImages(PreferenceDataModule):
 def test_vector_inputs_get_every_file_and_a_consistent_report(tmp_path, tiny_cartpole):
     datamodule = tiny_cartpole.data()
     tree = SoftDecisionTree(2, depth=2)
+    with torch.no_grad():  # gentle splits, none saturated, and sibling leaves of two classes: every node is kept
+        tree.nodes.weight.copy_(torch.tensor([[0.3, 0.1], [-0.1, 0.2], [0.2, 0.2]]))
+        tree.nodes.bias.zero_()
+        tree.leaf_logits.copy_(torch.tensor([[1.0, 0.0], [0.0, 1.0], [1.0, 0.0], [0.0, 1.0]]))
     diagnostics = write_diagnostics(tree, datamodule, tmp_path)
     assert set(diagnostics.files) == VECTOR_FILES
     assert all((tmp_path / name).stat().st_size > 0 for name in diagnostics.files)
@@ -65,6 +69,12 @@ def test_vector_inputs_get_every_file_and_a_consistent_report(tmp_path, tiny_car
     assert diagnostics.metrics["test/epic_distance"] == report["epic_distance"]["soft"]
     assert diagnostics.metrics["test/reliance_pole_angle"] == shares["pole_angle"]
     assert "| preference accuracy |" in (tmp_path / "alignment/report.md").read_text()
+    # No node of this tree is saturated, so the effective tree routes as the full one: both readings' accuracies match.
+    effective = report["effective_tree"]
+    assert effective["effective_internal_nodes"] == 3
+    assert effective["pref_acc_effective_soft"] == report["pref_acc"]["soft"]
+    assert effective["pref_acc_effective"] == effective["pref_acc_full_hard"] == report["pref_acc"]["hard"]
+    assert diagnostics.metrics["test/pref_acc_effective_soft"] == effective["pref_acc_effective_soft"]
     rebuilt = load_tree_json(tmp_path / "tree.json")
     assert torch.equal(rebuilt.nodes.weight, tree.nodes.weight.detach())
     assert diagnostics.notes == () and "notes" not in report

@@ -15,7 +15,7 @@ import torch
 
 from ddt_lightning.data.batches import PairBatches, TrajectoryBatches
 from ddt_lightning.diagnostics.effective import (
-    EffectiveTree, effective_hard_reward, effective_sentence, effective_summary, effective_tree,
+    EffectiveTree, effective_hard_reward, effective_sentence, effective_soft_reward, effective_summary, effective_tree,
 )
 from ddt_lightning.diagnostics.epic import StateReward, epic_distance
 from ddt_lightning.diagnostics.held_out import HeldOutData
@@ -136,6 +136,10 @@ def effective_section(tree: SoftDecisionTree, data: HeldOutData, pairs: dict[str
     section = effective_summary(tree, effective, flat[data.test_states])
     section["pref_acc_full_hard"] = full_hard_accuracy
     section["pref_acc_effective"] = pair_accuracy(lambda states: effective_hard_reward(tree, effective, states), pairs)
+    # Its soft reading too (the full tree's soft test/pref_acc is the report's pref_acc.soft), so each reading can be
+    # set against the full tree's same reading.
+    section["pref_acc_effective_soft"] = pair_accuracy(lambda states: effective_soft_reward(tree, effective, states),
+                                                       pairs)
     section["sentence"] = effective_sentence(section)
     return section
 
@@ -225,6 +229,7 @@ def headline_metrics(report: dict[str, Any], prefix: str = "test/") -> dict[str,
         metrics["effective_nodes"] = effective["effective_internal_nodes"]
         metrics["effective_agreement"] = effective["hard_agreement"]
         metrics["pref_acc_effective"] = effective["pref_acc_effective"]
+        metrics["pref_acc_effective_soft"] = effective["pref_acc_effective_soft"]
     reliance = report.get("feature_reliance", {}).get("held_out_states", {})
     for name, share in (reliance.get("learned") or {}).items():
         metrics[f"reliance_{name}"] = share

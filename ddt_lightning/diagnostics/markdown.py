@@ -41,7 +41,8 @@ def report_markdown(report: dict[str, Any], title: str = "Alignment report") -> 
         lines += [f"Effective tree: {effective['sentence']} on held-out states (a node sending ≥ "
                   f"{effective['threshold']:.0%} of the states' path mass one way is removed, and leaves of one class "
                   f"merge); preference accuracy {effective['pref_acc_effective']:.3f} against "
-                  f"{effective['pref_acc_full_hard']:.3f} for the full tree's hard reward.", ""]
+                  f"{effective['pref_acc_full_hard']:.3f} for the full tree's hard reward (soft rewards: "
+                  f"{effective['pref_acc_effective_soft']:.3f} against {report['pref_acc']['soft']:.3f}).", ""]
     if "returns" in report:
         lines += ["| correlation with the true reward | Pearson | Spearman | Kendall |", "|---|---|---|---|"]
         for section, label in (("returns", "held-out trajectory returns"), ("state_rewards", "per-state rewards")):

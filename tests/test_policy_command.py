@@ -149,6 +149,27 @@ def test_results_json_holds_every_per_seed_number_and_the_aggregates_the_parent_
 
 
 @pytest.mark.slow
+def test_two_workers_give_each_run_the_results_it_gets_in_process(tiny_reward, smoke):
+    import contextlib
+    import io
+
+    before = {p.info.run_id for p in policy_runs(tiny_reward)[1]}
+    with contextlib.redirect_stdout(io.StringIO()):
+        assert call(tiny_reward, "--variants", "true,soft", "--seeds", "2", "--workers", "2") == 0
+    (parent,) = [p for p in policy_runs(tiny_reward)[1] if p.info.run_id not in before]
+    _, parent, children = family(tiny_reward, parent.info.run_id)
+    assert parent.info.status == "FINISHED" and len(children) == 4
+    assert all(child.info.status == "FINISHED" for child in children)
+    # Each run pins torch to one thread in its own process too, so seed 0's runs repeat the in-process call's.
+    in_process = {(r["variant"], r["seed"]): r["eval"] for r in
+                  artifact_json(family(tiny_reward, smoke["parent_id"])[1], "policy/results.json")["runs"]}
+    in_workers = {(r["variant"], r["seed"]): r["eval"] for r in artifact_json(parent, "policy/results.json")["runs"]}
+    assert sorted(in_workers) == [("soft", 0), ("soft", 1), ("true", 0), ("true", 1)]
+    for key in (("true", 0), ("soft", 0)):
+        assert in_workers[key]["true_returns"] == in_process[key]["true_returns"]
+
+
+@pytest.mark.slow
 def test_the_learning_curve_is_logged_through_sb3_with_step_equal_to_timesteps(tiny_reward, smoke):
     client, parent, children = family(tiny_reward, smoke["parent_id"])
     results = {r["run_id"]: r for r in artifact_json(parent, "policy/results.json")["runs"]}

@@ -40,6 +40,12 @@ def require_positive(value: Any, arg: str) -> None:
     )
 
 
+def require_non_negative(value: Any, arg: str) -> None:
+    """Require a number at least zero."""
+    require(isinstance(value, (int, float)) and not isinstance(value, bool) and value >= 0, arg, "a number >= 0",
+            value)
+
+
 def require_fraction(value: Any, arg: str, *, open_right: bool = False) -> None:
     """Require a number in [0, 1] (or [0, 1) when ``open_right``)."""
     ok = isinstance(value, (int, float)) and not isinstance(value, bool) and 0 <= value and (

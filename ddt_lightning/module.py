@@ -2,13 +2,11 @@
 
 from __future__ import annotations
 
-import math
-
 import lightning.pytorch as pl
 import torch
 
 from ddt_lightning import preference
-from ddt_lightning.checks import require
+from ddt_lightning.checks import require, require_non_negative, require_positive
 from ddt_lightning.memory import require_memory
 from ddt_lightning.metrics import spearman
 from ddt_lightning.preference import (
@@ -56,11 +54,9 @@ class DDTRewardModel(pl.LightningModule):
         super().__init__()
         require(isinstance(reward_net, RewardNet), "reward_net", "a RewardNet (such as ddt_lightning.SoftDecisionTree)",
                 type(reward_net).__name__)
-        require(isinstance(lr, (int, float)) and math.isfinite(lr) and lr > 0, "lr", "a finite number > 0", lr)
-        require(isinstance(weight_decay, (int, float)) and weight_decay >= 0, "weight_decay", "a number >= 0",
-                weight_decay)
-        require(isinstance(balance_penalty, (int, float)) and balance_penalty >= 0, "balance_penalty",
-                "a number >= 0", balance_penalty)
+        require_positive(lr, "lr")
+        require_non_negative(weight_decay, "weight_decay")
+        require_non_negative(balance_penalty, "balance_penalty")
         require_tree_for_balance_penalty(reward_net, balance_penalty)
         self.save_hyperparameters({
             "reward_net": reward_net_config(reward_net), "lr": lr, "weight_decay": weight_decay,

@@ -6,7 +6,7 @@ from collections.abc import Callable
 
 import torch
 
-from ddt_lightning.checks import require, require_choice, require_fraction, require_int_at_least
+from ddt_lightning.checks import require, require_choice, require_fraction, require_int_at_least, require_non_negative
 from ddt_lightning.data.trajectories import PreferencePairs, TrajectorySet
 
 TIE_POLICIES = ("drop", "half")
@@ -16,9 +16,7 @@ _MAX_SAMPLING_ROUNDS = 50
 
 def check_preference_settings(temperature: float, flip_rate: float, ties: str) -> None:
     """Validate the labelling settings shared by every preference source."""
-    require(
-        isinstance(temperature, (int, float)) and temperature >= 0, "temperature", "a number >= 0", temperature
-    )
+    require_non_negative(temperature, "temperature")
     require_fraction(flip_rate, "flip_rate", open_right=True)
     require_choice(ties, "ties", TIE_POLICIES)
 

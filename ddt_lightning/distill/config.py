@@ -9,7 +9,7 @@ from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
-from ddt_lightning.checks import require, require_choice, require_int_at_least, require_positive
+from ddt_lightning.checks import require_choice, require_int_at_least, require_non_negative, require_positive
 from ddt_lightning.config_files import (
     TrackingSettings, class_config, config_section, named_class_config, read_yaml, tracking_settings,
 )
@@ -103,8 +103,7 @@ def check_distill_config(config: DistillConfig) -> None:
     fit = config.fit
     require_int_at_least(fit.steps, "fit.steps", 1)
     require_positive(fit.lr, "fit.lr")
-    require(isinstance(fit.weight_decay, (int, float)) and not isinstance(fit.weight_decay, bool)
-            and fit.weight_decay >= 0, "fit.weight_decay", "a number >= 0", fit.weight_decay)
+    require_non_negative(fit.weight_decay, "fit.weight_decay")
     if fit.batch_size is not None:
         require_int_at_least(fit.batch_size, "fit.batch_size", 1)
     if fit.threads is not None:

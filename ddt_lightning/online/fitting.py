@@ -14,7 +14,7 @@ from dataclasses import dataclass
 
 import torch
 
-from ddt_lightning.checks import require, require_int_at_least, require_positive
+from ddt_lightning.checks import require_int_at_least, require_non_negative, require_positive
 from ddt_lightning.data.trajectories import PreferencePairs, TrajectorySet
 from ddt_lightning.online.ensemble import TreeEnsemble
 from ddt_lightning.preference import bradley_terry_loss
@@ -31,8 +31,7 @@ class FitSettings:
     def __post_init__(self) -> None:
         require_int_at_least(self.steps, "fit.steps", 1)
         require_positive(self.lr, "fit.lr")
-        require(isinstance(self.weight_decay, (int, float)) and self.weight_decay >= 0, "fit.weight_decay",
-                "a number >= 0", self.weight_decay)
+        require_non_negative(self.weight_decay, "fit.weight_decay")
 
 
 def pair_batch(trajectories: TrajectorySet, pairs: PreferencePairs) -> dict[str, torch.Tensor]:

@@ -18,6 +18,7 @@ from ddt_lightning.diagnostics.plots import (
     plot_reward_maps,
     plot_routing_maps,
     plot_weight_maps,
+    toggle_titles,
 )
 from ddt_lightning.diagnostics.tree_diagram import plot_tree, plot_tree_pages
 from ddt_lightning.tree import SoftDecisionTree
@@ -161,6 +162,10 @@ def test_image_figures_have_one_titled_map_and_colour_bar_per_node(tmp_path):
         assert images[0].origin == "upper" and images[0].axes.get_aspect() == 1.0  # square pixels, row 0 on top
     assert toggle.axes[-1].get_ylabel() == "P(left | on) − P(left | off)"
     assert toggle.get_suptitle() == "Pixel toggle per node, on the mean training image"
+    # A node the effective tree removes says which way it sends every state.
+    assert toggle_titles(maps, forced={2: True, 1: False})[1:] == [
+        f"node 1 (max |Δp| {largest[1]:.3f}), removed: all right",
+        f"node 2: blank (max |Δp| {largest[2]:.3f}), removed: all left"]
 
 
 def test_routing_and_reward_maps_cover_the_range_of_the_data(tmp_path):

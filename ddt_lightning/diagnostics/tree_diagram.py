@@ -15,6 +15,7 @@ import torch
 from matplotlib.axes import Axes
 from matplotlib.backend_bases import RendererBase
 from matplotlib.figure import Figure
+from matplotlib.image import AxesImage
 from matplotlib.text import Annotation
 from matplotlib.transforms import Bbox
 
@@ -74,6 +75,24 @@ def _draw_edge(figure: Figure, parent: Axes, child: Axes, side: str) -> None:
                                  bbox={"boxstyle": "round,pad=0.1", "facecolor": "white", "edgecolor": "none"}))
 
 
+def _draw_node_map(axes: Axes, node: int, node_map: torch.Tensor, extent: Sequence[float] | None, cmap: str,
+                   value_range: tuple[float, float], axis_labels: Sequence[str] | None) -> AxesImage:
+    """Node ``node``'s map in its panel, titled, with its axes labelled (``axis_labels``) or bare."""
+    # A grid over features has its origin at the bottom; an image has row 0 at the top.
+    image = axes.imshow(node_map.detach().numpy(), origin="lower" if extent is not None else "upper",
+                        aspect="auto" if extent is not None else "equal", cmap=cmap, vmin=value_range[0],
+                        vmax=value_range[1], extent=tuple(extent) if extent is not None else None)
+    axes.set_title(f"node {node}", fontsize=9)
+    if axis_labels is not None:
+        axes.set_xlabel(axis_labels[0], fontsize=7)
+        axes.set_ylabel(axis_labels[1], fontsize=7)
+        axes.tick_params(labelsize=6)
+    else:
+        axes.set_xticks([])
+        axes.set_yticks([])
+    return image
+
+
 def plot_tree(
     tree: SoftDecisionTree,
     node_maps: torch.Tensor,
@@ -128,18 +147,8 @@ def plot_tree(
             absolute = root_position * count + position
             if row < internal_rows:
                 node = 2 ** (root_level + row) - 1 + absolute
-                # A grid over features has its origin at the bottom; an image has row 0 at the top.
-                image = axes.imshow(node_maps[node].detach().numpy(), origin="lower" if extent is not None else "upper",
-                                    aspect="auto" if extent is not None else "equal", cmap=cmap,
-                                    vmin=low, vmax=high, extent=tuple(extent) if extent is not None else None)
-                axes.set_title(f"node {node}", fontsize=9)
-                if axis_labels is not None and (count <= 4 or position == 0):
-                    axes.set_xlabel(axis_labels[0], fontsize=7)
-                    axes.set_ylabel(axis_labels[1], fontsize=7)
-                    axes.tick_params(labelsize=6)
-                else:
-                    axes.set_xticks([])
-                    axes.set_yticks([])
+                image = _draw_node_map(axes, node, node_maps[node], extent, cmap, (low, high),
+                                       axis_labels if count <= 4 or position == 0 else None)
                 if row == internal_rows - 1 and not shows_leaves:
                     left, right = 2 * node + 1, 2 * node + 2
                     axes.set_xlabel(f"L: page of node {left}\nR: page of node {right}", fontsize=7)
@@ -225,18 +234,7 @@ def plot_effective_tree(
         nonlocal image
         axes = panel(part)
         if isinstance(part, EffectiveNode):
-            image = axes.imshow(node_maps[part.node].detach().numpy(),
-                                origin="lower" if extent is not None else "upper",
-                                aspect="auto" if extent is not None else "equal", cmap=cmap, vmin=low, vmax=high,
-                                extent=tuple(extent) if extent is not None else None)
-            axes.set_title(f"node {part.node}", fontsize=9)
-            if axis_labels is not None:
-                axes.set_xlabel(axis_labels[0], fontsize=7)
-                axes.set_ylabel(axis_labels[1], fontsize=7)
-                axes.tick_params(labelsize=6)
-            else:
-                axes.set_xticks([])
-                axes.set_yticks([])
+            image = _draw_node_map(axes, part.node, node_maps[part.node], extent, cmap, (low, high), axis_labels)
             for child, side in ((part.left, "L"), (part.right, "R")):
                 _draw_edge(figure, axes, draw(child), side)
         else:

@@ -45,9 +45,10 @@ def pair_batch(trajectories: TrajectorySet, pairs: PreferencePairs) -> dict[str,
     """
     state_ids, mask = trajectories.snippet_steps(pairs.trajectory, pairs.start, pairs.length, pairs.max_length)
     distinct, index = torch.unique(state_ids, return_inverse=True)
-    snippet = torch.arange(mask[..., 0].numel()).reshape(mask.shape[:-1])[..., None].expand_as(mask)
+    snippets = mask.shape[:-1].numel()
+    snippet = torch.arange(snippets).reshape(mask.shape[:-1])[..., None].expand_as(mask)
     rows, columns = snippet[mask], index[mask]
-    shape = (snippet[..., 0].numel(), distinct.numel())
+    shape = (snippets, distinct.numel())
     return {"states": trajectories.states[distinct].flatten(start_dim=1), "labels": pairs.labels,
             "step_counts": count_matrix(rows, columns, shape), "step_counts_t": count_matrix(columns, rows, shape[::-1])}
 

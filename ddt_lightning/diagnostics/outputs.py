@@ -112,6 +112,7 @@ def _map_figures(net: RewardNet, datamodule: Any, data: HeldOutData, effective: 
     first, second = map_features
     x_axis, y_axis, grid = feature_grid(train, (first, second), resolution)
     axis_names = (data.feature_names[first], data.feature_names[second])
+    full = (float(x_axis[0]), float(x_axis[-1]), float(y_axis[0]), float(y_axis[-1]))  # the grid's extent
     value_range = None
     if isinstance(net, SoftDecisionTree):
         maps = routing_grids(net, grid)
@@ -121,8 +122,7 @@ def _map_figures(net: RewardNet, datamodule: Any, data: HeldOutData, effective: 
         prototypes = [(train[left[node]][:, [first, second]], train[right[node]][:, [first, second]])
                       for node in range(net.num_internal)]
         yield "figures/routing_maps.png", plot_routing_maps(maps, x_axis, y_axis, axis_names, overlay, prototypes)
-        extent = (float(x_axis[0]), float(x_axis[-1]), float(y_axis[0]), float(y_axis[-1]))
-        yield from _tree_figures(net, effective, maps, extent=extent, axis_labels=axis_names)
+        yield from _tree_figures(net, effective, maps, extent=full, axis_labels=axis_names)
         value_range = (float(net.class_values.min()), float(net.class_values.max()))
     soft = net(grid)
     hard = net.hard_reward(grid) if net.has_hard_reward else None
@@ -131,7 +131,6 @@ def _map_figures(net: RewardNet, datamodule: Any, data: HeldOutData, effective: 
     # Around the true reward's region when it is known (where the learned reward should change), else around
     # where the learned reward changes.
     train_true = datamodule.true_state_reward(train)
-    full = (float(x_axis[0]), float(x_axis[-1]), float(y_axis[0]), float(y_axis[-1]))
     window = true_region_window(train[:, [first, second]], train_true, full) if train_true is not None else None
     window = window or zoom_window(x_axis, y_axis, soft, true)
     if window is not None:

@@ -40,10 +40,9 @@ from ddt_lightning.online.labellers import Labeller
 from ddt_lightning.online.pool import append_trajectories
 from ddt_lightning.online.queries import Queries, propose_pairs, unlabelled
 from ddt_lightning.online.runs import create_round, finish_round, log_curves, round_runs
-from ddt_lightning.policy.runs import close_run
 from ddt_lightning.online.selection import Predictions, QuerySelector, RandomSelection
 from ddt_lightning.policy.evaluation import StateBox
-from ddt_lightning.policy.runs import Parent
+from ddt_lightning.policy.runs import Parent, ended_on_error
 from ddt_lightning.reward import LearnedReward
 from ddt_lightning.reward.loading import build_object
 from ddt_lightning.tree import SoftDecisionTree
@@ -208,14 +207,8 @@ class OnlineLoop:
         interrupt.check()
         run_id = create_round(self.parent, round_index, {"budget": self.budgets[round_index],
                                                           "selection": self.config.selection["class_path"]})
-        try:
+        with ended_on_error(self.parent.client, run_id):
             metrics, held_out, true_return, files = self.refit_and_evaluate(round_index, new, interrupt)
-        except KeyboardInterrupt:
-            close_run(self.parent.client, run_id, "KILLED")
-            raise
-        except BaseException:
-            close_run(self.parent.client, run_id, "FAILED")
-            raise
         finish_round(self.parent, run_id, metrics, files)
         curves = {"pref_acc": held_out["pref_acc"]}
         if held_out.get("epic_distance") is not None:

@@ -24,7 +24,7 @@ from ddt_lightning.checks import ConfigError
 from ddt_lightning.interrupt import DeferredInterrupt
 from ddt_lightning.policy.console import policy_console
 from ddt_lightning.policy.results import RunResult
-from ddt_lightning.policy.runs import Parent, close_run, create_child, finish_child
+from ddt_lightning.policy.runs import Parent, close_run, create_child, ended_on_error, finish_child
 from ddt_lightning.policy.training import RunJob, train_and_evaluate
 
 # Workers fork from a server process that has imported torch and SB3 but holds no MLflow store connection: a
@@ -85,11 +85,8 @@ def _run_here(parent: Parent, keys: Sequence[tuple[str, int]], make_job: Callabl
     for key in keys:
         interrupt.check()
         run_id = create_child(parent, *key, params(key))
-        try:
+        with ended_on_error(parent.client, run_id):
             result = train_and_evaluate(make_job(key, run_id), interrupt.check)
-        except BaseException as error:
-            close_run(parent.client, run_id, "KILLED" if isinstance(error, KeyboardInterrupt) else "FAILED")
-            raise
         _finish(parent, result, on_result)
 
 

@@ -8,10 +8,11 @@ All writes here come from the launcher process; workers write only their learnin
 
 from __future__ import annotations
 
+import contextlib
 import json
 import sys
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -137,19 +138,28 @@ def parent_to_resume(tracking_uri: str, run_id: str, role_tag: str, command: str
     return run
 
 
+@contextlib.contextmanager
+def ended_on_error(client: MlflowClient, run_id: str) -> Iterator[None]:
+    """End run ``run_id`` KILLED when the block is interrupted (Ctrl-C) and FAILED when it raises, then re-raise."""
+    try:
+        yield
+    except KeyboardInterrupt:
+        close_run(client, run_id, "KILLED")
+        raise
+    except BaseException:
+        close_run(client, run_id, "FAILED")
+        raise
+
+
 def run_under_parent(parent: Parent, body: Callable[[DeferredInterrupt], int], interrupted: str) -> int:
     """``body(interrupt)``'s status, the parent run ended KILLED on Ctrl-C (printing ``interrupted``, status 130)
     or FAILED on an error; ``body`` ends it FINISHED itself."""
     try:
-        with DeferredInterrupt() as interrupt:
+        with ended_on_error(parent.client, parent.run_id), DeferredInterrupt() as interrupt:
             return body(interrupt)
     except KeyboardInterrupt:
-        close_run(parent.client, parent.run_id, "KILLED")
         print(interrupted, file=sys.stderr)
         return INTERRUPTED
-    except BaseException:
-        close_run(parent.client, parent.run_id, "FAILED")
-        raise
 
 
 def resume_parent(tracking_uri: str, run_id: str, settings: dict[str, Any], tags: dict[str, str]) -> Parent:

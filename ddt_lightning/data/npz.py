@@ -27,25 +27,26 @@ from ddt_lightning.checks import ConfigError, require
 from ddt_lightning.data.trajectories import PreferencePairs, TrajectorySet
 
 
+def trajectory_arrays(trajectories: TrajectorySet) -> dict[str, np.ndarray]:
+    """The file's trajectory arrays: ``states``, ``state_index``, ``lengths`` and, when known, ``reward`` and
+    ``feature_names``."""
+    arrays = {"states": trajectories.states.numpy(), "state_index": trajectories.state_index.numpy(),
+              "lengths": trajectories.lengths.numpy()}
+    if trajectories.true_rewards is not None:
+        arrays["reward"] = trajectories.true_rewards.numpy()
+    if trajectories.feature_names:
+        arrays["feature_names"] = np.array(trajectories.feature_names, dtype=str)
+    return arrays
+
+
 def save_preferences_npz(
     path: str | Path, trajectories: TrajectorySet, pairs: PreferencePairs, split: torch.Tensor | None = None
 ) -> None:
     """Write trajectories, pairs and labels (and the trajectory split) to one ``.npz`` file."""
-    arrays: dict[str, np.ndarray] = {
-        "states": trajectories.states.numpy(),
-        "state_index": trajectories.state_index.numpy(),
-        "lengths": trajectories.lengths.numpy(),
-        "pairs": pairs.trajectory.numpy(),
-        "starts": pairs.start.numpy(),
-        "snippet_lengths": pairs.length.numpy(),
-        "labels": pairs.labels.numpy(),
-    }
-    if trajectories.true_rewards is not None:
-        arrays["reward"] = trajectories.true_rewards.numpy()
+    arrays = {**trajectory_arrays(trajectories), "pairs": pairs.trajectory.numpy(), "starts": pairs.start.numpy(),
+              "snippet_lengths": pairs.length.numpy(), "labels": pairs.labels.numpy()}
     if split is not None:
         arrays["split"] = split.numpy()
-    if trajectories.feature_names:
-        arrays["feature_names"] = np.array(trajectories.feature_names, dtype=str)
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     # Write beside and rename, so a crash never leaves a truncated cache file behind; the pid keeps

@@ -19,6 +19,7 @@ import numpy as np
 import torch
 
 from ddt_lightning.checks import require
+from ddt_lightning.data.npz import trajectory_arrays
 from ddt_lightning.data.trajectories import TrajectorySet
 
 #: An answer and the label it stands for: the probability that the left snippet is preferred (skip: none).
@@ -72,12 +73,7 @@ def check_labeller(name: object) -> str:
 
 def _pool_bytes(pool: TrajectorySet) -> bytes:
     buffer = io.BytesIO()
-    arrays = {"states": pool.states.numpy(), "state_index": pool.state_index.numpy(), "lengths": pool.lengths.numpy()}
-    if pool.true_rewards is not None:
-        arrays["reward"] = pool.true_rewards.numpy()
-    if pool.feature_names:
-        arrays["feature_names"] = np.array(pool.feature_names, dtype=str)
-    np.savez(buffer, **arrays)
+    np.savez(buffer, **trajectory_arrays(pool))  # the preference file's trajectory arrays
     return buffer.getvalue()
 
 

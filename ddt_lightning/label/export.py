@@ -13,7 +13,7 @@ from ddt_lightning.checks import require
 from ddt_lightning.data.npz import save_preferences_npz
 from ddt_lightning.data.splits import split_trajectories
 from ddt_lightning.data.trajectories import PreferencePairs, TrajectorySet
-from ddt_lightning.label.store import LabelStore, StoredPair
+from ddt_lightning.label.store import LabelStore, StoredPair, mean_labels_by_pair
 
 
 @dataclass(frozen=True)
@@ -69,22 +69,23 @@ def write_labels(path: str | Path, pool: TrajectorySet, pairs: list[StoredPair],
 
 def mean_labels(store: LabelStore, pairs: list[StoredPair]) -> tuple[list[float], Agreement]:
     """Each pair's label averaged over its labellers' answers (NaN: none but skips), and their agreement."""
-    answers: dict[int, list[tuple[str, float]]] = {}
-    for pair, _, answer, label in store.answers():
+    rows = store.answers()
+    means = mean_labels_by_pair(rows)
+    labels = [means.get(p.id, float("nan")) for p in pairs]
+    answers: dict[int, list[str]] = {}
+    for pair, _, answer, label in rows:
         if label is not None:
-            answers.setdefault(pair, []).append((answer, label))
-    labels = [float(np.mean([label for _, label in answers[p.id]])) if p.id in answers else float("nan")
-              for p in pairs]
+            answers.setdefault(pair, []).append(answer)
     several = [given for given in answers.values() if len(given) > 1]
     if not several:
         return labels, Agreement(0, None, None)
-    unanimous = sum(len({answer for answer, _ in given}) == 1 for given in several) / len(several)
+    unanimous = sum(len(set(given)) == 1 for given in several) / len(several)
     agree = total = 0
     for given in several:
         for i in range(len(given)):
             for j in range(i + 1, len(given)):
                 total += 1
-                agree += given[i][0] == given[j][0]
+                agree += given[i] == given[j]
     return labels, Agreement(len(several), unanimous, agree / total)
 
 

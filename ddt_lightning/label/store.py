@@ -227,13 +227,19 @@ class LabelStore:
     def batch_labels(self, ids: list[int]) -> list[float] | None:
         """The mean label of each pair of ``ids`` over its labellers (NaN: only skipped), once every pair has at
         least one answer; ``None`` while any is unanswered."""
-        labels: dict[int, list[float | None]] = {}
-        for pair, _, _, label in self.answers():
-            labels.setdefault(pair, []).append(label)
-        if any(pair not in labels for pair in ids):
+        answers = self.answers()
+        answered = {pair for pair, *_ in answers}
+        if any(pair not in answered for pair in ids):
             return None
-        means = []
-        for pair in ids:
-            given = [label for label in labels[pair] if label is not None]
-            means.append(float(np.mean(given)) if given else float("nan"))
-        return means
+        means = mean_labels_by_pair(answers)
+        return [means.get(pair, float("nan")) for pair in ids]
+
+
+def mean_labels_by_pair(answers: list[tuple[int, str, str, float | None]]) -> dict[int, float]:
+    """Each pair's label averaged over its answers (``LabelStore.answers`` rows) that are not skips; a pair only
+    skipped is left out."""
+    labels: dict[int, list[float]] = {}
+    for pair, _, _, label in answers:
+        if label is not None:
+            labels.setdefault(pair, []).append(label)
+    return {pair: float(np.mean(given)) for pair, given in labels.items()}

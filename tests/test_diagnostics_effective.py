@@ -3,6 +3,8 @@ and how tree.txt and the alignment report say it."""
 
 from __future__ import annotations
 
+import warnings
+
 import torch
 
 from ddt_lightning.diagnostics.effective import (
@@ -99,3 +101,17 @@ def test_the_effective_tree_figure_draws_the_kept_nodes_and_the_merged_leaves(tm
     titles = [axes.get_title() for axes in figure.axes if axes.get_title()]
     assert titles == ["node 0", "node 1", "leaf 0\nhard r = 0", "leaf 1\nhard r = 1", "leaves 2+3\nhard r = 1"]
     assert figure.get_suptitle() == "Effective reward tree: 2 of 3 nodes, 3 leaves (the full tree: tree_full.png)"
+
+
+def test_the_effective_tree_figure_keeps_its_layout_with_a_colour_bar_and_axis_labels(tmp_path):
+    from ddt_lightning.diagnostics.tree_diagram import plot_effective_tree
+
+    tree = hand_set([1.0, 1.0, 1.0], [0.0, 0.0, 0.0], [0, 1, 0, 1])  # nothing merges: four leaf panels in a row
+    figure = plot_effective_tree(tree, effective_tree(tree, STATES), torch.rand(3, 4, 4), extent=(-6, 6, -15, 13),
+                                 axis_labels=("cart_position", "pole_angle"))
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        figure.savefig(tmp_path / "tree.png")
+    # A colour bar taking its room from the root's panel made constrained layout give up (it warns, and the leaf
+    # panels then overlap).
+    assert [str(warning.message) for warning in caught] == []

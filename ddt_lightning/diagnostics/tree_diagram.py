@@ -249,5 +249,8 @@ def plot_effective_tree(
 
     root = draw(effective.root)
     if image is not None:
-        figure.colorbar(image, ax=root, label=map_label, shrink=0.9)
+        # An inset beside the root: a colour bar that steals space from one panel of the flat grid collapses it.
+        bar = root.inset_axes((1.06, 0.0, 0.06, 1.0))
+        bar.set_in_layout(False)
+        figure.colorbar(image, cax=bar, label=map_label)
     return figure

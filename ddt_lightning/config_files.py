@@ -3,6 +3,7 @@ plug-in config, and the tracking section. Importing it imports neither torch nor
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -39,6 +40,14 @@ def tracking_settings(section: Any, uri: str | None, experiment: str | None) -> 
     require(isinstance(section, dict) and set(section) <= {"uri", "experiment"}, "tracking",
             "a mapping with uri and experiment", section)
     return TrackingSettings(uri=uri or section.get("uri"), experiment=experiment or section.get("experiment"))
+
+
+def use_tracking_flag(flag: str | None) -> None:
+    """Make a command's ``--tracking-uri`` win over ``MLFLOW_TRACKING_URI``, here and in the processes it starts."""
+    # Every lookup of the store (the commands', Lightning's logger's, the policy workers') reads the variable first,
+    # so setting it is the one place the flag has to reach.
+    if flag:
+        os.environ["MLFLOW_TRACKING_URI"] = flag
 
 
 

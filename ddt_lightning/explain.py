@@ -12,6 +12,7 @@ import yaml
 
 from ddt_lightning.checkpoints import load_checkpoint, reward_net_from_checkpoint
 from ddt_lightning.checks import require
+from ddt_lightning.config_files import use_tracking_flag
 
 
 def _data_section(text_or_path: str) -> dict[str, Any]:
@@ -51,20 +52,35 @@ def run_id_of(checkpoint_path: Path) -> str | None:
     return None
 
 
-def _log_to_run(run_id: str | None, tracking_uri: str | None, out: Path, diagnostics) -> str:
+def run_to_log_to(run_id_flag: str | None, checkpoint_path: Path) -> tuple[Any, str] | str:
+    """``(client, run id)`` of the run the diagnostics go to, or the line saying why they are not logged.
+
+    Looked up before any work: an unreachable server or an unknown ``--run-id`` fails in one line at once. A run id
+    read off the checkpoint path that the store does not hold is only a note (the checkpoint may have been copied).
+    """
     from mlflow.tracking import MlflowClient
 
-    from ddt_lightning.diagnostics.callback import log_diagnostics
-    from ddt_lightning.tracking import ensure_experiment_kind, resolve_tracking_uri
+    from ddt_lightning.tracking import check_tracking_server, resolve_tracking_uri
 
+    run_id = run_id_flag or run_id_of(checkpoint_path)
     if run_id is None:
         return "not logged to MLflow: no run id in the checkpoint path (pass --run-id)"
-    client = MlflowClient(tracking_uri=resolve_tracking_uri(tracking_uri))
+    uri = resolve_tracking_uri(None)
+    check_tracking_server(uri)
+    client = MlflowClient(tracking_uri=uri)
     try:
-        run = client.get_run(run_id)
+        client.get_run(run_id)
     except Exception as error:  # noqa: BLE001 - any store error means we cannot log here
+        require(run_id_flag is None, "--run-id", f"a run in the MLflow store {uri}", run_id_flag)
         return f"not logged to MLflow: run {run_id} not found ({type(error).__name__})"
-    ensure_experiment_kind(client, run.info.experiment_id)
+    return client, run_id
+
+
+def _log_to_run(client: Any, run_id: str, out: Path, diagnostics) -> str:
+    from ddt_lightning.diagnostics.callback import log_diagnostics
+    from ddt_lightning.tracking import ensure_experiment_kind
+
+    ensure_experiment_kind(client, client.get_run(run_id).info.experiment_id)
     log_diagnostics(client, run_id, out, diagnostics)
     return f"logged to MLflow run {run_id}"
 
@@ -86,6 +102,8 @@ def main(argv: list[str]) -> int:
     started = time.perf_counter()
     path = Path(args.ckpt)
     checkpoint = load_checkpoint(path, arg="--ckpt")
+    use_tracking_flag(args.tracking_uri)
+    target = None if args.no_log else run_to_log_to(args.run_id, path)
 
     from ddt_lightning.diagnostics.outputs import write_diagnostics
 
@@ -101,8 +119,8 @@ def main(argv: list[str]) -> int:
         print(f"- {finding}")
     print("\n".join(f"{key} = {value:.4f}" for key, value in diagnostics.metrics.items()))
     print(f"wrote {len(diagnostics.files)} files to {out}/: {', '.join(diagnostics.files)}")
-    if not args.no_log:
-        print(_log_to_run(args.run_id or run_id_of(path), args.tracking_uri, out, diagnostics))
+    if target is not None:
+        print(target if isinstance(target, str) else _log_to_run(*target, out, diagnostics))
     print(f"explain took {time.perf_counter() - started:.1f} s")
     return 0
 

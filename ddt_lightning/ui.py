@@ -45,9 +45,12 @@ def main(argv: list[str]) -> int:
 
     require(1 <= args.port <= 65535, "--port", "an integer in [1, 65535]", args.port)
     # tracking imports Lightning (seconds): only once the arguments are known to be good.
-    from ddt_lightning.tracking import resolve_tracking_uri
+    from ddt_lightning.config_files import use_tracking_flag
+    from ddt_lightning.tracking import check_tracking_server, resolve_tracking_uri
 
-    tracking_uri = resolve_tracking_uri(args.tracking_uri)
+    use_tracking_flag(args.tracking_uri)
+    tracking_uri = resolve_tracking_uri(None)
+    check_tracking_server(tracking_uri)
     ui_url = f"http://{args.host}:{args.port}"
     print(f"MLflow UI on {tracking_uri} at {ui_url}; each experiment's runs (model-training mode):")
     print("\n".join(experiment_links(tracking_uri, ui_url)) or "(no experiments yet)", flush=True)

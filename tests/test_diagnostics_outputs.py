@@ -158,6 +158,32 @@ def test_explain_on_a_saved_checkpoint_writes_every_file(tmp_path, capsys, tiny_
     assert torch.equal(load_tree_json(tmp_path / "out/tree.json").nodes.weight, model.reward_net.nodes.weight.detach())
 
 
+def test_explain_refuses_an_unknown_run_id_before_any_work(tmp_path, tiny_cartpole):
+    fake_fit_checkpoint(tmp_path / "x.ckpt", tiny_cartpole.settings, tmp_path / "cache")
+    store = f"sqlite:///{tmp_path}/mlflow.db"
+    with pytest.raises(ValueError, match=rf"--run-id must be a run in the MLflow store {store} but got 'deadbeef'\."):
+        explain_main(["--ckpt", str(tmp_path / "x.ckpt"), "--out", str(tmp_path / "out"), "--run-id", "deadbeef",
+                      "--tracking-uri", store])
+    assert not (tmp_path / "out").exists() and not (tmp_path / "cache").exists()
+
+
+def test_explain_logs_to_the_tracking_uri_flag_over_the_environment(tmp_path, monkeypatch, capsys, tiny_cartpole):
+    from mlflow import MlflowClient
+
+    flag_store = f"sqlite:///{tmp_path}/flag.db"
+    client = MlflowClient(flag_store)
+    run_id = client.create_run(client.create_experiment("cartpole")).info.run_id
+    run_folder = tmp_path / "mlruns/cartpole" / run_id / "checkpoints"
+    run_folder.mkdir(parents=True)
+    fake_fit_checkpoint(run_folder / "best.ckpt", tiny_cartpole.settings, tmp_path / "cache")
+    monkeypatch.setenv("MLFLOW_TRACKING_URI", f"sqlite:///{tmp_path}/environment.db")
+    assert explain_main(["--ckpt", str(run_folder / "best.ckpt"), "--out", str(tmp_path / "out"),
+                         "--tracking-uri", flag_store]) == 0
+    assert f"logged to MLflow run {run_id}" in capsys.readouterr().out
+    assert "alignment" in {artifact.path for artifact in client.list_artifacts(run_id)}
+    assert not (tmp_path / "environment.db").exists()
+
+
 def test_explain_takes_the_data_from_a_config(tmp_path, tiny_cartpole):
     fake_fit_checkpoint(tmp_path / "x.ckpt", tiny_cartpole.settings, tmp_path / "unused")
     config = tmp_path / "config.yaml"

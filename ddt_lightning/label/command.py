@@ -13,6 +13,7 @@ from pathlib import Path
 from typing import Any
 
 from ddt_lightning.checks import ConfigError, require
+from ddt_lightning.config_files import use_tracking_flag
 
 DEFAULT_PORT = 8765
 LOCALHOST = "127.0.0.1"
@@ -74,6 +75,7 @@ def online_store(run_id: str, tracking_uri: str | None) -> tuple[str, dict[str, 
 def main(argv: list[str]) -> int:
     """Run ``ddt-lightning label``; a bad input is one ``error:`` line and exit status 2."""
     args = build_parser().parse_args(argv)
+    use_tracking_flag(args.tracking_uri)
     try:
         return run(args)
     except ConfigError as error:

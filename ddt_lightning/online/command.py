@@ -13,6 +13,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from ddt_lightning.checks import ConfigError
+from ddt_lightning.config_files import use_tracking_flag
 
 if TYPE_CHECKING:
     from ddt_lightning.online.config import OnlineConfig
@@ -47,6 +48,7 @@ def load_config(args: argparse.Namespace) -> OnlineConfig:
 def main(argv: list[str]) -> int:
     """Run ``ddt-lightning online``; a bad input is one ``error:`` line and exit status 2."""
     args = build_parser().parse_args(argv)
+    use_tracking_flag(args.tracking_uri)
     try:
         config = load_config(args)
         from ddt_lightning.policy.console import policy_console

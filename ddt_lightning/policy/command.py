@@ -12,6 +12,7 @@ import sys
 from typing import TYPE_CHECKING
 
 from ddt_lightning.checks import ConfigError, require
+from ddt_lightning.config_files import use_tracking_flag
 
 if TYPE_CHECKING:
     from ddt_lightning.policy.config import PlanningConfig, PPOConfig
@@ -106,6 +107,7 @@ def check_planning_reward(reward: LearnedReward, flag: str) -> None:
 def main(argv: list[str]) -> int:
     """Run ``ddt-lightning policy``; a bad input is one ``error:`` line and exit status 2."""
     args = build_parser().parse_args(argv)
+    use_tracking_flag(args.tracking_uri)
     try:
         config = load_config(args)
         require(config.method == "ppo" or args.mlp_ckpt is None, "--mlp-ckpt",

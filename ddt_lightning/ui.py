@@ -9,6 +9,8 @@ prints, for every experiment, the link that opens its runs table in model-traini
 from __future__ import annotations
 
 import argparse
+import os
+import signal
 import subprocess
 import sys
 
@@ -56,9 +58,29 @@ def main(argv: list[str]) -> int:
     print("\n".join(experiment_links(tracking_uri, ui_url)) or "(no experiments yet)", flush=True)
     if args.links_only:
         return 0
-    command = [sys.executable, "-m", "mlflow", "ui", "--backend-store-uri", tracking_uri,
-               "--host", args.host, "--port", str(args.port)]
+    return serve([sys.executable, "-m", "mlflow", "ui", "--backend-store-uri", tracking_uri,
+                  "--host", args.host, "--port", str(args.port)])
+
+
+def serve(command: list[str]) -> int:
+    """Run the server until it exits, or until this process gets SIGTERM or Ctrl-C, which stop all of it."""
+    # `mlflow ui` starts workers of its own (uvicorn, huey consumers). A signal sent to this process alone (kill,
+    # timeout, docker stop) would leave them holding the port, so the server runs in a process group of its own
+    # and each stop signal goes to the whole group.
+    server = subprocess.Popen(command, start_new_session=True)
+
+    def stop(signum: int) -> None:
+        try:
+            os.killpg(server.pid, signum)
+        except ProcessLookupError:  # the group has already gone
+            pass
+
+    previous = signal.signal(signal.SIGTERM, lambda signum, frame: stop(signum))
     try:
-        return subprocess.call(command)
+        return server.wait()
     except KeyboardInterrupt:
+        stop(signal.SIGINT)
+        server.wait()
         return 0
+    finally:
+        signal.signal(signal.SIGTERM, previous)

@@ -1,7 +1,11 @@
 """``ddt-lightning ui``: the links it prints open each experiment's runs table in model-training mode."""
 
+import os
+import signal
+import socket
 import subprocess
 import sys
+import time
 
 from mlflow import MlflowClient
 
@@ -28,3 +32,36 @@ def test_a_port_out_of_range_is_one_line_and_exit_2(tmp_path):
                             capture_output=True, text=True, timeout=120)
     assert result.returncode == 2
     assert result.stderr == "error: --port must be an integer in [1, 65535] but got 70000.\n"
+
+
+def free_port() -> int:
+    with socket.socket() as probe:
+        probe.bind(("127.0.0.1", 0))
+        return probe.getsockname()[1]
+
+
+def answers(port: int) -> bool:
+    with socket.socket() as probe:
+        return probe.connect_ex(("127.0.0.1", port)) == 0
+
+
+def test_sigterm_stops_the_whole_mlflow_server(tmp_path):
+    port = free_port()
+    command = subprocess.Popen([sys.executable, "-m", "ddt_lightning", "ui", "--port", str(port),
+                                "--tracking-uri", f"sqlite:///{tmp_path}/mlflow.db"],
+                               stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.monotonic() + 90
+        while not answers(port):
+            assert command.poll() is None and time.monotonic() < deadline, "the MLflow UI never came up"
+            time.sleep(0.5)
+        command.send_signal(signal.SIGTERM)
+        command.wait(timeout=60)
+        # Nothing the server started may keep the port: before, its workers outlived a SIGTERM to the command.
+        deadline = time.monotonic() + 30
+        while answers(port) and time.monotonic() < deadline:
+            time.sleep(0.5)
+        assert not answers(port)
+    finally:
+        if command.poll() is None:
+            command.kill()

@@ -3,7 +3,8 @@
 from __future__ import annotations
 
 import inspect
-from typing import Any
+import sys
+from typing import Any, NoReturn
 
 from lightning.pytorch import Trainer
 from lightning.pytorch.callbacks import ProgressBar
@@ -18,6 +19,18 @@ from ddt_lightning.interrupt import InterruptBetweenBatches
 from ddt_lightning.module import DDTRewardModel
 from ddt_lightning.reward_nets import reward_net_class
 from ddt_lightning.tracking import LogConfigToRun, MLFlowLogger
+
+
+class OneLineErrorParser(LightningArgumentParser):
+    """LightningCLI's parser, with a refused setting printed as one ``error:`` line (exit status 2)."""
+
+    def error(self, message: str, ex: Exception | None = None) -> NoReturn:
+        """Print ``error: <message>`` on one line and exit 2; jsonargparse's own tries still raise."""
+        if not self.exit_on_error:  # jsonargparse parses with this off when it tries alternatives, and catches it
+            super().error(message, ex)
+        # The stock handler prints the whole usage (about 50 lines) above the one line that says what is wrong.
+        print(f"error: {' '.join(message.split())}", file=sys.stderr)
+        sys.exit(2)
 
 
 class DDTLightningCLI(LightningCLI):
@@ -106,6 +119,7 @@ def cli_main(args: list[str] | None = None, trainer_defaults: dict | None = None
         DDTRewardModel,
         PreferenceDataModule,
         subclass_mode_data=True,
+        parser_class=OneLineErrorParser,
         save_config_callback=LogConfigToRun,
         save_config_kwargs={"overwrite": True},
         args=args,

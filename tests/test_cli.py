@@ -130,3 +130,9 @@ def test_python_dash_m_runs_the_same_cli_and_fails_cleanly(in_tmp_path):
                             capture_output=True, text=True, timeout=300)
     assert result.returncode == 2
     assert result.stderr.strip().splitlines()[-1] == "error: depth must be an integer >= 1 but got 0."
+    # A key or value jsonargparse refuses is one line too, without the ~50 lines of usage above it.
+    result = subprocess.run([sys.executable, "-m", "ddt_lightning", "fit", "--config", CARTPOLE, TREE + "dpeth", "3"],
+                            capture_output=True, text=True, timeout=300)
+    assert result.returncode == 2
+    assert result.stderr == ("error: Parser key \"model.reward_net\": Problem with given class_path "
+                             "'ddt_lightning.SoftDecisionTree': Option 'dpeth' is not accepted\n")

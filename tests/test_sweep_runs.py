@@ -98,6 +98,9 @@ def test_four_trials_make_one_parent_and_four_children_with_params_metrics_and_f
     assert all(line.startswith("trial ") and " COMPLETE val/pref_acc=" in line for line in out[:4])
     assert out[4] == f"study 'four': 4 COMPLETE; parent run {parent.info.run_id}"
     assert out[7].split()[0] == str(best.number)  # best trial first
+    # The table's header names the searched params by their short names, as the trial lines do.
+    searched = [line.split("=")[0].split()[-1] for line in out[0].split()[4:-1]]
+    assert out[5].split() == ["trial", "state", "val/pref_acc", "val/loss", *searched, "run_id"]
 
 
 def test_aggressive_pruner_marks_trials_pruned_in_optuna_and_mlflow(folder):

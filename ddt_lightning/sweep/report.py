@@ -25,7 +25,9 @@ def _front_rows(session: Session, trials: list[FrozenTrial], top: int) -> tuple[
     sweep = session.sweep
     front = sorted(trial.number for trial in session.study.best_trials)
     keys = [param.key for param in sweep.space]
-    rows = [["trial", "state", "front", *(o.metric for o in sweep.objectives), "EPIC", *keys, "run_id"]]
+    names = short_names(keys)
+    rows = [["trial", "state", "front", *(o.metric for o in sweep.objectives), "EPIC", *(names[k] for k in keys),
+             "run_id"]]
     for trial in rank_front_first(trials, front, sweep.objectives)[:top]:
         values = trial.values or [None] * len(sweep.objectives)
         rows.append([
@@ -46,8 +48,9 @@ def summary_table(session: Session, top: int) -> str:
         rows, front = _front_rows(session, trials, top)
     else:
         keys = [param.key for param in sweep.space]
-        rows = [["trial", "state", sweep.objective.metric, sweep.objective.tie_break_metric or "tie-break", *keys,
-                 "run_id"]]
+        names = short_names(keys)
+        rows = [["trial", "state", sweep.objective.metric, sweep.objective.tie_break_metric or "tie-break",
+                 *(names[key] for key in keys), "run_id"]]
         for trial in rank_trials(trials, sweep.objective)[:top]:
             tie = trial.user_attrs.get(TIE_BREAK_ATTR)
             rows.append([

@@ -20,6 +20,12 @@ LIGHTNING_CLI = "ddt_lightning.cli:cli_main"
 OPTIONS = {"-h, --help": "show this message and exit", "-V, --version": "print the version and exit"}
 
 
+def help_description(docstring: str) -> str:
+    """A command module's docstring as its ``--help`` description: the first paragraph, in plain text."""
+    # argparse prints the text as given: the first line alone can stop mid-sentence, and RST's `` shows as is.
+    return " ".join(docstring.split("\n\n")[0].split()).replace("``", "")
+
+
 @dataclass(frozen=True)
 class Command:
     """A subcommand: its one-line summary and the ``"module:function"`` that runs it, imported only when used.

@@ -13,6 +13,7 @@ import yaml
 from ddt_lightning.checkpoints import load_checkpoint, reward_net_from_checkpoint
 from ddt_lightning.checks import require
 from ddt_lightning.config_files import use_tracking_flag
+from ddt_lightning.entry import help_description
 
 
 def _data_section(text_or_path: str) -> dict[str, Any]:
@@ -87,7 +88,7 @@ def _log_to_run(client: Any, run_id: str, out: Path, diagnostics) -> str:
 
 def main(argv: list[str]) -> int:
     """Entry point of ``ddt-lightning explain``."""
-    parser = argparse.ArgumentParser(prog="ddt-lightning explain", description=__doc__)
+    parser = argparse.ArgumentParser(prog="ddt-lightning explain", description=help_description(__doc__))
     parser.add_argument("--ckpt", required=True, help="checkpoint written by `ddt-lightning fit`")
     source = parser.add_mutually_exclusive_group()
     source.add_argument("--config", help="the run's config YAML; its data section rebuilds the datamodule")

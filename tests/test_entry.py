@@ -148,3 +148,13 @@ def test_the_package_offers_its_public_names():
     assert set(ddt_lightning.__all__) <= set(dir(ddt_lightning))
     with pytest.raises(AttributeError, match="has no attribute 'nothing'"):
         ddt_lightning.nothing  # noqa: B018
+
+
+def test_a_commands_help_description_is_its_whole_first_paragraph_in_plain_text(capsys):
+    from ddt_lightning.label.command import build_parser
+
+    assert entry.help_description("``x``: one\nsentence.\n\nMore.") == "x: one sentence."
+    # label's first docstring line ends mid-sentence ("... and the export of"); --help shows the whole sentence.
+    assert build_parser().description == (
+        "ddt-lightning label: a local page where a person says which of two snippets is better, and the export of "
+        "the answers as a .npz that fit (or the next online round) learns from.")

@@ -14,6 +14,7 @@ from typing import TYPE_CHECKING, Any
 
 from ddt_lightning.checks import ConfigError, require
 from ddt_lightning.config_files import use_tracking_flag
+from ddt_lightning.entry import help_description
 
 if TYPE_CHECKING:
     from ddt_lightning.data import PreferenceDataModule
@@ -34,7 +35,7 @@ TEACHER_RUN_TAG = "ddt_distill.teacher_run_id"
 
 def build_parser() -> argparse.ArgumentParser:
     """The command's arguments; each one, when given, replaces the config's value."""
-    parser = argparse.ArgumentParser(prog="ddt-lightning distill", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(prog="ddt-lightning distill", description=help_description(__doc__))
     parser.add_argument("--teacher-ckpt", required=True,
                         help="the teacher reward: a checkpoint written by `ddt-lightning fit` (or its MLflow run id)")
     parser.add_argument("--config", required=True,

@@ -14,6 +14,7 @@ from typing import Any
 
 from ddt_lightning.checks import ConfigError, require
 from ddt_lightning.config_files import use_tracking_flag
+from ddt_lightning.entry import help_description
 
 DEFAULT_PORT = 8765
 LOCALHOST = "127.0.0.1"
@@ -21,7 +22,7 @@ LOCALHOST = "127.0.0.1"
 
 def build_parser() -> argparse.ArgumentParser:
     """The command's arguments."""
-    parser = argparse.ArgumentParser(prog="ddt-lightning label", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(prog="ddt-lightning label", description=help_description(__doc__))
     parser.add_argument("--store", help="the answers' SQLite store (created when missing)")
     parser.add_argument("--config", help="a fit config (configs/cartpole.yaml): its data module's trajectories")
     parser.add_argument("--pairs", type=int, help="pairs to draw from those trajectories (a new store only)")

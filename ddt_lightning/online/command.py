@@ -14,13 +14,14 @@ from typing import TYPE_CHECKING
 
 from ddt_lightning.checks import ConfigError
 from ddt_lightning.config_files import use_tracking_flag
+from ddt_lightning.entry import help_description
 
 if TYPE_CHECKING:
     from ddt_lightning.online.config import OnlineConfig
 
 def build_parser() -> argparse.ArgumentParser:
     """The command's arguments; each one, when given, replaces the config's value."""
-    parser = argparse.ArgumentParser(prog="ddt-lightning online", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(prog="ddt-lightning online", description=help_description(__doc__))
     parser.add_argument("--config", required=True, help="the online config (YAML): configs/online_cartpole.yaml")
     parser.add_argument("--rounds", type=int, help="rounds of collect, select, label and refit")
     parser.add_argument("--labels-per-round", type=int, help="the same label budget every round (replaces labels)")

@@ -14,6 +14,7 @@ from multiprocessing.connection import Connection
 from typing import TYPE_CHECKING
 
 from ddt_lightning import quiet
+from ddt_lightning.entry import help_description
 
 if TYPE_CHECKING:
     from ddt_lightning.sweep.config import SweepConfig
@@ -23,7 +24,7 @@ if TYPE_CHECKING:
 def build_parser() -> argparse.ArgumentParser:
     """The command's arguments; each one, when given, replaces the sweep file's value."""
     parser = argparse.ArgumentParser(
-        prog="ddt-lightning sweep", description=__doc__.splitlines()[0],
+        prog="ddt-lightning sweep", description=help_description(__doc__),
         epilog="A sweep file with several objectives (objectives:) runs a multi-objective study, which Optuna does "
                "not prune: its trials run without a pruner, and a sweep file that names one is refused.")
     parser.add_argument("--config", required=True, help="the sweep file (YAML)")

@@ -125,12 +125,14 @@ def parent_to_resume(tracking_uri: str, run_id: str, role_tag: str, command: str
         ConfigError: for a run the store does not hold, another command's run, or other settings.
     """
     client = MlflowClient(tracking_uri=tracking_uri)
+    article = "an" if command[0] in "aeiou" else "a"
     try:
         run = client.get_run(run_id)
     except MlflowException:
-        raise ConfigError(f"--resume must be the run id of a {command} parent run in {tracking_uri} "
+        raise ConfigError(f"--resume must be the run id of {article} {command} parent run in {tracking_uri} "
                           f"but got {run_id!r}.") from None
-    require(run.data.tags.get(role_tag) == "parent", "--resume", f"the run id of a {command} parent run", run_id)
+    require(run.data.tags.get(role_tag) == "parent", "--resume", f"the run id of {article} {command} parent run",
+            run_id)
     stored = mlflow.artifacts.load_dict(f"{run.info.artifact_uri}/{settings_artifact}")
     differences = setting_differences(stored, settings)
     require(not differences, "--resume", f"a parent run with these settings ({'; '.join(differences)} differ)",

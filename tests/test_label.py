@@ -5,6 +5,10 @@ against the synthetic labeller, and a paused online round that goes on once a pe
 from __future__ import annotations
 
 import json
+import os
+import signal
+import subprocess
+import sys
 import threading
 import time
 from pathlib import Path
@@ -14,7 +18,7 @@ import pytest
 import torch
 import yaml
 
-from conftest import tiny_data_settings
+from conftest import REPO, tiny_data_settings
 from ddt_lightning.data.npz import load_preferences_npz
 from ddt_lightning.label.command import build_parser, main, prepare_store
 from ddt_lightning.label.export import export_store, write_labels
@@ -229,3 +233,27 @@ def test_domains_cartpole_animates_mnist_strips_and_others_plot_features():
     assert domain_of(mnist, (1, 28, 28)).kind == "image"
     pendulum = {"class_path": "ddt_lightning.data.GymPreferenceDataModule", "init_args": {"env_id": "Pendulum-v1"}}
     assert domain_of(pendulum, (3,)).media_type is None
+
+
+RENDER_THEN_WAIT = """
+import time
+import numpy as np
+from ddt_lightning.label.render import CartPoleRenderer
+CartPoleRenderer().frames(np.zeros(1), np.zeros(1))
+print("rendered", flush=True)
+time.sleep(60)
+"""
+
+
+def test_sigterm_still_stops_the_page_once_it_has_drawn_a_cartpole_animation():
+    # The first render initialises SDL, which would take SIGTERM over (and ignore it) unless told not to.
+    env = {key: value for key, value in os.environ.items() if key != "SDL_NO_SIGNAL_HANDLERS"}
+    process = subprocess.Popen([sys.executable, "-c", RENDER_THEN_WAIT], cwd=REPO, env=env, stdout=subprocess.PIPE,
+                               text=True)
+    try:
+        assert process.stdout.readline() == "rendered\n"
+        process.send_signal(signal.SIGTERM)
+        assert process.wait(timeout=10) == -signal.SIGTERM
+    finally:
+        process.kill()
+        process.wait()

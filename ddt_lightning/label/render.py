@@ -64,6 +64,9 @@ class CartPoleRenderer:
         # pygame draws off screen (no display is needed), and without its greeting on stdout.
         os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
         os.environ.setdefault("PYGAME_HIDE_SUPPORT_PROMPT", "1")
+        # SDL (initialised by the first render) would catch SIGTERM to post a quit event that nothing reads, so
+        # `kill <pid>` would no longer stop the server; the default action must stay.
+        os.environ.setdefault("SDL_NO_SIGNAL_HANDLERS", "1")
         import gymnasium as gym
 
         self.env = gym.make("CartPole-v1", render_mode="rgb_array")

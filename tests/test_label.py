@@ -161,6 +161,24 @@ def test_binding_elsewhere_than_localhost_needs_a_token(tmp_path, capsys):
         "error: --token must be given when --host is not 127.0.0.1 (every request must then carry it) but got None.")
 
 
+@pytest.mark.parametrize("export", [True, False])
+def test_a_store_that_is_not_sqlite_is_one_line_and_left_as_it_was(tmp_path, capsys, export):
+    path = tmp_path / "notes.txt"
+    path.write_text("not a database\n")
+    assert main(["--store", str(path)] + (["--export", str(tmp_path / "x.npz")] if export else [])) == 2
+    assert capsys.readouterr().err == (
+        f"error: --store must be a label store (SQLite) but got {str(path)!r} (file is not a database).\n")
+    assert path.read_text() == "not a database\n"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["notes.txt"]
+
+
+def test_exporting_a_missing_store_is_refused_without_creating_it(tmp_path, capsys):
+    path = tmp_path / "labels" / "missing.sqlite"
+    assert main(["--store", str(path), "--export", str(tmp_path / "out.npz")]) == 2
+    assert list(tmp_path.iterdir()) == []  # neither the store nor its folder
+    assert capsys.readouterr().err == f"error: --store must be an existing store to export but got {str(path)!r}.\n"
+
+
 def test_100_pairs_answered_through_the_api_export_exactly_what_the_synthetic_labeller_writes(tmp_path):
     store = filled_store(tmp_path, pairs=100)
     client = client_of(store)

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sqlite3
 import sys
 from pathlib import Path
 from typing import Any
@@ -116,10 +117,18 @@ def prepare_store(args: argparse.Namespace) -> tuple[Any, str]:
         data_config = read_data_config(args.config) if args.config else None
     from ddt_lightning.label.store import LabelStore
 
-    if args.export is None and data_config is None:
+    # Opening a store creates a missing one (and its folder); only --pairs fills a new one, so an export without
+    # them would leave an empty file behind.
+    if args.export is not None and args.pairs is None:
+        require(Path(store_path).is_file(), "--store", "an existing store to export", store_path)
+    elif data_config is None:
         require(Path(store_path).is_file(), "--store", "an existing store, or give --config and --pairs to make one",
                 store_path)
-    store = LabelStore(store_path)
+    try:
+        store = LabelStore(store_path)
+    except sqlite3.DatabaseError as error:
+        # Any other file (or a folder) fails at the store's first statement.
+        raise ConfigError(f"--store must be a label store (SQLite) but got {store_path!r} ({error}).") from None
     if data_config is not None:
         store.set_meta("data_config", json.dumps(data_config))
         store.set_meta("config", str(config_path))

@@ -5,6 +5,10 @@ against the synthetic labeller, and a paused online round that goes on once a pe
 from __future__ import annotations
 
 import json
+import os
+import signal
+import subprocess
+import sys
 import threading
 import time
 from pathlib import Path
@@ -14,7 +18,7 @@ import pytest
 import torch
 import yaml
 
-from conftest import tiny_data_settings
+from conftest import REPO, tiny_data_settings
 from ddt_lightning.data.npz import load_preferences_npz
 from ddt_lightning.label.command import build_parser, main, prepare_store
 from ddt_lightning.label.export import export_store, write_labels
@@ -157,6 +161,24 @@ def test_binding_elsewhere_than_localhost_needs_a_token(tmp_path, capsys):
         "error: --token must be given when --host is not 127.0.0.1 (every request must then carry it) but got None.")
 
 
+@pytest.mark.parametrize("export", [True, False])
+def test_a_store_that_is_not_sqlite_is_one_line_and_left_as_it_was(tmp_path, capsys, export):
+    path = tmp_path / "notes.txt"
+    path.write_text("not a database\n")
+    assert main(["--store", str(path)] + (["--export", str(tmp_path / "x.npz")] if export else [])) == 2
+    assert capsys.readouterr().err == (
+        f"error: --store must be a label store (SQLite) but got {str(path)!r} (file is not a database).\n")
+    assert path.read_text() == "not a database\n"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["notes.txt"]
+
+
+def test_exporting_a_missing_store_is_refused_without_creating_it(tmp_path, capsys):
+    path = tmp_path / "labels" / "missing.sqlite"
+    assert main(["--store", str(path), "--export", str(tmp_path / "out.npz")]) == 2
+    assert list(tmp_path.iterdir()) == []  # neither the store nor its folder
+    assert capsys.readouterr().err == f"error: --store must be an existing store to export but got {str(path)!r}.\n"
+
+
 def test_100_pairs_answered_through_the_api_export_exactly_what_the_synthetic_labeller_writes(tmp_path):
     store = filled_store(tmp_path, pairs=100)
     client = client_of(store)
@@ -229,3 +251,27 @@ def test_domains_cartpole_animates_mnist_strips_and_others_plot_features():
     assert domain_of(mnist, (1, 28, 28)).kind == "image"
     pendulum = {"class_path": "ddt_lightning.data.GymPreferenceDataModule", "init_args": {"env_id": "Pendulum-v1"}}
     assert domain_of(pendulum, (3,)).media_type is None
+
+
+RENDER_THEN_WAIT = """
+import time
+import numpy as np
+from ddt_lightning.label.render import CartPoleRenderer
+CartPoleRenderer().frames(np.zeros(1), np.zeros(1))
+print("rendered", flush=True)
+time.sleep(60)
+"""
+
+
+def test_sigterm_still_stops_the_page_once_it_has_drawn_a_cartpole_animation():
+    # The first render initialises SDL, which would take SIGTERM over (and ignore it) unless told not to.
+    env = {key: value for key, value in os.environ.items() if key != "SDL_NO_SIGNAL_HANDLERS"}
+    process = subprocess.Popen([sys.executable, "-c", RENDER_THEN_WAIT], cwd=REPO, env=env, stdout=subprocess.PIPE,
+                               text=True)
+    try:
+        assert process.stdout.readline() == "rendered\n"
+        process.send_signal(signal.SIGTERM)
+        assert process.wait(timeout=10) == -signal.SIGTERM
+    finally:
+        process.kill()
+        process.wait()

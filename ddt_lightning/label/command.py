@@ -24,7 +24,7 @@ LOCALHOST = "127.0.0.1"
 def build_parser() -> argparse.ArgumentParser:
     """The command's arguments."""
     parser = argparse.ArgumentParser(prog="ddt-lightning label", description=help_description(__doc__))
-    parser.add_argument("--store", help="the answers' SQLite store (created when missing)")
+    parser.add_argument("--store", help="the answers' SQLite store (made by --config with --pairs)")
     parser.add_argument("--config", help="a fit config (configs/cartpole.yaml): its data module's trajectories")
     parser.add_argument("--pairs", type=int, help="pairs to draw from those trajectories (a new store only)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the drawn pairs and of the export's split")

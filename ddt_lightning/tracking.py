@@ -7,6 +7,7 @@ import secrets
 import sys
 import time
 import urllib.error
+import urllib.parse
 import urllib.request
 from pathlib import Path
 from typing import Any, Literal
@@ -34,8 +35,13 @@ def resolve_tracking_uri(tracking_uri: str | None) -> str:
 
 
 def check_tracking_server(uri: str, timeout_s: float = 5.0) -> None:
-    """Fail at start-up, in one line naming the URI, when an HTTP tracking server does not answer."""
-    if not uri.startswith(("http://", "https://")):
+    """Fail at start-up, in one line naming the URI, on a file store or an HTTP tracking server that does not answer."""
+    scheme = urllib.parse.urlparse(uri).scheme
+    # MLflow 3.13+ refuses a folder as its store, deep inside its client and with a traceback, unless told otherwise.
+    if scheme in ("", "file") and os.environ.get("MLFLOW_ALLOW_FILE_STORE", "").lower() != "true":
+        raise ConfigError(f"tracking_uri must be a database or server store such as {DEFAULT_TRACKING_URI} "
+                          f"(MLflow refuses a folder) but got {uri!r}.")
+    if scheme not in ("http", "https"):
         return
     try:
         with urllib.request.urlopen(f"{uri.rstrip('/')}/health", timeout=timeout_s) as response:

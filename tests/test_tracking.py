@@ -3,7 +3,8 @@
 import pytest
 from mlflow import MlflowClient
 
-from ddt_lightning.tracking import MLFlowLogger, ensure_experiment_kind, experiment_ui_url
+from ddt_lightning.checks import ConfigError
+from ddt_lightning.tracking import MLFlowLogger, check_tracking_server, ensure_experiment_kind, experiment_ui_url
 
 KIND = "mlflow.experimentKind"
 
@@ -88,3 +89,14 @@ def test_closing_a_run_waits_out_a_locked_sqlite_store(in_tmp_path, monkeypatch)
         MlflowException("no such table")))
     with pytest.raises(MlflowException, match="no such table"):
         tracking.MLFlowLogger(experiment_name="other").finalize("success")
+
+
+@pytest.mark.parametrize("uri", ["/nope/x", "mlruns", "file:///tmp/mlruns"])
+def test_a_folder_as_the_store_is_one_line(uri, monkeypatch):
+    monkeypatch.delenv("MLFLOW_ALLOW_FILE_STORE", raising=False)
+    with pytest.raises(ConfigError, match=r"^tracking_uri must be a database or server store such as "
+                                          rf"sqlite:///mlruns/mlflow.db \(MLflow refuses a folder\) but got '{uri}'\.$"):
+        check_tracking_server(uri)
+    check_tracking_server("sqlite:///mlruns/mlflow.db")  # a database store needs no check
+    monkeypatch.setenv("MLFLOW_ALLOW_FILE_STORE", "true")  # MLflow's own opt-in to the file store
+    check_tracking_server(uri)

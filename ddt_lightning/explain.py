@@ -105,9 +105,14 @@ def main(argv: list[str]) -> int:
     use_tracking_flag(args.tracking_uri)
     target = None if args.no_log else run_to_log_to(args.run_id, path)
 
+    from ddt_lightning.diagnostics.node_maps import require_map_features
     from ddt_lightning.diagnostics.outputs import write_diagnostics
 
     reward_net = reward_net_from_checkpoint(checkpoint, path, arg="--ckpt")
+    # Checked on the network's input size, before the datamodule collects any data. A 1-feature input gets no maps;
+    # an image's maps are per pixel and ignore the two features, whose indices its pixel count bounds all the same.
+    if reward_net.input_dim >= 2:
+        require_map_features(args.map_features, reward_net.input_dim, "--map-features")
     datamodule = datamodule_from(checkpoint, args.config or args.data)
     out = Path(args.out)
     diagnostics = write_diagnostics(reward_net, datamodule, out, tuple(args.map_features))

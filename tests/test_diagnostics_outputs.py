@@ -2,6 +2,7 @@
 
 import json
 import os
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -193,6 +194,23 @@ def test_explain_takes_the_data_from_a_config(tmp_path, tiny_cartpole):
     assert explain_main(["--ckpt", str(tmp_path / "x.ckpt"), "--config", str(config), "--out", str(tmp_path / "o"),
                          "--no-log"]) == 0
     assert (tmp_path / "from_config").is_dir() and not (tmp_path / "unused").exists()
+
+
+@pytest.mark.parametrize("features", [["0", "7"], ["-1", "0"], ["1", "1"]])
+def test_explain_refuses_map_features_the_input_lacks_before_any_work(tmp_path, tiny_cartpole, features):
+    fake_fit_checkpoint(tmp_path / "x.ckpt", tiny_cartpole.settings, tmp_path / "cache")
+    given = f"[{features[0]}, {features[1]}]"
+    with pytest.raises(ValueError, match=rf"^--map-features must be two different feature indices in \[0, 2\) but "
+                                         rf"got {re.escape(given)}\.$"):
+        explain_main(["--ckpt", str(tmp_path / "x.ckpt"), "--out", str(tmp_path / "out"), "--no-log",
+                      "--map-features", *features])
+    assert not (tmp_path / "out").exists() and not (tmp_path / "cache").exists()
+
+
+def test_the_callbacks_map_features_are_checked_on_the_states(tmp_path, tiny_cartpole):
+    with pytest.raises(ValueError, match=r"^map_features must be two different feature indices in \[0, 2\) but got "
+                                         r"\[0, 2\]\.$"):
+        write_diagnostics(SoftDecisionTree(2, depth=1), tiny_cartpole.data(), tmp_path, (0, 2))
 
 
 def test_explain_refuses_a_missing_checkpoint(tmp_path):

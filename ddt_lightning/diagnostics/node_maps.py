@@ -68,6 +68,19 @@ def weight_maps(tree: SoftDecisionTree, state_shape: Sequence[int]) -> torch.Ten
     return tree.nodes.weight.detach().reshape(tree.num_internal, *state_shape).sum(1)
 
 
+def require_map_features(features: Sequence[int], num_features: int, arg: str = "map_features") -> None:
+    """Require the two features of a 2-D map: different indices in ``[0, num_features)``.
+
+    The same feature twice would draw the second axis over the first. Negative indices are refused although
+    indexing would take them: ``-1`` and ``D - 1`` would be two spellings of one feature, and one range is simpler to
+    state.
+    """
+    features = list(features)
+    require(len(features) == 2 and all(isinstance(f, int) and not isinstance(f, bool) and 0 <= f < num_features
+                                       for f in features) and features[0] != features[1],
+            arg, f"two different feature indices in [0, {num_features})", features)
+
+
 def feature_grid(states: torch.Tensor, features: tuple[int, int], resolution: int = 100,
                  margin: float = 0.05, window: tuple[float, float, float, float] | None = None
                  ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:

@@ -25,7 +25,7 @@ from ddt_lightning.diagnostics.effective import EffectiveTree, effective_to_dict
 from ddt_lightning.diagnostics.held_out import HeldOutData, held_out_data
 from ddt_lightning.diagnostics.markdown import report_markdown
 from ddt_lightning.diagnostics.node_maps import (
-    boundary_pixel_toggle_maps, feature_grid, node_prototypes, routing_grids, weight_maps,
+    boundary_pixel_toggle_maps, feature_grid, node_prototypes, require_map_features, routing_grids, weight_maps,
 )
 from ddt_lightning.diagnostics.plots import (
     plot_class_rewards,
@@ -109,6 +109,7 @@ def _map_figures(net: RewardNet, datamodule: Any, data: HeldOutData, effective: 
                  map_features: tuple[int, int], resolution: int) -> Iterator[tuple[str, Figure]]:
     """Maps over two features: routing maps and the tree diagram (a tree only), and the reward maps."""
     train = data.trajectories.states[data.train_states]
+    require_map_features(map_features, train.shape[1])
     first, second = map_features
     x_axis, y_axis, grid = feature_grid(train, (first, second), resolution)
     axis_names = (data.feature_names[first], data.feature_names[second])

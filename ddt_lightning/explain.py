@@ -12,27 +12,34 @@ import yaml
 
 from ddt_lightning.checkpoints import load_checkpoint, reward_net_from_checkpoint
 from ddt_lightning.checks import require
-from ddt_lightning.config_files import use_tracking_flag
+from ddt_lightning.config_files import read_yaml, use_tracking_flag
 
 
-def _data_section(text_or_path: str) -> dict[str, Any]:
-    """A ``{class_path, init_args}`` data section from a YAML file or string (a whole run config also works)."""
-    path = Path(text_or_path)
-    loaded = yaml.safe_load(path.read_text() if path.is_file() else text_or_path)
+def _data_section(text_or_path: str, arg: str = "--data") -> dict[str, Any]:
+    """A ``{class_path, init_args}`` data section from ``--config``'s run config file, or from ``--data``'s YAML file
+    or string (a whole run config also works)."""
+    if arg == "--config":
+        # --config is always a file: a missing one is said to be missing, not taken for a YAML string.
+        loaded = read_yaml(text_or_path)
+        rule = "a run config with a data section (class_path and init_args)"
+    else:
+        path = Path(text_or_path)
+        loaded = yaml.safe_load(path.read_text() if path.is_file() else text_or_path)
+        rule = "a YAML file or string with class_path (and init_args)"
     section = loaded.get("data", loaded) if isinstance(loaded, dict) else loaded
-    require(isinstance(section, dict) and "class_path" in section, "--data",
-            "a YAML file or string with class_path (and init_args)", text_or_path)
+    require(isinstance(section, dict) and "class_path" in section, arg, rule, text_or_path)
     return section
 
 
-def datamodule_from(checkpoint: dict[str, Any], data: str | None):
-    """The datamodule given by ``--data``/``--config``, else the one saved in the checkpoint by LightningCLI."""
+def datamodule_from(checkpoint: dict[str, Any], data: str | None, arg: str = "--data"):
+    """The datamodule given by ``data`` (the value of the flag ``arg``: ``--data`` or ``--config``), else the one
+    saved in the checkpoint by LightningCLI."""
     from lightning.pytorch.cli import instantiate_module
 
     from ddt_lightning.data import PreferenceDataModule
 
     if data is not None:
-        section = _data_section(data)
+        section = _data_section(data, arg)
         settings = {"_class_path": section["class_path"], **(section.get("init_args") or {})}
     else:
         settings = dict(checkpoint.get("datamodule_hyper_parameters") or {})
@@ -113,7 +120,8 @@ def main(argv: list[str]) -> int:
     # an image's maps are per pixel and ignore the two features, whose indices its pixel count bounds all the same.
     if reward_net.input_dim >= 2:
         require_map_features(args.map_features, reward_net.input_dim, "--map-features")
-    datamodule = datamodule_from(checkpoint, args.config or args.data)
+    datamodule = (datamodule_from(checkpoint, args.config, "--config") if args.config is not None
+                  else datamodule_from(checkpoint, args.data))
     out = Path(args.out)
     diagnostics = write_diagnostics(reward_net, datamodule, out, tuple(args.map_features))
     if diagnostics.rules:

@@ -213,6 +213,21 @@ def test_the_callbacks_map_features_are_checked_on_the_states(tmp_path, tiny_car
         write_diagnostics(SoftDecisionTree(2, depth=1), tiny_cartpole.data(), tmp_path, (0, 2))
 
 
+def test_explain_names_config_for_a_missing_or_dataless_config(tmp_path, tiny_cartpole):
+    fake_fit_checkpoint(tmp_path / "x.ckpt", tiny_cartpole.settings, tmp_path / "cache")
+    explain = ["--ckpt", str(tmp_path / "x.ckpt"), "--out", str(tmp_path / "out"), "--no-log"]
+    missing = tmp_path / "nope.yaml"
+    with pytest.raises(ValueError, match=rf"^--config must be an existing config file \(YAML\) but got "
+                                         rf"{re.escape(repr(str(missing)))}\.$"):
+        explain_main([*explain, "--config", str(missing)])
+    dataless = tmp_path / "dataless.yaml"
+    dataless.write_text("model: {}\n")
+    with pytest.raises(ValueError, match=rf"^--config must be a run config with a data section \(class_path and "
+                                         rf"init_args\) but got {re.escape(repr(str(dataless)))}\.$"):
+        explain_main([*explain, "--config", str(dataless)])
+    assert not (tmp_path / "out").exists() and not (tmp_path / "cache").exists()
+
+
 def test_explain_refuses_a_missing_checkpoint(tmp_path):
     with pytest.raises(ValueError, match=r"--ckpt must be an existing checkpoint file but got 'nope.ckpt'\."):
         explain_main(["--ckpt", "nope.ckpt"])

@@ -11,7 +11,7 @@ from typing import Any
 import yaml
 
 from ddt_lightning.checkpoints import load_checkpoint, reward_net_from_checkpoint
-from ddt_lightning.checks import require
+from ddt_lightning.checks import ConfigError, require
 from ddt_lightning.config_files import read_yaml, use_tracking_flag
 
 
@@ -41,12 +41,26 @@ def datamodule_from(checkpoint: dict[str, Any], data: str | None, arg: str = "--
     if data is not None:
         section = _data_section(data, arg)
         settings = {"_class_path": section["class_path"], **(section.get("init_args") or {})}
+        source = "a run config whose data class_path" if arg == "--config" else "a data section whose class_path"
     else:
         settings = dict(checkpoint.get("datamodule_hyper_parameters") or {})
         require("_class_path" in settings, "the checkpoint", "saved by `ddt-lightning fit` (datamodule settings "
                 "with _class_path), or pass --config/--data", sorted(settings))
+        arg, source = "the checkpoint", "a checkpoint whose saved data class_path"
     settings.pop("_instantiator", None)
-    return instantiate_module(PreferenceDataModule, settings)
+    try:
+        return instantiate_module(PreferenceDataModule, settings)
+    except argparse.ArgumentError as error:
+        # jsonargparse raises this while it resolves the class path, before any data module code runs, with a page
+        # about union types; the innermost cause (the failed import or lookup) is the line that says what is wrong.
+        cause: BaseException = error
+        seen = {id(error)}
+        while (inner := cause.__cause__ or cause.__context__) is not None and id(inner) not in seen:
+            cause = inner
+            seen.add(id(cause))
+        reason = (str(cause).strip().splitlines() or [type(cause).__name__])[0]
+        raise ConfigError(f"{arg} must be {source} names an importable PreferenceDataModule subclass but got "
+                          f"{settings['_class_path']!r} ({reason}).") from None
 
 
 def run_id_of(checkpoint_path: Path) -> str | None:

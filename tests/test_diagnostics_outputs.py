@@ -16,6 +16,7 @@ from ddt_lightning.data.pairs import sample_preference_pairs
 from ddt_lightning.data.trajectories import PreferencePairs, TrajectorySet
 from ddt_lightning.diagnostics.outputs import write_diagnostics
 from ddt_lightning.diagnostics.rules import load_tree_json
+from ddt_lightning.explain import datamodule_from
 from ddt_lightning.explain import main as explain_main
 from ddt_lightning.explain import run_id_of
 from ddt_lightning.module import DDTRewardModel
@@ -226,6 +227,25 @@ def test_explain_names_config_for_a_missing_or_dataless_config(tmp_path, tiny_ca
                                          rf"init_args\) but got {re.escape(repr(str(dataless)))}\.$"):
         explain_main([*explain, "--config", str(dataless)])
     assert not (tmp_path / "out").exists() and not (tmp_path / "cache").exists()
+
+
+def test_explain_refuses_a_data_class_path_it_cannot_import_in_one_line(tmp_path, tiny_cartpole):
+    fake_fit_checkpoint(tmp_path / "x.ckpt", tiny_cartpole.settings, tmp_path / "cache")
+    explain = ["--ckpt", str(tmp_path / "x.ckpt"), "--out", str(tmp_path / "out"), "--no-log"]
+    reason = r"\(module 'ddt_lightning.data' has no attribute 'NoSuch'\)\.$"
+    with pytest.raises(ValueError, match=r"^--data must be a data section whose class_path names an importable "
+                                         r"PreferenceDataModule subclass but got 'ddt_lightning.data.NoSuch' " + reason):
+        explain_main([*explain, "--data", "{class_path: ddt_lightning.data.NoSuch}"])
+    config = tmp_path / "config.yaml"
+    config.write_text("data: {class_path: ddt_lightning.data.NoSuch}\n")
+    with pytest.raises(ValueError, match=r"^--config must be a run config whose data class_path names an importable "
+                                         r"PreferenceDataModule subclass but got 'ddt_lightning.data.NoSuch' " + reason):
+        explain_main([*explain, "--config", str(config)])
+    assert not (tmp_path / "out").exists() and not (tmp_path / "cache").exists()
+
+
+def test_explain_builds_a_users_own_importable_data_module():
+    assert isinstance(datamodule_from({}, f"{{class_path: {__name__}.UnknownTruth}}"), UnknownTruth)
 
 
 def test_explain_refuses_a_missing_checkpoint(tmp_path):

@@ -13,6 +13,11 @@ from ddt_lightning.reward_nets import RewardNet, build_reward_net, reward_net_co
 
 #: Where a DDTRewardModel's state dict keeps its network's weights (the module attribute ``reward_net``).
 STATE_PREFIX = "reward_net."
+#: How a zip archive starts: every checkpoint torch.save has written since torch 1.6 is one.
+ZIP_START = b"PK\x03\x04"
+#: torch's legacy format (``_use_new_zipfile_serialization=False``) is a pickle (``\x80``, its protocol) whose first
+#: object is this magic number: the LONG1 opcode and its bytes, without the STOP after them.
+LEGACY_MAGIC = pickle.dumps(torch.serialization.MAGIC_NUMBER, protocol=2)[2:-1]
 
 
 def load_checkpoint(path: str | Path, arg: str = "ckpt_path") -> dict[str, Any]:
@@ -24,7 +29,12 @@ def load_checkpoint(path: str | Path, arg: str = "ckpt_path") -> dict[str, Any]:
     path = Path(path)
     require(path.is_file(), arg, "an existing checkpoint file", str(path))
     try:
-        checkpoint = torch.load(path, weights_only=True, map_location="cpu")
+        with path.open("rb") as file:
+            start = file.read(32)
+        # Another kind of file (a text or YAML file, say) would reach torch's unpickler, which reports it as an
+        # unsupported opcode (or a KeyError) with advice to load it with weights_only=False.
+        from_torch_save = start.startswith(ZIP_START) or (start.startswith(b"\x80") and LEGACY_MAGIC in start)
+        checkpoint = torch.load(path, weights_only=True, map_location="cpu") if from_torch_save else None
     except pickle.UnpicklingError as error:
         lines = [line.strip() for line in str(error).splitlines() if line.strip()]
         # torch names the blocked GLOBAL on a line of its own; that is the useful part.
@@ -36,6 +46,9 @@ def load_checkpoint(path: str | Path, arg: str = "ckpt_path") -> dict[str, Any]:
     except (RuntimeError, EOFError, OSError, ValueError) as error:
         first_line = str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__
         raise ConfigError(f"{arg} must be a readable checkpoint file but got {str(path)!r} ({first_line}).") from None
+    if not from_torch_save:  # raised here: ConfigError is a ValueError, which the handler above would rewrap
+        reason = "it is empty" if not start else "it is neither a zip archive nor a legacy torch pickle"
+        raise ConfigError(f"{arg} must be a checkpoint file written by torch.save but got {str(path)!r} ({reason}).")
     require(isinstance(checkpoint, dict) and "state_dict" in checkpoint, arg,
             "a Lightning checkpoint (a dict with a 'state_dict')", str(path))
     return checkpoint

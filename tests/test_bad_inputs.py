@@ -13,7 +13,7 @@ import pytest
 import torch
 import yaml
 
-from conftest import CARTPOLE, tiny_cli_args
+from conftest import CARTPOLE, REPO, tiny_cli_args
 from ddt_lightning.entry import main
 
 # The parametrize table below is read at collection time, so it takes the tiny setup from conftest by name.
@@ -41,6 +41,7 @@ def write_files(folder: Path) -> None:
     torch.save({"state_dict": {"w": torch.ones(1)}}, folder / "good.ckpt")
     (folder / "corrupt.ckpt").write_bytes((folder / "good.ckpt").read_bytes()[:80])
     torch.save({"state_dict": {}, "code": Exploit()}, folder / "pickled.ckpt")
+    (folder / "notes.txt").write_text("hello: not a checkpoint\n")
     torch.save({"state_dict": {"encoder.weight": torch.ones(3, 3)}, "pytorch-lightning_version": "1.0.0",
                 "hyper_parameters": {"hidden_size": 7}}, folder / "other_model.ckpt")
     # The first release kept the tree's settings as the model's own hyperparameters, its weights under tree.*.
@@ -138,6 +139,13 @@ CASES = [
      "but got 'first_release.ckpt'."),
     ("explain-missing", ["explain", "--ckpt", "missing.ckpt", "--no-log"],
      "--ckpt must be an existing checkpoint file but got 'missing.ckpt'."),
+    ("explain-not-a-checkpoint", ["explain", "--ckpt", "notes.txt", "--no-log"],
+     "error: --ckpt must be a checkpoint file written by torch.save but got 'notes.txt' (it is neither a zip archive "
+     "nor a legacy torch pickle)."),
+    ("policy-not-a-checkpoint", ["policy", "--config", str(REPO / "configs/policy_cartpole.yaml"), "--reward-ckpt",
+                                 "notes.txt"],
+     "error: --reward-ckpt must be a checkpoint file written by torch.save but got 'notes.txt' (it is neither a zip "
+     "archive nor a legacy torch pickle)."),
     # The sweep file.
     ("sweep-key-not-in-config", ["sweep", "--config", "sweep_typo.yaml"],
      "search_space key 'model.dpeth' must be a key of the base config"),

@@ -1,6 +1,7 @@
 """Interrupted fits: resume into the same MLflow run with the same results; Ctrl-C marks the run KILLED."""
 
 import os
+import pickle
 import signal
 import subprocess
 import sys
@@ -124,3 +125,22 @@ def test_corrupted_and_foreign_checkpoints_are_refused(tmp_path):
         load_checkpoint(foreign)
     with pytest.raises(ConfigError, match=r"^ckpt_path must be an existing checkpoint file but got"):
         load_checkpoint(tmp_path / "missing.ckpt")
+
+
+@pytest.mark.parametrize(("content", "reason"), [
+    (b"hello: a text file\n", "it is neither a zip archive nor a legacy torch pickle"),
+    (b"", "it is empty"),
+    (pickle.dumps({"state_dict": {}}, protocol=4), "it is neither a zip archive nor a legacy torch pickle"),
+])
+def test_a_file_torch_save_did_not_write_is_refused_in_one_plain_line(tmp_path, content, reason):
+    path = tmp_path / "notes.txt"
+    path.write_bytes(content)
+    with pytest.raises(ConfigError) as error:
+        load_checkpoint(path, arg="--ckpt")
+    assert str(error.value) == f"--ckpt must be a checkpoint file written by torch.save but got {str(path)!r} ({reason})."
+
+
+def test_a_legacy_torch_save_file_still_loads(tmp_path):
+    path = tmp_path / "legacy.ckpt"
+    torch.save({"state_dict": {"w": torch.ones(2)}}, path, _use_new_zipfile_serialization=False)
+    assert torch.equal(load_checkpoint(path)["state_dict"]["w"], torch.ones(2))

@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import math
+import os
 from collections.abc import Iterable
+from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:  # torch is imported only where a tensor is checked, so a config error answers fast
@@ -58,6 +60,24 @@ def require_choice(value: Any, arg: str, choices: Iterable[str]) -> None:
     """Require ``value`` to be one of ``choices``."""
     choices = tuple(choices)
     require(value in choices, arg, f"one of {{{', '.join(repr(c) for c in choices)}}}", value)
+
+
+def require_writable_folder(path: str | Path, arg: str) -> Path:
+    """Create the folder ``path`` (and its parents) when missing, and require that files can be written in it.
+
+    Made, not only looked at: whether a path can be made depends on its file system (``/proc`` refuses even root).
+    """
+    rule = "a folder that can be created and written in"
+    require(isinstance(path, (str, Path)) and str(path) != "", arg, rule, path)
+    folder = Path(path)
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError as error:
+        reason = error.strerror or type(error).__name__
+        raise ConfigError(f"{arg} must be {rule} but got {str(path)!r} ({reason}).") from None
+    if not os.access(folder, os.W_OK | os.X_OK):
+        raise ConfigError(f"{arg} must be {rule} but got {str(path)!r} (no write permission).")
+    return folder
 
 
 def require_finite(tensor: torch.Tensor, arg: str) -> None:

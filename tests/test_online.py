@@ -304,6 +304,19 @@ def test_a_bad_input_is_one_line_and_exit_2(flags, changes, message, tmp_path, c
     assert len(err.splitlines()) == 1 and err.startswith("error: ") and message in err
 
 
+def test_an_out_dir_that_cannot_be_made_fails_before_the_parent_run_is_created(tmp_path, capsys):
+    (tmp_path / "taken").write_text("a file, not a folder")
+    config = tiny_online_config(tmp_path)
+    assert main(["--config", str(config), "--out-dir", str(tmp_path / "taken/online")]) == 2
+    assert capsys.readouterr().err == (f"error: --out-dir must be a folder that can be created and written in but got "
+                                       f"{str(tmp_path / 'taken/online')!r} (Not a directory).\n")
+    config = tiny_online_config(tmp_path, out_dir=str(tmp_path / "taken"))
+    assert main(["--config", str(config)]) == 2
+    assert capsys.readouterr().err == (f"error: out_dir must be a folder that can be created and written in but got "
+                                       f"{str(tmp_path / 'taken')!r} (File exists).\n")
+    assert not (tmp_path / "mlflow.db").exists()  # no store opened, so no parent run left RUNNING
+
+
 def test_the_ensemble_mean_reward_is_the_bootstrap_members_mean_plus_alpha_std():
     from ddt_lightning.online.policy import EnsembleMeanReward
 

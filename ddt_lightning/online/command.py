@@ -12,7 +12,7 @@ import sys
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from ddt_lightning.checks import ConfigError
+from ddt_lightning.checks import ConfigError, require_writable_folder
 from ddt_lightning.config_files import use_tracking_flag
 
 if TYPE_CHECKING:
@@ -51,6 +51,10 @@ def main(argv: list[str]) -> int:
     use_tracking_flag(args.tracking_uri)
     try:
         config = load_config(args)
+        if args.resume is None:
+            # The round folder goes under it once the parent run exists: a folder that cannot be made must fail
+            # here, not after the run is created (which it would leave RUNNING).
+            require_writable_folder(config.out_dir, "--out-dir" if args.out_dir is not None else "out_dir")
         from ddt_lightning.policy.console import policy_console
 
         with policy_console(args.verbose):

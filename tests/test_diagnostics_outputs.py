@@ -2,6 +2,7 @@
 
 import json
 import os
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -15,6 +16,7 @@ from ddt_lightning.data.pairs import sample_preference_pairs
 from ddt_lightning.data.trajectories import PreferencePairs, TrajectorySet
 from ddt_lightning.diagnostics.outputs import write_diagnostics
 from ddt_lightning.diagnostics.rules import load_tree_json
+from ddt_lightning.explain import datamodule_from
 from ddt_lightning.explain import main as explain_main
 from ddt_lightning.explain import run_id_of
 from ddt_lightning.module import DDTRewardModel
@@ -193,6 +195,57 @@ def test_explain_takes_the_data_from_a_config(tmp_path, tiny_cartpole):
     assert explain_main(["--ckpt", str(tmp_path / "x.ckpt"), "--config", str(config), "--out", str(tmp_path / "o"),
                          "--no-log"]) == 0
     assert (tmp_path / "from_config").is_dir() and not (tmp_path / "unused").exists()
+
+
+@pytest.mark.parametrize("features", [["0", "7"], ["-1", "0"], ["1", "1"]])
+def test_explain_refuses_map_features_the_input_lacks_before_any_work(tmp_path, tiny_cartpole, features):
+    fake_fit_checkpoint(tmp_path / "x.ckpt", tiny_cartpole.settings, tmp_path / "cache")
+    given = f"[{features[0]}, {features[1]}]"
+    with pytest.raises(ValueError, match=rf"^--map-features must be two different feature indices in \[0, 2\) but "
+                                         rf"got {re.escape(given)}\.$"):
+        explain_main(["--ckpt", str(tmp_path / "x.ckpt"), "--out", str(tmp_path / "out"), "--no-log",
+                      "--map-features", *features])
+    assert not (tmp_path / "out").exists() and not (tmp_path / "cache").exists()
+
+
+def test_the_callbacks_map_features_are_checked_on_the_states(tmp_path, tiny_cartpole):
+    with pytest.raises(ValueError, match=r"^map_features must be two different feature indices in \[0, 2\) but got "
+                                         r"\[0, 2\]\.$"):
+        write_diagnostics(SoftDecisionTree(2, depth=1), tiny_cartpole.data(), tmp_path, (0, 2))
+
+
+def test_explain_names_config_for_a_missing_or_dataless_config(tmp_path, tiny_cartpole):
+    fake_fit_checkpoint(tmp_path / "x.ckpt", tiny_cartpole.settings, tmp_path / "cache")
+    explain = ["--ckpt", str(tmp_path / "x.ckpt"), "--out", str(tmp_path / "out"), "--no-log"]
+    missing = tmp_path / "nope.yaml"
+    with pytest.raises(ValueError, match=rf"^--config must be an existing config file \(YAML\) but got "
+                                         rf"{re.escape(repr(str(missing)))}\.$"):
+        explain_main([*explain, "--config", str(missing)])
+    dataless = tmp_path / "dataless.yaml"
+    dataless.write_text("model: {}\n")
+    with pytest.raises(ValueError, match=rf"^--config must be a run config with a data section \(class_path and "
+                                         rf"init_args\) but got {re.escape(repr(str(dataless)))}\.$"):
+        explain_main([*explain, "--config", str(dataless)])
+    assert not (tmp_path / "out").exists() and not (tmp_path / "cache").exists()
+
+
+def test_explain_refuses_a_data_class_path_it_cannot_import_in_one_line(tmp_path, tiny_cartpole):
+    fake_fit_checkpoint(tmp_path / "x.ckpt", tiny_cartpole.settings, tmp_path / "cache")
+    explain = ["--ckpt", str(tmp_path / "x.ckpt"), "--out", str(tmp_path / "out"), "--no-log"]
+    reason = r"\(module 'ddt_lightning.data' has no attribute 'NoSuch'\)\.$"
+    with pytest.raises(ValueError, match=r"^--data must be a data section whose class_path names an importable "
+                                         r"PreferenceDataModule subclass but got 'ddt_lightning.data.NoSuch' " + reason):
+        explain_main([*explain, "--data", "{class_path: ddt_lightning.data.NoSuch}"])
+    config = tmp_path / "config.yaml"
+    config.write_text("data: {class_path: ddt_lightning.data.NoSuch}\n")
+    with pytest.raises(ValueError, match=r"^--config must be a run config whose data class_path names an importable "
+                                         r"PreferenceDataModule subclass but got 'ddt_lightning.data.NoSuch' " + reason):
+        explain_main([*explain, "--config", str(config)])
+    assert not (tmp_path / "out").exists() and not (tmp_path / "cache").exists()
+
+
+def test_explain_builds_a_users_own_importable_data_module():
+    assert isinstance(datamodule_from({}, f"{{class_path: {__name__}.UnknownTruth}}"), UnknownTruth)
 
 
 def test_explain_refuses_a_missing_checkpoint(tmp_path):

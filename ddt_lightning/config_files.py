@@ -3,7 +3,9 @@ plug-in config, and the tracking section. Importing it imports neither torch nor
 
 from __future__ import annotations
 
+import contextlib
 import os
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -42,12 +44,22 @@ def tracking_settings(section: Any, uri: str | None, experiment: str | None) -> 
     return TrackingSettings(uri=uri or section.get("uri"), experiment=experiment or section.get("experiment"))
 
 
-def use_tracking_flag(flag: str | None) -> None:
-    """Make a command's ``--tracking-uri`` win over ``MLFLOW_TRACKING_URI``, here and in the processes it starts."""
+@contextlib.contextmanager
+def use_tracking_flag(flag: str | None) -> Iterator[None]:
+    """Within the block, a command's ``--tracking-uri`` wins over ``MLFLOW_TRACKING_URI``, here and in the processes
+    it starts; the variable is put back after it."""
     # Every lookup of the store (the commands', Lightning's logger's, the policy workers') reads the variable first,
     # so setting it is the one place the flag has to reach.
+    before = os.environ.get("MLFLOW_TRACKING_URI")
     if flag:
         os.environ["MLFLOW_TRACKING_URI"] = flag
+    try:
+        yield
+    finally:
+        if before is None:
+            os.environ.pop("MLFLOW_TRACKING_URI", None)
+        else:
+            os.environ["MLFLOW_TRACKING_URI"] = before
 
 
 

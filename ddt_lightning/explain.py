@@ -124,33 +124,33 @@ def main(argv: list[str]) -> int:
     started = time.perf_counter()
     path = Path(args.ckpt)
     checkpoint = load_checkpoint(path, arg="--ckpt")
-    use_tracking_flag(args.tracking_uri)
-    target = None if args.no_log else run_to_log_to(args.run_id, path)
+    with use_tracking_flag(args.tracking_uri):
+        target = None if args.no_log else run_to_log_to(args.run_id, path)
 
-    from ddt_lightning.diagnostics.node_maps import require_map_features
-    from ddt_lightning.diagnostics.outputs import write_diagnostics
+        from ddt_lightning.diagnostics.node_maps import require_map_features
+        from ddt_lightning.diagnostics.outputs import write_diagnostics
 
-    reward_net = reward_net_from_checkpoint(checkpoint, path, arg="--ckpt")
-    # Checked on the network's input size, before the datamodule collects any data. A 1-feature input gets no maps;
-    # an image's maps are per pixel and ignore the two features, whose indices its pixel count bounds all the same.
-    if reward_net.input_dim >= 2:
-        require_map_features(args.map_features, reward_net.input_dim, "--map-features")
-    datamodule = (datamodule_from(checkpoint, args.config, "--config") if args.config is not None
-                  else datamodule_from(checkpoint, args.data))
-    out = Path(args.out)
-    diagnostics = write_diagnostics(reward_net, datamodule, out, tuple(args.map_features))
-    if diagnostics.rules:
-        print(diagnostics.rules)
-    for note in diagnostics.notes:
-        print(note)
-    for finding in diagnostics.report.get("feature_reliance", {}).get("findings", []):
-        print(f"- {finding}")
-    print("\n".join(f"{key} = {value:.4f}" for key, value in diagnostics.metrics.items()))
-    print(f"wrote {len(diagnostics.files)} files to {out}/: {', '.join(diagnostics.files)}")
-    if target is not None:
-        print(target if isinstance(target, str) else _log_to_run(*target, out, diagnostics))
-    print(f"explain took {time.perf_counter() - started:.1f} s")
-    return 0
+        reward_net = reward_net_from_checkpoint(checkpoint, path, arg="--ckpt")
+        # Checked on the network's input size, before the datamodule collects any data. A 1-feature input gets no maps;
+        # an image's maps are per pixel and ignore the two features, whose indices its pixel count bounds all the same.
+        if reward_net.input_dim >= 2:
+            require_map_features(args.map_features, reward_net.input_dim, "--map-features")
+        datamodule = (datamodule_from(checkpoint, args.config, "--config") if args.config is not None
+                      else datamodule_from(checkpoint, args.data))
+        out = Path(args.out)
+        diagnostics = write_diagnostics(reward_net, datamodule, out, tuple(args.map_features))
+        if diagnostics.rules:
+            print(diagnostics.rules)
+        for note in diagnostics.notes:
+            print(note)
+        for finding in diagnostics.report.get("feature_reliance", {}).get("findings", []):
+            print(f"- {finding}")
+        print("\n".join(f"{key} = {value:.4f}" for key, value in diagnostics.metrics.items()))
+        print(f"wrote {len(diagnostics.files)} files to {out}/: {', '.join(diagnostics.files)}")
+        if target is not None:
+            print(target if isinstance(target, str) else _log_to_run(*target, out, diagnostics))
+        print(f"explain took {time.perf_counter() - started:.1f} s")
+        return 0
 
 
 if __name__ == "__main__":

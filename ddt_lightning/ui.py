@@ -52,16 +52,16 @@ def main(argv: list[str]) -> int:
     from ddt_lightning.config_files import use_tracking_flag
     from ddt_lightning.tracking import check_tracking_server, resolve_tracking_uri
 
-    use_tracking_flag(args.tracking_uri)
-    tracking_uri = resolve_tracking_uri(None)
-    check_tracking_server(tracking_uri)
-    ui_url = f"http://{args.host}:{args.port}"
-    print(f"MLflow UI on {tracking_uri} at {ui_url}; each experiment's runs (model-training mode):")
-    print("\n".join(experiment_links(tracking_uri, ui_url)) or "(no experiments yet)", flush=True)
-    if args.links_only:
-        return 0
-    return serve([sys.executable, "-m", "mlflow", "ui", "--backend-store-uri", tracking_uri,
-                  "--host", args.host, "--port", str(args.port)])
+    with use_tracking_flag(args.tracking_uri):
+        tracking_uri = resolve_tracking_uri(None)
+        check_tracking_server(tracking_uri)
+        ui_url = f"http://{args.host}:{args.port}"
+        print(f"MLflow UI on {tracking_uri} at {ui_url}; each experiment's runs (model-training mode):")
+        print("\n".join(experiment_links(tracking_uri, ui_url)) or "(no experiments yet)", flush=True)
+        if args.links_only:
+            return 0
+        return serve([sys.executable, "-m", "mlflow", "ui", "--backend-store-uri", tracking_uri,
+                      "--host", args.host, "--port", str(args.port)])
 
 
 def serve(command: list[str]) -> int:

@@ -293,3 +293,18 @@ def test_fit_logs_the_diagnostics_and_explain_adds_to_the_same_run(in_tmp_path, 
     # The fit's callback described the best checkpoint, so explain on it reproduces the same report.
     explained = json.loads((in_tmp_path / "explained/alignment/report.json").read_text())
     assert explained == report
+
+
+def test_the_tracking_uri_flag_leaves_the_variable_as_it_found_it(monkeypatch):
+    from ddt_lightning.config_files import use_tracking_flag
+
+    monkeypatch.setenv("MLFLOW_TRACKING_URI", "sqlite:///environment.db")
+    with use_tracking_flag("sqlite:///flag.db"):
+        assert os.environ["MLFLOW_TRACKING_URI"] == "sqlite:///flag.db"  # what the command and its workers read
+    assert os.environ["MLFLOW_TRACKING_URI"] == "sqlite:///environment.db"
+    monkeypatch.delenv("MLFLOW_TRACKING_URI")
+    with use_tracking_flag(None):
+        assert "MLFLOW_TRACKING_URI" not in os.environ
+    with use_tracking_flag("sqlite:///flag.db"):
+        pass
+    assert "MLFLOW_TRACKING_URI" not in os.environ

@@ -61,16 +61,16 @@ def load_config(args: argparse.Namespace) -> DistillConfig:
 def main(argv: list[str]) -> int:
     """Run ``ddt-lightning distill``; a bad input is one ``error:`` line and exit status 2."""
     args = build_parser().parse_args(argv)
-    use_tracking_flag(args.tracking_uri)
-    try:
-        config = load_config(args)
-        from ddt_lightning.policy.console import policy_console
+    with use_tracking_flag(args.tracking_uri):
+        try:
+            config = load_config(args)
+            from ddt_lightning.policy.console import policy_console
 
-        with policy_console(args.verbose):
-            return run(config, args.teacher_ckpt)
-    except ConfigError as error:
-        print(f"error: {error}", file=sys.stderr)
-        return 2
+            with policy_console(args.verbose):
+                return run(config, args.teacher_ckpt)
+        except ConfigError as error:
+            print(f"error: {error}", file=sys.stderr)
+            return 2
 
 
 def experiment_name(configured: str | None, tracking_uri: str, teacher: LearnedReward) -> str:

@@ -77,12 +77,12 @@ def online_store(run_id: str, tracking_uri: str | None) -> tuple[str, dict[str, 
 def main(argv: list[str]) -> int:
     """Run ``ddt-lightning label``; a bad input is one ``error:`` line and exit status 2."""
     args = build_parser().parse_args(argv)
-    use_tracking_flag(args.tracking_uri)
-    try:
-        return run(args)
-    except ConfigError as error:
-        print(f"error: {error}", file=sys.stderr)
-        return 2
+    with use_tracking_flag(args.tracking_uri):
+        try:
+            return run(args)
+        except ConfigError as error:
+            print(f"error: {error}", file=sys.stderr)
+            return 2
 
 
 def run(args: argparse.Namespace) -> int:

@@ -49,20 +49,20 @@ def load_config(args: argparse.Namespace) -> OnlineConfig:
 def main(argv: list[str]) -> int:
     """Run ``ddt-lightning online``; a bad input is one ``error:`` line and exit status 2."""
     args = build_parser().parse_args(argv)
-    use_tracking_flag(args.tracking_uri)
-    try:
-        config = load_config(args)
-        if args.resume is None:
-            # The round folder goes under it once the parent run exists: a folder that cannot be made must fail
-            # here, not after the run is created (which it would leave RUNNING).
-            require_writable_folder(config.out_dir, "--out-dir" if args.out_dir is not None else "out_dir")
-        from ddt_lightning.policy.console import policy_console
+    with use_tracking_flag(args.tracking_uri):
+        try:
+            config = load_config(args)
+            if args.resume is None:
+                # The round folder goes under it once the parent run exists: a folder that cannot be made must fail
+                # here, not after the run is created (which it would leave RUNNING).
+                require_writable_folder(config.out_dir, "--out-dir" if args.out_dir is not None else "out_dir")
+            from ddt_lightning.policy.console import policy_console
 
-        with policy_console(args.verbose):
-            return run(config, args.resume)
-    except ConfigError as error:
-        print(f"error: {error}", file=sys.stderr)
-        return 2
+            with policy_console(args.verbose):
+                return run(config, args.resume)
+        except ConfigError as error:
+            print(f"error: {error}", file=sys.stderr)
+            return 2
 
 
 def run(config: OnlineConfig, resume: str | None) -> int:

@@ -25,8 +25,12 @@ def _data_section(text_or_path: str, arg: str = "--data") -> dict[str, Any]:
         rule = "a run config with a data section (class_path and init_args)"
     else:
         path = Path(text_or_path)
-        loaded = yaml.safe_load(path.read_text() if path.is_file() else text_or_path)
         rule = "a YAML file or string with class_path (and init_args)"
+        try:
+            loaded = yaml.safe_load(path.read_text() if path.is_file() else text_or_path)
+        except yaml.YAMLError as error:
+            first = str(error).strip().splitlines()[0]
+            raise ConfigError(f"--data must be {rule} but got {text_or_path!r} ({first}).") from None
     section = loaded.get("data", loaded) if isinstance(loaded, dict) else loaded
     require(isinstance(section, dict) and "class_path" in section, arg, rule, text_or_path)
     return section

@@ -160,6 +160,13 @@ def test_explain_on_a_saved_checkpoint_writes_every_file(tmp_path, capsys, tiny_
     assert torch.equal(load_tree_json(tmp_path / "out/tree.json").nodes.weight, model.reward_net.nodes.weight.detach())
 
 
+def test_explain_refuses_malformed_yaml_in_data_in_one_line(tmp_path, tiny_cartpole):
+    fake_fit_checkpoint(tmp_path / "x.ckpt", tiny_cartpole.settings, tmp_path / "cache")
+    with pytest.raises(ValueError, match=r"^--data must be a YAML file or string with class_path \(and init_args\) "
+                                         r"but got '\{class_path: ' \(while parsing a flow node\)\.$"):
+        explain_main(["--ckpt", str(tmp_path / "x.ckpt"), "--no-log", "--data", "{class_path: "])
+
+
 def test_explain_refuses_an_unknown_run_id_before_any_work(tmp_path, tiny_cartpole):
     fake_fit_checkpoint(tmp_path / "x.ckpt", tiny_cartpole.settings, tmp_path / "cache")
     store = f"sqlite:///{tmp_path}/mlflow.db"

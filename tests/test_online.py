@@ -204,6 +204,22 @@ def tiny_online_config(folder: Path, **changes) -> Path:
     return path
 
 
+def test_a_failure_once_the_parent_run_exists_ends_it_failed(tmp_path, monkeypatch):
+    from mlflow import MlflowClient
+
+    from ddt_lightning.online.loop import OnlineLoop
+
+    def broken_attach(self, parent, folder):
+        raise RuntimeError("attach failed")
+
+    monkeypatch.setattr(OnlineLoop, "attach", broken_attach)
+    with pytest.raises(RuntimeError, match="attach failed"):
+        main(["--config", str(tiny_online_config(tmp_path))])
+    client = MlflowClient(f"sqlite:///{tmp_path}/mlflow.db")
+    (parent,) = client.search_runs([client.get_experiment_by_name("online-test").experiment_id])
+    assert parent.info.status == "FAILED"
+
+
 def test_two_rounds_write_round_files_and_runs_and_resume_after_an_interrupt(tmp_path, capsys):
     StopInRoundOne.calls = 0
     config = tiny_online_config(tmp_path, labeller={"class_path": f"{__name__}.StopInRoundOne", "init_args": {}})

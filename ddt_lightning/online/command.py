@@ -87,11 +87,13 @@ def run(config: OnlineConfig, resume: str | None) -> int:
         parent = create_parent(tracking_uri, config.tracking.experiment or DEFAULT_EXPERIMENT, settings, params,
                                Path(config.path).read_text())
         folder = Path(config.out_dir) / parent.run_id
-        folder.mkdir(parents=True, exist_ok=True)
-        set_folder(parent, folder)
-    loop.attach(parent, folder)
 
     def rounds(interrupt: DeferredInterrupt) -> int:
+        # Everything after the parent run exists happens in here, so that a failure ends it FAILED, not RUNNING.
+        if resume is None:
+            folder.mkdir(parents=True, exist_ok=True)
+            set_folder(parent, folder)
+        loop.attach(parent, folder)
         progress = Progress(config.rounds, loop.finished_round() + 1, desc="online", unit="round")
         try:
             rows = loop.run(interrupt, lambda row: progress(round_line(row)))

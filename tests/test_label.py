@@ -19,6 +19,7 @@ import torch
 import yaml
 
 from conftest import REPO, tiny_data_settings
+from ddt_lightning.checks import ConfigError
 from ddt_lightning.data.npz import load_preferences_npz
 from ddt_lightning.label.command import build_parser, main, prepare_store
 from ddt_lightning.label.export import export_store, write_labels
@@ -200,6 +201,25 @@ def test_100_pairs_answered_through_the_api_export_exactly_what_the_synthetic_la
         for key in page.files:
             assert np.array_equal(page[key], reference[key]), key
         assert page["labels"].tolist() == synthetic
+
+
+def test_an_online_run_whose_store_is_missing_is_one_line_and_makes_no_file(tmp_path):
+    from mlflow.tracking import MlflowClient
+
+    from ddt_lightning.online.runs import SETTINGS_ARTIFACT
+
+    uri = f"sqlite:///{tmp_path}/mlflow.db"
+    client = MlflowClient(uri)
+    run_id = client.create_run(client.create_experiment("online-test")).info.run_id
+    missing = tmp_path / "labels" / "online.sqlite"
+    client.log_dict(run_id, {"labeller": {"class_path": "ddt_lightning.label.StoreLabeller",
+                                          "init_args": {"store": str(missing)}},
+                             "data": {"class_path": "ddt_lightning.data.GymPreferenceDataModule", "init_args": {}}},
+                    SETTINGS_ARTIFACT)
+    with pytest.raises(ConfigError, match=rf"^--store must be the label store of online run {run_id}, which its first "
+                                          rf"round writes but got '{missing}'\.$"):
+        prepare_store(build_parser().parse_args(["--online-run", run_id, "--tracking-uri", uri]))
+    assert not missing.parent.exists()
 
 
 def test_a_paused_online_round_waits_for_the_page_and_goes_on_once_answered(tmp_path):

@@ -118,11 +118,14 @@ def prepare_store(args: argparse.Namespace) -> tuple[Any, str]:
         data_config = read_data_config(args.config) if args.config else None
     from ddt_lightning.label.store import LabelStore
 
-    # Opening a store creates a missing one (and its folder); only --pairs fills a new one, so an export without
-    # them would leave an empty file behind.
+    # Opening a store creates a missing one (and its folder); only --pairs fills a new one, so anything else would
+    # leave an empty file behind.
     if args.export is not None and args.pairs is None:
         require(Path(store_path).is_file(), "--store", "an existing store to export", store_path)
-    elif data_config is None:
+    elif args.online_run is not None:
+        require(Path(store_path).is_file(), "--store", f"the label store of online run {args.online_run}, which "
+                "its first round writes", store_path)
+    elif args.pairs is None:
         require(Path(store_path).is_file(), "--store", "an existing store, or give --config and --pairs to make one",
                 store_path)
     try:

@@ -58,14 +58,30 @@ def datamodule_from(checkpoint: dict[str, Any], data: str | None, arg: str = "--
     except argparse.ArgumentError as error:
         # jsonargparse raises this while it resolves the class path, before any data module code runs, with a page
         # about union types; the innermost cause (the failed import or lookup) is the line that says what is wrong.
-        cause: BaseException = error
-        seen = {id(error)}
-        while (inner := cause.__cause__ or cause.__context__) is not None and id(inner) not in seen:
-            cause = inner
-            seen.add(id(cause))
-        reason = (str(cause).strip().splitlines() or [type(cause).__name__])[0]
         raise ConfigError(f"{arg} must be {source} names an importable PreferenceDataModule subclass but got "
-                          f"{settings['_class_path']!r} ({reason}).") from None
+                          f"{settings['_class_path']!r} ({_first_line(_innermost_cause(error))}).") from None
+    except ValueError as error:
+        # An init_args key the class does not take reaches its __init__ as a TypeError, which jsonargparse wraps in a
+        # ValueError about union types. Any other error (a ConfigError of the module's own, a bug) stays as it is.
+        cause = _innermost_cause(error)
+        if not (isinstance(cause, TypeError) and "__init__()" in str(cause)):
+            raise
+        given = sorted(key for key in settings if not key.startswith("_"))
+        raise ConfigError(f"{arg} must be init_args that {settings['_class_path']} takes but got {given} "
+                          f"({_first_line(cause)}).") from None
+
+
+def _innermost_cause(error: BaseException) -> BaseException:
+    """The last exception in ``error``'s chain of causes."""
+    cause, seen = error, {id(error)}
+    while (inner := cause.__cause__ or cause.__context__) is not None and id(inner) not in seen:
+        cause = inner
+        seen.add(id(cause))
+    return cause
+
+
+def _first_line(error: BaseException) -> str:
+    return (str(error).strip().splitlines() or [type(error).__name__])[0]
 
 
 def run_id_of(checkpoint_path: Path) -> str | None:

@@ -167,6 +167,15 @@ def test_explain_refuses_malformed_yaml_in_data_in_one_line(tmp_path, tiny_cartp
         explain_main(["--ckpt", str(tmp_path / "x.ckpt"), "--no-log", "--data", "{class_path: "])
 
 
+def test_explain_refuses_an_init_args_key_the_data_module_does_not_take(tmp_path, tiny_cartpole):
+    fake_fit_checkpoint(tmp_path / "x.ckpt", tiny_cartpole.settings, tmp_path / "cache")
+    data = "{class_path: ddt_lightning.data.GymPreferenceDataModule, init_args: {nope: 1}}"
+    with pytest.raises(ValueError, match=r"^--data must be init_args that ddt_lightning\.data\.GymPreferenceDataModule "
+                                         r"takes but got \['nope'\] \(GymPreferenceDataModule\.__init__\(\) got an "
+                                         r"unexpected keyword argument 'nope'\)\.$"):
+        explain_main(["--ckpt", str(tmp_path / "x.ckpt"), "--no-log", "--data", data])
+
+
 def test_explain_refuses_an_unknown_run_id_before_any_work(tmp_path, tiny_cartpole):
     fake_fit_checkpoint(tmp_path / "x.ckpt", tiny_cartpole.settings, tmp_path / "cache")
     store = f"sqlite:///{tmp_path}/mlflow.db"

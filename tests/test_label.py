@@ -222,6 +222,14 @@ def test_an_online_run_whose_store_is_missing_is_one_line_and_makes_no_file(tmp_
     assert not missing.parent.exists()
 
 
+def test_an_online_run_in_a_folder_store_is_one_line(monkeypatch):
+    monkeypatch.delenv("MLFLOW_ALLOW_FILE_STORE", raising=False)
+    monkeypatch.delenv("MLFLOW_TRACKING_URI", raising=False)
+    with pytest.raises(ConfigError, match=r"^tracking_uri must be a database or server store such as "
+                                          r"sqlite:///mlruns/mlflow\.db \(MLflow refuses a folder\) but got '/nope/x'\.$"):
+        prepare_store(build_parser().parse_args(["--online-run", "0123abcd", "--tracking-uri", "/nope/x"]))
+
+
 def test_a_paused_online_round_waits_for_the_page_and_goes_on_once_answered(tmp_path):
     from test_online import tiny_online_config
 

@@ -8,7 +8,7 @@ from typing import Any
 
 import torch
 
-from ddt_lightning.checks import ConfigError, require
+from ddt_lightning.checks import ConfigError, first_line, require
 from ddt_lightning.reward_nets import RewardNet, build_reward_net, reward_net_config
 
 #: Where a DDTRewardModel's state dict keeps its network's weights (the module attribute ``reward_net``).
@@ -38,14 +38,14 @@ def load_checkpoint(path: str | Path, arg: str = "ckpt_path") -> dict[str, Any]:
     except pickle.UnpicklingError as error:
         lines = [line.strip() for line in str(error).splitlines() if line.strip()]
         # torch names the blocked GLOBAL on a line of its own; that is the useful part.
-        first_line = next((line for line in lines if "GLOBAL" in line), lines[0] if lines else "")
+        blocked = next((line for line in lines if "GLOBAL" in line), lines[0] if lines else "")
         raise ConfigError(
             f"{arg} must be a checkpoint of tensors and plain containers (it is loaded with weights_only=True, "
-            f"so no code in it runs) but got {str(path)!r}: {first_line}"
+            f"so no code in it runs) but got {str(path)!r}: {blocked}"
         ) from None
     except (RuntimeError, EOFError, OSError, ValueError) as error:
-        first_line = str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__
-        raise ConfigError(f"{arg} must be a readable checkpoint file but got {str(path)!r} ({first_line}).") from None
+        raise ConfigError(f"{arg} must be a readable checkpoint file but got {str(path)!r} "
+                          f"({first_line(error)}).") from None
     if not from_torch_save:  # raised here: ConfigError is a ValueError, which the handler above would rewrap
         reason = "it is empty" if not start else "it is neither a zip archive nor a legacy torch pickle"
         raise ConfigError(f"{arg} must be a checkpoint file written by torch.save but got {str(path)!r} ({reason}).")

@@ -22,6 +22,12 @@ def require(condition: bool, arg: str, rule: str, value: Any) -> None:
         raise ConfigError(f"{arg} must be {rule} but got {value!r}.")
 
 
+def first_line(error: BaseException) -> str:
+    """The first line of an exception's message, or its type's name when the message is empty: the reason a one-line
+    ``ConfigError`` quotes."""
+    return (str(error).strip().splitlines() or [type(error).__name__])[0]
+
+
 def require_int_at_least(value: Any, arg: str, minimum: int) -> None:
     """Require an integer (not a bool) that is at least ``minimum``."""
     require(

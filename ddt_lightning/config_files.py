@@ -12,7 +12,7 @@ from typing import Any
 
 import yaml
 
-from ddt_lightning.checks import ConfigError, require, require_choice
+from ddt_lightning.checks import ConfigError, first_line, require, require_choice
 
 
 def read_yaml(path: str | Path) -> dict[str, Any]:
@@ -22,8 +22,8 @@ def read_yaml(path: str | Path) -> dict[str, Any]:
     try:
         loaded = yaml.safe_load(path.read_text())
     except yaml.YAMLError as error:
-        first = str(error).strip().splitlines()[0]
-        raise ConfigError(f"--config must be a readable YAML file but got {str(path)!r} ({first}).") from None
+        raise ConfigError(f"--config must be a readable YAML file but got {str(path)!r} ({first_line(error)}).") \
+            from None
     require(isinstance(loaded, dict), "--config", "a YAML mapping of settings", str(path))
     return loaded
 

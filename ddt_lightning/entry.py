@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import importlib
 import sys
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, NoReturn
 
@@ -138,11 +138,14 @@ def find_config_error(error: BaseException) -> ConfigError | None:
     # Imported here: checks imports torch, which only a subcommand that raised can have needed.
     from ddt_lightning.checks import ConfigError
 
+    return next((link for link in exception_chain(error) if isinstance(link, ConfigError)), None)
+
+
+def exception_chain(error: BaseException) -> Iterator[BaseException]:
+    """``error``, then what caused it (``__cause__``, else ``__context__``), and so on, each exception once."""
     seen: set[int] = set()
     current: BaseException | None = error
     while current is not None and id(current) not in seen:
-        if isinstance(current, ConfigError):
-            return current
+        yield current
         seen.add(id(current))
         current = current.__cause__ or current.__context__
-    return None

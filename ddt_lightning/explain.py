@@ -11,9 +11,9 @@ from typing import Any
 import yaml
 
 from ddt_lightning.checkpoints import load_checkpoint, reward_net_from_checkpoint
-from ddt_lightning.checks import ConfigError, require
+from ddt_lightning.checks import ConfigError, first_line, require
 from ddt_lightning.config_files import read_yaml, use_tracking_flag
-from ddt_lightning.entry import help_description
+from ddt_lightning.entry import exception_chain, help_description
 
 
 def _data_section(text_or_path: str, arg: str = "--data") -> dict[str, Any]:
@@ -29,8 +29,7 @@ def _data_section(text_or_path: str, arg: str = "--data") -> dict[str, Any]:
         try:
             loaded = yaml.safe_load(path.read_text() if path.is_file() else text_or_path)
         except yaml.YAMLError as error:
-            first = str(error).strip().splitlines()[0]
-            raise ConfigError(f"--data must be {rule} but got {text_or_path!r} ({first}).") from None
+            raise ConfigError(f"--data must be {rule} but got {text_or_path!r} ({first_line(error)}).") from None
     section = loaded.get("data", loaded) if isinstance(loaded, dict) else loaded
     require(isinstance(section, dict) and "class_path" in section, arg, rule, text_or_path)
     return section
@@ -59,7 +58,7 @@ def datamodule_from(checkpoint: dict[str, Any], data: str | None, arg: str = "--
         # jsonargparse raises this while it resolves the class path, before any data module code runs, with a page
         # about union types; the innermost cause (the failed import or lookup) is the line that says what is wrong.
         raise ConfigError(f"{arg} must be {source} names an importable PreferenceDataModule subclass but got "
-                          f"{settings['_class_path']!r} ({_first_line(_innermost_cause(error))}).") from None
+                          f"{settings['_class_path']!r} ({first_line(_innermost_cause(error))}).") from None
     except ValueError as error:
         # An init_args key the class does not take reaches its __init__ as a TypeError, which jsonargparse wraps in a
         # ValueError about union types. Any other error (a ConfigError of the module's own, a bug) stays as it is.
@@ -68,20 +67,13 @@ def datamodule_from(checkpoint: dict[str, Any], data: str | None, arg: str = "--
             raise
         given = sorted(key for key in settings if not key.startswith("_"))
         raise ConfigError(f"{arg} must be init_args that {settings['_class_path']} takes but got {given} "
-                          f"({_first_line(cause)}).") from None
+                          f"({first_line(cause)}).") from None
 
 
 def _innermost_cause(error: BaseException) -> BaseException:
     """The last exception in ``error``'s chain of causes."""
-    cause, seen = error, {id(error)}
-    while (inner := cause.__cause__ or cause.__context__) is not None and id(inner) not in seen:
-        cause = inner
-        seen.add(id(cause))
-    return cause
-
-
-def _first_line(error: BaseException) -> str:
-    return (str(error).strip().splitlines() or [type(error).__name__])[0]
+    *_, innermost = exception_chain(error)
+    return innermost
 
 
 def run_id_of(checkpoint_path: Path) -> str | None:

@@ -11,7 +11,7 @@ import argparse
 import sys
 from typing import TYPE_CHECKING
 
-from ddt_lightning.checks import ConfigError, require
+from ddt_lightning.checks import ConfigError, first_line, require
 from ddt_lightning.config_files import use_tracking_flag
 from ddt_lightning.entry import help_description
 
@@ -90,8 +90,8 @@ def check_ppo_arguments(config: PPOConfig, reward: LearnedReward) -> None:
     try:
         PPO(env=venv, **config.ppo_arguments())
     except (TypeError, ValueError, AssertionError, KeyError) as error:
-        first = str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__
-        raise ConfigError(f"ppo must be settings that SB3's PPO takes but got {config.ppo} ({first}).") from None
+        raise ConfigError(f"ppo must be settings that SB3's PPO takes but got {config.ppo} "
+                          f"({first_line(error)}).") from None
     finally:
         venv.close()
 

@@ -26,7 +26,7 @@ from optuna.storages import BaseStorage, RDBStorage, RetryHeartbeatStaleTrialCal
 from optuna.storages.journal import JournalFileBackend, JournalFileOpenLock, JournalStorage
 from optuna.trial import FrozenTrial, TrialState
 
-from ddt_lightning.checks import ConfigError
+from ddt_lightning.checks import ConfigError, first_line
 from ddt_lightning.sweep.config import StorageSettings
 
 JOURNAL_HEARTBEAT_ATTR = "ddt_sweep:heartbeat"
@@ -95,7 +95,7 @@ def open_storage(settings: StorageSettings, study_name: str) -> BaseStorage:
             grace_period=settings.grace_period, heartbeat_stale_trial_callback=retry,
         )
     except Exception as error:  # noqa: BLE001 - any driver's connection error becomes one line
-        reason = str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__
+        reason = first_line(error)
         raise ConfigError(
             f"--storage must be a reachable database URL but got {describe_url(url)!r} ({reason[:200]})."
         ) from None

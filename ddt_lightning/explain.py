@@ -86,8 +86,8 @@ def run_id_of(checkpoint_path: Path) -> str | None:
     return None
 
 
-def run_to_log_to(run_id_flag: str | None, checkpoint_path: Path) -> tuple[Any, str] | str:
-    """``(client, run id)`` of the run the diagnostics go to, or the line saying why they are not logged.
+def run_to_log_to(run_id_flag: str | None, checkpoint_path: Path) -> tuple[Any, Any] | str:
+    """``(client, run)`` of the run the diagnostics go to, or the line saying why they are not logged.
 
     Looked up before any work: an unreachable server or an unknown ``--run-id`` fails in one line at once. A run id
     read off the checkpoint path that the store does not hold is only a note (the checkpoint may have been copied).
@@ -103,20 +103,20 @@ def run_to_log_to(run_id_flag: str | None, checkpoint_path: Path) -> tuple[Any, 
     check_tracking_server(uri)
     client = MlflowClient(tracking_uri=uri)
     try:
-        client.get_run(run_id)
+        run = client.get_run(run_id)
     except Exception as error:  # noqa: BLE001 - any store error means we cannot log here
         require(run_id_flag is None, "--run-id", f"a run in the MLflow store {uri}", run_id_flag)
         return f"not logged to MLflow: run {run_id} not found ({type(error).__name__})"
-    return client, run_id
+    return client, run
 
 
-def _log_to_run(client: Any, run_id: str, out: Path, diagnostics) -> str:
+def _log_to_run(client: Any, run: Any, out: Path, diagnostics) -> str:
     from ddt_lightning.diagnostics.callback import log_diagnostics
     from ddt_lightning.tracking import ensure_experiment_kind
 
-    ensure_experiment_kind(client, client.get_run(run_id).info.experiment_id)
-    log_diagnostics(client, run_id, out, diagnostics)
-    return f"logged to MLflow run {run_id}"
+    ensure_experiment_kind(client, run.info.experiment_id)
+    log_diagnostics(client, run.info.run_id, out, diagnostics)
+    return f"logged to MLflow run {run.info.run_id}"
 
 
 def main(argv: list[str]) -> int:

@@ -20,14 +20,13 @@ def _format_value(value: object) -> str:
     return "" if value is None else str(value)
 
 
-def _front_rows(session: Session, trials: list[FrozenTrial], top: int) -> tuple[list[list[str]], list[int]]:
-    """With several objectives: the header and the top trials, the Pareto front (``*``) first; the front's numbers."""
+def _front_rows(session: Session, trials: list[FrozenTrial], top: int, keys: list[str],
+                labels: list[str]) -> tuple[list[list[str]], list[int]]:
+    """With several objectives: the header (the params' ``labels``) and the top trials, the Pareto front (``*``)
+    first; the front's numbers."""
     sweep = session.sweep
     front = sorted(trial.number for trial in session.study.best_trials)
-    keys = [param.key for param in sweep.space]
-    names = short_names(keys)
-    rows = [["trial", "state", "front", *(o.metric for o in sweep.objectives), "EPIC", *(names[k] for k in keys),
-             "run_id"]]
+    rows = [["trial", "state", "front", *(o.metric for o in sweep.objectives), "EPIC", *labels, "run_id"]]
     for trial in rank_front_first(trials, front, sweep.objectives)[:top]:
         values = trial.values or [None] * len(sweep.objectives)
         rows.append([
@@ -44,13 +43,14 @@ def summary_table(session: Session, top: int) -> str:
     sweep = session.sweep
     trials = session.study.get_trials(deepcopy=False)
     front: list[int] | None = None
+    keys = [param.key for param in sweep.space]
+    names = short_names(keys)
+    labels = [names[key] for key in keys]
     if sweep.objectives:
-        rows, front = _front_rows(session, trials, top)
+        rows, front = _front_rows(session, trials, top, keys, labels)
     else:
-        keys = [param.key for param in sweep.space]
-        names = short_names(keys)
         rows = [["trial", "state", sweep.objective.metric, sweep.objective.tie_break_metric or "tie-break",
-                 *(names[key] for key in keys), "run_id"]]
+                 *labels, "run_id"]]
         for trial in rank_trials(trials, sweep.objective)[:top]:
             tie = trial.user_attrs.get(TIE_BREAK_ATTR)
             rows.append([

@@ -208,10 +208,10 @@ def run_checkpoint(run_id: str, tracking_uri: str | None = None, which: str = "b
             f"(in {folder} or among its artifacts)", run_id)
     # One folder per run and checkpoint, reused by later loads, so repeated loads do not pile up copies; the copy
     # outlives this call because policy workers reload the reward from its path.
-    folder = Path(tempfile.gettempdir()) / f"ddt_lightning-reward-{run_id}-{which}"
-    folder.mkdir(exist_ok=True)
+    downloads = Path(tempfile.gettempdir()) / f"ddt_lightning-reward-{run_id}-{which}"
+    downloads.mkdir(exist_ok=True)
     with _no_download_bar():
-        return Path(client.download_artifacts(run_id, artifact, str(folder)))
+        return Path(client.download_artifacts(run_id, artifact, str(downloads)))
 
 
 @contextlib.contextmanager

@@ -334,6 +334,16 @@ def test_an_out_dir_that_cannot_be_made_fails_before_the_parent_run_is_created(t
     assert not (tmp_path / "mlflow.db").exists()  # no store opened, so no parent run left RUNNING
 
 
+def test_a_folder_store_fails_before_the_out_dir_is_made(tmp_path, capsys, monkeypatch):
+    monkeypatch.delenv("MLFLOW_ALLOW_FILE_STORE", raising=False)
+    config = tiny_online_config(tmp_path)
+    assert main(["--config", str(config), "--tracking-uri", str(tmp_path / "runs")]) == 2
+    err = capsys.readouterr().err
+    assert err == ("error: tracking_uri must be a database or server store such as sqlite:///mlruns/mlflow.db "
+                   f"(MLflow refuses a folder) but got {str(tmp_path / 'runs')!r}.\n")
+    assert not (tmp_path / "online").exists() and not (tmp_path / "runs").exists()
+
+
 def test_the_ensemble_mean_reward_is_the_bootstrap_members_mean_plus_alpha_std():
     from ddt_lightning.online.policy import EnsembleMeanReward
 

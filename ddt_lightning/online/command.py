@@ -52,6 +52,10 @@ def main(argv: list[str]) -> int:
     with use_tracking_flag(args.tracking_uri):
         try:
             config = load_config(args)
+            from ddt_lightning.tracking import check_tracking_server, resolve_tracking_uri
+
+            # Before the out dir is made, so that an unreachable store leaves no empty folder behind.
+            check_tracking_server(resolve_tracking_uri(config.tracking.uri))
             if args.resume is None:
                 # The round folder goes under it once the parent run exists: a folder that cannot be made must fail
                 # here, not after the run is created (which it would leave RUNNING).
@@ -72,10 +76,9 @@ def run(config: OnlineConfig, resume: str | None) -> int:
     from ddt_lightning.policy.console import Progress
     from ddt_lightning.policy.runs import close_run, run_under_parent
     from ddt_lightning.policy.sb3_outputs import retry_locked
-    from ddt_lightning.tracking import check_tracking_server, resolve_tracking_uri
+    from ddt_lightning.tracking import resolve_tracking_uri
 
     tracking_uri = resolve_tracking_uri(config.tracking.uri)
-    check_tracking_server(tracking_uri)
     loop = OnlineLoop(config)
     settings = json.loads(json.dumps(config.run_settings()))
     if resume is not None:

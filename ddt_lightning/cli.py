@@ -7,12 +7,14 @@ import sys
 from typing import Any, NoReturn
 
 from lightning.pytorch import Trainer
+from lightning.pytorch.accelerators import AcceleratorRegistry
+from lightning.pytorch.utilities.exceptions import MisconfigurationException
 from lightning.pytorch.callbacks import ProgressBar
 from lightning.pytorch.cli import LightningArgumentParser, LightningCLI
 
 from ddt_lightning import quiet
 from ddt_lightning.checkpoints import load_checkpoint, reward_net_config_of
-from ddt_lightning.checks import require
+from ddt_lightning.checks import ConfigError, first_line, require
 from ddt_lightning.data import PreferenceDataModule
 from ddt_lightning.entry import find_config_error, main  # noqa: F401  (the console entry point, also importable here)
 from ddt_lightning.interrupt import InterruptBetweenBatches
@@ -50,7 +52,17 @@ class DDTLightningCLI(LightningCLI):
         trainer_config = config["trainer"]
         if trainer_config.get("enable_progress_bar") is False and trainer_config.get("callbacks"):
             trainer_config["callbacks"] = [c for c in trainer_config["callbacks"] if not isinstance(c, ProgressBar)]
-        return super().instantiate_trainer(**kwargs)
+        if isinstance(trainer_config.get("accelerator"), str):
+            require_available_accelerator(trainer_config["accelerator"])
+        try:
+            return super().instantiate_trainer(**kwargs)
+        except ConfigError:
+            raise
+        except (MisconfigurationException, ValueError, TypeError) as error:
+            # The Trainer checks its flags (devices, strategy, num_nodes) as it is built and raises these with a
+            # message meant for the user, which a traceback would bury.
+            raise ConfigError(f"trainer settings must be ones Lightning can run here but got: {first_line(error)}") \
+                from None
 
     def _parse_ckpt_path(self) -> None:
         # Check the checkpoint with our safe loader first, so a bad file fails in one line; LightningCLI then
@@ -106,6 +118,16 @@ class DDTLightningCLI(LightningCLI):
         has_best = checkpoint is not None and getattr(checkpoint, "best_model_path", "")
         self.trainer.test(self.model, datamodule=self.datamodule, ckpt_path="best" if has_best else None,
                           weights_only=True, verbose=quiet.lightning_info_shown())
+
+
+def require_available_accelerator(name: str) -> None:
+    """Require ``trainer.accelerator`` to name an accelerator this machine has (Lightning's check is a traceback)."""
+    available = {name for name in AcceleratorRegistry.available_accelerators()
+                 if AcceleratorRegistry[name]["accelerator"].is_available()}
+    if available & {"cuda", "mps"}:
+        available.add("gpu")  # Lightning's alias for whichever of the two is present
+    choices = ["auto", *sorted(available)]
+    require(name in choices, "trainer.accelerator", f"one this machine has ({', '.join(choices)})", name)
 
 
 def cli_main(args: list[str] | None = None, trainer_defaults: dict | None = None) -> DDTLightningCLI:

@@ -92,6 +92,14 @@ CASES = [
     ("flag-unknown", fit("--model.nonexistent", "3"), "unrecognized arguments: --model.nonexistent 3"),
     ("flag-old-tree-key", fit("--model.depth", "3"), "unrecognized arguments: --model.depth 3"),
     ("flag-reward-net-class", fit("--model.reward_net.class_path", "torch.nn.Linear"), "torch.nn.Linear"),
+    ("flag-accelerator-absent", fit("--trainer.accelerator", "tpu"),
+     "error: trainer.accelerator must be one this machine has (auto, cpu"),
+    ("flag-strategy-unknown", fit("--trainer.strategy", "foo"),
+     "error: trainer settings must be ones Lightning can run here but got: You selected an invalid strategy name: "
+     "`strategy='foo'`."),
+    ("flag-num-nodes-zero", fit("--trainer.num_nodes", "0"), "error: trainer settings must be ones Lightning can run "
+                                                             "here but got: `num_nodes` must be a positive integer, "
+                                                             "but got 0."),
     ("flag-reward-values", fit(TREE + "reward_values", "[1.0]"),
      "reward_values must be a list of at least 2 numbers but got [1.0]."),
     # Config files: empty, unknown keys, wrong types, malformed YAML, missing keys, missing file.

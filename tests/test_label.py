@@ -173,6 +173,35 @@ def test_a_store_that_is_not_sqlite_is_one_line_and_left_as_it_was(tmp_path, cap
     assert sorted(p.name for p in tmp_path.iterdir()) == ["notes.txt"]
 
 
+def test_another_programs_sqlite_database_is_refused_and_gets_no_tables(tmp_path, capsys):
+    import sqlite3
+
+    path = tmp_path / "mlflow.db"
+    with sqlite3.connect(path) as connection:
+        connection.executescript("CREATE TABLE runs (id TEXT); CREATE TABLE experiments (id TEXT);")
+    assert main(["--store", str(path)]) == 2
+    assert capsys.readouterr().err == (f"error: --store must be a label store (SQLite) but got {str(path)!r} (a "
+                                       "database of other tables, experiments, runs).\n")
+    with sqlite3.connect(path) as connection:
+        tables = sorted(row[0] for row in connection.execute("SELECT name FROM sqlite_master WHERE type = 'table'"))
+    assert tables == ["experiments", "runs"]
+
+
+def test_an_online_config_whose_store_is_not_sqlite_is_one_line_before_any_round(tmp_path, capsys):
+    from test_online import tiny_online_config
+
+    from ddt_lightning.online.command import main as online_main
+
+    notes = tmp_path / "notes.txt"
+    notes.write_text("not a database\n")
+    config = tiny_online_config(tmp_path, labeller={"class_path": "ddt_lightning.label.StoreLabeller",
+                                                    "init_args": {"store": str(notes)}})
+    assert online_main(["--config", str(config)]) == 2
+    assert capsys.readouterr().err == (f"error: store must be a label store (SQLite) but got {str(notes)!r} (file is "
+                                       "not a database).\n")
+    assert not (tmp_path / "mlflow.db").exists()  # refused before the parent run is created
+
+
 def test_exporting_a_missing_store_is_refused_without_creating_it(tmp_path, capsys):
     path = tmp_path / "labels" / "missing.sqlite"
     assert main(["--store", str(path), "--export", str(tmp_path / "out.npz")]) == 2

@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import sqlite3
 import sys
 from pathlib import Path
 from typing import Any
@@ -117,7 +116,7 @@ def prepare_store(args: argparse.Namespace) -> tuple[Any, str]:
         require(args.store is not None, "--store", "given (or --online-run)", None)
         store_path = args.store
         data_config = read_data_config(args.config) if args.config else None
-    from ddt_lightning.label.store import LabelStore
+    from ddt_lightning.label.store import open_label_store
 
     # Opening a store creates a missing one (and its folder); only --pairs fills a new one, so anything else would
     # leave an empty file behind.
@@ -129,11 +128,7 @@ def prepare_store(args: argparse.Namespace) -> tuple[Any, str]:
     elif args.pairs is None:
         require(Path(store_path).is_file(), "--store", "an existing store, or give --config and --pairs to make one",
                 store_path)
-    try:
-        store = LabelStore(store_path)
-    except sqlite3.DatabaseError as error:
-        # Any other file (or a folder) fails at the store's first statement.
-        raise ConfigError(f"--store must be a label store (SQLite) but got {store_path!r} ({error}).") from None
+    store = open_label_store(store_path, "--store")
     if data_config is not None:
         store.set_meta("data_config", json.dumps(data_config))
         store.set_meta("config", str(config_path))

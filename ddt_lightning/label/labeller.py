@@ -4,12 +4,13 @@
 from __future__ import annotations
 
 import time
+from pathlib import Path
 
 import torch
 
 from ddt_lightning.checks import require_positive
 from ddt_lightning.data.trajectories import TrajectorySet
-from ddt_lightning.label.store import LabelStore
+from ddt_lightning.label.store import open_label_store
 from ddt_lightning.online.labellers import Labeller
 from ddt_lightning.online.queries import Queries
 
@@ -28,11 +29,13 @@ class StoreLabeller(Labeller):
 
     def __init__(self, store: str = "labels/online.sqlite", poll_seconds: float = 2.0) -> None:
         require_positive(poll_seconds, "poll_seconds")
+        if Path(store).exists():  # checked as the config is read, not rounds later; a missing one is made then
+            open_label_store(store, "store")
         self.store, self.poll_seconds = store, poll_seconds
 
     def label(self, trajectories: TrajectorySet, queries: Queries) -> torch.Tensor:
         """Put the pairs in the store (once), then wait until each has an answer; returns their labels."""
-        store = LabelStore(self.store)
+        store = open_label_store(self.store, "store")
         stored = {(pair.sides[0][:2], pair.sides[1][:2]): pair.id for pair in store.pairs()}
         keys = [((t0, s0), (t1, s1)) for (t0, t1), (s0, s1) in zip(queries.trajectory.tolist(),
                                                                    queries.start.tolist())]

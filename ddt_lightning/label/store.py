@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from ddt_lightning.checks import require
+from ddt_lightning.checks import ConfigError, require
 from ddt_lightning.data.npz import trajectory_arrays
 from ddt_lightning.data.trajectories import TrajectorySet
 
@@ -36,6 +36,17 @@ CREATE TABLE IF NOT EXISTS answers (
     pair INTEGER NOT NULL REFERENCES pairs(id), labeller TEXT NOT NULL, answer TEXT NOT NULL,
     label REAL, answered_at REAL NOT NULL, PRIMARY KEY (pair, labeller));
 """
+_TABLES = {"meta", "pairs", "answers"}
+
+
+def open_label_store(path: str | Path, arg: str) -> LabelStore:
+    """The :class:`LabelStore` at ``path``; a file that is not one (or a folder) is a one-line ``ConfigError``."""
+    try:
+        return LabelStore(path)
+    except (sqlite3.DatabaseError, OSError) as error:
+        # Any other file (or a folder) fails at the store's first statement; a file in the folder's place earlier.
+        reason = error.strerror if isinstance(error, OSError) and error.strerror else error
+        raise ConfigError(f"{arg} must be a label store (SQLite) but got {str(path)!r} ({reason}).") from None
 
 
 class AnswerError(ValueError):
@@ -97,6 +108,10 @@ class LabelStore:
         self.path.parent.mkdir(parents=True, exist_ok=True)
         with self._connect() as connection:
             connection.execute("PRAGMA journal_mode=WAL")
+            tables = {row[0] for row in connection.execute("SELECT name FROM sqlite_master WHERE type = 'table'")}
+            # Another program's database (an mlflow.db, say) must not get this store's tables added to it.
+            if tables and not _TABLES <= tables:
+                raise sqlite3.DatabaseError(f"a database of other tables, {', '.join(sorted(tables))}")
             connection.executescript(_SCHEMA)
         self._pool: TrajectorySet | None = None
 

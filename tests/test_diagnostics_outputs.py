@@ -230,6 +230,20 @@ def test_the_callbacks_map_features_are_checked_on_the_states(tmp_path, tiny_car
         write_diagnostics(SoftDecisionTree(2, depth=1), tiny_cartpole.data(), tmp_path, (0, 2))
 
 
+def test_the_fit_callbacks_map_features_are_checked_before_the_first_step(tmp_path, tiny_cartpole):
+    import lightning.pytorch as pl
+
+    from ddt_lightning.diagnostics.callback import WriteDiagnostics
+
+    trainer = pl.Trainer(max_epochs=1, accelerator="cpu", logger=False, enable_checkpointing=False,
+                         enable_progress_bar=False, enable_model_summary=False, default_root_dir=tmp_path,
+                         callbacks=[WriteDiagnostics(map_features=(0, 2))])
+    with pytest.raises(ValueError, match=r"^map_features must be two different feature indices in \[0, 2\) but got "
+                                         r"\[0, 2\]\.$"):
+        trainer.fit(DDTRewardModel(SoftDecisionTree(2, depth=1)), datamodule=tiny_cartpole.data())
+    assert trainer.global_step == 0
+
+
 def test_explain_names_config_for_a_missing_or_dataless_config(tmp_path, tiny_cartpole):
     fake_fit_checkpoint(tmp_path / "x.ckpt", tiny_cartpole.settings, tmp_path / "cache")
     explain = ["--ckpt", str(tmp_path / "x.ckpt"), "--out", str(tmp_path / "out"), "--no-log"]

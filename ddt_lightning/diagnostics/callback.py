@@ -12,6 +12,7 @@ from lightning.pytorch.loggers import MLFlowLogger
 from mlflow.tracking import MlflowClient
 
 from ddt_lightning.checkpoints import load_checkpoint, reward_net_from_checkpoint
+from ddt_lightning.diagnostics.node_maps import require_map_features
 from ddt_lightning.diagnostics.outputs import Diagnostics, write_diagnostics
 from ddt_lightning.reward_nets import RewardNet
 
@@ -52,6 +53,12 @@ class WriteDiagnostics(pl.Callback):
         self.out_dir = out_dir
         self.map_features = tuple(map_features)
         self.diagnostics: Diagnostics | None = None
+
+    def setup(self, trainer: pl.Trainer, pl_module: pl.LightningModule, stage: str) -> None:
+        """Check ``map_features`` against the data's feature count before training rather than after it."""
+        input_dim = getattr(trainer.datamodule, "input_dim", None)
+        if stage == "fit" and isinstance(input_dim, int):
+            require_map_features(self.map_features, input_dim)
 
     def on_fit_end(self, trainer: pl.Trainer, pl_module: pl.LightningModule) -> None:
         """Write and log the diagnostics once, on the main process."""

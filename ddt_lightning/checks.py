@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import functools
 import math
 import os
-from collections.abc import Iterable
+import sys
+from collections.abc import Callable, Iterable
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -14,6 +16,20 @@ if TYPE_CHECKING:  # torch is imported only where a tensor is checked, so a conf
 
 class ConfigError(ValueError):
     """A user's setting or input file is invalid; the CLI prints its one-line message and exits non-zero."""
+
+
+def exit_2_on_config_error(command: Callable[[list[str]], int]) -> Callable[[list[str]], int]:
+    """Wrap a command's ``main(argv)``: a :class:`ConfigError` prints one ``error:`` line on stderr and returns 2."""
+
+    @functools.wraps(command)
+    def main(argv: list[str]) -> int:
+        try:
+            return command(argv)
+        except ConfigError as error:
+            print(f"error: {error}", file=sys.stderr)
+            return 2
+
+    return main
 
 
 def require(condition: bool, arg: str, rule: str, value: Any) -> None:

@@ -16,7 +16,7 @@ from mlflow.tracking import MlflowClient
 
 from conftest import CARTPOLE, REPO, tiny_cli_args
 from ddt_lightning.policy.command import main
-from ddt_lightning.policy.runs import close_run, create_child, Parent
+from ddt_lightning.policy.runs import Parent, create_child
 
 POLICY_CARTPOLE = REPO / "configs" / "policy_cartpole.yaml"
 # Short episodes, so that a few rollouts of 8 envs x 32 steps end episodes (and log the learning curve).

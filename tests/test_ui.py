@@ -1,6 +1,5 @@
 """``ddt-lightning ui``: the links it prints open each experiment's runs table in model-training mode."""
 
-import os
 import signal
 import socket
 import subprocess

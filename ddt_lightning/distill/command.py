@@ -8,11 +8,10 @@ any run exists.
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from ddt_lightning.checks import ConfigError, require
+from ddt_lightning.checks import exit_2_on_config_error, require
 from ddt_lightning.config_files import use_tracking_flag
 from ddt_lightning.entry import help_description
 
@@ -58,19 +57,16 @@ def load_config(args: argparse.Namespace) -> DistillConfig:
                                tracking_uri=args.tracking_uri, experiment=args.experiment)
 
 
+@exit_2_on_config_error
 def main(argv: list[str]) -> int:
     """Run ``ddt-lightning distill``; a bad input is one ``error:`` line and exit status 2."""
     args = build_parser().parse_args(argv)
     with use_tracking_flag(args.tracking_uri):
-        try:
-            config = load_config(args)
-            from ddt_lightning.policy.console import policy_console
+        config = load_config(args)
+        from ddt_lightning.policy.console import policy_console
 
-            with policy_console(args.verbose):
-                return run(config, args.teacher_ckpt)
-        except ConfigError as error:
-            print(f"error: {error}", file=sys.stderr)
-            return 2
+        with policy_console(args.verbose):
+            return run(config, args.teacher_ckpt)
 
 
 def experiment_name(configured: str | None, tracking_uri: str, teacher: LearnedReward) -> str:

@@ -8,11 +8,10 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 from pathlib import Path
 from typing import Any
 
-from ddt_lightning.checks import ConfigError, require
+from ddt_lightning.checks import ConfigError, exit_2_on_config_error, require
 from ddt_lightning.config_files import use_tracking_flag
 from ddt_lightning.entry import help_description
 
@@ -74,15 +73,12 @@ def online_store(run_id: str, tracking_uri: str | None) -> tuple[str, dict[str, 
     return store, settings["data"], run.data.tags.get("ddt_online.config", "<the online config>")
 
 
+@exit_2_on_config_error
 def main(argv: list[str]) -> int:
     """Run ``ddt-lightning label``; a bad input is one ``error:`` line and exit status 2."""
     args = build_parser().parse_args(argv)
     with use_tracking_flag(args.tracking_uri):
-        try:
-            return run(args)
-        except ConfigError as error:
-            print(f"error: {error}", file=sys.stderr)
-            return 2
+        return run(args)
 
 
 def run(args: argparse.Namespace) -> int:

@@ -8,16 +8,17 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from ddt_lightning.checks import ConfigError, require_writable_folder
+from ddt_lightning.checks import exit_2_on_config_error, require_writable_folder
 from ddt_lightning.config_files import use_tracking_flag
 from ddt_lightning.entry import help_description
 
 if TYPE_CHECKING:
+    from ddt_lightning.interrupt import DeferredInterrupt
     from ddt_lightning.online.config import OnlineConfig
+
 
 def build_parser() -> argparse.ArgumentParser:
     """The command's arguments; each one, when given, replaces the config's value."""
@@ -46,27 +47,24 @@ def load_config(args: argparse.Namespace) -> OnlineConfig:
                               out_dir=args.out_dir, tracking_uri=args.tracking_uri, experiment=args.experiment)
 
 
+@exit_2_on_config_error
 def main(argv: list[str]) -> int:
     """Run ``ddt-lightning online``; a bad input is one ``error:`` line and exit status 2."""
     args = build_parser().parse_args(argv)
     with use_tracking_flag(args.tracking_uri):
-        try:
-            config = load_config(args)
-            from ddt_lightning.tracking import check_tracking_server, resolve_tracking_uri
+        config = load_config(args)
+        from ddt_lightning.tracking import check_tracking_server, resolve_tracking_uri
 
-            # Before the out dir is made, so that an unreachable store leaves no empty folder behind.
-            check_tracking_server(resolve_tracking_uri(config.tracking.uri))
-            if args.resume is None:
-                # The round folder goes under it once the parent run exists: a folder that cannot be made must fail
-                # here, not after the run is created (which it would leave RUNNING).
-                require_writable_folder(config.out_dir, "--out-dir" if args.out_dir is not None else "out_dir")
-            from ddt_lightning.policy.console import policy_console
+        # Before the out dir is made, so that an unreachable store leaves no empty folder behind.
+        check_tracking_server(resolve_tracking_uri(config.tracking.uri))
+        if args.resume is None:
+            # The round folder goes under it once the parent run exists: a folder that cannot be made must fail
+            # here, not after the run is created (which it would leave RUNNING).
+            require_writable_folder(config.out_dir, "--out-dir" if args.out_dir is not None else "out_dir")
+        from ddt_lightning.policy.console import policy_console
 
-            with policy_console(args.verbose):
-                return run(config, args.resume)
-        except ConfigError as error:
-            print(f"error: {error}", file=sys.stderr)
-            return 2
+        with policy_console(args.verbose):
+            return run(config, args.resume)
 
 
 def run(config: OnlineConfig, resume: str | None) -> int:

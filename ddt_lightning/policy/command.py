@@ -8,10 +8,9 @@ training.
 from __future__ import annotations
 
 import argparse
-import sys
 from typing import TYPE_CHECKING
 
-from ddt_lightning.checks import ConfigError, first_line, require
+from ddt_lightning.checks import ConfigError, exit_2_on_config_error, first_line, require
 from ddt_lightning.config_files import use_tracking_flag
 from ddt_lightning.entry import help_description
 
@@ -105,25 +104,22 @@ def check_planning_reward(reward: LearnedReward, flag: str) -> None:
             reward.source)
 
 
+@exit_2_on_config_error
 def main(argv: list[str]) -> int:
     """Run ``ddt-lightning policy``; a bad input is one ``error:`` line and exit status 2."""
     args = build_parser().parse_args(argv)
     with use_tracking_flag(args.tracking_uri):
-        try:
-            config = load_config(args)
-            require(config.method == "ppo" or args.mlp_ckpt is None, "--mlp-ckpt",
-                    "left out with a planning config", args.mlp_ckpt)
-            require(config.method == "planning" or "mlp" not in config.variants or args.mlp_ckpt is not None,
-                    "--mlp-ckpt", "given with the mlp variant (a reward fit with configs/cartpole_mlp.yaml)", None)
-            require(args.mlp_ckpt is None or "mlp" in config.variants, "variants", "a list with mlp when --mlp-ckpt "
-                    "is given", list(config.variants))
-            from ddt_lightning.policy.console import policy_console
+        config = load_config(args)
+        require(config.method == "ppo" or args.mlp_ckpt is None, "--mlp-ckpt",
+                "left out with a planning config", args.mlp_ckpt)
+        require(config.method == "planning" or "mlp" not in config.variants or args.mlp_ckpt is not None,
+                "--mlp-ckpt", "given with the mlp variant (a reward fit with configs/cartpole_mlp.yaml)", None)
+        require(args.mlp_ckpt is None or "mlp" in config.variants, "variants", "a list with mlp when --mlp-ckpt "
+                "is given", list(config.variants))
+        from ddt_lightning.policy.console import policy_console
 
-            with policy_console(args.verbose):
-                return _run(args, config)
-        except ConfigError as error:
-            print(f"error: {error}", file=sys.stderr)
-            return 2
+        with policy_console(args.verbose):
+            return _run(args, config)
 
 
 def _run(args: argparse.Namespace, config: PPOConfig | PlanningConfig) -> int:

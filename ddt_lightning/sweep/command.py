@@ -14,6 +14,7 @@ from multiprocessing.connection import Connection
 from typing import TYPE_CHECKING
 
 from ddt_lightning import quiet
+from ddt_lightning.checks import exit_2_on_config_error
 from ddt_lightning.entry import help_description
 
 if TYPE_CHECKING:
@@ -110,6 +111,7 @@ def run(sweep: SweepConfig, workers: int, verbose: bool = False) -> Session:
     return session
 
 
+@exit_2_on_config_error
 def main(argv: list[str]) -> int:
     """Run ``ddt-lightning sweep``; a bad sweep file or storage is one ``error:`` line and exit code 2."""
     args = build_parser().parse_args(argv)
@@ -117,19 +119,15 @@ def main(argv: list[str]) -> int:
     from ddt_lightning.sweep.config import load_sweep_config
     from ddt_lightning.sweep.storage import check_parallel_storage, storage_location
 
-    try:
-        if args.workers < 1:
-            raise ConfigError(f"--workers must be an integer >= 1 but got {args.workers!r}.")
-        sweep = load_sweep_config(args.config, args.n_trials, args.timeout, args.storage, args.study_name)
-        check_parallel_storage(storage_location(sweep.storage, sweep.study_name), args.workers)
-        with quiet.sweep_console(args.verbose):
-            session = run(sweep, args.workers, args.verbose)
-            from ddt_lightning.sweep.worker import finish_study
+    if args.workers < 1:
+        raise ConfigError(f"--workers must be an integer >= 1 but got {args.workers!r}.")
+    sweep = load_sweep_config(args.config, args.n_trials, args.timeout, args.storage, args.study_name)
+    check_parallel_storage(storage_location(sweep.storage, sweep.study_name), args.workers)
+    with quiet.sweep_console(args.verbose):
+        session = run(sweep, args.workers, args.verbose)
+        from ddt_lightning.sweep.worker import finish_study
 
-            figures = finish_study(session)
-    except ConfigError as error:
-        print(f"error: {error}", file=sys.stderr)
-        return 2
+        figures = finish_study(session)
     if args.summary:
         from ddt_lightning.sweep.report import summary_table
 

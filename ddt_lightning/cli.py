@@ -111,13 +111,17 @@ class DDTLightningCLI(LightningCLI):
         kwargs["ckpt_path"] = str(logger.last_checkpoint(run_id))
 
     def after_fit(self) -> None:
-        """Evaluate the best checkpoint (or the final weights without one) on the test split."""
-        if not self.config[self.subcommand].get("test_after_fit", True):
-            return
-        checkpoint = self.trainer.checkpoint_callback
-        has_best = checkpoint is not None and getattr(checkpoint, "best_model_path", "")
-        self.trainer.test(self.model, datamodule=self.datamodule, ckpt_path="best" if has_best else None,
-                          weights_only=True, verbose=quiet.lightning_info_shown())
+        """Evaluate the best checkpoint (or the final weights without one) on the test split; say where the run is."""
+        if self.config[self.subcommand].get("test_after_fit", True):
+            checkpoint = self.trainer.checkpoint_callback
+            has_best = checkpoint is not None and getattr(checkpoint, "best_model_path", "")
+            self.trainer.test(self.model, datamodule=self.datamodule, ckpt_path="best" if has_best else None,
+                              weights_only=True, verbose=quiet.lightning_info_shown())
+        logger = self.trainer.logger
+        if isinstance(logger, MLFlowLogger) and self.trainer.is_global_zero and logger.run_id:
+            # The run id is what explain, policy and load_reward take; without this line it shows only in paths.
+            print(f"MLflow run {logger.run_id} (experiment {logger.experiment_name!r} in {logger.tracking_uri}); "
+                  "`ddt-lightning ui` shows it")
 
 
 def require_available_accelerator(name: str) -> None:

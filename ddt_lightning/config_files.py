@@ -4,8 +4,10 @@ plug-in config, and the tracking section. Importing it imports neither torch nor
 from __future__ import annotations
 
 import contextlib
+import importlib
+import importlib.util
 import os
-from collections.abc import Iterator
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -74,10 +76,50 @@ def config_section(loaded: dict[str, Any], key: str, allowed: set[str]) -> dict[
 
 
 def class_config(value: Any, key: str) -> dict[str, Any]:
-    """A checked ``{class_path, init_args}`` plug-in config (``init_args`` may be left out)."""
+    """A checked ``{class_path, init_args}`` plug-in config (``init_args`` may be left out), read from a user's file:
+    the modules its class paths (nested ones too) name are imported, as LightningCLI does for a fit config."""
     require(isinstance(value, dict) and isinstance(value.get("class_path"), str)
             and isinstance(value.get("init_args") or {}, dict), key, "a {class_path, init_args} mapping", value)
+    import_class_modules(value, key)
     return {"class_path": value["class_path"], "init_args": dict(value.get("init_args") or {})}
+
+
+def import_modules(names: Iterable[str], arg: str) -> None:
+    """Import each named module (one with a labeller or reward net of the user's own); one line for one that fails."""
+    for name in names:
+        try:
+            importlib.import_module(name)
+        except Exception as error:  # an import runs the module's code: any error there is the user's to see
+            raise ConfigError(f"{arg} must be an importable module but got {name!r} ({first_line(error)}).") \
+                from None
+
+
+def import_class_modules(config: Any, arg: str) -> None:
+    """Import the module of every ``class_path`` in ``config`` (a user's file; a checkpoint's settings never come here,
+    so they import nothing); a path whose module cannot be found is left to the class lookup to refuse."""
+    if isinstance(config, dict):
+        if isinstance(config.get("class_path"), str):
+            module = _module_of(config["class_path"])
+            if module is not None:
+                import_modules([module], f"{arg}.class_path's module")
+        for value in config.values():
+            import_class_modules(value, arg)
+    elif isinstance(config, list):
+        for value in config:
+            import_class_modules(value, arg)
+
+
+def _module_of(class_path: str) -> str | None:
+    """The longest leading part of ``class_path`` that names a module Python can find (``a.b`` of ``a.b.C``)."""
+    parts = class_path.split(".")
+    for split in range(len(parts) - 1, 0, -1):
+        name = ".".join(parts[:split])
+        try:
+            if importlib.util.find_spec(name) is not None:
+                return name
+        except (ImportError, ValueError):  # a parent that is not a package, or not there
+            continue
+    return None
 
 
 def named_class_config(name: str, current: dict[str, Any], names: dict[str, str], flag: str) -> dict[str, Any]:

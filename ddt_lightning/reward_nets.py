@@ -151,7 +151,8 @@ def imported_subclass(class_path: Any, base: type, arg: str) -> type:
     """
     cls = _imported_class(class_path) if isinstance(class_path, str) else None
     require(isinstance(cls, type) and issubclass(cls, base), arg,
-            f"a {base.__name__} subclass whose module is imported (import it first)", class_path)
+            f"a {base.__name__} subclass whose module is imported (import it first, or name it with --import)",
+            class_path)
     return cls
 
 

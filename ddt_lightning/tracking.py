@@ -108,6 +108,7 @@ class MLFlowLogger(_LightningMLFlowLogger):
             experiment_name=experiment_name, run_name=run_name, tracking_uri=uri, tags=tags, log_model=log_model,
             prefix=prefix, artifact_location=artifact_location, run_id=run_id,
         )
+        self.experiment_name, self.tracking_uri = experiment_name, uri
 
     @property
     def experiment(self) -> MlflowClient:

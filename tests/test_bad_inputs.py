@@ -154,6 +154,14 @@ CASES = [
                                  "notes.txt"],
      "error: --reward-ckpt must be a checkpoint file written by torch.save but got 'notes.txt' (it is neither a zip "
      "archive nor a legacy torch pickle)."),
+    ("policy-import-missing", ["policy", "--config", str(REPO / "configs/policy_cartpole.yaml"), "--reward-ckpt",
+                               "good.ckpt", "--import", "no_such_module_xyz"],
+     "error: --import must be an importable module but got 'no_such_module_xyz' (No module named "
+     "'no_such_module_xyz')."),
+    ("distill-import-missing", ["distill", "--config", str(REPO / "configs/distill_cartpole.yaml"), "--teacher-ckpt",
+                                "good.ckpt", "--import", "no_such_module_xyz"],
+     "error: --import must be an importable module but got 'no_such_module_xyz' (No module named "
+     "'no_such_module_xyz')."),
     # The sweep file.
     ("sweep-key-not-in-config", ["sweep", "--config", "sweep_typo.yaml"],
      "search_space key 'model.dpeth' must be a key of the base config"),

@@ -62,10 +62,15 @@ def test_same_seed_gives_same_metrics(in_tmp_path):
 
 
 @pytest.mark.slow
-def test_test_after_fit_can_be_switched_off(in_tmp_path):
+def test_test_after_fit_can_be_switched_off_and_fit_says_which_run_it_wrote(in_tmp_path, capsys):
     run_id = tiny_fit(in_tmp_path, "--test_after_fit", "false")
-    metrics = MlflowClient(f"sqlite:///{in_tmp_path}/mlruns/mlflow.db").get_run(run_id).data.metrics
-    assert "val/pref_acc" in metrics and "test/pref_acc" not in metrics
+    client = MlflowClient(f"sqlite:///{in_tmp_path}/mlruns/mlflow.db")
+    run = client.get_run(run_id)
+    assert "val/pref_acc" in run.data.metrics and "test/pref_acc" not in run.data.metrics
+    experiment = client.get_experiment(run.info.experiment_id).name
+    assert capsys.readouterr().out.splitlines()[-1] == (
+        f"MLflow run {run_id} (experiment {experiment!r} in sqlite:///{in_tmp_path}/mlruns/mlflow.db); "
+        "`ddt-lightning ui` shows it")
 
 
 @pytest.mark.slow

@@ -91,7 +91,7 @@ def test_a_network_built_from_non_plain_values_is_refused():
                                                    ("not_imported_anywhere.Net", "'not_imported_anywhere.Net'")])
 def test_only_imported_reward_net_classes_are_built(class_path, shown):
     with pytest.raises(ConfigError, match=rf"^reward_net\.class_path must be a RewardNet subclass whose module is "
-                                          rf"imported \(import it first\) but got {shown}\.$"):
+                                          rf"imported \(import it first, or name it with --import\) but got {shown}\.$"):
         build_reward_net({"class_path": class_path, "init_args": {"in_features": 2, "out_features": 1}})
     assert "not_imported_anywhere" not in sys.modules
 

@@ -328,15 +328,59 @@ def test_a_checkpoint_that_is_not_a_reward_model_fails_in_one_line(tmp_path):
 @pytest.mark.parametrize(("settings", "message"), [
     ({"_class_path": "subprocess.Popen"},
      r"the reward's data\.class_path must be a PreferenceDataModule subclass whose module is imported \(import it "
-     r"first\) but got 'subprocess\.Popen'\."),
+     r"first, or name it with --import\) but got 'subprocess\.Popen'\."),
     ({"true_reward": {"class_path": "builtins.eval", "init_args": {}}},
      r"the reward's data\.init_args\.true_reward\.class_path must be a TrueReward subclass whose module is imported "
-     r"\(import it first\) but got 'builtins\.eval'\."),
+     r"\(import it first, or name it with --import\) but got 'builtins\.eval'\."),
 ])
 def test_data_settings_build_only_the_packages_classes(tmp_path, settings, message):
     path = save_reward_checkpoint(tmp_path / "bad.ckpt", sharp_tree(), data=cartpole_data_settings(**settings))
     with pytest.raises(ConfigError, match=rf"^{message}$"):
         load_reward(path)
+
+
+USER_LABELLER = """
+import torch
+from ddt_lightning.data import TrueReward
+
+
+class CartInside(TrueReward):
+    def __call__(self, obs, env_reward):
+        return (obs[..., 0].abs() <= 1.0).float()
+"""
+
+
+def test_a_labeller_of_the_users_own_is_built_once_its_module_is_named(tmp_path, monkeypatch):
+    from ddt_lightning.config_files import import_modules
+
+    (tmp_path / "user_labellers_a.py").write_text(USER_LABELLER)
+    monkeypatch.syspath_prepend(str(tmp_path))
+    data = cartpole_data_settings(true_reward={"class_path": "user_labellers_a.CartInside", "init_args": {}})
+    path = save_reward_checkpoint(tmp_path / "own.ckpt", sharp_tree(), data=data)
+    with pytest.raises(ConfigError, match=r"^the reward's data\.init_args\.true_reward\.class_path must be a "
+                                          r"TrueReward subclass whose module is imported \(import it first, or name "
+                                          r"it with --import\) but got 'user_labellers_a\.CartInside'\.$"):
+        load_reward(path)  # a checkpoint's settings import nothing by themselves
+    import_modules(["user_labellers_a"], "--import")
+    labels = load_reward(path).true_reward()(torch.tensor([[[0.5, 0, 0, 0], [1.5, 0, 0, 0]]]), torch.zeros(1, 2))
+    assert labels.tolist() == [[1.0, 0.0]]
+
+
+def test_a_users_config_imports_the_modules_its_class_paths_name(tmp_path, monkeypatch):
+    from ddt_lightning.config_files import class_config, import_modules
+
+    (tmp_path / "user_labellers_b.py").write_text(USER_LABELLER)
+    (tmp_path / "user_broken_c.py").write_text("raise RuntimeError('half-written module')\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    data = {"class_path": "ddt_lightning.data.GymPreferenceDataModule",
+            "init_args": {"true_reward": {"class_path": "user_labellers_b.CartInside"}}}
+    assert class_config(data, "data") == data and "user_labellers_b" in sys.modules
+    with pytest.raises(ConfigError, match=r"^labeller\.class_path's module must be an importable module but got "
+                                          r"'user_broken_c' \(half-written module\)\.$"):
+        class_config({"class_path": "user_broken_c.Labeller"}, "labeller")
+    with pytest.raises(ConfigError, match=r"^--import must be an importable module but got 'user_missing_d' \(No "
+                                          r"module named 'user_missing_d'\)\.$"):
+        import_modules(["user_missing_d"], "--import")
 
 
 def test_an_env_whose_observations_do_not_fit_the_reward_fails_in_one_line(tree_reward, tmp_path):

@@ -12,7 +12,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from ddt_lightning.checks import exit_2_on_config_error, require
-from ddt_lightning.config_files import use_tracking_flag
+from ddt_lightning.config_files import import_modules, use_tracking_flag
 from ddt_lightning.entry import help_description
 
 if TYPE_CHECKING:
@@ -45,6 +45,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--seed", type=int, help="seeds the student's initial weights and its batches")
     parser.add_argument("--tracking-uri", help="MLflow store (default: MLFLOW_TRACKING_URI, else the config's)")
     parser.add_argument("--experiment", help="MLflow experiment (default: the config's, else <teacher's>-distill)")
+    parser.add_argument("--import", dest="imports", action="append", default=[], metavar="MODULE",
+                        help="import MODULE first: the module of a labeller or reward net of your own that the "
+                             "teacher names (repeatable)")
     parser.add_argument("--verbose", action="store_true", help="also print the libraries' own output")
     return parser
 
@@ -62,6 +65,7 @@ def main(argv: list[str]) -> int:
     """Run ``ddt-lightning distill``; a bad input is one ``error:`` line and exit status 2."""
     args = build_parser().parse_args(argv)
     with use_tracking_flag(args.tracking_uri):
+        import_modules(args.imports, "--import")
         config = load_config(args)
         from ddt_lightning.policy.console import policy_console
 

@@ -12,7 +12,7 @@ from pathlib import Path
 from typing import Any
 
 from ddt_lightning.checks import ConfigError, exit_2_on_config_error, require
-from ddt_lightning.config_files import use_tracking_flag
+from ddt_lightning.config_files import class_config, use_tracking_flag
 from ddt_lightning.entry import help_description
 
 DEFAULT_PORT = 8765
@@ -46,7 +46,7 @@ def read_data_config(path: str) -> dict[str, Any]:
     data = loaded.get("data") if isinstance(loaded, dict) else None
     require(isinstance(data, dict) and isinstance(data.get("class_path"), str), "--config",
             "a fit config with a data section (class_path and init_args)", path)
-    return {"class_path": data["class_path"], "init_args": dict(data.get("init_args") or {})}
+    return class_config(data, "--config's data")
 
 
 def online_store(run_id: str, tracking_uri: str | None) -> tuple[str, dict[str, Any], str]:

@@ -11,7 +11,7 @@ import argparse
 from typing import TYPE_CHECKING
 
 from ddt_lightning.checks import ConfigError, exit_2_on_config_error, first_line, require
-from ddt_lightning.config_files import use_tracking_flag
+from ddt_lightning.config_files import import_modules, use_tracking_flag
 from ddt_lightning.entry import help_description
 
 if TYPE_CHECKING:
@@ -36,6 +36,9 @@ def build_parser() -> argparse.ArgumentParser:
                         help="a parent run of an earlier call with these settings: run only its unfinished runs")
     parser.add_argument("--tracking-uri", help="MLflow store (default: MLFLOW_TRACKING_URI, else the config's)")
     parser.add_argument("--experiment", help="MLflow experiment (default: the config's, else <reward's>-policy)")
+    parser.add_argument("--import", dest="imports", action="append", default=[], metavar="MODULE",
+                        help="import MODULE first: the module of a labeller or reward net of your own that the reward "
+                             "names (repeatable)")
     parser.add_argument("--verbose", action="store_true", help="also print SB3's and the libraries' own output")
     return parser
 
@@ -109,6 +112,7 @@ def main(argv: list[str]) -> int:
     """Run ``ddt-lightning policy``; a bad input is one ``error:`` line and exit status 2."""
     args = build_parser().parse_args(argv)
     with use_tracking_flag(args.tracking_uri):
+        import_modules(args.imports, "--import")
         config = load_config(args)
         require(config.method == "ppo" or args.mlp_ckpt is None, "--mlp-ckpt",
                 "left out with a planning config", args.mlp_ckpt)
@@ -140,4 +144,4 @@ def _run(args: argparse.Namespace, config: PPOConfig | PlanningConfig) -> int:
     check_ppo_reward(config, reward, mlp, flag)
     from ddt_lightning.policy.ppo import run_ppo
 
-    return run_ppo(config, reward, mlp, tracking_uri, args.resume, args.verbose)
+    return run_ppo(config, reward, mlp, tracking_uri, args.resume, args.verbose, tuple(args.imports))

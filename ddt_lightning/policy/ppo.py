@@ -79,21 +79,23 @@ def figures(results: list[RunResult], aggregates: dict) -> dict[str, Any]:
 
 
 def run_ppo(config: PPOConfig, reward: LearnedReward, mlp: LearnedReward | None, tracking_uri: str,
-            resume: str | None, verbose: bool = False) -> int:
-    """Run the call: every (variant, seed) not yet FINISHED under the parent, then aggregate, print and log."""
+            resume: str | None, verbose: bool = False, imports: tuple[str, ...] = ()) -> int:
+    """Run the call: every (variant, seed) not yet FINISHED under the parent, then aggregate, print and log;
+    ``imports`` are imported again in each worker process (``--import``)."""
     boxes = {"tree": training_box(reward.data_module())}
     sources = {"tree": reward.source}
     if mlp is not None:
         boxes["mlp"], sources["mlp"] = training_box(mlp.data_module()), mlp.source
     parent = open_parent(config, reward, mlp, tracking_uri, resume)
     return run_under_parent(
-        parent, lambda interrupt: _run_under(parent, config, reward, mlp, sources, boxes, verbose, interrupt),
+        parent, lambda interrupt: _run_under(parent, config, reward, mlp, sources, boxes, verbose, imports, interrupt),
         f"interrupted: unfinished runs are marked KILLED; add --resume {parent.run_id} to the same command to finish "
         "them")
 
 
 def _run_under(parent: Parent, config: PPOConfig, reward: LearnedReward, mlp: LearnedReward | None,
-               sources: dict[str, str], boxes: dict[str, StateBox], verbose: bool, interrupt: DeferredInterrupt) -> int:
+               sources: dict[str, str], boxes: dict[str, StateBox], verbose: bool, imports: tuple[str, ...],
+               interrupt: DeferredInterrupt) -> int:
     planned = [(variant, seed) for variant in config.variants for seed in config.training_seeds]
     results = finished_results(parent)
     pending = [key for key in planned if key not in results]
@@ -109,7 +111,8 @@ def _run_under(parent: Parent, config: PPOConfig, reward: LearnedReward, mlp: Le
 
     with tempfile.TemporaryDirectory(prefix="ddt_lightning-policy-") as folder:
         def make_job(key: tuple[str, int], run_id: str) -> RunJob:
-            return RunJob(key[0], key[1], config, sources, boxes, parent.tracking_uri, run_id, folder, verbose)
+            return RunJob(key[0], key[1], config, sources, boxes, parent.tracking_uri, run_id, folder, verbose,
+                          imports)
 
         try:
             run_jobs(parent, pending, make_job, lambda key: child_params(config), config.workers, interrupt,

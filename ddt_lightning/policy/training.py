@@ -25,6 +25,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.logger import HumanOutputFormat, Logger
 from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv, VecMonitor
 
+from ddt_lightning.config_files import import_modules
 from ddt_lightning.policy.config import PPOConfig
 from ddt_lightning.policy.envs import true_env_factory
 from ddt_lightning.policy.evaluation import Evaluation, RandomPolicy, StateBox, evaluate, sb3_policy
@@ -50,6 +51,7 @@ class RunJob:
         run_id: the run's MLflow (child) run, made by the launcher.
         out_dir: folder for the policy zip.
         verbose: print SB3's own output.
+        imports: modules to import first (``--import``: a labeller of the user's own that the reward names).
     """
 
     variant: str
@@ -61,6 +63,7 @@ class RunJob:
     run_id: str
     out_dir: str
     verbose: bool = False
+    imports: tuple[str, ...] = ()
 
     @property
     def judge(self) -> str:
@@ -116,6 +119,7 @@ def train_and_evaluate(job: RunJob, check_interrupt: Callable[[], None] | None =
     ``check_interrupt`` is called after every vector step (the launcher's deferred Ctrl-C).
     """
     started = time.perf_counter()
+    import_modules(job.imports, "--import")  # a worker process starts without the launcher's imports
     threads = torch.get_num_threads()
     # The policy and value nets are tiny: more intra-op threads only add barrier waits (docs/performance.md).
     torch.set_num_threads(1)

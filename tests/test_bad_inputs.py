@@ -100,6 +100,12 @@ CASES = [
     ("flag-num-nodes-zero", fit("--trainer.num_nodes", "0"), "error: trainer settings must be ones Lightning can run "
                                                              "here but got: `num_nodes` must be a positive integer, "
                                                              "but got 0."),
+    ("flag-labeller-of-another-env", fit("--data.init_args.env_id", "Pendulum-v1", "--data.init_args.features",
+                                         "[0, 1, 2]"),
+     "error: true_reward must be a labeller written for Pendulum-v1 (CartPoleUprightReward reads the observations of "
+     "CartPole-v0, CartPole-v1, ddt_lightning/FixedHorizonCartPole-v0) but got CartPoleUprightReward("),
+    ("flag-features-repeated", fit("--data.init_args.features", "[0, 0]"),
+     "error: features must be different observation indices but got [0, 0]."),
     ("flag-reward-values", fit(TREE + "reward_values", "[1.0]"),
      "reward_values must be a list of at least 2 numbers but got [1.0]."),
     # Config files: empty, unknown keys, wrong types, malformed YAML, missing keys, missing file.

@@ -79,6 +79,7 @@ def test_percent_of_true_on_hand_numbers(value, true_value, random_value, expect
 
 def test_percent_of_true_is_nan_when_the_true_policy_is_no_better_than_random():
     assert math.isnan(percent_of_true(5.0, 3.0, 3.0))
+    assert math.isnan(percent_of_true(2320.0, -1200.0, -1100.0))  # true below random: no scale, not 2320%
 
 
 def test_probability_of_improvement_by_hand():

@@ -100,12 +100,17 @@ class GymPreferenceDataModule(PreferenceDataModule):
         for index in features:
             require(isinstance(index, int) and 0 <= index < obs_size, "features",
                     f"indices in [0, {obs_size}) for {env_id}", features)
+        require(len(set(features)) == len(features), "features", "different observation indices", features)
         known = observation_names(env_id, obs_size)
         names = tuple(feature_names) if feature_names is not None else tuple(known[i] for i in features)
         require(len(names) == len(features), "feature_names", f"{len(features)} names, one per feature", list(names))
         self.env_id, self.features, self.names = env_id, features, names
         self._feature_index = torch.tensor(features)
         self.true_reward = true_reward if true_reward is not None else default_true_reward(env_id)
+        written_for = self.true_reward.env_ids
+        require(written_for is None or env_id in written_for, "true_reward",
+                f"a labeller written for {env_id} ({type(self.true_reward).__name__} reads the observations of "
+                f"{', '.join(written_for or ())})", self.true_reward)
         self.num_trajectories, self.horizon = num_trajectories, horizon
         self.val_fraction, self.test_fraction = val_fraction, test_fraction
         self.snippet_length = snippet_length

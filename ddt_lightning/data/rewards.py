@@ -11,7 +11,13 @@ from ddt_lightning.envs.cartpole import ANGLE_LIMIT_DEG, X_LIMIT, upright
 
 
 class TrueReward(ABC):
-    """Per-step ground-truth reward of raw environment observations, used only to label and evaluate."""
+    """Per-step ground-truth reward of raw environment observations, used only to label and evaluate.
+
+    ``env_ids`` names the gymnasium envs whose observations it reads (``None``: any); data rolled out in another env
+    refuse it, since its observation indices would mean something else there.
+    """
+
+    env_ids: tuple[str, ...] | None = None
 
     @abstractmethod
     def __call__(self, obs: torch.Tensor, env_reward: torch.Tensor) -> torch.Tensor:
@@ -45,6 +51,8 @@ class CartPoleUprightReward(TrueReward):
         position_index: index of the cart position in the raw observation.
         angle_index: index of the pole angle (radians, not wrapped) in the raw observation.
     """
+
+    env_ids = ("CartPole-v0", "CartPole-v1", "ddt_lightning/FixedHorizonCartPole-v0")
 
     def __init__(
         self, x_limit: float = X_LIMIT, angle_limit_deg: float = ANGLE_LIMIT_DEG, position_index: int = 0,

@@ -79,11 +79,11 @@ def bootstrap_ci(
 def percent_of_true(value: float, true_value: float, random_value: float) -> float:
     """``100 * (R - R_rand) / (R_true - R_rand)``: 0 for the random policy, 100 for the true-reward policy.
 
-    NaN when ``true_value == random_value`` (the true-reward policy does no better than random, so there is
-    no scale to measure on).
+    NaN when ``true_value <= random_value``: the true-reward policy does no better than random, so there is no
+    scale to measure on (a negative span would turn every ranking upside down).
     """
     span = true_value - random_value
-    if span == 0:
+    if span <= 0:
         return math.nan
     return 100.0 * (value - random_value) / span
 

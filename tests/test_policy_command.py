@@ -303,6 +303,13 @@ def bad_reward_cases(tiny: TinyReward) -> list[tuple[list[str], str]]:
     wider = modified_checkpoint(tiny, "wider.ckpt", features=[0, 1, 2])
     pendulum = modified_checkpoint(tiny, "pendulum.ckpt", env_id="Pendulum-v1", features=[0, 1],
                                    true_reward={"class_path": "ddt_lightning.data.EnvReward"})
+    np.savez(tiny.folder / "prefs.npz", obs=np.zeros((6, 5, 2), np.float32), pairs=np.array([[0, 1], [2, 3], [4, 5]]),
+             labels=np.array([1.0, 0.0, 1.0], np.float32), split=np.array([0, 0, 1, 1, 2, 2]))
+    npz = tiny.folder / "npz.ckpt"
+    checkpoint = torch.load(tiny.checkpoint, weights_only=True)
+    checkpoint["datamodule_hyper_parameters"] = {"_class_path": "ddt_lightning.data.NpzPreferenceDataModule",
+                                                 "path": str(tiny.folder / "prefs.npz")}
+    torch.save(checkpoint, npz)
     unknown = "0123456789abcdef0123456789abcdef"
     bad_ppo = tiny.folder / "bad_ppo.yaml"
     bad_ppo.write_text("ppo: {policy: NoSuchPolicy}\n")
@@ -316,6 +323,12 @@ def bad_reward_cases(tiny: TinyReward) -> list[tuple[list[str], str]]:
          "start must be 'standard' for Pendulum-v1, which has no side start but got 'side'."),
         (["--reward-run", unknown],
          f"--reward-run must be a .ckpt file or the id of a run in the MLflow store {tiny.uri} but got {unknown!r}."),
+        (["--reward-ckpt", str(npz)],
+         "--reward-ckpt must be a reward fit on a gymnasium env (GymPreferenceDataModule data) for a ppo config (a "
+         f"NpzPreferenceDataModule reward: its data were rolled out in no env to train in) but got {str(npz)!r}."),
+        (["--reward-run", tiny.run_id, "--config", str(REPO / "configs" / "policy_mnist.yaml")],
+         "--reward-run must be a reward fit on the MNIST gridworld (MNISTPreferenceDataModule, mode gridworld) for a "
+         f"planning config but got {tiny.run_id!r}."),
         (["--reward-ckpt", str(tiny.checkpoint), "--config", str(bad_ppo)],
          "ppo must be settings that SB3's PPO takes but got {'policy': 'NoSuchPolicy'} (Policy NoSuchPolicy unknown)."),
         (["--reward-ckpt", str(tiny.checkpoint), "--resume", unknown],

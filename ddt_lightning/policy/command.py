@@ -64,8 +64,10 @@ def check_ppo_reward(config: PPOConfig, reward: LearnedReward, mlp: LearnedRewar
     from ddt_lightning.reward.wrappers import require_env_fits
 
     data_class = reward.data_config.get("class_path", "").rpartition(".")[2]
+    hint = ("it plans with configs/policy_mnist.yaml" if is_gridworld_reward(reward) else
+            "its data were rolled out in no env to train in")
     require(reward.env_id is not None, flag, "a reward fit on a gymnasium env (GymPreferenceDataModule data) for "
-            f"a ppo config (a {data_class} reward plans with configs/policy_mnist.yaml)", reward.source)
+            f"a ppo config (a {data_class} reward: {hint})", given_source(reward, flag))
     # Making the env refuses a side start on an env that has none.
     env = make_true_env(reward.env_id, config.horizon, config.start, reward.true_reward())
     try:
@@ -98,13 +100,23 @@ def check_ppo_arguments(config: PPOConfig, reward: LearnedReward) -> None:
         venv.close()
 
 
+def is_gridworld_reward(reward: LearnedReward) -> bool:
+    """Whether the reward was fit on MNIST gridworld data (what a planning config plans on)."""
+    init_args = reward.data_config.get("init_args") or {}
+    return (reward.data_config.get("class_path", "").endswith("MNISTPreferenceDataModule")
+            and init_args.get("mode", "gridworld") == "gridworld")
+
+
+def given_source(reward: LearnedReward, flag: str) -> str:
+    """The reward as the user named it: the run id for ``--reward-run``, else the checkpoint path."""
+    return reward.run_id if flag == "--reward-run" and reward.run_id else str(reward.source)
+
+
 def check_planning_reward(reward: LearnedReward, flag: str) -> None:
     """Fail in one line unless the reward was fit on MNIST gridworld data."""
-    init_args = reward.data_config.get("init_args") or {}
-    require(reward.data_config.get("class_path", "").endswith("MNISTPreferenceDataModule")
-            and init_args.get("mode", "gridworld") == "gridworld", flag,
+    require(is_gridworld_reward(reward), flag,
             "a reward fit on the MNIST gridworld (MNISTPreferenceDataModule, mode gridworld) for a planning config",
-            reward.source)
+            given_source(reward, flag))
 
 
 @exit_2_on_config_error

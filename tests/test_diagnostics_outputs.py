@@ -244,6 +244,18 @@ def test_the_fit_callbacks_map_features_are_checked_before_the_first_step(tmp_pa
     assert trainer.global_step == 0
 
 
+def test_explain_refuses_data_of_another_feature_count_naming_both_sizes(tmp_path, tiny_cartpole):
+    import numpy as np
+
+    fake_fit_checkpoint(tmp_path / "x.ckpt", tiny_cartpole.settings, tmp_path / "cache")
+    np.savez(tmp_path / "three.npz", obs=np.zeros((6, 5, 3), np.float32), pairs=np.array([[0, 1], [2, 3], [4, 5]]),
+             labels=np.array([1.0, 0.0, 1.0], np.float32), split=np.array([0, 0, 1, 1, 2, 2]))
+    data = f"{{class_path: ddt_lightning.data.NpzPreferenceDataModule, init_args: {{path: {tmp_path / 'three.npz'}}}}}"
+    with pytest.raises(ValueError, match=r"^--data must be data of the 2 input features the reward takes but got 3\.$"):
+        explain_main(["--ckpt", str(tmp_path / "x.ckpt"), "--data", data, "--out", str(tmp_path / "out"), "--no-log"])
+    assert not (tmp_path / "out").exists()
+
+
 def test_explain_names_config_for_a_missing_or_dataless_config(tmp_path, tiny_cartpole):
     fake_fit_checkpoint(tmp_path / "x.ckpt", tiny_cartpole.settings, tmp_path / "cache")
     explain = ["--ckpt", str(tmp_path / "x.ckpt"), "--out", str(tmp_path / "out"), "--no-log"]

@@ -44,6 +44,15 @@ def first_line(error: BaseException) -> str:
     return (str(error).strip().splitlines() or [type(error).__name__])[0]
 
 
+def require_all(ok: torch.Tensor, values: torch.Tensor, arg: str, rule: str) -> None:
+    """Require ``ok`` (a mask over ``values``) everywhere; the error counts the values that break ``rule`` and shows
+    the first three."""
+    if not bool(ok.all()):
+        bad = values[~ok]
+        raise ConfigError(f"{arg} must be {rule} but got {bad.numel()} that are not, the first "
+                          f"{bad[:3].tolist()}.")
+
+
 def require_int_at_least(value: Any, arg: str, minimum: int) -> None:
     """Require an integer (not a bool) that is at least ``minimum``."""
     require(

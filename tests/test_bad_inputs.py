@@ -36,6 +36,8 @@ def write_files(folder: Path) -> None:
     np.savez(folder / "rank.npz", **{**GOOD_NPZ, "obs": np.zeros((4, 5), np.float32)})
     np.savez(folder / "nan.npz", **{**GOOD_NPZ, "obs": np.full((4, 5, 2), np.inf, np.float32)})
     np.savez(folder / "labels.npz", **{**GOOD_NPZ, "labels": np.array([2.0, -1.0], np.float32)})
+    np.savez(folder / "pair_ids.npz", **{**GOOD_NPZ, "pairs": np.array([[0, 9], [2, 3]])})
+    np.savez(folder / "float_pairs.npz", **{**GOOD_NPZ, "pairs": np.array([[0.0, 1.0], [2.0, 3.0]])})
     np.savez(folder / "nolabels.npz", **{k: v for k, v in GOOD_NPZ.items() if k != "labels"})
     np.savez(folder / "pickled.npz", **{**GOOD_NPZ, "labels": np.array([1.0, 0.0], dtype=object)})
     torch.save({"state_dict": {"w": torch.ones(1)}}, folder / "good.ckpt")
@@ -123,7 +125,14 @@ CASES = [
     ("npz-truncated", fit(*NPZ, "truncated.npz"), "path must be a readable .npz preference file but got 'truncated.npz'"),
     ("npz-wrong-rank", fit(*NPZ, "rank.npz"), "obs must be an array [N, T, *state_shape] but got (4, 5)."),
     ("npz-inf", fit(*NPZ, "nan.npz"), "observations must be finite (no NaN or inf) but got 40 non-finite values."),
-    ("npz-labels-range", fit(*NPZ, "labels.npz"), "labels must be in [0, 1]"),
+    ("npz-labels-range", fit(*NPZ, "labels.npz"),
+     "error: labels must be in [0, 1] but got 2 that are not, the first [2.0, -1.0]."),
+    ("npz-pair-ids-range", fit(*NPZ, "pair_ids.npz"),
+     "error: pairs must be trajectory ids in [0, 4) but got 1 that are not, the first [9]."),
+    ("npz-float-pairs", fit(*NPZ, "float_pairs.npz"), "error: pairs must be an integer array but got 'float64'."),
+    ("npz-text-file", fit(*NPZ, "notes.txt"),
+     "error: path must be a readable .npz preference file but got 'notes.txt' (not a zip archive, which an .npz file "
+     "is)."),
     ("npz-missing-key", fit(*NPZ, "nolabels.npz"), "nolabels.npz must be an .npz file with a 'labels' array"),
     ("npz-pickled", fit(*NPZ, "pickled.npz"), "path must be a readable .npz preference file but got 'pickled.npz'"),
     ("npz-missing-file", fit(*NPZ, "missing.npz"), "path must be an existing .npz file but got 'missing.npz'."),

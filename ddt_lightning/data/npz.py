@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from ddt_lightning.checks import ConfigError, require
+from ddt_lightning.checks import ConfigError, require, require_all
 from ddt_lightning.data.trajectories import PreferencePairs, TrajectorySet
 
 
@@ -64,6 +64,10 @@ def load_preferences_npz(path: str | Path) -> tuple[TrajectorySet, PreferencePai
     """
     path = Path(path)
     require(path.is_file(), "path", "an existing .npz file", str(path))
+    # np.load reads any file that is not a zip (or .npy) archive as a pickle, and refuses it as one.
+    if not zipfile.is_zipfile(path):
+        raise ConfigError(f"path must be a readable .npz preference file but got {str(path)!r} (not a zip archive, "
+                          "which an .npz file is).")
     try:
         with np.load(path, allow_pickle=False) as archive:
             arrays = {key: archive[key] for key in archive.files}
@@ -77,7 +81,8 @@ def load_preferences_npz(path: str | Path) -> tuple[TrajectorySet, PreferencePai
     def tensor(key: str, kind: str) -> torch.Tensor:
         value = arrays[key]
         numeric = np.issubdtype(value.dtype, np.integer) if kind == "int" else np.issubdtype(value.dtype, np.number)
-        require(numeric and value.dtype != np.bool_, key, f"a {kind} array", str(value.dtype))
+        require(numeric and value.dtype != np.bool_, key, "an integer array" if kind == "int" else "a numeric array",
+                str(value.dtype))
         return torch.from_numpy(np.ascontiguousarray(value)).long() if kind == "int" else torch.from_numpy(
             np.ascontiguousarray(value, dtype=np.float32)
         )
@@ -108,8 +113,8 @@ def load_preferences_npz(path: str | Path) -> tuple[TrajectorySet, PreferencePai
             tuple(labels.shape))
     start = tensor("starts", "int") if "starts" in arrays else torch.zeros_like(trajectory)
     require(start.shape == trajectory.shape, "starts", "an array [M, 2] like pairs", tuple(start.shape))
-    require(bool(((trajectory >= 0) & (trajectory < num_trajectories)).all()), "pairs",
-            f"trajectory ids in [0, {num_trajectories})", "out-of-range ids")
+    require_all((trajectory >= 0) & (trajectory < num_trajectories), trajectory, "pairs",
+                f"trajectory ids in [0, {num_trajectories})")
     if "snippet_lengths" in arrays:
         length = tensor("snippet_lengths", "int")
         require(length.shape == trajectory.shape, "snippet_lengths", "an array [M, 2] like pairs", tuple(length.shape))

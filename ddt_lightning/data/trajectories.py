@@ -7,7 +7,7 @@ from dataclasses import dataclass
 
 import torch
 
-from ddt_lightning.checks import require, require_finite
+from ddt_lightning.checks import require, require_all, require_finite
 
 
 @dataclass(frozen=True)
@@ -159,7 +159,7 @@ class PreferencePairs:
             shape = tuple(getattr(self, name).shape)
             require(shape == (num_pairs, 2), name, f"of shape ({num_pairs}, 2)", shape)
         require_finite(self.labels, "labels")
-        require(bool(((self.labels >= 0) & (self.labels <= 1)).all()), "labels", "in [0, 1]", "values outside")
+        require_all((self.labels >= 0) & (self.labels <= 1), self.labels, "labels", "in [0, 1]")
 
     def __len__(self) -> int:
         return self.labels.shape[0]
@@ -182,10 +182,8 @@ class PreferencePairs:
     def check_within(self, trajectories: TrajectorySet) -> None:
         """Raise unless every snippet lies inside its trajectory's valid steps."""
         n = trajectories.num_trajectories
-        require(
-            bool(((self.trajectory >= 0) & (self.trajectory < n)).all()), "pairs", f"trajectory ids in [0, {n})",
-            "out-of-range ids",
-        )
+        require_all((self.trajectory >= 0) & (self.trajectory < n), self.trajectory, "pairs",
+                    f"trajectory ids in [0, {n})")
         require(bool((self.start >= 0).all() & (self.length >= 1).all()), "snippets", "start >= 0 and length >= 1",
                 "negative starts or empty snippets")
         ends = self.start + self.length

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import os
 import secrets
 import sys
@@ -9,8 +10,9 @@ import time
 import urllib.error
 import urllib.parse
 import urllib.request
+from collections.abc import Callable, Iterator
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any, Literal, TypeVar
 
 from lightning.pytorch import LightningModule, Trainer
 from mlflow import MlflowClient
@@ -22,11 +24,44 @@ from ddt_lightning.checks import ConfigError
 
 DEFAULT_TRACKING_URI = "sqlite:///mlruns/mlflow.db"
 DEFAULT_ARTIFACT_ROOT = "mlruns"
-# Tries at closing a run while a local SQLite store is locked by another process.
-FINALIZE_ATTEMPTS = 5
+# Tries at one MLflow write while a local SQLite store is locked by another process (a sweep or policy worker).
+WRITE_ATTEMPTS = 10
 # MLflow's record of what an experiment is for (GenAI development or model training).
 EXPERIMENT_KIND_TAG = "mlflow.experimentKind"
 EXPERIMENT_KIND = "custom_model_development"
+
+
+T = TypeVar("T")
+
+
+def retry_locked(write: Callable[[], T], attempts: int = WRITE_ATTEMPTS, wait_s: float = 0.5) -> T:
+    """``write()``, tried again while a local SQLite store answers "database is locked"."""
+    for attempt in range(attempts):
+        try:
+            return write()
+        except MlflowException as error:
+            if "database is locked" not in str(error) or attempt == attempts - 1:
+                raise
+            time.sleep(wait_s * (attempt + 1))
+    raise AssertionError("unreachable")
+
+
+def close_run(client: MlflowClient, run_id: str, status: str) -> None:
+    """End a run with ``status`` (FINISHED, FAILED or KILLED), waiting out a locked SQLite store."""
+    retry_locked(lambda: client.set_terminated(run_id, status))
+
+
+@contextlib.contextmanager
+def ended_on_error(client: MlflowClient, run_id: str) -> Iterator[None]:
+    """End run ``run_id`` KILLED when the block is interrupted (Ctrl-C) and FAILED when it raises, then re-raise."""
+    try:
+        yield
+    except KeyboardInterrupt:
+        close_run(client, run_id, "KILLED")
+        raise
+    except BaseException:
+        close_run(client, run_id, "FAILED")
+        raise
 
 
 def resolve_tracking_uri(tracking_uri: str | None) -> str:
@@ -134,16 +169,9 @@ class MLFlowLogger(_LightningMLFlowLogger):
         """Close the run; a Ctrl-C (KeyboardInterrupt) marks it KILLED rather than FAILED."""
         if status == "failed" and isinstance(sys.exc_info()[1], KeyboardInterrupt):
             status = "KILLED"
-        for attempt in range(FINALIZE_ATTEMPTS):
-            try:
-                super().finalize(status)
-                return
-            except MlflowException as error:
-                # A local SQLite store is locked while another process writes it (a sweep worker, a second fit):
-                # the run's final status is worth a few seconds' wait rather than a run left RUNNING.
-                if "database is locked" not in str(error) or attempt == FINALIZE_ATTEMPTS - 1:
-                    raise
-                time.sleep(1.0)
+        # A local SQLite store is locked while another process writes it (a sweep worker, a second fit): the run's
+        # final status is worth a few seconds' wait rather than a run left RUNNING.
+        retry_locked(lambda: super(MLFlowLogger, self).finalize(status))
 
     def resume_run(self, run_id: str) -> None:
         """Log into an existing run (e.g. an interrupted one) and mark it RUNNING again."""

@@ -143,7 +143,10 @@ def test_results_json_holds_every_per_seed_number_and_the_aggregates_the_parent_
         mean = (seeds[0] if name == "random" else seeds[0]["eval"])["true_return_mean"]
         assert row["iqm"] == row["ci_low"] == row["ci_high"] == pytest.approx(mean)
         assert parent.data.metrics[f"agg/{name}/iqm"] == pytest.approx(row["iqm"])
-    assert results["aggregates"]["true"]["pct_true"] == pytest.approx(100.0)
+    # The true-reward policy is 100% of itself, where it beats random (768 steps may not): else there is no scale.
+    aggregates = results["aggregates"]
+    beats_random = aggregates["true"]["iqm"] > aggregates["random"]["iqm"]
+    assert aggregates["true"]["pct_true"] == (pytest.approx(100.0) if beats_random else None)
     assert {a.path for a in client.list_artifacts(parent.info.run_id, "figures")} == {
         "figures/final_iqm.png", "figures/learning_curves.png"}
 
@@ -185,12 +188,15 @@ def test_the_learning_curve_is_logged_through_sb3_with_step_equal_to_timesteps(t
 
 
 @pytest.mark.slow
-def test_the_table_prints_each_variant_and_the_random_floor(smoke):
+def test_the_table_prints_each_variant_and_the_random_floor(tiny_reward, smoke):
     lines = smoke["stdout"].splitlines()
     header = next(i for i, line in enumerate(lines) if line.startswith("variant"))
     assert "IQM true return [95% CI]" in lines[header] and "% of true" in lines[header]
     assert [line.split()[0] for line in lines[header + 2: header + 6]] == ["true", "soft", "hard", "random"]
-    assert lines[header + 2].split()[4] == "100.0"  # the true-reward policy is 100% of itself
+    aggregates = artifact_json(family(tiny_reward, smoke["parent_id"])[1], "policy/results.json")["aggregates"]
+    # The true-reward policy is 100% of itself where it beats random, else "-" (no scale).
+    shown = "100.0" if aggregates["true"]["iqm"] > aggregates["random"]["iqm"] else "-"
+    assert lines[header + 2].split()[4] == shown
     assert any(line.startswith("P(soft beats hard) = ") for line in lines)
 
 

@@ -124,7 +124,8 @@ def run(config: DistillConfig, teacher_source: str) -> int:
 
     def body(interrupt: DeferredInterrupt) -> int:
         from ddt_lightning.distill.objectives import fit_student
-        from ddt_lightning.policy.runs import close_run, log_params
+        from ddt_lightning.policy.runs import log_params
+        from ddt_lightning.tracking import close_run
 
         client = parent.client
         log_params(client, parent.run_id, {**config.params(), "teacher": type(teacher.net).__name__,

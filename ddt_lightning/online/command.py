@@ -72,8 +72,8 @@ def run(config: OnlineConfig, resume: str | None) -> int:
     from ddt_lightning.online.loop import OnlineLoop, results, round_line, summary_table
     from ddt_lightning.online.runs import DEFAULT_EXPERIMENT, create_parent, resume_parent, set_folder
     from ddt_lightning.policy.console import Progress
-    from ddt_lightning.policy.runs import close_run, run_under_parent
-    from ddt_lightning.policy.sb3_outputs import retry_locked
+    from ddt_lightning.policy.runs import run_under_parent
+    from ddt_lightning.tracking import close_run, retry_locked
     from ddt_lightning.tracking import resolve_tracking_uri
 
     tracking_uri = resolve_tracking_uri(config.tracking.uri)

@@ -42,10 +42,11 @@ from ddt_lightning.online.queries import Queries, propose_pairs, unlabelled
 from ddt_lightning.online.runs import create_round, finish_round, log_curves, round_runs
 from ddt_lightning.online.selection import Predictions, QuerySelector, RandomSelection
 from ddt_lightning.policy.evaluation import StateBox
-from ddt_lightning.policy.runs import Parent, ended_on_error
+from ddt_lightning.policy.runs import Parent
 from ddt_lightning.reward import LearnedReward
 from ddt_lightning.reward.loading import build_object
 from ddt_lightning.tree import SoftDecisionTree
+from ddt_lightning.tracking import ended_on_error
 
 STATE_FILE = "state.json"
 

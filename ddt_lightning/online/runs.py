@@ -18,7 +18,7 @@ from ddt_lightning.checks import require
 from ddt_lightning.policy.runs import (
     PARENT_TAG, Parent, close_run, log_metrics, log_params, new_run, parent_to_resume,
 )
-from ddt_lightning.policy.sb3_outputs import retry_locked
+from ddt_lightning.tracking import retry_locked
 
 ROLE_TAG = "ddt_online.role"  # "parent" or "round"
 ROUND_TAG = "ddt_online.round"

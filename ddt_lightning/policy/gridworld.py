@@ -17,7 +17,8 @@ from mlflow.tracking import MlflowClient
 from ddt_lightning.checks import require
 from ddt_lightning.policy.config import PlanningConfig
 from ddt_lightning.policy.results import format_table
-from ddt_lightning.policy.runs import close_run, create_parent, experiment_name, log_results, reward_tags
+from ddt_lightning.policy.runs import create_parent, experiment_name, log_results, reward_tags
+from ddt_lightning.tracking import close_run
 from ddt_lightning.reward import LearnedReward
 
 

@@ -24,8 +24,9 @@ from ddt_lightning.checks import ConfigError
 from ddt_lightning.interrupt import DeferredInterrupt
 from ddt_lightning.policy.console import policy_console
 from ddt_lightning.policy.results import RunResult
-from ddt_lightning.policy.runs import Parent, close_run, create_child, ended_on_error, finish_child
+from ddt_lightning.policy.runs import Parent, create_child, finish_child
 from ddt_lightning.policy.training import RunJob, train_and_evaluate
+from ddt_lightning.tracking import close_run, ended_on_error
 
 # Workers fork from a server process that has imported torch and SB3 but holds no MLflow store connection: a
 # plainly forked worker would share the launcher's open SQLite connections (unsafe across fork), and a spawned one

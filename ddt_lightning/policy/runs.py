@@ -8,11 +8,10 @@ All writes here come from the launcher process; workers write only their learnin
 
 from __future__ import annotations
 
-import contextlib
 import json
 import sys
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -24,7 +23,7 @@ from mlflow.tracking import MlflowClient
 
 from ddt_lightning.checks import ConfigError, require
 from ddt_lightning.interrupt import DeferredInterrupt
-from ddt_lightning.policy.sb3_outputs import retry_locked
+from ddt_lightning.tracking import close_run, ended_on_error, retry_locked
 from ddt_lightning.policy.results import RunResult
 
 ROLE_TAG = "ddt_policy.role"  # "parent" or "run"
@@ -140,19 +139,6 @@ def parent_to_resume(tracking_uri: str, run_id: str, role_tag: str, command: str
     return run
 
 
-@contextlib.contextmanager
-def ended_on_error(client: MlflowClient, run_id: str) -> Iterator[None]:
-    """End run ``run_id`` KILLED when the block is interrupted (Ctrl-C) and FAILED when it raises, then re-raise."""
-    try:
-        yield
-    except KeyboardInterrupt:
-        close_run(client, run_id, "KILLED")
-        raise
-    except BaseException:
-        close_run(client, run_id, "FAILED")
-        raise
-
-
 def run_under_parent(parent: Parent, body: Callable[[DeferredInterrupt], int], interrupted: str) -> int:
     """``body(interrupt)``'s status, the parent run ended KILLED on Ctrl-C (printing ``interrupted``, status 130)
     or FAILED on an error; ``body`` ends it FINISHED itself."""
@@ -224,11 +210,6 @@ def finish_child(parent: Parent, result: RunResult) -> None:
     if result.policy_path:
         retry_locked(lambda: client.log_artifact(result.run_id, result.policy_path, "policy"))
     close_run(client, result.run_id, "FINISHED")
-
-
-def close_run(client: MlflowClient, run_id: str, status: str) -> None:
-    """End a run with ``status`` (FINISHED, FAILED or KILLED), waiting out a locked SQLite store."""
-    retry_locked(lambda: client.set_terminated(run_id, status))
 
 
 def log_metrics(client: MlflowClient, run_id: str, metrics: dict[str, float]) -> None:

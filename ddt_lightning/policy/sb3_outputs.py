@@ -8,37 +8,20 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Callable
 from numbers import Real
-from typing import Any, TypeVar
+from typing import Any
 
 from mlflow.entities import Metric
-from mlflow.exceptions import MlflowException
 from mlflow.tracking import MlflowClient
 from stable_baselines3.common.logger import KVWriter
+
+from ddt_lightning.tracking import retry_locked
 
 # SB3's name for the mean return of the last episodes (its Monitor's "r"): below the learned-reward wrapper, the
 # true return.
 RETURN_KEY = "rollout/ep_rew_mean"
-# Tries at one MLflow write while a local SQLite store is locked by another process (a second worker).
-WRITE_ATTEMPTS = 10
 # MLflow's limit of metrics in one log_batch call.
 BATCH_LIMIT = 1000
-
-T = TypeVar("T")
-
-
-def retry_locked(write: Callable[[], T], attempts: int = WRITE_ATTEMPTS, wait_s: float = 0.5) -> T:
-    """``write()``, tried again while a local SQLite store answers "database is locked"."""
-    for attempt in range(attempts):
-        try:
-            return write()
-        except MlflowException as error:
-            if "database is locked" not in str(error) or attempt == attempts - 1:
-                raise
-            time.sleep(wait_s * (attempt + 1))
-    raise AssertionError("unreachable")
-
 
 class MLflowOutputFormat(KVWriter):
     """Log every finite number SB3 dumps to one MLflow run, with ``step`` = the timesteps so far.

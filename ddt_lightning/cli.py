@@ -118,7 +118,9 @@ class DDTLightningCLI(LightningCLI):
             self.trainer.test(self.model, datamodule=self.datamodule, ckpt_path="best" if has_best else None,
                               weights_only=True, verbose=quiet.lightning_info_shown())
         logger = self.trainer.logger
-        if isinstance(logger, MLFlowLogger) and self.trainer.is_global_zero and logger.run_id:
+        # A sweep's trials (Lightning's info off) report their runs in the sweep's own lines instead.
+        if isinstance(logger, MLFlowLogger) and self.trainer.is_global_zero and logger.run_id \
+                and quiet.lightning_info_shown():
             # The run id is what explain, policy and load_reward take; without this line it shows only in paths.
             print(f"MLflow run {logger.run_id} (experiment {logger.experiment_name!r} in {logger.tracking_uri}); "
                   "`ddt-lightning ui` shows it")

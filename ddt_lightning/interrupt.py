@@ -16,6 +16,8 @@ from typing import Any
 import lightning.pytorch as pl
 from lightning.pytorch.callbacks import Callback
 
+INTERRUPTED = 130  # the shell's status of a process stopped by Ctrl-C
+
 
 class DeferredInterrupt:
     """Within the block, a Ctrl-C (SIGINT) sets a flag that :meth:`check` raises as ``KeyboardInterrupt``.
@@ -60,6 +62,19 @@ class DeferredInterrupt:
 
     def __exit__(self, *exc_info: object) -> None:
         self.restore()
+
+
+class InterruptSeen(Callback):
+    """Records whether a run ended on Ctrl-C: Lightning turns the ``KeyboardInterrupt`` into ``sys.exit(1)``, which
+    alone does not say why the run stopped."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.seen = False
+
+    def on_exception(self, trainer: pl.Trainer, pl_module: pl.LightningModule, exception: BaseException) -> None:
+        """Note a ``KeyboardInterrupt``."""
+        self.seen = self.seen or isinstance(exception, KeyboardInterrupt)
 
 
 class InterruptBetweenBatches(Callback):

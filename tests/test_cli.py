@@ -34,6 +34,10 @@ def test_fit_logs_params_metrics_config_and_checkpoint(in_tmp_path):
                 "test/pref_acc", "test/pref_acc_hard", "test/return_spearman"):
         assert key in run.data.metrics, key
     assert 0.0 <= run.data.metrics["test/pref_acc"] <= 1.0
+    # What a sweep objective may name: every metric logged per validation epoch, and no other.
+    from ddt_lightning.sweep.config import VALIDATION_METRICS
+
+    assert sorted(key for key in run.data.metrics if key.startswith("val/")) == sorted(VALIDATION_METRICS)
     # One val/pref_acc per epoch.
     assert len(client.get_metric_history(run_id, "val/pref_acc")) == 2
     artifacts = {a.path for a in client.list_artifacts(run_id)}

@@ -59,6 +59,15 @@ def write_sweep(folder: Path, **changes: object) -> Path:
          "error: search_space['model.lr'].low must be > 0 for a log range but got 0.0."),
         ({"search_space": {"model.learn_beta": {"type": "categorical", "choices": []}}},
          "error: search_space['model.learn_beta'].choices must be a non-empty list but got []."),
+        ({"search_space": {"model.lr": {"type": "categorical", "choices": [[0.001], [0.01, 0.1]]}}},
+         "error: search_space['model.lr'].choices must be a list of numbers, strings, booleans or null (Optuna "
+         "cannot store a list or mapping as one choice) but got [[0.001], [0.01, 0.1]]."),
+        ({"objective": {"metric": "val/pref_accc"}},
+         "error: objective.metric must be one of {'val/loss', 'val/pref_acc', 'val/pref_acc_hard', "
+         "'val/return_spearman'} but got 'val/pref_accc'."),
+        ({"objective": {"metric": "val/pref_acc", "tie_break_metric": "test/epic_distance"}},
+         "error: objective.tie_break_metric must be one of {'val/loss', 'val/pref_acc', 'val/pref_acc_hard', "
+         "'val/return_spearman'} but got 'test/epic_distance'."),
         ({"sampler": {"name": "cmaes", "seed": 0}},
          "error: sampler.name must be one of {'tpe', 'random'} but got 'cmaes'."),
         ({"sampler": {"name": "tpe", "seed": 0, "n_startup_trials": 1, "constant_liar": True}},
@@ -75,6 +84,14 @@ def test_bad_sweep_file_is_one_error_line_before_any_trial(tmp_path, capsys, cha
     assert code == 2
     assert err == [message]
     assert not (tmp_path / "mlruns").exists()  # no study, no run
+
+
+@pytest.mark.usefixtures("in_tmp_path")
+@pytest.mark.parametrize("top", ["0", "-1"])
+def test_a_summary_of_fewer_than_one_trial_is_refused(tmp_path, capsys, top):
+    assert main(["--config", str(write_sweep(tmp_path)), "--top", top]) == 2
+    assert capsys.readouterr().err == f"error: --top must be an integer >= 1 but got {int(top)}.\n"
+    assert not (tmp_path / "mlruns").exists()
 
 
 @pytest.mark.usefixtures("in_tmp_path")  # cwd = tmp_path, no inherited MLflow URI

@@ -44,6 +44,9 @@ def dominated(values: tuple[float, float], others: list[tuple[float, float]]) ->
          "error: objectives must be a list naming each metric once but got ['val/pref_acc', 'val/pref_acc']."),
         ({"objectives": [OBJECTIVES[0], {"metric": "effective_nodes", "direction": "smaller"}]},
          "error: objectives[1].direction must be one of {'maximize', 'minimize'} but got 'smaller'."),
+        ({"objectives": [OBJECTIVES[0], {"metric": "effective_node", "direction": "minimize"}]},
+         "error: objectives[1].metric must be one of {'val/loss', 'val/pref_acc', 'val/pref_acc_hard', "
+         "'val/return_spearman', 'effective_nodes'} but got 'effective_node'."),
         ({"objectives": [OBJECTIVES[0], {"metric": "effective_nodes"}]},
          "error: objectives[1] must be a mapping of metric and direction but got {'metric': 'effective_nodes'}."),
         ({"objective": {"metric": "val/loss"}},
@@ -63,6 +66,13 @@ def test_bad_objectives_and_a_pruner_with_two_objectives_fail_in_one_line(tmp_pa
     # One line, exit status 2, before any study or run exists.
     assert (code, capsys.readouterr().err.strip().splitlines()) == (2, [message])
     assert not (tmp_path / "mlruns").exists()
+
+
+@pytest.mark.usefixtures("in_tmp_path")
+def test_a_null_pruner_reads_as_absent_with_two_objectives(tmp_path):
+    path = write_sweep(tmp_path, "nullpruner", 4, objectives=OBJECTIVES)
+    path.write_text(yaml.safe_dump({**yaml.safe_load(path.read_text()), "pruner": None}))
+    assert load_sweep_config(path).pruner == {"name": "none"}
 
 
 @pytest.mark.parametrize(("name", "base"), [("cartpole_pareto", "cartpole"), ("mnist_digits_pareto", "mnist_digits")])

@@ -131,6 +131,50 @@ def test_rerunning_resumes_the_study_with_one_parent(folder):
     assert len(parents) == 1 and len(children) == 5
 
 
+def test_a_failing_trial_ends_its_run_and_the_parent_failed_and_a_rerun_reopens_the_parent(folder, capsys):
+    beta = {"model.reward_net.init_args.beta": {"type": "float", "low": -2.0, "high": -1.0}}
+    bad = write_sweep(folder, "fails", 2, space=beta)
+    assert main(["--config", str(bad)]) == 2
+    assert capsys.readouterr().err.strip().startswith("error: beta must be a finite number > 0 but got -1.")
+    client, (parent,), (child,) = sweep_runs(folder, "fails")
+    assert (parent.info.status, child.info.status, child.data.tags["optuna.trial_state"]) == ("FAILED", "FAILED",
+                                                                                            "FAIL")
+    good = write_sweep(folder, "fails", 2)  # the same study, with a search space that trains
+    assert main(["--config", str(good)]) == 0
+    _, parents, children = sweep_runs(folder, "fails")
+    assert [p.info.run_id for p in parents] == [parent.info.run_id]  # the same parent, reopened and finished
+    assert parents[0].info.status == "FINISHED" and sorted(c.info.status for c in children) == [
+        "FAILED", "FINISHED", "FINISHED"]
+
+
+def test_ctrl_c_in_a_trial_ends_its_run_and_the_parent_killed_and_exits_130(folder, capsys, monkeypatch):
+    import signal
+
+    from ddt_lightning.module import DDTRewardModel
+
+    original = DDTRewardModel.training_step
+
+    def training_step(self, *args, **kwargs):
+        if self.global_step == 1:
+            os.kill(os.getpid(), signal.SIGINT)  # Ctrl-C, as the terminal sends it
+        return original(self, *args, **kwargs)
+
+    monkeypatch.setattr(DDTRewardModel, "training_step", training_step)
+    # Python's own handler, as in a fresh process (an earlier test here may have left SIGINT ignored); Lightning
+    # ignores SIGINT once interrupted, so it is put back after.
+    before = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        assert main(["--config", str(write_sweep(folder, "stopped", 2))]) == 130
+    finally:
+        signal.signal(signal.SIGINT, before)
+    assert capsys.readouterr().err.strip().splitlines()[-1] == (
+        "interrupted: the running trials' runs and the parent run are KILLED; rerun the same command to go on "
+        "(study 'stopped' keeps every finished trial)")
+    _, (parent,), (child,) = sweep_runs(folder, "stopped")
+    assert (parent.info.status, child.info.status) == ("KILLED", "KILLED")
+    assert [t.state for t in load_study(folder, "stopped").get_trials()] == [TrialState.FAIL]
+
+
 def _check_two_workers(folder: Path, study_name: str, url: str | None, max_epochs: int) -> None:
     storage = ["--storage", url] if url else []
     sweep = write_sweep(folder, study_name, 4, max_epochs=max_epochs)

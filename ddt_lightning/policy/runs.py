@@ -22,7 +22,7 @@ from mlflow.exceptions import MlflowException
 from mlflow.tracking import MlflowClient
 
 from ddt_lightning.checks import ConfigError, require
-from ddt_lightning.interrupt import DeferredInterrupt
+from ddt_lightning.interrupt import INTERRUPTED, DeferredInterrupt
 from ddt_lightning.tracking import close_run, ended_on_error, retry_locked
 from ddt_lightning.policy.results import RunResult
 
@@ -37,7 +37,6 @@ SETTINGS_ARTIFACT = "policy/settings.json"
 RESULTS_ARTIFACT = "policy/results.json"
 RESULT_ARTIFACT = "policy/result.json"
 DEFAULT_EXPERIMENT = "policy"
-INTERRUPTED = 130  # the shell's status of a process stopped by Ctrl-C
 
 
 @dataclass(frozen=True)

@@ -74,6 +74,9 @@ def run(sweep: SweepConfig, workers: int, verbose: bool = False) -> Session:
     from ddt_lightning.sweep.report import Progress
     from ddt_lightning.sweep.worker import join_study, run_worker
 
+    from ddt_lightning.sweep.runs import client
+    from ddt_lightning.tracking import ended_on_error
+
     context = multiprocessing.get_context(START_METHOD)
     gates, processes = [], []
     # Start the children before this process opens any database connection, which a forked child must not share.
@@ -84,30 +87,38 @@ def run(sweep: SweepConfig, workers: int, verbose: bool = False) -> Session:
         process.start()
         gates.append(send)
         processes.append(process)
-    progress = None
-    try:
-        # Join first, so the study and the parent run exist (and the storage is known reachable) before any child.
-        session = join_study(sweep)
-        for gate in gates:
-            gate.send(True)
-        progress = Progress(session)
-        run_worker(sweep, session, report=progress)
-        for process in processes:
-            process.join()
-        progress(session)  # the children's last trials
-    except BaseException:
+
+    def stop_children() -> None:
         for gate, process in zip(gates, processes):
             with contextlib.suppress(OSError):  # the child may be gone already
                 gate.send(False)  # a child still waiting leaves quietly; one already running is stopped
             process.terminate()
             process.join()
+
+    try:
+        # Join first, so the study and the parent run exist (and the storage is known reachable) before any child.
+        session = join_study(sweep)
+    except BaseException:
+        stop_children()
         raise
-    finally:
-        if progress is not None:
+    # A sweep stopped by an error or Ctrl-C ends its parent run FAILED or KILLED; rerunning the command reopens it.
+    with ended_on_error(client(sweep), session.parent_run_id):
+        progress = Progress(session)
+        try:
+            for gate in gates:
+                gate.send(True)
+            run_worker(sweep, session, report=progress)
+            for process in processes:
+                process.join()
+            progress(session)  # the children's last trials
+        except BaseException:
+            stop_children()
+            raise
+        finally:
             progress.close()
-    failed = [process.exitcode for process in processes if process.exitcode != 0]
-    if failed:
-        raise RuntimeError(f"{len(failed)} of {workers} sweep workers failed (exit codes {failed}).")
+        failed = [process.exitcode for process in processes if process.exitcode != 0]
+        if failed:
+            raise RuntimeError(f"{len(failed)} of {workers} sweep workers failed (exit codes {failed}).")
     return session
 
 
@@ -121,13 +132,25 @@ def main(argv: list[str]) -> int:
 
     if args.workers < 1:
         raise ConfigError(f"--workers must be an integer >= 1 but got {args.workers!r}.")
+    if args.top < 1:
+        raise ConfigError(f"--top must be an integer >= 1 but got {args.top!r}.")
     sweep = load_sweep_config(args.config, args.n_trials, args.timeout, args.storage, args.study_name)
     check_parallel_storage(storage_location(sweep.storage, sweep.study_name), args.workers)
-    with quiet.sweep_console(args.verbose):
-        session = run(sweep, args.workers, args.verbose)
-        from ddt_lightning.sweep.worker import finish_study
+    from ddt_lightning.interrupt import INTERRUPTED
+    from ddt_lightning.sweep.runs import client
+    from ddt_lightning.tracking import ended_on_error
 
-        figures = finish_study(session)
+    try:
+        with quiet.sweep_console(args.verbose):
+            session = run(sweep, args.workers, args.verbose)
+            from ddt_lightning.sweep.worker import finish_study
+
+            with ended_on_error(client(sweep), session.parent_run_id):
+                figures = finish_study(session)
+    except KeyboardInterrupt:
+        print(f"interrupted: the running trials' runs and the parent run are KILLED; rerun the same command to go on "
+              f"(study {sweep.study_name!r} keeps every finished trial)", file=sys.stderr)
+        return INTERRUPTED
     if args.summary:
         from ddt_lightning.sweep.report import summary_table
 

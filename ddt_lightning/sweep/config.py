@@ -31,6 +31,9 @@ TOP_KEYS = {"base_configs", "overrides", "study_name", "n_trials", "objective", 
 LOGGER_CLASS = "ddt_lightning.tracking.MLFlowLogger"
 # An objective measured after the fit, not logged by it: the best checkpoint's effective internal nodes.
 EFFECTIVE_NODES = "effective_nodes"
+# What DDTRewardModel logs every validation epoch (pref_acc_hard for a net with a hard reward, return_spearman for data
+# with true rewards): the metrics a trial can score its epochs by, checked here rather than one fit into a trial.
+VALIDATION_METRICS = ("val/loss", "val/pref_acc", "val/pref_acc_hard", "val/return_spearman")
 # Optuna raises on trial.report in a multi-objective study, so no pruner can ever act there.
 NO_PRUNER = {"name": "none"}
 
@@ -175,11 +178,12 @@ def parse_objective(spec: Any) -> Objective:
         tie_break_metric=spec.get("tie_break_metric", Objective.tie_break_metric),
         tie_break_direction=spec.get("tie_break_direction", Objective.tie_break_direction),
     )
-    require(isinstance(objective.metric, str) and objective.metric != "", "objective.metric", "a metric name",
-            objective.metric)
     require(objective.metric != EFFECTIVE_NODES, "objective.metric",
             f"a metric the fit logs ({EFFECTIVE_NODES} is measured after the fit: name it under objectives)",
             objective.metric)
+    require_choice(objective.metric, "objective.metric", VALIDATION_METRICS)
+    if objective.tie_break_metric is not None:
+        require_choice(objective.tie_break_metric, "objective.tie_break_metric", VALIDATION_METRICS)
     require_choice(objective.direction, "objective.direction", DIRECTIONS)
     require_choice(objective.tie_break_direction, "objective.tie_break_direction", DIRECTIONS)
     return objective
@@ -194,8 +198,7 @@ def parse_objectives(spec: Any) -> tuple[Objective, ...]:
         arg = f"objectives[{index}]"
         require(isinstance(entry, dict) and set(entry) == {"metric", "direction"}, arg,
                 "a mapping of metric and direction", entry)
-        require(isinstance(entry["metric"], str) and entry["metric"] != "", f"{arg}.metric", "a metric name",
-                entry["metric"])
+        require_choice(entry["metric"], f"{arg}.metric", (*VALIDATION_METRICS, EFFECTIVE_NODES))
         require_choice(entry["direction"], f"{arg}.direction", DIRECTIONS)
         # No tie-break: a multi-objective study ranks trials by the Pareto front, not by one value.
         objectives.append(Objective(entry["metric"], entry["direction"], tie_break_metric=None))
@@ -266,7 +269,7 @@ def load_sweep_config(
         require("objective" not in spec, "objective", "absent when objectives is given (one or several objectives)",
                 spec.get("objective"))
         objectives = parse_objectives(spec["objectives"])
-        require(spec.get("pruner", NO_PRUNER) == NO_PRUNER, "pruner",
+        require(spec.get("pruner") in (None, NO_PRUNER), "pruner",
                 "absent or {name: none} with several objectives (Optuna does not prune multi-objective studies)",
                 spec.get("pruner"))
     mlflow_spec = spec.get("mlflow") or {}
@@ -283,7 +286,7 @@ def load_sweep_config(
         objective=objectives[0] if objectives else parse_objective(spec.get("objective")),
         space=space,
         sampler=parse_sampler(spec.get("sampler")),
-        pruner=parse_pruner(spec.get("pruner", {"name": "none"})),
+        pruner=parse_pruner(spec.get("pruner") or NO_PRUNER),  # YAML's null reads as absent
         storage=settings,
         experiment_name=mlflow_spec.get("experiment_name", name),
         logger_tracking_uri=(logger.get("init_args") or {}).get("tracking_uri"),

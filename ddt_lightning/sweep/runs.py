@@ -50,6 +50,13 @@ def create_parent_run(sweep: SweepConfig, storage_url: str) -> str:
     return run_id
 
 
+def reopen_parent_run(sweep: SweepConfig, run_id: str) -> None:
+    """Mark the study's parent run RUNNING again (it ended FAILED or KILLED when a sweep stopped early)."""
+    tracking = client(sweep)
+    if tracking.get_run(run_id).info.status != "RUNNING":
+        tracking.update_run(run_id, status="RUNNING")
+
+
 def create_child_run(sweep: SweepConfig, parent_run_id: str, trial: optuna.Trial, params: dict[str, Any]) -> str:
     """Start a trial's child run, tagged with its parent and trial number, with the sampled params."""
     run_id = _new_run(sweep, f"{sweep.study_name}-trial-{trial.number}", {
@@ -63,16 +70,16 @@ def create_child_run(sweep: SweepConfig, parent_run_id: str, trial: optuna.Trial
 
 
 def finish_child_run(sweep: SweepConfig, run_id: str, state: TrialState, value: float | None,
-                     metrics: dict[str, float] | None = None) -> None:
+                     metrics: dict[str, float] | None = None, status: str | None = None) -> None:
     """Tag the child run with the trial's final state (and objective, or ``metrics`` of several objectives) and
-    end it with the matching status."""
+    end it with the matching status (or ``status``: KILLED for a trial stopped by Ctrl-C, which Optuna calls FAIL)."""
     tracking = client(sweep)
     tracking.set_tag(run_id, "optuna.trial_state", state.name)
     if value is not None:
         tracking.log_metric(run_id, "sweep/objective", value)
     for key, metric in (metrics or {}).items():
         tracking.log_metric(run_id, key, metric)
-    tracking.set_terminated(run_id, RUN_STATUS.get(state, "FAILED"))
+    tracking.set_terminated(run_id, status or RUN_STATUS.get(state, "FAILED"))
 
 
 def _log_study_figures(tracking: MlflowClient, run_id: str, study: optuna.Study, metric: str,

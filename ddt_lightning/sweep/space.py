@@ -50,6 +50,10 @@ def parse_search_param(key: str, spec: Any) -> SearchParam:
     if spec["type"] == "categorical":
         choices = spec.get("choices")
         require(isinstance(choices, list) and len(choices) >= 1, f"{arg}.choices", "a non-empty list", choices)
+        # Optuna stores a categorical choice as is and hashes it for its importance plots: lists and mappings break.
+        require(all(choice is None or isinstance(choice, (bool, int, float, str)) for choice in choices),
+                f"{arg}.choices", "a list of numbers, strings, booleans or null (Optuna cannot store a list or "
+                "mapping as one choice)", choices)
         return SearchParam(key, "categorical", choices=tuple(choices))
     low, high, log, step = spec.get("low"), spec.get("high"), bool(spec.get("log", False)), spec.get("step")
     for name, value in (("low", low), ("high", high)):

@@ -22,7 +22,7 @@ from ddt_lightning.checks import ConfigError
 from ddt_lightning.sweep.config import SweepConfig
 from ddt_lightning.sweep.objective import run_trial
 from ddt_lightning.sweep.runs import (
-    CHILD_RUN_ATTR, PARENT_RUN_ATTR, client, create_parent_run, finish_child_run, update_parent_run,
+    CHILD_RUN_ATTR, PARENT_RUN_ATTR, client, create_parent_run, finish_child_run, reopen_parent_run, update_parent_run,
 )
 from ddt_lightning.sweep.storage import (
     describe_url, fail_stale_trials, heartbeat, open_storage, record_heartbeat, storage_location, study_lock, trial_id,
@@ -64,6 +64,8 @@ def join_study(sweep: SweepConfig) -> Session:
             url = describe_url(storage_location(sweep.storage, sweep.study_name))
             parent_run_id = create_parent_run(sweep, url)
             study.set_user_attr(PARENT_RUN_ATTR, parent_run_id)
+        else:
+            reopen_parent_run(sweep, parent_run_id)  # a rerun goes on with a sweep that failed, or was stopped
     return Session(sweep, study, storage, parent_run_id)
 
 

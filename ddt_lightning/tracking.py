@@ -85,7 +85,7 @@ def check_tracking_server(uri: str, timeout_s: float = 5.0) -> None:
         reason = getattr(error, "reason", error)
         raise ConfigError(
             f"tracking_uri must be a reachable MLflow tracking server but got {uri!r} ({reason}); "
-            "start the server or set MLFLOW_TRACKING_URI to another store."
+            "start the server or name another store (--tracking-uri, or MLFLOW_TRACKING_URI)."
         ) from None
 
 

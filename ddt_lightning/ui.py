@@ -13,6 +13,7 @@ import os
 import signal
 import subprocess
 import sys
+from pathlib import Path
 
 from ddt_lightning.entry import help_description
 
@@ -55,6 +56,10 @@ def main(argv: list[str]) -> int:
     with use_tracking_flag(args.tracking_uri):
         tracking_uri = resolve_tracking_uri(None)
         check_tracking_server(tracking_uri)
+        # The UI only reads: a store that is not there is a typo (or no fit yet), not one to create empty.
+        if tracking_uri.startswith("sqlite:///"):
+            require(Path(tracking_uri[len("sqlite:///"):]).is_file(), "--tracking-uri" if args.tracking_uri else
+                    "tracking_uri", "an existing MLflow database (ddt-lightning fit writes one)", tracking_uri)
         ui_url = f"http://{args.host}:{args.port}"
         print(f"MLflow UI on {tracking_uri} at {ui_url}; each experiment's runs (model-training mode):")
         print("\n".join(experiment_links(tracking_uri, ui_url)) or "(no experiments yet)", flush=True)

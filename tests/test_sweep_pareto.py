@@ -198,4 +198,5 @@ def test_a_four_trial_multi_objective_sweep_logs_its_front_to_the_parent(in_tmp_
     assert "figures/pareto_front.png" in figures and "figures/optimization_history.png" in figures
     out = capsys.readouterr().out.splitlines()
     assert all(" COMPLETE val/pref_acc=" in line and " effective_nodes=" in line for line in out[:4])
-    assert out[5] == f"Pareto front: {len(front)} trials ({', '.join(map(str, sorted(front)))})"
+    plural = "" if len(front) == 1 else "s"
+    assert out[5] == f"Pareto front: {len(front)} trial{plural} ({', '.join(map(str, sorted(front)))})"

@@ -44,7 +44,17 @@ def answers(port: int) -> bool:
         return probe.connect_ex(("127.0.0.1", port)) == 0
 
 
+def test_a_missing_database_is_one_line_and_not_created(tmp_path):
+    missing = f"sqlite:///{tmp_path}/nope/mlflow.db"
+    result = subprocess.run([sys.executable, "-m", "ddt_lightning", "ui", "--links-only", "--tracking-uri", missing],
+                            capture_output=True, text=True, timeout=120)
+    assert (result.returncode, result.stderr) == (2, "error: --tracking-uri must be an existing MLflow database "
+                                                     f"(ddt-lightning fit writes one) but got {missing!r}.\n")
+    assert not (tmp_path / "nope").exists()
+
+
 def test_sigterm_stops_the_whole_mlflow_server(tmp_path):
+    MlflowClient(tracking_uri=f"sqlite:///{tmp_path}/mlflow.db").search_experiments()  # the store a fit would make
     port = free_port()
     command = subprocess.Popen([sys.executable, "-m", "ddt_lightning", "ui", "--port", str(port),
                                 "--tracking-uri", f"sqlite:///{tmp_path}/mlflow.db"],

@@ -64,7 +64,8 @@ def summary_table(session: Session, top: int) -> str:
     lines.insert(1, "  ".join("-" * width for width in widths))
     tally = count_trials(trials).tally()
     if front is not None:
-        lines.insert(0, f"Pareto front: {len(front)} trials ({', '.join(map(str, front))})")
+        lines.insert(0, f"Pareto front: {len(front)} trial{'' if len(front) == 1 else 's'} "
+                        f"({', '.join(map(str, front))})")
     return f"study {sweep.study_name!r}: {tally}; parent run {session.parent_run_id}\n" + "\n".join(lines)
 
 

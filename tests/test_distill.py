@@ -7,6 +7,7 @@ import math
 import sys
 from pathlib import Path
 
+import mlflow.artifacts
 import pytest
 import torch
 import yaml
@@ -190,6 +191,9 @@ def test_a_tree_teacher_is_distilled_into_its_own_shape_with_fidelity_at_least_0
     # A fit's figures and report, the checkpoint (where load_reward looks by run id) and the results.
     artifacts = {item.path for item in client.list_artifacts(run.info.run_id)}
     assert {"figures", "alignment", "tree.txt", "best-distilled", "distill"} <= artifacts
+    results = mlflow.artifacts.load_dict(f"{run.info.artifact_uri}/distill/results.json")
+    assert results["metrics"]["distill/pearson"] == pytest.approx(metrics["distill/pearson"])
+    assert results["diagnostics"]["test/effective_nodes"] == metrics["test/effective_nodes"]
     assert load_reward(run.info.run_id, tracking_uri=uri).net.state_dict().keys() == student.net.state_dict().keys()
     out = capsys.readouterr().out
     assert f"  {'trajectory returns, Spearman':<42}{'':>9}{metrics['distill/spearman']:>9.3f}" in out.splitlines()
@@ -204,6 +208,7 @@ def test_a_tree_teacher_is_distilled_into_its_own_shape_with_fidelity_at_least_0
      "distill config key must be one of {'data', 'fit', 'objective', 'seed', 'student', 'tracking'} but got "
      "'studnet'."),
     ([], {"fit": {"batch_size": 0}}, "fit.batch_size must be an integer >= 1 but got 0."),
+    ([], {"student": {"depth": 0}}, "student.depth must be an integer >= 1 but got 0."),
     ([], {"objective": {"class_path": "ddt_lightning.distill.TeacherPreferences", "init_args": {"temperature": -1}}},
      "objective.temperature must be a finite number > 0 but got -1."),
     ([], {"data": {"class_path": "ddt_lightning.data.GymPreferenceDataModule",

@@ -11,7 +11,7 @@ import argparse
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from ddt_lightning.checks import exit_2_on_config_error, require
+from ddt_lightning.checks import ConfigError, exit_2_on_config_error, require
 from ddt_lightning.config_files import import_modules, use_tracking_flag
 from ddt_lightning.entry import help_description
 
@@ -106,7 +106,10 @@ def run(config: DistillConfig, teacher_source: str) -> int:
     require(datamodule.input_dim == teacher.net.input_dim, "data",
             f"a data module with the teacher's {teacher.net.input_dim} input features", datamodule.input_dim)
     torch.manual_seed(config.seed)
-    student = SoftDecisionTree(input_dim=datamodule.input_dim, **config.student)
+    try:
+        student = SoftDecisionTree(input_dim=datamodule.input_dim, **config.student)
+    except ConfigError as error:  # the tree names its own argument; the config's key is under student
+        raise ConfigError(f"student.{error}") from None
     objective = build_object(config.objective, DistillObjective, "objective")
     held_out = held_out_data(datamodule)
     training = TrainingData.of(held_out.trajectories, held_out.train_states, datamodule.split_pairs("train"))
@@ -174,7 +177,7 @@ def finish(config: DistillConfig, teacher: LearnedReward, student: SoftDecisionT
     results = {"run_id": parent.run_id, "experiment": parent.experiment, "objective": config.objective_name,
                "teacher": {"source": teacher.source, "run_id": teacher.run_id, "class": type(teacher.net).__name__},
                "student_checkpoint": str(checkpoint), "steps": config.fit.steps, "metrics": metrics,
-               "settings": config.params()}
+               "diagnostics": diagnostics.metrics, "settings": config.params()}
     client.log_dict(parent.run_id, results, RESULTS_ARTIFACT)
     return results
 

@@ -6,6 +6,7 @@ Lightning (importing Lightning alone takes seconds); each subcommand's own ``--h
 
 from __future__ import annotations
 
+import argparse
 import importlib
 import sys
 from collections.abc import Callable, Iterator, Sequence
@@ -24,6 +25,15 @@ def help_description(docstring: str) -> str:
     """A command module's docstring as its ``--help`` description: the first paragraph, in plain text."""
     # argparse prints the text as given: the first line alone can stop mid-sentence, and RST's `` shows as is.
     return " ".join(docstring.split("\n\n")[0].split()).replace("``", "")
+
+
+class CommandParser(argparse.ArgumentParser):
+    """An ``argparse`` parser whose refusals are one ``error:`` line and exit status 2, without the usage block."""
+
+    def error(self, message: str) -> NoReturn:
+        """Print ``error: <message>`` on one line and exit 2."""
+        print(f"error: {' '.join(message.split())}", file=sys.stderr)
+        sys.exit(2)
 
 
 @dataclass(frozen=True)

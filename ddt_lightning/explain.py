@@ -13,7 +13,7 @@ import yaml
 from ddt_lightning.checkpoints import load_checkpoint, reward_net_from_checkpoint
 from ddt_lightning.checks import ConfigError, first_line, require
 from ddt_lightning.config_files import read_yaml, use_tracking_flag
-from ddt_lightning.entry import exception_chain, help_description
+from ddt_lightning.entry import CommandParser, exception_chain, help_description
 
 
 def _data_section(text_or_path: str, arg: str = "--data") -> dict[str, Any]:
@@ -121,7 +121,7 @@ def _log_to_run(client: Any, run: Any, out: Path, diagnostics) -> str:
 
 def main(argv: list[str]) -> int:
     """Entry point of ``ddt-lightning explain``."""
-    parser = argparse.ArgumentParser(prog="ddt-lightning explain", description=help_description(__doc__))
+    parser = CommandParser(prog="ddt-lightning explain", description=help_description(__doc__))
     parser.add_argument("--ckpt", required=True, help="checkpoint written by `ddt-lightning fit`")
     source = parser.add_mutually_exclusive_group()
     source.add_argument("--config", help="the run's config YAML; its data section rebuilds the datamodule")

@@ -15,7 +15,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-from ddt_lightning.entry import help_description
+from ddt_lightning.entry import CommandParser, help_description
 
 DEFAULT_HOST = "127.0.0.1"
 DEFAULT_PORT = 5000
@@ -23,7 +23,7 @@ DEFAULT_PORT = 5000
 
 def build_parser() -> argparse.ArgumentParser:
     """The command's arguments."""
-    parser = argparse.ArgumentParser(prog="ddt-lightning ui", description=help_description(__doc__))
+    parser = CommandParser(prog="ddt-lightning ui", description=help_description(__doc__))
     parser.add_argument("--tracking-uri", help="MLflow store (default: MLFLOW_TRACKING_URI, else mlruns/mlflow.db)")
     parser.add_argument("--host", default=DEFAULT_HOST, help=f"address to bind (default {DEFAULT_HOST})")
     parser.add_argument("--port", type=int, default=DEFAULT_PORT, help=f"port (default {DEFAULT_PORT})")

@@ -66,6 +66,20 @@ def test_an_unknown_command_fails_in_one_line_with_status_2(monkeypatch, capsys)
         "error: command must be one of {'fit', 'validate', 'test', 'predict', 'explain', 'sweep', 'policy', 'online', 'distill', 'label', 'ui'} but got 'fitt'.\n")
 
 
+@pytest.mark.parametrize(("argv", "expected"), [
+    (["explain"], "error: the following arguments are required: --ckpt"),
+    (["policy", "--config", "x.yaml", "--reward-ckpt", "y.ckpt", "--seeds", "two"],
+     "error: argument --seeds: invalid int value: 'two'"),
+    (["sweep", "--config", "x.yaml", "--top", "ten"], "error: argument --top: invalid int value: 'ten'"),
+    (["label", "--store", "x.sqlite", "--port", "http"], "error: argument --port: invalid int value: 'http'"),
+])
+def test_a_refused_flag_is_one_error_line_without_the_usage_block(argv, expected, monkeypatch, capsys):
+    monkeypatch.setattr(sys, "argv", ["ddt-lightning", *argv])
+    with pytest.raises(SystemExit) as exit_info:
+        entry.main()
+    assert (exit_info.value.code, capsys.readouterr().err) == (2, expected + "\n")
+
+
 @pytest.mark.parametrize("name", list(COMMANDS))
 def test_every_listed_command_resolves_to_a_function_of_its_arguments(name):
     function = COMMANDS[name].load()

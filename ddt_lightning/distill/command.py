@@ -13,7 +13,7 @@ from typing import TYPE_CHECKING, Any
 
 from ddt_lightning.checks import ConfigError, exit_2_on_config_error, require
 from ddt_lightning.config_files import import_modules, use_tracking_flag
-from ddt_lightning.entry import help_description
+from ddt_lightning.entry import CommandParser, help_description
 
 if TYPE_CHECKING:
     from ddt_lightning.data import PreferenceDataModule
@@ -34,7 +34,7 @@ TEACHER_RUN_TAG = "ddt_distill.teacher_run_id"
 
 def build_parser() -> argparse.ArgumentParser:
     """The command's arguments; each one, when given, replaces the config's value."""
-    parser = argparse.ArgumentParser(prog="ddt-lightning distill", description=help_description(__doc__))
+    parser = CommandParser(prog="ddt-lightning distill", description=help_description(__doc__))
     parser.add_argument("--teacher-ckpt", required=True,
                         help="the teacher reward: a checkpoint written by `ddt-lightning fit` (or its MLflow run id)")
     parser.add_argument("--config", required=True,

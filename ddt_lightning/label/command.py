@@ -13,7 +13,7 @@ from typing import Any
 
 from ddt_lightning.checks import ConfigError, exit_2_on_config_error, require
 from ddt_lightning.config_files import class_config, use_tracking_flag
-from ddt_lightning.entry import help_description
+from ddt_lightning.entry import CommandParser, help_description
 
 DEFAULT_PORT = 8765
 LOCALHOST = "127.0.0.1"
@@ -21,7 +21,7 @@ LOCALHOST = "127.0.0.1"
 
 def build_parser() -> argparse.ArgumentParser:
     """The command's arguments."""
-    parser = argparse.ArgumentParser(prog="ddt-lightning label", description=help_description(__doc__))
+    parser = CommandParser(prog="ddt-lightning label", description=help_description(__doc__))
     parser.add_argument("--store", help="the answers' SQLite store (made by --config with --pairs)")
     parser.add_argument("--config", help="a fit config (configs/cartpole.yaml): its data module's trajectories")
     parser.add_argument("--pairs", type=int, help="pairs to draw from those trajectories (a new store only)")

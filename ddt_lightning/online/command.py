@@ -13,7 +13,7 @@ from typing import TYPE_CHECKING
 
 from ddt_lightning.checks import exit_2_on_config_error, require_writable_folder
 from ddt_lightning.config_files import use_tracking_flag
-from ddt_lightning.entry import help_description
+from ddt_lightning.entry import CommandParser, help_description
 
 if TYPE_CHECKING:
     from ddt_lightning.interrupt import DeferredInterrupt
@@ -22,7 +22,7 @@ if TYPE_CHECKING:
 
 def build_parser() -> argparse.ArgumentParser:
     """The command's arguments; each one, when given, replaces the config's value."""
-    parser = argparse.ArgumentParser(prog="ddt-lightning online", description=help_description(__doc__))
+    parser = CommandParser(prog="ddt-lightning online", description=help_description(__doc__))
     parser.add_argument("--config", required=True, help="the online config (YAML): configs/online_cartpole.yaml")
     parser.add_argument("--rounds", type=int, help="rounds of collect, select, label and refit")
     parser.add_argument("--labels-per-round", type=int, help="the same label budget every round (replaces labels)")

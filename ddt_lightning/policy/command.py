@@ -12,7 +12,7 @@ from typing import TYPE_CHECKING
 
 from ddt_lightning.checks import ConfigError, exit_2_on_config_error, first_line, require
 from ddt_lightning.config_files import import_modules, use_tracking_flag
-from ddt_lightning.entry import help_description
+from ddt_lightning.entry import CommandParser, help_description
 
 if TYPE_CHECKING:
     from ddt_lightning.policy.config import PlanningConfig, PPOConfig
@@ -20,7 +20,7 @@ if TYPE_CHECKING:
 
 def build_parser() -> argparse.ArgumentParser:
     """The command's arguments; each one, when given, replaces the config's value."""
-    parser = argparse.ArgumentParser(prog="ddt-lightning policy", description=help_description(__doc__))
+    parser = CommandParser(prog="ddt-lightning policy", description=help_description(__doc__))
     parser.add_argument("--config", required=True,
                         help="the policy config (YAML): configs/policy_cartpole.yaml or configs/policy_mnist.yaml")
     reward = parser.add_mutually_exclusive_group(required=True)

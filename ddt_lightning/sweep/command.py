@@ -15,7 +15,7 @@ from typing import TYPE_CHECKING
 
 from ddt_lightning import quiet
 from ddt_lightning.checks import exit_2_on_config_error
-from ddt_lightning.entry import help_description
+from ddt_lightning.entry import CommandParser, help_description
 
 if TYPE_CHECKING:
     from ddt_lightning.sweep.config import SweepConfig
@@ -24,7 +24,7 @@ if TYPE_CHECKING:
 
 def build_parser() -> argparse.ArgumentParser:
     """The command's arguments; each one, when given, replaces the sweep file's value."""
-    parser = argparse.ArgumentParser(
+    parser = CommandParser(
         prog="ddt-lightning sweep", description=help_description(__doc__),
         epilog="A sweep file with several objectives (objectives:) runs a multi-objective study, which Optuna does "
                "not prune: its trials run without a pruner, and a sweep file that names one is refused.")

@@ -136,8 +136,10 @@ def require_available_accelerator(name: str) -> None:
     require(name in choices, "trainer.accelerator", f"one this machine has ({', '.join(choices)})", name)
 
 
-def cli_main(args: list[str] | None = None, trainer_defaults: dict | None = None) -> DDTLightningCLI:
-    """Run the CLI on ``args`` (default: ``sys.argv[1:]``); ``trainer_defaults["callbacks"]`` adds callbacks."""
+def cli_main(args: list[str] | None = None, trainer_defaults: dict | None = None, run: bool = True
+             ) -> DDTLightningCLI:
+    """Run the CLI on ``args`` (default: ``sys.argv[1:]``); ``trainer_defaults["callbacks"]`` adds callbacks;
+    ``run=False`` only builds the model, data and trainer (``args`` then name no subcommand)."""
     quiet.fit_console()
     trainer_defaults = dict(trainer_defaults or {})
     given = trainer_defaults.get("callbacks") or []
@@ -153,4 +155,5 @@ def cli_main(args: list[str] | None = None, trainer_defaults: dict | None = None
         args=args,
         auto_configure_optimizers=False,
         trainer_defaults=trainer_defaults,
+        run=run,
     )

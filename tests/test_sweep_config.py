@@ -96,8 +96,10 @@ def test_a_summary_of_fewer_than_one_trial_is_refused(tmp_path, capsys, top):
 
 @pytest.mark.usefixtures("in_tmp_path")  # cwd = tmp_path, no inherited MLflow URI
 def test_unreachable_storage_is_one_error_line_with_the_password_hidden(tmp_path, capsys):
+    from sweep_cartpole import write_sweep as write_cartpole_sweep  # a base config whose trials build
+
     url = "postgresql+psycopg://ddt:secret@127.0.0.1:1/nothing"
-    code = main(["--config", str(write_sweep(tmp_path)), "--storage", url])
+    code = main(["--config", str(write_cartpole_sweep(tmp_path, "unreachable", 2)), "--storage", url])
     err = capsys.readouterr().err.strip().splitlines()
     assert code == 2
     assert len(err) == 1
@@ -140,6 +142,16 @@ def test_override_args_keep_types_for_the_cli():
     assert override_args({"model.depth": 3, "model.learn_beta": True, "model.lr": 0.5, "x.name": "a",
                           "model.reward_range": [0.0, 2.0]}) == [
         "--model.depth=3", "--model.learn_beta=true", "--model.lr=0.5", "--x.name=a", "--model.reward_range=[0.0, 2.0]"]
+
+
+def test_corner_values_give_each_key_its_ends_and_every_choice():
+    from ddt_lightning.sweep.space import SearchParam, corner_values
+
+    space = [SearchParam("i", "int", low=1, high=6, step=2), SearchParam("f", "float", low=0.1, high=0.5),
+             SearchParam("c", "categorical", choices=("a", "b", "c"))]
+    # Three settings for three choices; the int's highest value on its grid is 5, not 6.
+    assert corner_values(space) == [{"i": 1, "f": 0.1, "c": "a"}, {"i": 5, "f": 0.5, "c": "b"},
+                                    {"i": 1, "f": 0.1, "c": "c"}]
 
 
 def test_search_params_sample_inside_their_ranges():

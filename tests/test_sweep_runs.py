@@ -131,16 +131,32 @@ def test_rerunning_resumes_the_study_with_one_parent(folder):
     assert len(parents) == 1 and len(children) == 5
 
 
-def test_a_failing_trial_ends_its_run_and_the_parent_failed_and_a_rerun_reopens_the_parent(folder, capsys):
-    beta = {"model.reward_net.init_args.beta": {"type": "float", "low": -2.0, "high": -1.0}}
-    bad = write_sweep(folder, "fails", 2, space=beta)
-    assert main(["--config", str(bad)]) == 2
-    assert capsys.readouterr().err.strip().startswith("error: beta must be a finite number > 0 but got -1.")
+def test_a_value_the_fit_refuses_at_a_corner_of_the_space_stops_the_sweep_before_any_trial(folder, capsys):
+    beta = {"model.reward_net.init_args.beta": {"type": "float", "low": -2.0, "high": 1.0}}
+    assert main(["--config", str(write_sweep(folder, "corner", 2, space=beta))]) == 2
+    assert capsys.readouterr().err == (
+        "error: search_space must give settings the fit accepts but got {'model.reward_net.init_args.beta': -2.0} "
+        "(beta must be a finite number > 0 but got -2.0).\n")
+    assert not (folder / "mlruns").exists()  # no study, no run
+
+
+def test_a_failing_trial_ends_its_run_and_the_parent_failed_and_a_rerun_reopens_the_parent(folder, capsys,
+                                                                                          monkeypatch):
+    from ddt_lightning.checks import ConfigError
+    from ddt_lightning.sweep.objective import EpochMetrics
+
+    def fails(self):
+        raise ConfigError("objective.metric must be a metric the fit logs every validation epoch but got 'x'.")
+
+    sweep = write_sweep(folder, "fails", 2)
+    with monkeypatch.context() as patch:
+        patch.setattr(EpochMetrics, "best", fails)
+        assert main(["--config", str(sweep)]) == 2
+    assert capsys.readouterr().err.strip().splitlines()[-1].startswith("error: objective.metric must be")
     client, (parent,), (child,) = sweep_runs(folder, "fails")
     assert (parent.info.status, child.info.status, child.data.tags["optuna.trial_state"]) == ("FAILED", "FAILED",
                                                                                             "FAIL")
-    good = write_sweep(folder, "fails", 2)  # the same study, with a search space that trains
-    assert main(["--config", str(good)]) == 0
+    assert main(["--config", str(sweep)]) == 0
     _, parents, children = sweep_runs(folder, "fails")
     assert [p.info.run_id for p in parents] == [parent.info.run_id]  # the same parent, reopened and finished
     assert parents[0].info.status == "FINISHED" and sorted(c.info.status for c in children) == [

@@ -142,6 +142,9 @@ def main(argv: list[str]) -> int:
 
     try:
         with quiet.sweep_console(args.verbose):
+            from ddt_lightning.sweep.objective import check_trial_settings
+
+            check_trial_settings(sweep)
             session = run(sweep, args.workers, args.verbose)
             from ddt_lightning.sweep.worker import finish_study
 

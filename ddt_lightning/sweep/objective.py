@@ -15,15 +15,16 @@ from lightning.pytorch import Callback, LightningModule, Trainer
 from optuna.trial import TrialState
 from optuna_integration import PyTorchLightningPruningCallback
 
-from ddt_lightning.checks import require
+from ddt_lightning.checks import ConfigError, require
 from ddt_lightning.cli import cli_main
 from ddt_lightning.diagnostics.alignment import alignment_report, headline_metrics
 from ddt_lightning.diagnostics.callback import best_reward_net
 from ddt_lightning.diagnostics.held_out import held_out_data
+from ddt_lightning.entry import find_config_error
 from ddt_lightning.interrupt import InterruptSeen
 from ddt_lightning.sweep.config import EFFECTIVE_NODES, Objective, SweepConfig
 from ddt_lightning.sweep.runs import CHILD_RUN_ATTR, create_child_run, finish_child_run
-from ddt_lightning.sweep.space import override_args
+from ddt_lightning.sweep.space import corner_values, override_args
 from ddt_lightning.sweep.trials import EPIC_ATTR, TIE_BREAK_ATTR
 from ddt_lightning.tree import SoftDecisionTree
 
@@ -62,6 +63,23 @@ def trial_fit_args(sweep: SweepConfig, params: dict[str, Any], run_id: str) -> l
         f"--trainer.logger.init_args.run_id={run_id}",
         "--trainer.enable_progress_bar=false",
     ]
+
+
+def check_trial_settings(sweep: SweepConfig) -> None:
+    """Build, without training or logging, the model, data and trainer of trials at the search space's corners
+    (:func:`corner_values`), so that a value the fit refuses stops the sweep in one line before any trial."""
+    for corner in corner_values(sweep.space):
+        args = [*(f"--config={path}" for path in sweep.base_configs), *override_args(sweep.overrides),
+                *override_args(corner), "--trainer.logger=false", "--trainer.enable_progress_bar=false"]
+        try:
+            cli_main(args, run=False)
+        except Exception as error:
+            found = find_config_error(error)  # jsonargparse wraps what a constructor raises
+            if found is None:
+                raise
+            reason = str(found).rstrip(".")
+            raise ConfigError(f"search_space must give settings the fit accepts but got {corner} ({reason}).") \
+                from None
 
 
 def best_checkpoint_measures(trainer: Trainer, model: LightningModule, need_tree: bool) -> dict[str, float]:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -113,6 +114,26 @@ def short_names(keys: list[str]) -> dict[str, str]:
             return labels
         for key in clashing:
             length[key] += 1
+
+
+def corner_values(space: Sequence[SearchParam]) -> list[dict[str, Any]]:
+    """Settings that between them give each searched key its lowest and highest value and every one of its choices
+    (``max(2, most choices)`` settings): what a sweep builds before its first trial, to meet a refused value early."""
+    count = max([2, *(len(param.choices) for param in space)])
+    corners = []
+    for index in range(count):
+        corner: dict[str, Any] = {}
+        for param in space:
+            if param.type == "categorical":
+                corner[param.key] = param.choices[index % len(param.choices)]
+            elif param.type == "int":
+                step = int(param.step or 1)
+                top = int(param.low) + (int(param.high) - int(param.low)) // step * step  # the highest on the grid
+                corner[param.key] = int(param.low) if index % 2 == 0 else top
+            else:
+                corner[param.key] = param.low if index % 2 == 0 else param.high
+        corners.append(corner)
+    return corners
 
 
 def override_args(values: dict[str, Any]) -> list[str]:

@@ -86,7 +86,8 @@ def serve(command: list[str]) -> int:
     try:
         return server.wait()
     except KeyboardInterrupt:
-        stop(signal.SIGINT)
+        # SIGTERM, not SIGINT: MLflow's job runner and huey consumers print a KeyboardInterrupt traceback each.
+        stop(signal.SIGTERM)
         server.wait()
         return 0
     finally:

@@ -6,6 +6,7 @@ import subprocess
 import sys
 import time
 
+import pytest
 from mlflow import MlflowClient
 
 from ddt_lightning.ui import main as ui_main
@@ -53,24 +54,28 @@ def test_a_missing_database_is_one_line_and_not_created(tmp_path):
     assert not (tmp_path / "nope").exists()
 
 
-def test_sigterm_stops_the_whole_mlflow_server(tmp_path):
+@pytest.mark.parametrize("stop", [signal.SIGTERM, signal.SIGINT], ids=["sigterm", "ctrl-c"])
+def test_sigterm_or_ctrl_c_stops_the_whole_mlflow_server_quietly(tmp_path, stop):
     MlflowClient(tracking_uri=f"sqlite:///{tmp_path}/mlflow.db").search_experiments()  # the store a fit would make
     port = free_port()
-    command = subprocess.Popen([sys.executable, "-m", "ddt_lightning", "ui", "--port", str(port),
-                                "--tracking-uri", f"sqlite:///{tmp_path}/mlflow.db"],
-                               stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    try:
-        deadline = time.monotonic() + 90
-        while not answers(port):
-            assert command.poll() is None and time.monotonic() < deadline, "the MLflow UI never came up"
-            time.sleep(0.5)
-        command.send_signal(signal.SIGTERM)
-        command.wait(timeout=60)
-        # Nothing the server started may keep the port: before, its workers outlived a SIGTERM to the command.
-        deadline = time.monotonic() + 30
-        while answers(port) and time.monotonic() < deadline:
-            time.sleep(0.5)
-        assert not answers(port)
-    finally:
-        if command.poll() is None:
-            command.kill()
+    with open(tmp_path / "stderr.txt", "w") as stderr:
+        command = subprocess.Popen([sys.executable, "-m", "ddt_lightning", "ui", "--port", str(port),
+                                    "--tracking-uri", f"sqlite:///{tmp_path}/mlflow.db"],
+                                   stdout=subprocess.DEVNULL, stderr=stderr)
+        try:
+            deadline = time.monotonic() + 90
+            while not answers(port):
+                assert command.poll() is None and time.monotonic() < deadline, "the MLflow UI never came up"
+                time.sleep(0.5)
+            command.send_signal(stop)
+            assert command.wait(timeout=60) == 0
+            # Nothing the server started may keep the port: before, its workers outlived a SIGTERM to the command.
+            deadline = time.monotonic() + 30
+            while answers(port) and time.monotonic() < deadline:
+                time.sleep(0.5)
+            assert not answers(port)
+        finally:
+            if command.poll() is None:
+                command.kill()
+    # Ctrl-C reaches the server's workers as SIGTERM: a SIGINT made each print a KeyboardInterrupt traceback.
+    assert "Traceback" not in (tmp_path / "stderr.txt").read_text()

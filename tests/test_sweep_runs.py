@@ -163,6 +163,15 @@ def test_a_failing_trial_ends_its_run_and_the_parent_failed_and_a_rerun_reopens_
         "FAILED", "FINISHED", "FINISHED"]
 
 
+def test_a_timeout_says_the_sweep_stopped_short_and_leaves_the_parent_running(folder, capsys):
+    assert main(["--config", str(write_sweep(folder, "short", 3)), "--timeout", "0.05"]) == 0
+    assert capsys.readouterr().err.strip().splitlines()[-1] == (
+        "stopped by --timeout after 1 of 3 trials; the parent run stays RUNNING, and rerunning the same command runs "
+        "the rest")
+    _, (parent,), children = sweep_runs(folder, "short")
+    assert parent.info.status == "RUNNING" and len(children) == 1
+
+
 def test_ctrl_c_in_a_trial_ends_its_run_and_the_parent_killed_and_exits_130(folder, capsys, monkeypatch):
     import signal
 

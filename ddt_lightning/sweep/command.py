@@ -159,4 +159,10 @@ def main(argv: list[str]) -> int:
 
         print(summary_table(session, args.top))
         print(f"study figures on the parent run: {', '.join(figures) or 'none yet'}")
+    from ddt_lightning.sweep.trials import count_trials
+
+    finished = count_trials(session.study.get_trials(deepcopy=False)).finished
+    if finished < sweep.n_trials:  # only --timeout ends a sweep short of its budget without an error
+        print(f"stopped by --timeout after {finished} of {sweep.n_trials} trials; the parent run stays RUNNING, and "
+              "rerunning the same command runs the rest", file=sys.stderr)
     return 0

@@ -200,6 +200,19 @@ def test_ctrl_c_in_a_trial_ends_its_run_and_the_parent_killed_and_exits_130(fold
     assert [t.state for t in load_study(folder, "stopped").get_trials()] == [TrialState.FAIL]
 
 
+def test_resuming_with_another_range_for_a_searched_key_is_one_line(folder, capsys):
+    from sweep_cartpole import SPACE
+
+    assert main(["--config", str(write_sweep(folder, "changed", 1))]) == 0
+    wider = {**SPACE, "model.lr": {"type": "float", "low": 1e-3, "high": 0.5, "log": True}}
+    assert main(["--config", str(write_sweep(folder, "changed", 2, space=wider))]) == 2
+    assert capsys.readouterr().err.strip().splitlines()[-1] == (
+        "error: search_space['model.lr'] must be what study 'changed' searched, FloatDistribution(high=0.1, "
+        "log=True, low=0.001, step=None) (or name a new study with --study-name) but got FloatDistribution(high=0.5, "
+        "log=True, low=0.001, step=None).")
+    assert len(load_study(folder, "changed").get_trials()) == 1
+
+
 def _check_two_workers(folder: Path, study_name: str, url: str | None, max_epochs: int) -> None:
     storage = ["--storage", url] if url else []
     sweep = write_sweep(folder, study_name, 4, max_epochs=max_epochs)

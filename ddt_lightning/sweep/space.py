@@ -27,6 +27,15 @@ class SearchParam:
     step: float | None = None
     choices: tuple[Any, ...] = ()
 
+    def distribution(self) -> optuna.distributions.BaseDistribution:
+        """The Optuna distribution :meth:`suggest` samples from (what a study stores with each trial)."""
+        if self.type == "int":
+            return optuna.distributions.IntDistribution(int(self.low), int(self.high), log=self.log,
+                                                        step=int(self.step or 1))
+        if self.type == "float":
+            return optuna.distributions.FloatDistribution(self.low, self.high, log=self.log, step=self.step)
+        return optuna.distributions.CategoricalDistribution(list(self.choices))
+
     def suggest(self, trial: optuna.Trial) -> Any:
         """Sample this key's value in ``trial`` (an enqueued retry gets its fixed value back)."""
         if self.type == "int":

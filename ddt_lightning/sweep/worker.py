@@ -59,6 +59,7 @@ def join_study(sweep: SweepConfig) -> Session:
         if existing != sweep.directions:
             raise ConfigError(f"objectives must have the stored study's directions {existing} "
                              f"but got {sweep.directions}.")
+        check_stored_space(sweep, study)
         parent_run_id = study.user_attrs.get(PARENT_RUN_ATTR)
         if parent_run_id is None:
             url = describe_url(storage_location(sweep.storage, sweep.study_name))
@@ -67,6 +68,19 @@ def join_study(sweep: SweepConfig) -> Session:
         else:
             reopen_parent_run(sweep, parent_run_id)  # a rerun goes on with a sweep that failed, or was stopped
     return Session(sweep, study, storage, parent_run_id)
+
+
+def check_stored_space(sweep: SweepConfig, study: optuna.Study) -> None:
+    """Fail in one line when a searched key's range or choices differ from those the study's trials were drawn from
+    (Optuna refuses the change mid-trial, with a traceback); a key new to the study is fine."""
+    stored: dict[str, optuna.distributions.BaseDistribution] = {}
+    for trial in study.get_trials(deepcopy=False):
+        stored.update(trial.distributions)
+    for param in sweep.space:
+        if param.key in stored and stored[param.key] != param.distribution():
+            raise ConfigError(f"search_space[{param.key!r}] must be what study {sweep.study_name!r} searched, "
+                              f"{stored[param.key]} (or name a new study with --study-name) but got "
+                              f"{param.distribution()}.")
 
 
 def _mark_run_failed(session: Session, trial: FrozenTrial) -> None:

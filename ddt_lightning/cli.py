@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import inspect
+import re
 import sys
 from typing import Any, NoReturn
 
@@ -31,8 +32,26 @@ class OneLineErrorParser(LightningArgumentParser):
         if not self.exit_on_error:  # jsonargparse parses with this off when it tries alternatives, and catches it
             super().error(message, ex)
         # The stock handler prints the whole usage (about 50 lines) above the one line that says what is wrong.
-        print(f"error: {' '.join(message.split())}", file=sys.stderr)
+        print(f"error: {readable_parser_error(' '.join(message.split()))}", file=sys.stderr)
         sys.exit(2)
+
+
+_UNION_ERROR = re.compile(r'^(Parser key "[^"]+"): Does not validate against any of the Union subtypes .*? Errors: '
+                          r'(.*?) Given value type:')
+
+
+def readable_parser_error(message: str) -> str:
+    """jsonargparse's message for a ``class_path`` section (``data``, ``model.reward_net``), cut to its one reason.
+
+    Such a section is typed as "the class or None", so a typo inside it is reported against both, None's "Expected a
+    <class 'NoneType'>" and the value's repr included; only the class's reason says what is wrong.
+    """
+    match = _UNION_ERROR.match(message)
+    if match is None:
+        return message
+    reasons = [reason.strip() for reason in f" {match.group(2)}".split(" - ") if reason.strip()]
+    reasons = [reason for reason in reasons if not reason.startswith("Expected a <class 'NoneType'>")]
+    return f"{match.group(1)}: {reasons[0]}" if len(reasons) == 1 else message
 
 
 class DDTLightningCLI(LightningCLI):

@@ -93,6 +93,9 @@ CASES = [
     ("flag-pairs-zero", fit("--data.init_args.num_val_pairs", "0"), "num_val_pairs must be an integer >= 1 but got 0."),
     ("flag-unknown", fit("--model.nonexistent", "3"), "unrecognized arguments: --model.nonexistent 3"),
     ("flag-old-tree-key", fit("--model.depth", "3"), "unrecognized arguments: --model.depth 3"),
+    ("flag-data-key-typo", fit("--data.init_args.horizn", "5"),
+     "error: Parser key \"data\": Problem with given class_path 'ddt_lightning.data.GymPreferenceDataModule': Option "
+     "'horizn' is not accepted"),
     ("flag-reward-net-class", fit("--model.reward_net.class_path", "torch.nn.Linear"), "torch.nn.Linear"),
     ("flag-accelerator-absent", fit("--trainer.accelerator", "tpu"),
      "error: trainer.accelerator must be one this machine has (auto, cpu"),

@@ -72,9 +72,8 @@ def run(sweep: SweepConfig, workers: int, verbose: bool = False) -> Session:
     """
     # Imported before the workers start, so that forked ones inherit Lightning already imported.
     from ddt_lightning.sweep.report import Progress
-    from ddt_lightning.sweep.worker import join_study, run_worker
-
     from ddt_lightning.sweep.runs import client
+    from ddt_lightning.sweep.worker import join_study, run_worker
     from ddt_lightning.tracking import ended_on_error
 
     context = multiprocessing.get_context(START_METHOD)

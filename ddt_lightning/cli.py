@@ -18,7 +18,7 @@ from ddt_lightning.checkpoints import load_checkpoint, reward_net_config_of
 from ddt_lightning.checks import ConfigError, first_line, require
 from ddt_lightning.data import PreferenceDataModule
 from ddt_lightning.entry import find_config_error, main  # noqa: F401  (the console entry point, also importable here)
-from ddt_lightning.interrupt import InterruptBetweenBatches
+from ddt_lightning.interrupt import InterruptBetweenBatches, InterruptSeen
 from ddt_lightning.module import DDTRewardModel
 from ddt_lightning.reward_nets import reward_net_class
 from ddt_lightning.tracking import LogConfigToRun, MLFlowLogger
@@ -158,21 +158,35 @@ def require_available_accelerator(name: str) -> None:
 def cli_main(args: list[str] | None = None, trainer_defaults: dict | None = None, run: bool = True
              ) -> DDTLightningCLI:
     """Run the CLI on ``args`` (default: ``sys.argv[1:]``); ``trainer_defaults["callbacks"]`` adds callbacks;
-    ``run=False`` only builds the model, data and trainer (``args`` then name no subcommand)."""
+    ``run=False`` only builds the model, data and trainer (``args`` then name no subcommand).
+
+    Raises:
+        KeyboardInterrupt: after a Ctrl-C, once the run is closed KILLED (Lightning itself exits with status 1).
+    """
     quiet.fit_console()
     trainer_defaults = dict(trainer_defaults or {})
     given = trainer_defaults.get("callbacks") or []
+    interrupts = InterruptSeen()
     # Every run closes its MLflow run cleanly on Ctrl-C (ddt_lightning.interrupt says why this needs a callback).
-    trainer_defaults["callbacks"] = [InterruptBetweenBatches(), *(given if isinstance(given, list) else [given])]
-    return DDTLightningCLI(
-        DDTRewardModel,
-        PreferenceDataModule,
-        subclass_mode_data=True,
-        parser_class=OneLineErrorParser,
-        save_config_callback=LogConfigToRun,
-        save_config_kwargs={"overwrite": True},
-        args=args,
-        auto_configure_optimizers=False,
-        trainer_defaults=trainer_defaults,
-        run=run,
-    )
+    trainer_defaults["callbacks"] = [InterruptBetweenBatches(), interrupts,
+                                     *(given if isinstance(given, list) else [given])]
+    try:
+        return DDTLightningCLI(
+            DDTRewardModel,
+            PreferenceDataModule,
+            subclass_mode_data=True,
+            parser_class=OneLineErrorParser,
+            save_config_callback=LogConfigToRun,
+            save_config_kwargs={"overwrite": True},
+            args=args,
+            auto_configure_optimizers=False,
+            trainer_defaults=trainer_defaults,
+            run=run,
+        )
+    except SystemExit:
+        if not interrupts.seen:
+            raise
+        if quiet.lightning_info_shown():  # a sweep's trials leave the message to the sweep
+            print("interrupted: the MLflow run is KILLED and its last checkpoint kept; add --ckpt_path last to the "
+                  "same command to resume it", file=sys.stderr)
+        raise KeyboardInterrupt from None

@@ -129,11 +129,14 @@ def main() -> NoReturn:
     """Console-script entry point: runs ``sys.argv[1:]`` and exits with its status.
 
     A :class:`~ddt_lightning.checks.ConfigError` (an invalid setting or input file), even when wrapped by
-    jsonargparse, prints one ``error:`` line and exits with status 2 instead of a traceback; any other
-    exception is a bug and keeps its traceback.
+    jsonargparse, prints one ``error:`` line and exits with status 2 instead of a traceback; a Ctrl-C that reaches
+    here (the command has closed its runs and said so) exits with status 130; any other exception is a bug and
+    keeps its traceback.
     """
     try:
         status = run()
+    except KeyboardInterrupt:
+        sys.exit(130)  # the shell's status of a process stopped by Ctrl-C
     except Exception as error:
         config_error = find_config_error(error)
         if config_error is None:

@@ -90,7 +90,10 @@ def test_ctrl_c_marks_the_run_killed_and_keeps_the_last_checkpoint(tmp_path):
     process, checkpoint = start_fit_and_wait_for_checkpoint(tmp_path)
     process.send_signal(signal.SIGINT)
     _, stderr = process.communicate(timeout=120)
-    assert process.returncode != 0
+    # The shell's status for Ctrl-C (Lightning alone exits with 1), and a line on how to go on.
+    assert process.returncode == 130, stderr[-2000:]
+    assert stderr.strip().splitlines()[-1] == ("interrupted: the MLflow run is KILLED and its last checkpoint kept; add "
+                                               "--ckpt_path last to the same command to resume it")
     run = MlflowClient(f"sqlite:///{tmp_path}/mlruns/mlflow.db").get_run(checkpoint.parent.parent.name)
     assert run.info.status == "KILLED", stderr[-2000:]
     assert checkpoint.is_file() and load_checkpoint(checkpoint)["epoch"] >= 0

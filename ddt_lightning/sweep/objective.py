@@ -21,7 +21,6 @@ from ddt_lightning.diagnostics.alignment import alignment_report, headline_metri
 from ddt_lightning.diagnostics.callback import best_reward_net
 from ddt_lightning.diagnostics.held_out import held_out_data
 from ddt_lightning.entry import find_config_error
-from ddt_lightning.interrupt import InterruptSeen
 from ddt_lightning.sweep.config import EFFECTIVE_NODES, Objective, SweepConfig
 from ddt_lightning.sweep.runs import CHILD_RUN_ATTR, create_child_run, finish_child_run
 from ddt_lightning.sweep.space import corner_values, override_args
@@ -95,18 +94,17 @@ def best_checkpoint_measures(trainer: Trainer, model: LightningModule, need_tree
 
 
 @contextlib.contextmanager
-def child_run_ended_on_error(sweep: SweepConfig, run_id: str, interrupts: InterruptSeen) -> Iterator[None]:
-    """End the trial's child run KILLED (pruned, or Ctrl-C, raised on as ``KeyboardInterrupt``) or FAILED (any other
-    error) when the block raises."""
+def child_run_ended_on_error(sweep: SweepConfig, run_id: str) -> Iterator[None]:
+    """End the trial's child run KILLED (pruned, or Ctrl-C) or FAILED (any other error) when the block raises."""
     try:
         yield
     except optuna.TrialPruned:
         finish_child_run(sweep, run_id, TrialState.PRUNED, None)
         raise
-    except BaseException as error:
-        if interrupts.seen or isinstance(error, KeyboardInterrupt):
-            finish_child_run(sweep, run_id, TrialState.FAIL, None, status="KILLED")
-            raise KeyboardInterrupt from None  # Lightning made it sys.exit(1)
+    except KeyboardInterrupt:
+        finish_child_run(sweep, run_id, TrialState.FAIL, None, status="KILLED")
+        raise
+    except BaseException:
         finish_child_run(sweep, run_id, TrialState.FAIL, None)
         raise
 
@@ -116,10 +114,8 @@ def _run_multi_objective(trial: optuna.Trial, sweep: SweepConfig, params: dict[s
     # No pruning callback: Optuna cannot prune a multi-objective study (trial.report raises there).
     epochs = {objective.metric: EpochMetrics(objective) for objective in sweep.objectives
               if objective.metric != EFFECTIVE_NODES}
-    interrupts = InterruptSeen()
-    with child_run_ended_on_error(sweep, run_id, interrupts):
-        cli = cli_main(trial_fit_args(sweep, params, run_id),
-                       trainer_defaults={"callbacks": [*epochs.values(), interrupts]})
+    with child_run_ended_on_error(sweep, run_id):
+        cli = cli_main(trial_fit_args(sweep, params, run_id), trainer_defaults={"callbacks": list(epochs.values())})
         measured = {metric: recorder.best()[0] for metric, recorder in epochs.items()}
         need_tree = EFFECTIVE_NODES in [objective.metric for objective in sweep.objectives]
         measured.update(best_checkpoint_measures(cli.trainer, cli.model, need_tree))
@@ -141,10 +137,10 @@ def run_trial(trial: optuna.Trial, sweep: SweepConfig, parent_run_id: str) -> fl
     trial.set_user_attr(CHILD_RUN_ATTR, run_id)
     if sweep.objectives:
         return _run_multi_objective(trial, sweep, params, run_id)
-    epochs, interrupts = EpochMetrics(sweep.objective), InterruptSeen()
+    epochs = EpochMetrics(sweep.objective)
     # The recorder goes first so the epoch that prunes a trial is still recorded.
-    callbacks = [epochs, PyTorchLightningPruningCallback(trial, monitor=sweep.objective.metric), interrupts]
-    with child_run_ended_on_error(sweep, run_id, interrupts):
+    callbacks = [epochs, PyTorchLightningPruningCallback(trial, monitor=sweep.objective.metric)]
+    with child_run_ended_on_error(sweep, run_id):
         cli_main(trial_fit_args(sweep, params, run_id), trainer_defaults={"callbacks": callbacks})
         value, tie = epochs.best()
     if tie is not None:

@@ -177,14 +177,16 @@ def test_another_programs_sqlite_database_is_refused_and_gets_no_tables(tmp_path
     import sqlite3
 
     path = tmp_path / "mlflow.db"
+    names = ["experiments", "metrics", "params", "runs", "tags", "traces", "z_more"]
     with sqlite3.connect(path) as connection:
-        connection.executescript("CREATE TABLE runs (id TEXT); CREATE TABLE experiments (id TEXT);")
+        connection.executescript("".join(f"CREATE TABLE {name} (id TEXT);" for name in names))
+    before = path.read_bytes()
     assert main(["--store", str(path)]) == 2
     assert capsys.readouterr().err == (f"error: --store must be a label store (SQLite) but got {str(path)!r} (a "
-                                       "database of other tables, experiments, runs).\n")
-    with sqlite3.connect(path) as connection:
-        tables = sorted(row[0] for row in connection.execute("SELECT name FROM sqlite_master WHERE type = 'table'"))
-    assert tables == ["experiments", "runs"]
+                                       "database of other tables, experiments, metrics, params, runs, tags and 2 "
+                                       "more).\n")
+    assert path.read_bytes() == before  # neither the store's tables nor its journal mode (WAL) were written
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["mlflow.db"]
 
 
 def test_an_online_config_whose_store_is_not_sqlite_is_one_line_before_any_round(tmp_path, capsys):

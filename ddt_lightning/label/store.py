@@ -107,11 +107,13 @@ class LabelStore:
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         with self._connect() as connection:
+            # Read before anything is written: another program's database (an mlflow.db, say) is left as it was,
+            # without this store's tables or its journal mode.
+            tables = sorted(row[0] for row in connection.execute("SELECT name FROM sqlite_master WHERE type = 'table'"))
+            if tables and not _TABLES <= set(tables):
+                shown = ", ".join(tables[:5]) + (f" and {len(tables) - 5} more" if len(tables) > 5 else "")
+                raise sqlite3.DatabaseError(f"a database of other tables, {shown}")
             connection.execute("PRAGMA journal_mode=WAL")
-            tables = {row[0] for row in connection.execute("SELECT name FROM sqlite_master WHERE type = 'table'")}
-            # Another program's database (an mlflow.db, say) must not get this store's tables added to it.
-            if tables and not _TABLES <= tables:
-                raise sqlite3.DatabaseError(f"a database of other tables, {', '.join(sorted(tables))}")
             connection.executescript(_SCHEMA)
         self._pool: TrajectorySet | None = None
 

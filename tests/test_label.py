@@ -204,6 +204,28 @@ def test_an_online_config_whose_store_is_not_sqlite_is_one_line_before_any_round
     assert not (tmp_path / "mlflow.db").exists()  # refused before the parent run is created
 
 
+def test_a_waiting_store_labeller_stops_at_the_loops_interrupt_check(tmp_path):
+    from ddt_lightning.label import StoreLabeller
+
+    store = filled_store(tmp_path, pairs=4)
+    pairs = store.pairs()
+    queries = Queries(torch.tensor([[p.sides[0][0], p.sides[1][0]] for p in pairs]),
+                      torch.tensor([[p.sides[0][1], p.sides[1][1]] for p in pairs]),
+                      torch.tensor([[p.sides[0][2], p.sides[1][2]] for p in pairs]))
+    labeller = StoreLabeller(str(store.path), poll_seconds=0.01)
+    checks = []
+
+    def ctrl_c_on_the_third_look():
+        checks.append(len(checks))
+        if len(checks) == 3:
+            raise KeyboardInterrupt
+
+    labeller.check_interrupt = ctrl_c_on_the_third_look  # what the loop sets to its deferred Ctrl-C
+    with pytest.raises(KeyboardInterrupt):
+        labeller.label(store.pool, queries)  # nobody answers: it waits, looking at each poll
+    assert checks == [0, 1, 2] and store.answers() == []
+
+
 def test_exporting_a_missing_store_is_refused_without_creating_it(tmp_path, capsys):
     path = tmp_path / "labels" / "missing.sqlite"
     assert main(["--store", str(path), "--export", str(tmp_path / "out.npz")]) == 2

@@ -44,5 +44,6 @@ class StoreLabeller(Labeller):
         else:
             ids = store.add_pairs(trajectories, queries.trajectory, queries.start, queries.length)
         while (labels := store.batch_labels(ids)) is None:
+            self.check_interrupt()  # a round can wait for hours: one Ctrl-C must stop it
             time.sleep(self.poll_seconds)
         return torch.tensor(labels, dtype=torch.float32)

@@ -21,7 +21,13 @@ class Labeller(ABC):
 
     A label is the probability that side 0 is preferred: 1, 0, 0.5 for "equally good" (it costs a label like any
     other answer), anything between for a soft answer, and NaN for "can't tell" (skipped: not kept).
+
+    A labeller that waits (for a person) calls ``self.check_interrupt()`` while it waits: the loop sets it to its
+    deferred Ctrl-C, which then stops the call there.
     """
+
+    def check_interrupt(self) -> None:
+        """Raise ``KeyboardInterrupt`` if a Ctrl-C came (the loop replaces this no-op before each ``label``)."""
 
     @abstractmethod
     def label(self, trajectories: TrajectorySet, queries: Queries) -> torch.Tensor:

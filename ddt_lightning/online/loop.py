@@ -238,6 +238,7 @@ class OnlineLoop:
             save_preferences_npz(pending, self.trajectories, placeholder, self.split)
         interrupt.check()
         self.labeller.start_round(round_index)
+        self.labeller.check_interrupt = interrupt.check  # a labeller that waits (for a person) checks it meanwhile
         labels = self.labeller.label(self.trajectories, queries)
         require(labels.shape == (len(queries),), "the labeller's answer", f"{len(queries)} labels", tuple(labels.shape))
         answered = ~torch.isnan(labels)
@@ -264,7 +265,7 @@ class OnlineLoop:
         true_return = None
         if self.config.policy.timesteps > 0:
             interrupt.check()
-            evaluation = self.train_policy(round_index, checkpoint)
+            evaluation = self.train_policy(round_index, checkpoint, interrupt)
             true_return = evaluation.true_return_mean
             metrics.update(evaluation.metrics("policy/"))
         torch.save(self.ensemble.state_dict(), round_path(self.folder, round_index, ".ensemble.pt"))
@@ -346,11 +347,12 @@ class OnlineLoop:
                                        self.config.seed)
         return self.policy
 
-    def train_policy(self, round_index: int, checkpoint: Path):
-        """Continue PPO on the round's reward, save it, and evaluate it by the true reward."""
+    def train_policy(self, round_index: int, checkpoint: Path, interrupt: DeferredInterrupt | None = None):
+        """Continue PPO on the round's reward (a Ctrl-C stops it at the next vector step), save it, and evaluate it
+        by the true reward."""
         reward = self._policy_reward(checkpoint)
         policy = self._policy(reward)
-        policy.learn(reward, self.config.policy.timesteps)
+        policy.learn(reward, self.config.policy.timesteps, None if interrupt is None else interrupt.check)
         policy.save(round_path(self.folder, round_index, ".policy.zip"))
         judge = self._tree_reward(checkpoint)
         train_states = self.trajectories.states[self.trajectories.state_index[self.split == SPLIT_CODES["train"]]]

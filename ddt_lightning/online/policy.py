@@ -8,6 +8,7 @@ evaluation seeds of its own.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -22,6 +23,7 @@ from ddt_lightning.online.ensemble import TreeEnsemble
 from ddt_lightning.policy.config import build_ppo_arguments
 from ddt_lightning.policy.envs import true_env_factory
 from ddt_lightning.policy.evaluation import Episodes, Evaluation, RandomPolicy, StateBox, evaluate, rollout, sb3_policy
+from ddt_lightning.policy.training import CheckEachStep
 from ddt_lightning.reward import LearnedReward, LearnedRewardVecEnvWrapper
 from ddt_lightning.reward_nets import RewardNet
 
@@ -72,11 +74,13 @@ class ContinuedPPO:
         env.close()
         self.rng = np.random.default_rng(seed)
 
-    def learn(self, reward: LearnedReward, timesteps: int) -> None:
-        """Train ``timesteps`` more env steps on ``reward`` (the wrapper's reward is replaced in place)."""
+    def learn(self, reward: LearnedReward, timesteps: int, check_interrupt: Callable[[], None] | None = None) -> None:
+        """Train ``timesteps`` more env steps on ``reward`` (the wrapper's reward is replaced in place), calling
+        ``check_interrupt`` (the loop's deferred Ctrl-C) after every vector step."""
         self.venv.reward = reward
+        callback = CheckEachStep(check_interrupt) if check_interrupt is not None else None
         # Continue the rollout counters and schedules of the earlier rounds.
-        self.model.learn(total_timesteps=timesteps, reset_num_timesteps=False)
+        self.model.learn(total_timesteps=timesteps, reset_num_timesteps=False, callback=callback)
 
     def act(self, observations: np.ndarray) -> np.ndarray:
         """The policy's sampled actions, each replaced by a random one with probability ``exploration``."""

@@ -28,7 +28,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--seed", type=int, default=0, help="seed of the drawn pairs and of the export's split")
     parser.add_argument("--online-run", metavar="PARENT_RUN_ID",
                         help="serve the pairs an `online` call with the StoreLabeller is waiting on")
-    parser.add_argument("--tracking-uri", help="MLflow store of --online-run (default: MLFLOW_TRACKING_URI)")
+    parser.add_argument("--tracking-uri", help="MLflow store of --online-run (default: MLFLOW_TRACKING_URI, else "
+                                               "sqlite:///mlruns/mlflow.db)")
     parser.add_argument("--export", metavar="NPZ", help="write the store's answers to this .npz and exit")
     parser.add_argument("--host", default=LOCALHOST, help="address to bind (default 127.0.0.1; others need --token)")
     parser.add_argument("--port", type=int, default=DEFAULT_PORT, help="port (0: any free one)")

@@ -224,6 +224,22 @@ def test_bad_settings_fail_with_one_line(mnist_root, tmp_path):
         MNISTGridworldEnv(root=tmp_path, download=False)
 
 
+def test_a_failed_download_is_one_line_naming_the_root(tmp_path, monkeypatch):
+    from ddt_lightning.envs import mnist_images
+
+    def offline(root, train, download):  # torchvision's MNIST with no network
+        raise RuntimeError("Error downloading train-images-idx3-ubyte.gz")
+
+    monkeypatch.setattr(mnist_images, "MNIST", offline)
+    with pytest.raises(ValueError) as error:
+        mnist_images.load_mnist(tmp_path, train=True, download=True)
+    assert str(error.value) == (
+        "root must be a folder whose MNIST/raw holds the four raw MNIST files (train-images-idx3-ubyte, "
+        "train-labels-idx1-ubyte, t10k-images-idx3-ubyte, t10k-labels-idx1-ubyte) as "
+        f"{tmp_path}/MNIST/raw/<name> (the download failed: Error downloading train-images-idx3-ubyte.gz) but got "
+        f"'{tmp_path}'.")
+
+
 @pytest.mark.parametrize(("values", "bad"), [([1.0, float("nan")], 1), ([float("inf"), -float("inf")], 2),
                                              ([6e4, 6e4, float("inf")], 1)])
 def test_require_finite_still_counts_non_finite_values_after_its_sum_shortcut(values, bad):

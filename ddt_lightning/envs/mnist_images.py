@@ -7,7 +7,7 @@ from pathlib import Path
 import torch
 from torchvision.datasets import MNIST
 
-from ddt_lightning.checks import require
+from ddt_lightning.checks import first_line, require
 
 RAW_FILES = ("train-images-idx3-ubyte", "train-labels-idx1-ubyte", "t10k-images-idx3-ubyte", "t10k-labels-idx1-ubyte")
 
@@ -19,13 +19,16 @@ def load_mnist(root: str | Path, train: bool, download: bool = True) -> tuple[to
         ValueError: in one line naming the folder the four raw files must be in, when they are
             missing and ``download`` is off.
     """
+    raw = Path(root) / "MNIST" / "raw"
     try:
         dataset = MNIST(str(root), train=train, download=download)
     except RuntimeError as error:
-        if "Dataset not found" not in str(error):
+        # torchvision says "Dataset not found" without download, and "Error downloading ..." when the download fails
+        # (no network, say): either way the files are not where root says.
+        if "Dataset not found" not in str(error) and "Error downloading" not in str(error):
             raise
-        raw = Path(root) / "MNIST" / "raw"
+        how = ", or set download: true" if not download else f" (the download failed: {first_line(error)})"
         require(False, "root", f"a folder whose MNIST/raw holds the four raw MNIST files ({', '.join(RAW_FILES)}) "
-                f"as {raw}/<name>, or set download: true", str(root))
+                f"as {raw}/<name>{how}", str(root))
     return dataset.data, dataset.targets.long()
 

@@ -82,6 +82,10 @@ def test_each_labeller_goes_on_at_their_own_first_unanswered_pair_and_skips_are_
     assert client.get("/api/state?labeller=bob").get_json()["pair"]["id"] == 1
     # Undo takes back ann's latest answer (the skip); an edit changes an earlier one.
     assert client.post("/api/undo", json={"labeller": "ann"}).get_json()["pair"]["id"] == 2
+    # Nothing left to undo for a labeller without answers: a 409 the page shows, not a silent 200.
+    nothing = client.post("/api/undo", json={"labeller": "zed"})
+    assert (nothing.status_code, nothing.get_json()["error"]) == (
+        409, "labeller must be one with an answer to take back but got 'zed'.")
     assert client.post("/api/edit", json={"pair": 1, "labeller": "ann", "answer": "right"}).status_code == 200
     assert store.answers("ann") == [(1, "ann", "right", 0.0)]
 
@@ -224,6 +228,13 @@ def test_a_waiting_store_labeller_stops_at_the_loops_interrupt_check(tmp_path):
     with pytest.raises(KeyboardInterrupt):
         labeller.label(store.pool, queries)  # nobody answers: it waits, looking at each poll
     assert checks == [0, 1, 2] and store.answers() == []
+
+
+def test_an_export_path_that_is_not_npz_is_refused(tmp_path, capsys):
+    assert main(["--store", str(tmp_path / "s.sqlite"), "--export", str(tmp_path / "labels.csv")]) == 2
+    assert capsys.readouterr().err == ("error: --export must be a path ending in .npz (the preference file fit reads) "
+                                       f"but got {str(tmp_path / 'labels.csv')!r}.\n")
+    assert list(tmp_path.iterdir()) == []
 
 
 def test_exporting_a_missing_store_is_refused_without_creating_it(tmp_path, capsys):

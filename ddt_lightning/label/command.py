@@ -103,6 +103,8 @@ def prepare_store(args: argparse.Namespace) -> tuple[Any, str]:
     require(args.pairs is None or args.config is not None, "--config", "given with --pairs (the trajectories to "
             "draw them from)", None)
     require(args.pairs is None or args.pairs >= 1, "--pairs", "an integer >= 1", args.pairs)
+    require(args.export is None or str(args.export).endswith(".npz"), "--export", "a path ending in .npz (the "
+            "preference file fit reads)", args.export)
     require(args.online_run is None or args.config is None, "--config", "left out with --online-run (the run "
             "says what it labels)", args.config)
     config_path = args.config

@@ -99,7 +99,8 @@ def create_app(store: LabelStore, domain: Domain, fit_command: str, token: str |
     @app.post("/api/undo")
     def undo() -> Any:
         labeller = check_labeller(body().get("labeller"))
-        store.undo(labeller)
+        if store.undo(labeller) is None:
+            raise AnswerError(409, f"labeller must be one with an answer to take back but got {labeller!r}.")
         return jsonify(state(labeller))
 
     @app.get("/api/answers")

@@ -147,8 +147,8 @@ class DDTLightningCLI(LightningCLI):
 
 def require_available_accelerator(name: str) -> None:
     """Require ``trainer.accelerator`` to name an accelerator this machine has (Lightning's check is a traceback)."""
-    available = {name for name in AcceleratorRegistry.available_accelerators()
-                 if AcceleratorRegistry[name]["accelerator"].is_available()}
+    available = {key for key in AcceleratorRegistry.available_accelerators()
+                 if AcceleratorRegistry[key]["accelerator"].is_available()}
     if available & {"cuda", "mps"}:
         available.add("gpu")  # Lightning's alias for whichever of the two is present
     choices = ["auto", *sorted(available)]

@@ -64,8 +64,6 @@ def use_tracking_flag(flag: str | None) -> Iterator[None]:
             os.environ["MLFLOW_TRACKING_URI"] = before
 
 
-
-
 def config_section(loaded: dict[str, Any], key: str, allowed: set[str]) -> dict[str, Any]:
     """The mapping ``loaded[key]`` (empty when absent), every key in it one of ``allowed``."""
     section = loaded.get(key) or {}

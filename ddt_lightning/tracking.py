@@ -64,6 +64,11 @@ def ended_on_error(client: MlflowClient, run_id: str) -> Iterator[None]:
         raise
 
 
+def sqlite_database(uri: str) -> Path | None:
+    """The database file of a ``sqlite:///`` tracking URI (``None`` for any other store)."""
+    return Path(uri[len("sqlite:///"):]) if uri.startswith("sqlite:///") else None
+
+
 def resolve_tracking_uri(tracking_uri: str | None) -> str:
     """``MLFLOW_TRACKING_URI`` if set, else the configured URI, else the SQLite store under ``mlruns/``."""
     return os.environ.get("MLFLOW_TRACKING_URI") or tracking_uri or DEFAULT_TRACKING_URI
@@ -131,8 +136,8 @@ class MLFlowLogger(_LightningMLFlowLogger):
             # MLflow names runs with the global `random`, which seed_everything has just seeded:
             # every run with the same seed would get the same name.  A clock-based name stays unique.
             run_name = f"{experiment_name}-{time.strftime('%Y%m%d-%H%M%S')}-{secrets.token_hex(2)}"
-        if uri.startswith("sqlite:///"):
-            database = Path(uri[len("sqlite:///"):])
+        database = sqlite_database(uri)
+        if database is not None:
             database.parent.mkdir(parents=True, exist_ok=True)
             self._local_root: str | None = str(database.parent)
             if artifact_location is None:

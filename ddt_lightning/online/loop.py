@@ -347,12 +347,12 @@ class OnlineLoop:
                                        self.config.seed)
         return self.policy
 
-    def train_policy(self, round_index: int, checkpoint: Path, interrupt: DeferredInterrupt | None = None):
+    def train_policy(self, round_index: int, checkpoint: Path, interrupt: DeferredInterrupt):
         """Continue PPO on the round's reward (a Ctrl-C stops it at the next vector step), save it, and evaluate it
         by the true reward."""
         reward = self._policy_reward(checkpoint)
         policy = self._policy(reward)
-        policy.learn(reward, self.config.policy.timesteps, None if interrupt is None else interrupt.check)
+        policy.learn(reward, self.config.policy.timesteps, interrupt.check)
         policy.save(round_path(self.folder, round_index, ".policy.zip"))
         judge = self._tree_reward(checkpoint)
         train_states = self.trajectories.states[self.trajectories.state_index[self.split == SPLIT_CODES["train"]]]

@@ -183,12 +183,12 @@ def run_checkpoint(run_id: str, tracking_uri: str | None = None, which: str = "b
     from mlflow import MlflowClient
     from mlflow.exceptions import MlflowException
 
-    from ddt_lightning.tracking import MLFlowLogger, resolve_tracking_uri
+    from ddt_lightning.tracking import MLFlowLogger, resolve_tracking_uri, sqlite_database
 
     uri = resolve_tracking_uri(tracking_uri)
-    if uri.startswith("sqlite:///"):
+    database = sqlite_database(uri)
+    if database is not None:
         # MlflowClient would create a store that is not there, rather than report the run missing.
-        database = Path(uri[len("sqlite:///"):])
         require(database.is_file(), arg, f"a .ckpt file or the id of a run in the MLflow store {uri} (no such "
                 "database)", run_id)
     client = MlflowClient(tracking_uri=uri)

@@ -51,13 +51,17 @@ class EpochMetrics(Callback):
         return min(self.history, key=lambda epoch: self.objective.rank_key(*epoch))
 
 
+def trial_settings_args(sweep: SweepConfig, params: dict[str, Any]) -> list[str]:
+    """A trial's settings on the command line: base configs, fixed overrides, sampled values."""
+    return [*(f"--config={path}" for path in sweep.base_configs), *override_args(sweep.overrides),
+            *override_args(params)]
+
+
 def trial_fit_args(sweep: SweepConfig, params: dict[str, Any], run_id: str) -> list[str]:
-    """The ``fit`` command line of a trial: base configs, fixed overrides, sampled values, its MLflow run."""
+    """The ``fit`` command line of a trial: its settings (:func:`trial_settings_args`) and its MLflow run."""
     return [
         "fit",
-        *(f"--config={path}" for path in sweep.base_configs),
-        *override_args(sweep.overrides),
-        *override_args(params),
+        *trial_settings_args(sweep, params),
         f"--trainer.logger.init_args.experiment_name={sweep.experiment_name}",
         f"--trainer.logger.init_args.run_id={run_id}",
         "--trainer.enable_progress_bar=false",
@@ -68,8 +72,7 @@ def check_trial_settings(sweep: SweepConfig) -> None:
     """Build, without training or logging, the model, data and trainer of trials at the search space's corners
     (:func:`corner_values`), so that a value the fit refuses stops the sweep in one line before any trial."""
     for corner in corner_values(sweep.space):
-        args = [*(f"--config={path}" for path in sweep.base_configs), *override_args(sweep.overrides),
-                *override_args(corner), "--trainer.logger=false", "--trainer.enable_progress_bar=false"]
+        args = [*trial_settings_args(sweep, corner), "--trainer.logger=false", "--trainer.enable_progress_bar=false"]
         try:
             cli_main(args, run=False)
         except Exception as error:

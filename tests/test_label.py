@@ -21,10 +21,10 @@ import yaml
 from conftest import REPO, tiny_data_settings
 from ddt_lightning.checks import ConfigError
 from ddt_lightning.data.npz import load_preferences_npz
-from ddt_lightning.label.command import build_parser, main, prepare_store
+from ddt_lightning.label.command import build_parser, finished_page, main, prepare_store
 from ddt_lightning.label.export import export_store, write_labels
 from ddt_lightning.label.render import Domain, domain_of
-from ddt_lightning.label.server import create_app
+from ddt_lightning.label.server import FinishedPage, create_app
 from ddt_lightning.label.store import MAX_NAME_LENGTH, LabelStore
 from ddt_lightning.online.labellers import SyntheticLabeller
 from ddt_lightning.online.queries import Queries
@@ -51,7 +51,7 @@ def filled_store(folder: Path, pairs: int = 20) -> LabelStore:
 
 def client_of(store: LabelStore, token: str | None = None):
     data = json.loads(store.meta("data_config"))
-    return create_app(store, domain_of(data, store.pool.state_shape), "ddt-lightning fit ...", token).test_client()
+    return create_app(store, domain_of(data, store.pool.state_shape), FinishedPage("done"), token).test_client()
 
 
 def snapshot(store: LabelStore) -> list:
@@ -206,6 +206,7 @@ def test_an_online_config_whose_store_is_not_sqlite_is_one_line_before_any_round
     assert capsys.readouterr().err == (f"error: store must be a label store (SQLite) but got {str(notes)!r} (file is "
                                        "not a database).\n")
     assert not (tmp_path / "mlflow.db").exists()  # refused before the parent run is created
+    assert not (tmp_path / "online").exists()  # and before the out dir is made
 
 
 def test_a_waiting_store_labeller_stops_at_the_loops_interrupt_check(tmp_path):
@@ -294,7 +295,37 @@ def test_an_online_run_in_a_folder_store_is_one_line(monkeypatch):
         prepare_store(build_parser().parse_args(["--online-run", "0123abcd", "--tracking-uri", "/nope/x"]))
 
 
-def test_a_paused_online_round_waits_for_the_page_and_goes_on_once_answered(tmp_path):
+def test_the_finished_page_of_a_store_says_how_to_fit_and_of_an_online_run_asks_again():
+    own = finished_page("labels/cartpole.sqlite", "configs/cartpole.yaml", None)
+    assert own.commands == ("ddt-lightning label --store labels/cartpole.sqlite --export labels/cartpole.npz\n"
+                            "ddt-lightning fit --config configs/cartpole.yaml --data "
+                            "ddt_lightning.data.NpzPreferenceDataModule --data.path labels/cartpole.npz")
+    assert own.poll_seconds is None
+    # An online run's store names no fit config (an online config is not one): the placeholder says so.
+    assert "--config <your fit config> " in finished_page("labels/online.sqlite", "", None).commands
+    online = finished_page("labels/online.sqlite", "", "0123abcd")
+    assert (online.commands, online.poll_seconds) == ("", 5.0)
+    assert "0123abcd goes on by itself" in online.text
+
+
+def test_a_finished_page_shows_its_text_and_a_new_round_s_pairs_once_added(tmp_path):
+    store = filled_store(tmp_path, pairs=3)
+    data = json.loads(store.meta("data_config"))
+    finished = finished_page(str(store.path), "", "0123abcd")
+    client = create_app(store, domain_of(data, store.pool.state_shape), finished).test_client()
+    state = client.get("/api/state?labeller=ann").get_json()
+    while state["pair"] is not None:
+        state = client.post("/api/answer", json={"pair": state["pair"]["id"], "labeller": "ann",
+                                                 "answer": "left"}).get_json()
+    assert state["finished"] == {"text": finished.text, "commands": "", "poll_seconds": 5.0}
+    # The next round adds its pairs to the served store: the page's next poll gets the first of them.
+    length = store.pairs()[0].sides[0][2]
+    added = store.add_pairs(store.pool, torch.tensor([[0, 1]]), torch.tensor([[0, 0]]), torch.tensor([[length] * 2]))
+    state = client.get("/api/state?labeller=ann").get_json()
+    assert (state["pair"]["id"], state["answered"], state["total"]) == (added[0], 3, 4)
+
+
+def test_a_paused_online_round_waits_for_the_page_and_goes_on_once_answered(tmp_path, capsys):
     from test_online import tiny_online_config
 
     from ddt_lightning.online.command import main as online_main
@@ -320,7 +351,11 @@ def test_a_paused_online_round_waits_for_the_page_and_goes_on_once_answered(tmp_
     experiment = MlflowClient(uri).get_experiment_by_name("online-test")
     (parent,) = [run for run in MlflowClient(uri).search_runs([experiment.experiment_id])
                  if run.data.tags.get("ddt_online.role") == "parent"]
-    served, _ = prepare_store(build_parser().parse_args(["--online-run", parent.info.run_id, "--tracking-uri", uri]))
+    # The call printed the command that serves its rounds; that command finds the store the round writes to.
+    hint = capsys.readouterr().out.splitlines()[0]
+    assert hint == (f"each round waits for answers in {store_path}; to give them, run: ddt-lightning label "
+                    f"--online-run {parent.info.run_id} --tracking-uri {uri}")
+    served, _ = prepare_store(build_parser().parse_args(hint.split("ddt-lightning label ")[1].split()))
     assert served.path == store_path
     assert json.loads(served.meta("data_config"))["init_args"]["num_trajectories"] == 16
     client = client_of(store)

@@ -5,6 +5,7 @@ exactly the 11 answers with their sides right. Screenshots of the CartPole and M
 
 from __future__ import annotations
 
+import json
 import os
 import signal
 import subprocess
@@ -147,3 +148,44 @@ def test_the_mnist_page_shows_each_snippet_as_a_strip_of_digits(tmp_path):
     finally:
         server.kill()
         server.wait()
+
+
+def test_a_finished_online_page_shows_the_next_rounds_pair_without_a_reload(tmp_path):
+    chromium = chromium_path()
+    import threading
+
+    from playwright.sync_api import expect, sync_playwright
+    from werkzeug.serving import make_server
+
+    from ddt_lightning.label.render import domain_of
+    from ddt_lightning.label.server import FinishedPage, create_app
+    from test_label import filled_store
+
+    store = filled_store(tmp_path, pairs=2)
+    domain = domain_of(json.loads(store.meta("data_config")), store.pool.state_shape)
+    finished = FinishedPage("Every pair asked so far is answered.", poll_seconds=0.5)
+    server = make_server("127.0.0.1", 0, create_app(store, domain, finished), threaded=True)
+    threading.Thread(target=server.serve_forever, daemon=True).start()
+    try:
+        with sync_playwright() as playwright:
+            browser = playwright.chromium.launch(executable_path=chromium, args=BROWSER_ARGS)
+            page = browser.new_page()
+            page.goto(f"http://127.0.0.1:{server.server_port}/")
+            page.fill("#labeller", "ann")
+            page.press("#labeller", "Tab")
+            for pair in (1, 2):
+                expect(page.locator("body")).to_have_attribute("data-pair", str(pair))
+                page.keyboard.press("ArrowLeft")
+            expect(page.locator("body")).to_have_attribute("data-pair", "done")
+            expect(page.locator("#finished")).to_have_text(finished.text)
+            expect(page.locator("#commands")).to_be_hidden()
+            # The online round adds its pairs to the served store; the waiting page picks the first one up.
+            length = store.pairs()[0].sides[0][2]
+            (added,) = store.add_pairs(store.pool, torch.tensor([[0, 1]]), torch.tensor([[0, 0]]),
+                                       torch.tensor([[length, length]]))
+            expect(page.locator("body")).to_have_attribute("data-pair", str(added), timeout=10_000)
+            expect(page.locator("#progress")).to_contain_text("2 of 3 answered")
+            browser.close()
+    finally:
+        server.shutdown()
+        server.server_close()

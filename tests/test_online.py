@@ -238,6 +238,10 @@ def test_two_rounds_write_round_files_and_runs_and_resume_after_an_interrupt(tmp
     from ddt_lightning.data.npz import load_preferences_npz
 
     _, pending, _ = load_preferences_npz(folder / "round_001.queries.npz")
+    # The rounds are part of the settings: a resume cannot add any.
+    assert main(["--config", str(config), "--resume", parent_id, "--rounds", "3"]) == 2
+    assert capsys.readouterr().err == ("error: --resume must be a parent run with these settings (rounds (2 there, 3 "
+                                       f"here) differ) but got '{parent_id}'.\n")
     assert main(["--config", str(config), "--resume", parent_id]) == 0
     assert client.get_run(parent_id).info.status == "FINISHED"
     children = client.search_runs([client.get_run(parent_id).info.experiment_id],

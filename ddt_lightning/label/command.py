@@ -9,14 +9,18 @@ from __future__ import annotations
 import argparse
 import json
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from ddt_lightning.checks import ConfigError, exit_2_on_config_error, require
 from ddt_lightning.config_files import class_config, use_tracking_flag
 from ddt_lightning.entry import CommandParser, help_description
 
+if TYPE_CHECKING:
+    from ddt_lightning.label.server import FinishedPage
+
 DEFAULT_PORT = 8765
 LOCALHOST = "127.0.0.1"
+ONLINE_POLL_SECONDS = 5.0  # how often a finished page of an online run asks for the next round's pairs
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -50,8 +54,8 @@ def read_data_config(path: str) -> dict[str, Any]:
     return class_config(data, "--config's data")
 
 
-def online_store(run_id: str, tracking_uri: str | None) -> tuple[str, dict[str, Any], str]:
-    """``(store path, data config, config path)`` of an online parent run whose labeller is the page's."""
+def online_store(run_id: str, tracking_uri: str | None) -> tuple[str, dict[str, Any]]:
+    """``(store path, data config)`` of an online parent run whose labeller is the page's."""
     import mlflow.artifacts
     from mlflow.exceptions import MlflowException
     from mlflow.tracking import MlflowClient
@@ -71,7 +75,7 @@ def online_store(run_id: str, tracking_uri: str | None) -> tuple[str, dict[str, 
     require(labeller.get("class_path", "").endswith("StoreLabeller"), "--online-run",
             "an online run whose labeller is ddt_lightning.label.StoreLabeller", run_id)
     store = (labeller.get("init_args") or {}).get("store", "labels/online.sqlite")
-    return store, settings["data"], run.data.tags.get("ddt_online.config", "<the online config>")
+    return store, settings["data"]
 
 
 @exit_2_on_config_error
@@ -109,7 +113,7 @@ def prepare_store(args: argparse.Namespace) -> tuple[Any, str]:
             "says what it labels)", args.config)
     config_path = args.config
     if args.online_run is not None:
-        store_path, data_config, config_path = online_store(args.online_run, args.tracking_uri)
+        store_path, data_config = online_store(args.online_run, args.tracking_uri)
         store_path = args.store or store_path
     else:
         require(args.store is not None, "--store", "given (or --online-run)", None)
@@ -130,7 +134,8 @@ def prepare_store(args: argparse.Namespace) -> tuple[Any, str]:
     store = open_label_store(store_path, "--store")
     if data_config is not None:
         store.set_meta("data_config", json.dumps(data_config))
-        store.set_meta("config", str(config_path))
+        # An online run's config is not a fit config, so its store names none (the finished page says so).
+        store.set_meta("config", config_path or "")
         init_args = data_config["init_args"]
         store.set_meta("val_fraction", str(init_args.get("val_fraction", 0.2)))
         store.set_meta("test_fraction", str(init_args.get("test_fraction", 0.2)))
@@ -162,12 +167,21 @@ def fill(store: Any, data_config: dict[str, Any], count: int, seed: int) -> None
     store.add_pairs(pool, queries.trajectory, queries.start, queries.length)
 
 
-def fit_command(store_path: str, config: str | None) -> str:
-    """The lines the finished page shows: export the answers, then fit on them."""
+def finished_page(store_path: str, config: str | None, online_run: str | None) -> FinishedPage:
+    """What the page shows once every pair is answered: for a store of its own, export the answers and fit on
+    them; for an online run's store, nothing to run (the waiting round goes on), and the page asks again for the
+    next round's pairs."""
+    from ddt_lightning.label.server import FinishedPage
+
+    if online_run is not None:
+        return FinishedPage(f"Every pair asked so far is answered. Thank you! Online run {online_run} goes on by "
+                            "itself; its next round's pairs appear here when it adds them.",
+                            poll_seconds=ONLINE_POLL_SECONDS)
     export = str(Path(store_path).with_suffix(".npz"))
-    return (f"ddt-lightning label --store {store_path} --export {export}\n"
-            f"ddt-lightning fit --config {config or '<your fit config>'} "
-            f"--data ddt_lightning.data.NpzPreferenceDataModule --data.path {export}")
+    return FinishedPage("All pairs are answered. Thank you! To fit a reward on the answers:",
+                        f"ddt-lightning label --store {store_path} --export {export}\n"
+                        f"ddt-lightning fit --config {config or '<your fit config>'} "
+                        f"--data ddt_lightning.data.NpzPreferenceDataModule --data.path {export}")
 
 
 def serve(store: Any, store_path: str, args: argparse.Namespace) -> int:
@@ -179,7 +193,7 @@ def serve(store: Any, store_path: str, args: argparse.Namespace) -> int:
 
     data_config = json.loads(store.meta("data_config") or "{}")
     domain = domain_of(data_config, store.pool.state_shape)
-    app = create_app(store, domain, fit_command(store_path, store.meta("config")), args.token)
+    app = create_app(store, domain, finished_page(store_path, store.meta("config"), args.online_run), args.token)
     try:
         server = make_server(args.host, args.port, app, threaded=True)
     except OSError as error:

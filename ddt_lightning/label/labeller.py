@@ -33,6 +33,14 @@ class StoreLabeller(Labeller):
             open_label_store(store, "store")
         self.store, self.poll_seconds = store, poll_seconds
 
+    def answer_hint(self, parent_run_id: str, tracking_uri: str) -> str:
+        """The ``label --online-run`` command that serves this call's rounds."""
+        from ddt_lightning.tracking import DEFAULT_TRACKING_URI
+
+        flag = "" if tracking_uri == DEFAULT_TRACKING_URI else f" --tracking-uri {tracking_uri}"
+        return (f"each round waits for answers in {self.store}; to give them, run: ddt-lightning label "
+                f"--online-run {parent_run_id}{flag}")
+
     def label(self, trajectories: TrajectorySet, queries: Queries) -> torch.Tensor:
         """Put the pairs in the store (once), then wait until each has an answer; returns their labels."""
         store = open_label_store(self.store, "store")

@@ -8,6 +8,7 @@ every request must carry it (``?token=`` or the ``X-Token`` header); one without
 from __future__ import annotations
 
 import hmac
+from dataclasses import asdict, dataclass
 from importlib import resources
 from typing import Any
 
@@ -19,13 +20,23 @@ from ddt_lightning.label.store import AnswerError, LabelStore, StoredPair, check
 AHEAD = 8  # pairs rendered ahead of the one a labeller sees (the page prefetches the first 3 of them)
 
 
+@dataclass(frozen=True)
+class FinishedPage:
+    """What the page shows once every pair is answered: a sentence, the commands to run next, and how often it
+    asks again for new pairs (``None``: never; an online round adds its pairs to a store that is being served)."""
+
+    text: str
+    commands: str = ""
+    poll_seconds: float | None = None
+
+
 def page_html() -> str:
     """The page: plain HTML, CSS and JavaScript, no build step and nothing from the network."""
     return resources.files("ddt_lightning.label").joinpath("page.html").read_text()
 
 
-def create_app(store: LabelStore, domain: Domain, fit_command: str, token: str | None = None) -> Flask:
-    """The app serving ``store``; ``fit_command`` is what the finished page tells the labeller to run."""
+def create_app(store: LabelStore, domain: Domain, finished: FinishedPage, token: str | None = None) -> Flask:
+    """The app serving ``store``; ``finished`` is what the page shows once every pair is answered."""
     app = Flask("ddt_lightning.label")
     media = MediaCache(lambda: store.pool, domain)
     app.extensions["ddt_media"] = media
@@ -67,7 +78,7 @@ def create_app(store: LabelStore, domain: Domain, fit_command: str, token: str |
         done, total = store.progress(labeller)
         return {"labeller": labeller, "answered": done, "total": total,
                 "pair": pair_json(upcoming[0], done + 1) if upcoming else None,
-                "upcoming": [pair_json(pair) for pair in upcoming[1:4]], "fit_command": fit_command}
+                "upcoming": [pair_json(pair) for pair in upcoming[1:4]], "finished": asdict(finished)}
 
     def body() -> dict[str, Any]:
         payload = request.get_json(silent=True)

@@ -57,17 +57,13 @@ def main(argv: list[str]) -> int:
 
         # Before the out dir is made, so that an unreachable store leaves no empty folder behind.
         check_tracking_server(resolve_tracking_uri(config.tracking.uri))
-        if args.resume is None:
-            # The round folder goes under it once the parent run exists: a folder that cannot be made must fail
-            # here, not after the run is created (which it would leave RUNNING).
-            require_writable_folder(config.out_dir, "--out-dir" if args.out_dir is not None else "out_dir")
         from ddt_lightning.policy.console import policy_console
 
         with policy_console(args.verbose):
-            return run(config, args.resume)
+            return run(config, args.resume, "--out-dir" if args.out_dir is not None else "out_dir")
 
 
-def run(config: OnlineConfig, resume: str | None) -> int:
+def run(config: OnlineConfig, resume: str | None, out_dir_arg: str) -> int:
     """Open (or resume) the parent run and run the rounds; Ctrl-C marks it KILLED and says how to go on."""
     from ddt_lightning.online.loop import OnlineLoop, results, round_line, summary_table
     from ddt_lightning.online.runs import DEFAULT_EXPERIMENT, create_parent, resume_parent, set_folder
@@ -78,6 +74,10 @@ def run(config: OnlineConfig, resume: str | None) -> int:
 
     tracking_uri = resolve_tracking_uri(config.tracking.uri)
     loop = OnlineLoop(config)
+    if resume is None:
+        # After the loop's checks, so that a refused setting leaves no empty folder behind; before the parent run,
+        # since the round folder goes under it: a folder that cannot be made must not leave that run RUNNING.
+        require_writable_folder(config.out_dir, out_dir_arg)
     settings = json.loads(json.dumps(config.run_settings()))
     if resume is not None:
         parent, folder = resume_parent(tracking_uri, resume, settings)
@@ -95,6 +95,8 @@ def run(config: OnlineConfig, resume: str | None) -> int:
             folder.mkdir(parents=True, exist_ok=True)
             set_folder(parent, folder)
         loop.attach(parent, folder)
+        if (hint := loop.labeller.answer_hint(parent.run_id, tracking_uri)) is not None:
+            print(hint, flush=True)
         progress = Progress(config.rounds, loop.finished_round() + 1, desc="online", unit="round")
         try:
             rows = loop.run(interrupt, lambda row: progress(round_line(row)))

@@ -37,6 +37,10 @@ class Labeller(ABC):
         """Called before a round's ``label``: a labeller that draws at random reseeds here, so that a resumed
         round's answers are the ones the uninterrupted call would have drawn."""
 
+    def answer_hint(self, parent_run_id: str, tracking_uri: str) -> str | None:
+        """The line the call prints once its parent run exists: where a person answers (``None``: nobody does)."""
+        return None
+
 
 class SyntheticLabeller(Labeller):
     """The true reward's answer: the snippet with the higher true return is preferred (ties: 0.5), at once.

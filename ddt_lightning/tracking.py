@@ -32,6 +32,22 @@ EXPERIMENT_KIND = "custom_model_development"
 
 
 T = TypeVar("T")
+# MLflow draws a progress bar for every artifact it reads back, even a tiny local file; it reads this documented
+# switch from the environment at each download.
+ARTIFACT_BARS = "MLFLOW_ENABLE_ARTIFACTS_PROGRESS_BAR"
+
+
+@contextlib.contextmanager
+def no_artifact_download_bars() -> Iterator[None]:
+    """Within the block, MLflow's artifact download bars are off, unless the user set the switch."""
+    if ARTIFACT_BARS in os.environ:
+        yield
+        return
+    os.environ[ARTIFACT_BARS] = "false"
+    try:
+        yield
+    finally:
+        os.environ.pop(ARTIFACT_BARS, None)
 
 
 def retry_locked(write: Callable[[], T], attempts: int = WRITE_ATTEMPTS, wait_s: float = 0.5) -> T:

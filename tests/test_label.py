@@ -325,7 +325,7 @@ def test_a_finished_page_shows_its_text_and_a_new_round_s_pairs_once_added(tmp_p
     assert (state["pair"]["id"], state["answered"], state["total"]) == (added[0], 3, 4)
 
 
-def test_a_paused_online_round_waits_for_the_page_and_goes_on_once_answered(tmp_path, capsys):
+def test_a_paused_online_round_waits_for_the_page_and_goes_on_once_answered(tmp_path, capsys, monkeypatch):
     from test_online import tiny_online_config
 
     from ddt_lightning.online.command import main as online_main
@@ -355,8 +355,16 @@ def test_a_paused_online_round_waits_for_the_page_and_goes_on_once_answered(tmp_
     hint = capsys.readouterr().out.splitlines()[0]
     assert hint == (f"each round waits for answers in {store_path}; to give them, run: ddt-lightning label "
                     f"--online-run {parent.info.run_id} --tracking-uri {uri}")
+    import mlflow.artifacts
+
+    load_dict, bars = mlflow.artifacts.load_dict, []
+    monkeypatch.delenv("MLFLOW_ENABLE_ARTIFACTS_PROGRESS_BAR", raising=False)
+    monkeypatch.setattr(mlflow.artifacts, "load_dict", lambda uri: bars.append(
+        os.environ.get("MLFLOW_ENABLE_ARTIFACTS_PROGRESS_BAR")) or load_dict(uri))
     served, _ = prepare_store(build_parser().parse_args(hint.split("ddt-lightning label ")[1].split()))
     assert served.path == store_path
+    assert bars == ["false"]  # the settings are read back without MLflow's download bar
+    assert "MLFLOW_ENABLE_ARTIFACTS_PROGRESS_BAR" not in os.environ
     assert json.loads(served.meta("data_config"))["init_args"]["num_trajectories"] == 16
     client = client_of(store)
     state = client.get("/api/state?labeller=ann").get_json()

@@ -61,13 +61,14 @@ def online_store(run_id: str, tracking_uri: str | None) -> tuple[str, dict[str, 
     from mlflow.tracking import MlflowClient
 
     from ddt_lightning.online.runs import SETTINGS_ARTIFACT
-    from ddt_lightning.tracking import check_tracking_server, resolve_tracking_uri
+    from ddt_lightning.tracking import check_tracking_server, no_artifact_download_bars, resolve_tracking_uri
 
     uri = resolve_tracking_uri(tracking_uri)
     check_tracking_server(uri)
     try:
         run = MlflowClient(tracking_uri=uri).get_run(run_id)
-        settings = mlflow.artifacts.load_dict(f"{run.info.artifact_uri}/{SETTINGS_ARTIFACT}")
+        with no_artifact_download_bars():
+            settings = mlflow.artifacts.load_dict(f"{run.info.artifact_uri}/{SETTINGS_ARTIFACT}")
     except MlflowException:
         raise ConfigError(f"--online-run must be the run id of an online parent run in {uri} but got "
                           f"{run_id!r}.") from None

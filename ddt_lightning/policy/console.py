@@ -4,7 +4,6 @@
 from __future__ import annotations
 
 import contextlib
-import os
 import sys
 import warnings
 from collections.abc import Iterator
@@ -15,24 +14,16 @@ from ddt_lightning import quiet
 POLICY_WARNINGS: tuple[quiet.KnownWarning, ...] = ()
 
 
-# MLflow draws a progress bar for every artifact it reads back (a resumed run's results), even a tiny local file.
-ARTIFACT_BARS = "MLFLOW_ENABLE_ARTIFACTS_PROGRESS_BAR"
-
-
 @contextlib.contextmanager
 def policy_console(verbose: bool) -> Iterator[None]:
     """Within the block, the console of a policy call: as a sweep's (Lightning, Optuna and MLflow say only warnings
     unless ``verbose``), with the known warnings ignored and, unless ``verbose``, no artifact download bars."""
-    previous = os.environ.get(ARTIFACT_BARS)
-    if not verbose and previous is None:
-        os.environ[ARTIFACT_BARS] = "false"
-    try:
-        with quiet.sweep_console(verbose), warnings.catch_warnings():
-            quiet.ignore_warnings(POLICY_WARNINGS)
-            yield
-    finally:
-        if previous is None:
-            os.environ.pop(ARTIFACT_BARS, None)
+    from ddt_lightning.tracking import no_artifact_download_bars
+
+    bars = contextlib.nullcontext() if verbose else no_artifact_download_bars()
+    with bars, quiet.sweep_console(verbose), warnings.catch_warnings():
+        quiet.ignore_warnings(POLICY_WARNINGS)
+        yield
 
 
 def run_line(variant: str, seed: int, true_return: float, learned_return: float, out_of_range: float,

@@ -2,13 +2,11 @@
 
 from __future__ import annotations
 
-import contextlib
 import inspect
 import os
 import re
 import tempfile
 import typing
-from collections.abc import Iterator
 from dataclasses import dataclass
 from functools import cached_property
 from pathlib import Path
@@ -183,7 +181,7 @@ def run_checkpoint(run_id: str, tracking_uri: str | None = None, which: str = "b
     from mlflow import MlflowClient
     from mlflow.exceptions import MlflowException
 
-    from ddt_lightning.tracking import MLFlowLogger, resolve_tracking_uri, sqlite_database
+    from ddt_lightning.tracking import MLFlowLogger, no_artifact_download_bars, resolve_tracking_uri, sqlite_database
 
     uri = resolve_tracking_uri(tracking_uri)
     database = sqlite_database(uri)
@@ -210,28 +208,15 @@ def run_checkpoint(run_id: str, tracking_uri: str | None = None, which: str = "b
     # outlives this call because policy workers reload the reward from its path.
     downloads = Path(tempfile.gettempdir()) / f"ddt_lightning-reward-{run_id}-{which}"
     downloads.mkdir(exist_ok=True)
-    with _no_download_bar():
+    with no_artifact_download_bars():
         return Path(client.download_artifacts(run_id, artifact, str(downloads)))
-
-
-@contextlib.contextmanager
-def _no_download_bar() -> Iterator[None]:
-    """MLflow's artifact progress bar off (unless the user set it), for a download of one small file."""
-    # MLflow reads its documented switch from the environment at each download.
-    name = "MLFLOW_ENABLE_ARTIFACTS_PROGRESS_BAR"
-    if name in os.environ:
-        yield
-        return
-    os.environ[name] = "false"
-    try:
-        yield
-    finally:
-        os.environ.pop(name, None)
 
 
 def _checkpoint_artifact(client: Any, run_id: str, which: str) -> str | None:
     """The artifact path of the run's best (by its logged score) or last checkpoint, if it has one."""
     import yaml
+
+    from ddt_lightning.tracking import no_artifact_download_bars
 
     # Lightning's MLFlowLogger logs each checkpoint into a folder of its name, with a metadata.yaml of its score.
     candidates = []
@@ -247,7 +232,7 @@ def _checkpoint_artifact(client: Any, run_id: str, which: str) -> str | None:
         return candidates[0][0] if candidates else None
     # Several best-* checkpoints (each logged as it became the best, or save_top_k > 1): the best logged score.
     scored = []
-    with tempfile.TemporaryDirectory() as folder, _no_download_bar():
+    with tempfile.TemporaryDirectory() as folder, no_artifact_download_bars():
         for checkpoint, metadata in candidates:
             if metadata is None:
                 continue

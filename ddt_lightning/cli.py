@@ -65,6 +65,15 @@ class DDTLightningCLI(LightningCLI):
             help="After fit, evaluate the best checkpoint on the test split and log test/* to the same run.",
         )
 
+    def instantiate_classes(self) -> None:
+        """Build the data, model and trainer; a reward net ``input_dim`` that was given must be the data's."""
+        config = self.config[self.subcommand] if self.subcommand else self.config
+        given = config.get("model.reward_net.init_args.input_dim")
+        super().instantiate_classes()
+        # The link fills input_dim from the data and would silently replace a value the user wrote.
+        require(given is None or given == self.datamodule.input_dim, "model.reward_net.init_args.input_dim",
+                f"left out or the data's input_dim ({self.datamodule.input_dim})", given)
+
     def instantiate_trainer(self, **kwargs: Any) -> Trainer:
         """Build the Trainer; ``trainer.enable_progress_bar: false`` also drops a progress bar configured as callback."""
         config = self.config_init[self.subcommand] if self.subcommand else self.config_init

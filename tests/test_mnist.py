@@ -240,6 +240,29 @@ def test_a_failed_download_is_one_line_naming_the_root(tmp_path, monkeypatch):
         f"'{tmp_path}'.")
 
 
+def test_a_missing_relative_root_names_the_folder_it_was_read_from_and_leaves_no_folder(tmp_path, monkeypatch):
+    from ddt_lightning.envs import mnist_images
+
+    def offline(root, train, download):  # torchvision's download: it makes MNIST/raw, then finds no network
+        (Path(root) / "MNIST" / "raw").mkdir(parents=True, exist_ok=True)
+        raise RuntimeError("Error downloading train-images-idx3-ubyte.gz")
+
+    monkeypatch.chdir(tmp_path)
+    with pytest.raises(ValueError) as error:
+        mnist_images.load_mnist("data", train=True, download=False)
+    assert str(error.value).endswith(f"as data/MNIST/raw/<name>, or set download: true (a relative root is read from "
+                                     f"the current folder, {tmp_path}) but got 'data'.")
+    monkeypatch.setattr(mnist_images, "MNIST", offline)
+    with pytest.raises(ValueError, match="the download failed"):
+        mnist_images.load_mnist("data", train=True, download=True)
+    assert list(tmp_path.iterdir()) == []  # the empty data/MNIST/raw is taken away again
+    (tmp_path / "kept").mkdir()
+    with pytest.raises(ValueError):
+        mnist_images.load_mnist(tmp_path / "kept", train=True, download=True)
+    assert [path.name for path in tmp_path.iterdir()] == ["kept"]  # a root that was there stays
+    assert list((tmp_path / "kept").iterdir()) == []
+
+
 @pytest.mark.parametrize(("values", "bad"), [([1.0, float("nan")], 1), ([float("inf"), -float("inf")], 2),
                                              ([6e4, 6e4, float("inf")], 1)])
 def test_require_finite_still_counts_non_finite_values_after_its_sum_shortcut(values, bad):

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 from pathlib import Path
 
 import torch
@@ -20,6 +21,7 @@ def load_mnist(root: str | Path, train: bool, download: bool = True) -> tuple[to
             missing and ``download`` is off.
     """
     raw = Path(root) / "MNIST" / "raw"
+    missing = [folder for folder in (raw, raw.parent, Path(root)) if not folder.exists()]  # deepest first
     try:
         dataset = MNIST(str(root), train=train, download=download)
     except RuntimeError as error:
@@ -27,8 +29,13 @@ def load_mnist(root: str | Path, train: bool, download: bool = True) -> tuple[to
         # (no network, say): either way the files are not where root says.
         if "Dataset not found" not in str(error) and "Error downloading" not in str(error):
             raise
+        for folder in missing:  # torchvision makes the folders before it finds nothing in them
+            with contextlib.suppress(OSError):
+                folder.rmdir()
         how = ", or set download: true" if not download else f" (the download failed: {first_line(error)})"
+        # A checkpoint keeps the root as it was given, so a relative one breaks when read from another folder.
+        where = "" if Path(root).is_absolute() else f" (a relative root is read from the current folder, {Path.cwd()})"
         require(False, "root", f"a folder whose MNIST/raw holds the four raw MNIST files ({', '.join(RAW_FILES)}) "
-                f"as {raw}/<name>{how}", str(root))
+                f"as {raw}/<name>{how}{where}", str(root))
     return dataset.data, dataset.targets.long()
 

@@ -36,22 +36,20 @@ class OneLineErrorParser(LightningArgumentParser):
         sys.exit(2)
 
 
-_UNION_ERROR = re.compile(r'^(Parser key "[^"]+"): Does not validate against any of the Union subtypes .*? Errors: '
-                          r'(.*?) Given value type:')
+# A ``class_path`` section (``data``, ``model.reward_net``, the data's ``true_reward``) is typed as "the class or
+# None", so jsonargparse reports a typo inside it against both: the class's reason, then None's "Expected a <class
+# 'NoneType'>" with the given value's repr. Nested sections nest the whole report.
+_OR_NONE_UNION = re.compile(r"Does not validate against any of the Union subtypes Subtypes: "
+                            r"\[<class '[^']+'>, <class 'NoneType'>\] Errors: - ")
+_NONE_ALTERNATIVE = re.compile(r" - Expected a <class 'NoneType'> Given value type: .*?(?= - Expected a <class "
+                               r"'NoneType'>|$)")
 
 
 def readable_parser_error(message: str) -> str:
-    """jsonargparse's message for a ``class_path`` section (``data``, ``model.reward_net``), cut to its one reason.
-
-    Such a section is typed as "the class or None", so a typo inside it is reported against both, None's "Expected a
-    <class 'NoneType'>" and the value's repr included; only the class's reason says what is wrong.
-    """
-    match = _UNION_ERROR.match(message)
-    if match is None:
-        return message
-    reasons = [reason.strip() for reason in f" {match.group(2)}".split(" - ") if reason.strip()]
-    reasons = [reason for reason in reasons if not reason.startswith("Expected a <class 'NoneType'>")]
-    return f"{match.group(1)}: {reasons[0]}" if len(reasons) == 1 else message
+    """jsonargparse's message for a ``class_path`` section, at any depth, cut to the class's one reason."""
+    readable = _NONE_ALTERNATIVE.sub("", _OR_NONE_UNION.sub("", message))
+    # Any other Union (several classes) keeps jsonargparse's whole message: each reason may be the one that matters.
+    return message if "Does not validate against any of the Union subtypes" in readable else readable
 
 
 class DDTLightningCLI(LightningCLI):

@@ -96,6 +96,12 @@ CASES = [
     ("flag-data-key-typo", fit("--data.init_args.horizn", "5"),
      "error: Parser key \"data\": Problem with given class_path 'ddt_lightning.data.GymPreferenceDataModule': Option "
      "'horizn' is not accepted"),
+    ("flag-nested-class-typo", fit("--data.init_args.true_reward.class_path", "ddt_lightning.data.CartPoleUprigthReward"),
+     "error: Parser key \"data\": Problem with given class_path 'ddt_lightning.data.GymPreferenceDataModule': Parser "
+     "key \"true_reward\": Problem with given class_path 'ddt_lightning.data.CartPoleUprigthReward': module "
+     "'ddt_lightning.data' has no attribute 'CartPoleUprigthReward'"),
+    ("flag-nested-key-typo", fit("--data.init_args.true_reward.init_args.angle_limt", "3"),
+     "Problem with given class_path 'ddt_lightning.data.CartPoleUprightReward': Option 'angle_limt' is not accepted"),
     ("flag-reward-net-class", fit("--model.reward_net.class_path", "torch.nn.Linear"), "torch.nn.Linear"),
     ("flag-accelerator-absent", fit("--trainer.accelerator", "tpu"),
      "error: trainer.accelerator must be one this machine has (auto, cpu"),
@@ -214,6 +220,7 @@ def test_bad_input_gives_a_clear_error_and_non_zero_exit(bad_files, monkeypatch,
     assert "this must never run" not in captured.out + captured.err
     lines = [line for line in captured.err.splitlines() if line.strip()]
     assert lines and expected in lines[-1], captured.err[-1500:]
+    assert "<class 'NoneType'>" not in lines[-1]  # a class_path section's typo is cut to the class's reason
 
 
 def test_the_table_covers_at_least_twenty_cases_across_the_entry_points():

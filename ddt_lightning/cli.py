@@ -105,27 +105,32 @@ class DDTLightningCLI(LightningCLI):
             reward_net_class(reward_net, arg="ckpt_path's model.reward_net")
         super()._parse_ckpt_path()
 
-    def _load_weights_only(self) -> None:
+    def _before_run(self) -> None:
+        """Build the data, and load checkpoints ``weights_only``."""
+        # The data are built (once, then kept) before the Trainer runs: a setting that only the data can refuse
+        # (more pairs than the rollouts hold) then fails before the logger makes an MLflow run, not in setup.
+        self.datamodule.data
         # Trainer methods default to weights_only=None; loading a checkpoint must never run code from it.
         kwargs = self.config_init[self.subcommand]
         if kwargs.get("weights_only") is None:
             kwargs["weights_only"] = True
 
     def before_validate(self) -> None:
-        """Load checkpoints with ``weights_only=True``."""
-        self._load_weights_only()
+        """Build the data; load checkpoints with ``weights_only=True``."""
+        self._before_run()
 
     def before_test(self) -> None:
-        """Load checkpoints with ``weights_only=True``."""
-        self._load_weights_only()
+        """Build the data; load checkpoints with ``weights_only=True``."""
+        self._before_run()
 
     def before_predict(self) -> None:
-        """Load checkpoints with ``weights_only=True``."""
-        self._load_weights_only()
+        """Build the data; load checkpoints with ``weights_only=True``."""
+        self._before_run()
 
     def before_fit(self) -> None:
-        """Load checkpoints ``weights_only``; resolve ``--ckpt_path last`` to the newest unfinished MLflow run."""
-        self._load_weights_only()
+        """Build the data; load checkpoints ``weights_only``; resolve ``--ckpt_path last`` to the newest unfinished
+        MLflow run."""
+        self._before_run()
         kwargs = self.config_init[self.subcommand]
         logger = self.trainer.logger
         if kwargs.get("ckpt_path") != "last" or not isinstance(logger, MLFlowLogger):

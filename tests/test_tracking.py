@@ -100,3 +100,21 @@ def test_a_folder_as_the_store_is_one_line(uri, monkeypatch):
     check_tracking_server("sqlite:///mlruns/mlflow.db")  # a database store needs no check
     monkeypatch.setenv("MLFLOW_ALLOW_FILE_STORE", "true")  # MLflow's own opt-in to the file store
     check_tracking_server(uri)
+
+
+def test_data_that_refuse_their_settings_fail_before_fit_makes_a_run(in_tmp_path, capsys, monkeypatch):
+    from conftest import CARTPOLE, tiny_cli_args
+    from ddt_lightning.entry import main
+
+    # MountainCar's own reward is -1 at every step, so no two snippets differ: only the rollouts can tell.
+    args = ["fit", "--config", CARTPOLE, *tiny_cli_args(max_epochs=1), "--data.init_args.env_id", "MountainCar-v0",
+            "--data.init_args.features", "[0, 1]", "--data.init_args.true_reward", "ddt_lightning.data.EnvReward",
+            "--trainer.logger.init_args.tracking_uri", f"sqlite:///{in_tmp_path}/mlflow.db"]
+    monkeypatch.setattr("sys.argv", ["ddt-lightning", *args])
+    with pytest.raises(SystemExit) as exit_info:
+        main()
+    assert exit_info.value.code == 2
+    assert capsys.readouterr().err.endswith("error: num_train_pairs must be <= the 0 distinct non-tied snippet pairs "
+                                            "found in the train split (lower it, or set ties: half) but got 60.\n")
+    client = MlflowClient(f"sqlite:///{in_tmp_path}/mlflow.db")
+    assert [client.search_runs([e.experiment_id]) for e in client.search_experiments()] in ([], [[]])

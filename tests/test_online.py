@@ -263,6 +263,26 @@ def test_two_rounds_write_round_files_and_runs_and_resume_after_an_interrupt(tmp
     assert not (folder / "round_001.queries.npz").exists()
 
 
+def test_without_a_policy_a_resumed_call_ends_with_the_uninterrupted_calls_trees(tmp_path, capsys):
+    labeller = {"class_path": f"{__name__}.StopInRoundOne", "init_args": {}}
+    ensembles = []
+    for name, calls in (("whole", 100), ("stopped", 0)):  # 100: the labeller's second call is never its 2nd
+        folder = tmp_path / name
+        folder.mkdir()
+        StopInRoundOne.calls = calls
+        config = str(tiny_online_config(folder, labeller=labeller, policy={"timesteps": 0}))
+        if name == "stopped":
+            assert main(["--config", config]) == 130
+            parent_id = capsys.readouterr().err.split("--resume ")[1].split()[0]
+            assert main(["--config", config, "--resume", parent_id]) == 0
+        else:
+            assert main(["--config", config]) == 0
+        (ensemble,) = (folder / "online").glob("*/round_001.ensemble.pt")
+        ensembles.append(torch.load(ensemble, weights_only=True))
+    assert ensembles[0].keys() == ensembles[1].keys()
+    assert all(torch.equal(ensembles[0][key], ensembles[1][key]) for key in ensembles[0])
+
+
 def test_a_round_refits_with_fit_alone_and_its_checkpoint_is_a_reward(tmp_path):
     config = tiny_online_config(tmp_path, rounds=1, policy={**yaml.safe_load(ONLINE_CARTPOLE.read_text())["policy"],
                                                            "timesteps": 0})

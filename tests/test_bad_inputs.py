@@ -119,6 +119,8 @@ CASES = [
      "error: features must be different observation indices but got [0, 0]."),
     ("flag-input-dim-not-the-datas", fit(TREE + "input_dim", "7"),
      "error: model.reward_net.init_args.input_dim must be left out or the data's input_dim (2) but got 7."),
+    ("flag-cache-dir-a-file", fit("--data.init_args.cache_dir", "notes.txt"),
+     "error: cache_dir must be a folder that can be created and written in but got 'notes.txt' (File exists)."),
     ("flag-reward-values", fit(TREE + "reward_values", "[1.0]"),
      "reward_values must be a list of at least 2 numbers but got [1.0]."),
     # Config files: empty, unknown keys, wrong types, malformed YAML, missing keys, missing file.

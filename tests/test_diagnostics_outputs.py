@@ -350,3 +350,29 @@ def test_the_tracking_uri_flag_leaves_the_variable_as_it_found_it(monkeypatch):
     with use_tracking_flag("sqlite:///flag.db"):
         pass
     assert "MLFLOW_TRACKING_URI" not in os.environ
+
+
+def test_a_fit_from_python_with_a_labeller_object_saves_a_checkpoint_that_loads_like_a_cli_one(tmp_path,
+                                                                                                tiny_cartpole):
+    import lightning.pytorch as pl
+
+    from ddt_lightning.checkpoints import load_checkpoint
+    from ddt_lightning.data import CartPoleUprightReward
+    from ddt_lightning.diagnostics.callback import WriteDiagnostics
+    from ddt_lightning.reward import load_reward
+
+    settings = {**tiny_cartpole.settings, "true_reward": CartPoleUprightReward(x_limit=2.0)}
+    data = tiny_cartpole.data(**settings)
+    trainer = pl.Trainer(max_epochs=1, accelerator="cpu", logger=False, enable_progress_bar=False,
+                         enable_model_summary=False, default_root_dir=tmp_path,
+                         callbacks=[WriteDiagnostics(out_dir=str(tmp_path / "diagnostics"))])
+    trainer.fit(DDTRewardModel(SoftDecisionTree(2, depth=1)), datamodule=data)  # the callback reloads the best
+    assert (tmp_path / "diagnostics" / "tree.txt").is_file()
+    (checkpoint,) = (tmp_path / "checkpoints").glob("*.ckpt")  # Lightning's default place without a logger
+    saved = load_checkpoint(checkpoint)["datamodule_hyper_parameters"]  # weights_only: plain values only
+    assert saved["true_reward"] == {"class_path": "ddt_lightning.data.rewards.CartPoleUprightReward",
+                                    "init_args": {"x_limit": 2.0, "angle_limit_deg": 12.0, "position_index": 0,
+                                                  "angle_index": 2}}
+    assert saved["_class_path"] == "ddt_lightning.data.gym.GymPreferenceDataModule"
+    reward = load_reward(checkpoint)
+    assert reward.true_reward().x_limit == 2.0

@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import inspect
 from pathlib import Path
+from types import FrameType
+from typing import Any
 
 import lightning.pytorch as pl
 import numpy as np
@@ -12,6 +15,7 @@ from torch.utils.data import DataLoader
 from ddt_lightning.checks import require, require_int_at_least
 from ddt_lightning.data.batches import PairBatches, TrajectoryBatches, eval_loader, move_batch, train_loader
 from ddt_lightning.data.npz import save_preferences_npz
+from ddt_lightning.data.rewards import TrueReward
 from ddt_lightning.data.splits import PreferenceData
 from ddt_lightning.data.trajectories import PreferencePairs, TrajectorySet
 
@@ -34,6 +38,18 @@ class PreferenceDataModule(pl.LightningDataModule):
         self.batch_size = batch_size
         self.eval_batch_size = eval_batch_size
         self._built: PreferenceData | None = None
+
+    def save_hyperparameters(self, *args: Any, ignore: Any = None, frame: FrameType | None = None,
+                             logger: bool = True) -> None:
+        """Lightning's, with the settings kept as LightningCLI keeps them: the class as ``_class_path`` and a
+        labeller as its ``{class_path, init_args}``, so a checkpoint made from Python loads ``weights_only`` and
+        rebuilds its data as a CLI one does."""
+        super().save_hyperparameters(*args, ignore=ignore, frame=frame or inspect.currentframe().f_back,
+                                     logger=logger)
+        self.hparams.setdefault("_class_path", f"{type(self).__module__}.{type(self).__qualname__}")
+        for key, value in self.hparams.items():
+            if isinstance(value, TrueReward):
+                self.hparams[key] = value.class_config()
 
     def build(self) -> PreferenceData:
         """Build all trajectories, all labelled pairs, and each trajectory's split."""

@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from ddt_lightning.checks import require, require_fraction, require_int_at_least
+from ddt_lightning.checks import require, require_fraction, require_int_at_least, require_writable_folder
 from ddt_lightning.data.base import PreferenceDataModule
 from ddt_lightning.data.npz import load_preferences_npz, save_preferences_npz
 from ddt_lightning.data.pairs import check_preference_settings, count_distinct_pairs
@@ -178,6 +178,8 @@ class GymPreferenceDataModule(PreferenceDataModule):
             trajectories, pairs, split = load_preferences_npz(cache_path)
             assert split is not None  # we always write it
             return PreferenceData(trajectories, pairs, split)
+        if cache_path is not None:  # before the rollouts, which a folder that cannot be written would waste
+            require_writable_folder(self.cache_dir, "cache_dir")
         obs, env_reward = random_rollouts(self.env_id, self.num_trajectories, self.horizon, self.seed)
         trajectories = TrajectorySet.from_padded(
             obs[..., self.features], true_rewards=self.true_reward(obs, env_reward), feature_names=self.names

@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import inspect
 import math
 from abc import ABC, abstractmethod
+from typing import Any
 
 import torch
 
@@ -19,6 +21,24 @@ class TrueReward(ABC):
 
     env_ids: tuple[str, ...] | None = None
 
+    def __new__(cls, *args: Any, **kwargs: Any) -> TrueReward:
+        # The constructor's arguments are kept, so that a labeller built in Python is saved as the same plain
+        # {class_path, init_args} a config holds (a checkpoint must not pickle objects); no subclass repeats them.
+        instance = super().__new__(cls)
+        try:
+            bound = inspect.signature(cls.__init__).bind(instance, *args, **kwargs)
+        except TypeError:
+            bound = None  # __init__ raises the caller's error itself
+        else:
+            bound.apply_defaults()
+        instance._init_args = None if bound is None else dict(list(bound.arguments.items())[1:])
+        return instance
+
+    def class_config(self) -> dict[str, Any]:
+        """``{"class_path", "init_args"}`` of this labeller, as a config (and a checkpoint) holds it."""
+        cls = type(self)
+        return {"class_path": f"{cls.__module__}.{cls.__qualname__}", "init_args": dict(self._init_args or {})}
+
     @abstractmethod
     def __call__(self, obs: torch.Tensor, env_reward: torch.Tensor) -> torch.Tensor:
         """Reward ``[N, T]`` from raw observations ``[N, T, F_raw]`` and the env's own rewards ``[N, T]``."""
@@ -28,7 +48,7 @@ class TrueReward(ABC):
         return None
 
     def __repr__(self) -> str:
-        settings = ", ".join(f"{key}={value!r}" for key, value in vars(self).items())
+        settings = ", ".join(f"{key}={value!r}" for key, value in vars(self).items() if not key.startswith("_"))
         return f"{type(self).__name__}({settings})"
 
 

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
@@ -133,6 +134,7 @@ def main() -> NoReturn:
     here (the command has closed its runs and said so) exits with status 130; any other exception is a bug and
     keeps its traceback.
     """
+    import_from_working_folder()
     try:
         status = run()
     except KeyboardInterrupt:
@@ -144,6 +146,16 @@ def main() -> NoReturn:
         print(f"error: {config_error}", file=sys.stderr)
         sys.exit(2)
     sys.exit(status)
+
+
+def import_from_working_folder() -> None:
+    """Let a config's ``class_path`` name a module in the folder the command runs from, as ``python -m`` does."""
+    # A console script's import path starts at its own bin folder, not the working folder, so `my_rewards.MLPReward`
+    # would import under `python -m ddt_lightning` and fail under `ddt-lightning`. Last on the path, the folder's
+    # files never shadow an installed package.
+    folder = os.getcwd()
+    if "" not in sys.path and folder not in sys.path:
+        sys.path.append(folder)
 
 
 def find_config_error(error: BaseException) -> ConfigError | None:

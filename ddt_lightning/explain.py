@@ -12,7 +12,7 @@ import yaml
 
 from ddt_lightning.checkpoints import load_checkpoint, reward_net_from_checkpoint
 from ddt_lightning.checks import ConfigError, first_line, require
-from ddt_lightning.config_files import read_yaml, use_tracking_flag
+from ddt_lightning.config_files import import_modules, read_yaml, use_tracking_flag
 from ddt_lightning.entry import CommandParser, exception_chain, help_description
 
 
@@ -132,8 +132,12 @@ def main(argv: list[str]) -> int:
     parser.add_argument("--run-id", help="MLflow run to log to (default: taken from the checkpoint path)")
     parser.add_argument("--tracking-uri", help="MLflow store (default: MLFLOW_TRACKING_URI, else mlruns/mlflow.db)")
     parser.add_argument("--no-log", action="store_true", help="do not log to MLflow")
+    parser.add_argument("--import", dest="imports", action="append", default=[], metavar="MODULE",
+                        help="import MODULE first: the module of a labeller or reward net of your own that the reward "
+                             "names (repeatable)")
     args = parser.parse_args(argv)
     started = time.perf_counter()
+    import_modules(args.imports, "--import")
     path = Path(args.ckpt)
     checkpoint = load_checkpoint(path, arg="--ckpt")
     with use_tracking_flag(args.tracking_uri):

@@ -4,6 +4,7 @@ import inspect
 import subprocess
 import sys
 import tomllib
+from pathlib import Path
 
 import pytest
 
@@ -172,3 +173,26 @@ def test_a_commands_help_description_is_its_whole_first_paragraph_in_plain_text(
     assert build_parser().description == (
         "ddt-lightning label: a local page where a person says which of two snippets is better, and the export of "
         "the answers as a .npz that fit (or the next online round) learns from.")
+
+
+def test_the_console_script_fits_and_explains_the_docs_reward_net_from_the_working_folder(tmp_path):
+    from conftest import CARTPOLE, tiny_cli_args
+
+    model_md = (REPO / "docs" / "model.md").read_text()
+    snippet = next(block for block in model_md.split("```python\n")[1:] if "class MLPReward" in block)
+    (tmp_path / "my_rewards.py").write_text(snippet.split("```")[0])
+    script = str(Path(sys.executable).with_name("ddt-lightning"))
+    fit = subprocess.run([script, "fit", "--config", CARTPOLE, *tiny_cli_args(max_epochs=1),
+                          "--model.reward_net", "my_rewards.MLPReward", "--model.reward_net.init_args.hidden", "8"],
+                         capture_output=True, text=True, timeout=300, cwd=tmp_path)
+    assert fit.returncode == 0, fit.stderr[-2000:]
+    (checkpoint,) = tmp_path.glob("mlruns/cartpole/*/checkpoints/best-*.ckpt")
+    explain = [script, "explain", "--ckpt", str(checkpoint), "--no-log", "--out", str(tmp_path / "explain")]
+    refused = subprocess.run(explain, capture_output=True, text=True, timeout=300, cwd=tmp_path)
+    # A checkpoint's settings import nothing by themselves; --import names the module to trust.
+    assert refused.returncode == 2
+    assert "name it with --import) but got 'my_rewards.MLPReward'." in refused.stderr
+    explained = subprocess.run([*explain, "--import", "my_rewards"], capture_output=True, text=True, timeout=300,
+                               cwd=tmp_path)
+    assert explained.returncode == 0, explained.stderr[-2000:]
+    assert (tmp_path / "explain" / "alignment" / "report.md").is_file()

@@ -90,8 +90,9 @@ def resolve_tracking_uri(tracking_uri: str | None) -> str:
     return os.environ.get("MLFLOW_TRACKING_URI") or tracking_uri or DEFAULT_TRACKING_URI
 
 
-def check_tracking_server(uri: str, timeout_s: float = 5.0) -> None:
-    """Fail at start-up, in one line naming the URI, on a file store or an HTTP tracking server that does not answer."""
+def check_tracking_server(uri: str, timeout_s: float = 5.0, flag: str = "--tracking-uri") -> None:
+    """Fail at start-up, in one line naming the URI, on a file store or an HTTP tracking server that does not answer;
+    ``flag`` is how the caller names another store."""
     scheme = urllib.parse.urlparse(uri).scheme
     # MLflow 3.13+ refuses a folder as its store, deep inside its client and with a traceback, unless told otherwise.
     if scheme in ("", "file") and os.environ.get("MLFLOW_ALLOW_FILE_STORE", "").lower() != "true":
@@ -106,7 +107,7 @@ def check_tracking_server(uri: str, timeout_s: float = 5.0) -> None:
         reason = getattr(error, "reason", error)
         raise ConfigError(
             f"tracking_uri must be a reachable MLflow tracking server but got {uri!r} ({reason}); "
-            "start the server or name another store (--tracking-uri, or MLFLOW_TRACKING_URI)."
+            f"start the server or name another store ({flag}, or MLFLOW_TRACKING_URI)."
         ) from None
 
 
@@ -147,7 +148,7 @@ class MLFlowLogger(_LightningMLFlowLogger):
         run_id: str | None = None,
     ) -> None:
         uri = resolve_tracking_uri(tracking_uri)
-        check_tracking_server(uri)
+        check_tracking_server(uri, flag="--trainer.logger.init_args.tracking_uri")
         if run_name is None and run_id is None:
             # MLflow names runs with the global `random`, which seed_everything has just seeded:
             # every run with the same seed would get the same name.  A clock-based name stays unique.

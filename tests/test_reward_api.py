@@ -300,6 +300,18 @@ def test_a_run_id_in_a_store_that_is_not_there_fails_without_making_one(tmp_path
     assert not (tmp_path / "none").exists()
 
 
+def test_a_run_id_on_a_tracking_server_that_is_down_fails_at_once_naming_the_server():
+    import socket
+
+    with socket.socket() as closed:  # a port nothing listens on
+        closed.bind(("127.0.0.1", 0))
+        uri = f"http://127.0.0.1:{closed.getsockname()[1]}"
+    with pytest.raises(ConfigError, match=rf"^tracking_uri must be a reachable MLflow tracking server but got "
+                                          rf"'{uri}' \(.*\); start the server or name another store \(tracking_uri, "
+                                          r"or MLFLOW_TRACKING_URI\)\.$"):
+        load_reward("0123456789abcdef0123456789abcdef", uri)
+
+
 def test_a_checkpoint_path_in_a_run_folder_names_the_run(tmp_path):
     run_id = "0123456789abcdef0123456789abcdef"
     folder = tmp_path / "cartpole" / run_id / "checkpoints"

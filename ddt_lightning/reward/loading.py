@@ -181,9 +181,12 @@ def run_checkpoint(run_id: str, tracking_uri: str | None = None, which: str = "b
     from mlflow import MlflowClient
     from mlflow.exceptions import MlflowException
 
-    from ddt_lightning.tracking import MLFlowLogger, no_artifact_download_bars, resolve_tracking_uri, sqlite_database
+    from ddt_lightning.tracking import (MLFlowLogger, check_tracking_server, no_artifact_download_bars,
+                                        resolve_tracking_uri, sqlite_database)
 
     uri = resolve_tracking_uri(tracking_uri)
+    # At once: MLflow's client retries an HTTP server that is down for minutes, then reports the run missing.
+    check_tracking_server(uri, flag="--tracking-uri" if arg.startswith("--") else "tracking_uri")
     database = sqlite_database(uri)
     if database is not None:
         # MlflowClient would create a store that is not there, rather than report the run missing.

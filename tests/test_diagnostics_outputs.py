@@ -156,8 +156,16 @@ def test_explain_on_a_saved_checkpoint_writes_every_file(tmp_path, capsys, tiny_
     assert written == VECTOR_FILES
     printed = capsys.readouterr().out
     assert printed.startswith((tmp_path / "out/tree.txt").read_text())
-    assert "not logged to MLflow: run 0123abcd not found" in printed
+    # No store there: explain says so, and leaves no empty one behind.
+    assert f"not logged to MLflow: no store at {tmp_path}/mlflow.db (pass --tracking-uri)" in printed
+    assert not (tmp_path / "mlflow.db").exists()
     assert torch.equal(load_tree_json(tmp_path / "out/tree.json").nodes.weight, model.reward_net.nodes.weight.detach())
+    from mlflow import MlflowClient
+
+    MlflowClient(f"sqlite:///{tmp_path}/mlflow.db").search_experiments()  # a store without the run
+    assert explain_main(["--ckpt", str(run_folder / "best.ckpt"), "--out", str(tmp_path / "out"),
+                         "--tracking-uri", f"sqlite:///{tmp_path}/mlflow.db"]) == 0
+    assert "not logged to MLflow: run 0123abcd not found" in capsys.readouterr().out
 
 
 def test_explain_refuses_malformed_yaml_in_data_in_one_line(tmp_path, tiny_cartpole):

@@ -68,9 +68,16 @@ class DDTLightningCLI(LightningCLI):
         config = self.config[self.subcommand] if self.subcommand else self.config
         given = config.get("model.reward_net.init_args.input_dim")
         super().instantiate_classes()
-        # The link fills input_dim from the data and would silently replace a value the user wrote.
-        require(given is None or given == self.datamodule.input_dim, "model.reward_net.init_args.input_dim",
-                f"left out or the data's input_dim ({self.datamodule.input_dim})", given)
+        expected = self.datamodule.input_dim
+        if given is None or given == expected:
+            return
+        # With --ckpt_path the value is the checkpoint's (LightningCLI reads its settings into the config); else the
+        # user wrote it, and the link that fills it from the data would silently replace it.
+        ckpt_path = config.get("ckpt_path")
+        if ckpt_path and ckpt_path not in ("last", "best", "hpc", "registry"):
+            raise ConfigError(f"ckpt_path must be a checkpoint of a reward net for the data's {expected} input "
+                              f"features but got {str(ckpt_path)!r} (its reward net takes {given}).")
+        require(False, "model.reward_net.init_args.input_dim", f"left out or the data's input_dim ({expected})", given)
 
     def instantiate_trainer(self, **kwargs: Any) -> Trainer:
         """Build the Trainer; ``trainer.enable_progress_bar: false`` also drops a progress bar configured as callback."""

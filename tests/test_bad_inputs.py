@@ -46,6 +46,11 @@ def write_files(folder: Path) -> None:
     (folder / "notes.txt").write_text("hello: not a checkpoint\n")
     torch.save({"state_dict": {"encoder.weight": torch.ones(3, 3)}, "pytorch-lightning_version": "1.0.0",
                 "hyper_parameters": {"hidden_size": 7}}, folder / "other_model.ckpt")
+    from ddt_lightning import DDTRewardModel, SoftDecisionTree
+
+    four = DDTRewardModel(SoftDecisionTree(4, depth=1))  # a reward of 4 features, against the data's 2
+    torch.save({"state_dict": four.state_dict(), "hyper_parameters": dict(four.hparams),
+                "pytorch-lightning_version": "2.6.0"}, folder / "four_features.ckpt")
     # The first release kept the tree's settings as the model's own hyperparameters, its weights under tree.*.
     torch.save({"state_dict": {"tree.nodes.weight": torch.ones(3, 2), "tree.nodes.bias": torch.zeros(3)},
                 "hyper_parameters": {"input_dim": 2, "depth": 2, "num_classes": 2, "lr": 0.001}},
@@ -157,6 +162,9 @@ CASES = [
      "ckpt_path must be a readable checkpoint file but got 'corrupt.ckpt'"),
     ("ckpt-pickled-code", ["test", "--config", CARTPOLE, *TINY, "--ckpt_path", "pickled.ckpt"],
      "ckpt_path must be a checkpoint of tensors and plain containers"),
+    ("ckpt-other-input-size", ["test", "--config", CARTPOLE, *TINY, "--ckpt_path", "four_features.ckpt"],
+     "error: ckpt_path must be a checkpoint of a reward net for the data's 2 input features but got "
+     "'four_features.ckpt' (its reward net takes 4)."),
     ("ckpt-other-model", ["test", "--config", CARTPOLE, *TINY, "--ckpt_path", "other_model.ckpt"],
      "ckpt_path must be a checkpoint with a model.reward_net (written by this version of ddt-lightning; refit it) "
      "but got 'other_model.ckpt'."),

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import pickle
+import zipfile
 from pathlib import Path
 from typing import Any
 
@@ -34,7 +35,10 @@ def load_checkpoint(path: str | Path, arg: str = "ckpt_path") -> dict[str, Any]:
         # Another kind of file (a text or YAML file, say) would reach torch's unpickler, which reports it as an
         # unsupported opcode (or a KeyError) with advice to load it with weights_only=False.
         from_torch_save = start.startswith(ZIP_START) or (start.startswith(b"\x80") and LEGACY_MAGIC in start)
-        checkpoint = torch.load(path, weights_only=True, map_location="cpu") if from_torch_save else None
+        # torch would warn about a TorchScript archive, then advise weights_only=False, which runs its code.
+        torchscript = start.startswith(ZIP_START) and is_torchscript_archive(path)
+        checkpoint = torch.load(path, weights_only=True, map_location="cpu") \
+            if from_torch_save and not torchscript else None
     except pickle.UnpicklingError as error:
         lines = [line.strip() for line in str(error).splitlines() if line.strip()]
         # torch names the blocked GLOBAL on a line of its own; that is the useful part.
@@ -46,12 +50,24 @@ def load_checkpoint(path: str | Path, arg: str = "ckpt_path") -> dict[str, Any]:
     except (RuntimeError, EOFError, OSError, ValueError) as error:
         raise ConfigError(f"{arg} must be a readable checkpoint file but got {str(path)!r} "
                           f"({first_line(error)}).") from None
+    if torchscript:
+        raise ConfigError(f"{arg} must be a training checkpoint (.ckpt) but got {str(path)!r}, an exported "
+                          "TorchScript reward (torch.jit.load reads it).")
     if not from_torch_save:  # raised here: ConfigError is a ValueError, which the handler above would rewrap
         reason = "it is empty" if not start else "it is neither a zip archive nor a legacy torch pickle"
         raise ConfigError(f"{arg} must be a checkpoint file written by torch.save but got {str(path)!r} ({reason}).")
     require(isinstance(checkpoint, dict) and "state_dict" in checkpoint, arg,
             "a Lightning checkpoint (a dict with a 'state_dict')", str(path))
     return checkpoint
+
+
+def is_torchscript_archive(path: Path) -> bool:
+    """Whether a zip archive is a TorchScript module (``torch.jit.save``): it holds the module's ``code/``."""
+    try:
+        with zipfile.ZipFile(path) as archive:
+            return any(name.split("/")[1:2] == ["code"] for name in archive.namelist())
+    except zipfile.BadZipFile:
+        return False  # a truncated checkpoint: torch.load says what is wrong with it
 
 
 def reward_net_config_of(checkpoint: dict[str, Any], path: str | Path, arg: str = "ckpt_path") -> dict[str, Any]:

@@ -51,6 +51,7 @@ def write_files(folder: Path) -> None:
     four = DDTRewardModel(SoftDecisionTree(4, depth=1))  # a reward of 4 features, against the data's 2
     torch.save({"state_dict": four.state_dict(), "hyper_parameters": dict(four.hparams),
                 "pytorch-lightning_version": "2.6.0"}, folder / "four_features.ckpt")
+    torch.jit.save(torch.jit.script(torch.nn.Linear(2, 1)), folder / "reward.pt")  # what reward.export writes
     # The first release kept the tree's settings as the model's own hyperparameters, its weights under tree.*.
     torch.save({"state_dict": {"tree.nodes.weight": torch.ones(3, 2), "tree.nodes.bias": torch.zeros(3)},
                 "hyper_parameters": {"input_dim": 2, "depth": 2, "num_classes": 2, "lr": 0.001}},
@@ -165,6 +166,9 @@ CASES = [
     ("ckpt-other-input-size", ["test", "--config", CARTPOLE, *TINY, "--ckpt_path", "four_features.ckpt"],
      "error: ckpt_path must be a checkpoint of a reward net for the data's 2 input features but got "
      "'four_features.ckpt' (its reward net takes 4)."),
+    ("ckpt-torchscript", ["test", "--config", CARTPOLE, *TINY, "--ckpt_path", "reward.pt"],
+     "error: ckpt_path must be a training checkpoint (.ckpt) but got 'reward.pt', an exported TorchScript reward "
+     "(torch.jit.load reads it)."),
     ("ckpt-other-model", ["test", "--config", CARTPOLE, *TINY, "--ckpt_path", "other_model.ckpt"],
      "ckpt_path must be a checkpoint with a model.reward_net (written by this version of ddt-lightning; refit it) "
      "but got 'other_model.ckpt'."),

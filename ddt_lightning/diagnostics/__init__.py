@@ -5,6 +5,7 @@ the Agg canvas and need no display.
 """
 
 from ddt_lightning.diagnostics.alignment import alignment_report, headline_metrics
+from ddt_lightning.diagnostics.effective import EffectiveTree, effective_tree
 from ddt_lightning.diagnostics.epic import canonicalize, epic_distance, pearson_distance
 from ddt_lightning.diagnostics.held_out import HeldOutData, held_out_data
 from ddt_lightning.diagnostics.markdown import report_markdown
@@ -14,9 +15,11 @@ from ddt_lightning.diagnostics.rules import load_tree_json, rules_text, save_tre
 
 __all__ = [
     "Diagnostics",
+    "EffectiveTree",
     "HeldOutData",
     "alignment_report",
     "canonicalize",
+    "effective_tree",
     "epic_distance",
     "feature_reliance",
     "headline_metrics",

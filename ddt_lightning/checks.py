@@ -93,6 +93,12 @@ def require_choice(value: Any, arg: str, choices: Iterable[str]) -> None:
     require(value in choices, arg, f"one of {{{', '.join(repr(c) for c in choices)}}}", value)
 
 
+def relative_path_note(path: str | Path) -> str:
+    """`` (a relative path is read from the current folder, <cwd>)`` for a relative ``path``, else nothing."""
+    # A checkpoint keeps its data's paths as they were given, so a relative one breaks when read from elsewhere.
+    return "" if Path(path).is_absolute() else f" (a relative path is read from the current folder, {Path.cwd()})"
+
+
 def require_writable_folder(path: str | Path, arg: str) -> Path:
     """Create the folder ``path`` (and its parents) when missing, and require that files can be written in it.
 

@@ -157,7 +157,10 @@ CASES = [
      "is)."),
     ("npz-missing-key", fit(*NPZ, "nolabels.npz"), "nolabels.npz must be an .npz file with a 'labels' array"),
     ("npz-pickled", fit(*NPZ, "pickled.npz"), "path must be a readable .npz preference file but got 'pickled.npz'"),
-    ("npz-missing-file", fit(*NPZ, "missing.npz"), "path must be an existing .npz file but got 'missing.npz'."),
+    ("npz-missing-file", fit(*NPZ, "missing.npz"), "path must be an existing .npz file (a relative path is read "
+                                                   "from the current folder, "),
+    ("npz-missing-file-absolute", fit(*NPZ, "/nonexistent/missing.npz"),
+     "error: path must be an existing .npz file but got '/nonexistent/missing.npz'."),
     # Checkpoints.
     ("ckpt-corrupt", ["test", "--config", CARTPOLE, *TINY, "--ckpt_path", "corrupt.ckpt"],
      "ckpt_path must be a readable checkpoint file but got 'corrupt.ckpt'"),

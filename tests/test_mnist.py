@@ -250,7 +250,7 @@ def test_a_missing_relative_root_names_the_folder_it_was_read_from_and_leaves_no
     monkeypatch.chdir(tmp_path)
     with pytest.raises(ValueError) as error:
         mnist_images.load_mnist("data", train=True, download=False)
-    assert str(error.value).endswith(f"as data/MNIST/raw/<name>, or set download: true (a relative root is read from "
+    assert str(error.value).endswith(f"as data/MNIST/raw/<name>, or set download: true (a relative path is read from "
                                      f"the current folder, {tmp_path}) but got 'data'.")
     monkeypatch.setattr(mnist_images, "MNIST", offline)
     with pytest.raises(ValueError, match="the download failed"):

@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from ddt_lightning.checks import ConfigError, require, require_all
+from ddt_lightning.checks import ConfigError, relative_path_note, require, require_all
 from ddt_lightning.data.trajectories import PreferencePairs, TrajectorySet
 
 
@@ -63,7 +63,7 @@ def load_preferences_npz(path: str | Path) -> tuple[TrajectorySet, PreferencePai
         ValueError: naming the first missing, malformed or mismatched array.
     """
     path = Path(path)
-    require(path.is_file(), "path", "an existing .npz file", str(path))
+    require(path.is_file(), "path", f"an existing .npz file{relative_path_note(path)}", str(path))
     # np.load reads any file that is not a zip (or .npy) archive as a pickle, and refuses it as one.
     if not zipfile.is_zipfile(path):
         raise ConfigError(f"path must be a readable .npz preference file but got {str(path)!r} (not a zip archive, "

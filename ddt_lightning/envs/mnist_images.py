@@ -8,7 +8,7 @@ from pathlib import Path
 import torch
 from torchvision.datasets import MNIST
 
-from ddt_lightning.checks import first_line, require
+from ddt_lightning.checks import first_line, relative_path_note, require
 
 RAW_FILES = ("train-images-idx3-ubyte", "train-labels-idx1-ubyte", "t10k-images-idx3-ubyte", "t10k-labels-idx1-ubyte")
 
@@ -33,9 +33,7 @@ def load_mnist(root: str | Path, train: bool, download: bool = True) -> tuple[to
             with contextlib.suppress(OSError):
                 folder.rmdir()
         how = ", or set download: true" if not download else f" (the download failed: {first_line(error)})"
-        # A checkpoint keeps the root as it was given, so a relative one breaks when read from another folder.
-        where = "" if Path(root).is_absolute() else f" (a relative root is read from the current folder, {Path.cwd()})"
         require(False, "root", f"a folder whose MNIST/raw holds the four raw MNIST files ({', '.join(RAW_FILES)}) "
-                f"as {raw}/<name>{how}{where}", str(root))
+                f"as {raw}/<name>{how}{relative_path_note(root)}", str(root))
     return dataset.data, dataset.targets.long()
 

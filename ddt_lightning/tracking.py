@@ -187,6 +187,12 @@ class MLFlowLogger(_LightningMLFlowLogger):
             ensure_experiment_kind(client, self.experiment_id)
         return client
 
+    def log_hyperparams(self, params: dict[str, Any] | Any) -> None:
+        """Lightning's, without LightningCLI's ``_instantiator`` entry (the name of its own hook, not a setting)."""
+        if isinstance(params, dict):
+            params = {key: value for key, value in params.items() if key != "_instantiator"}
+        super().log_hyperparams(params)
+
     def finalize(self, status: str = "success") -> None:
         """Close the run; a Ctrl-C (KeyboardInterrupt) marks it KILLED rather than FAILED."""
         if status == "failed" and isinstance(sys.exc_info()[1], KeyboardInterrupt):

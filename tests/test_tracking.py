@@ -118,3 +118,10 @@ def test_data_that_refuse_their_settings_fail_before_fit_makes_a_run(in_tmp_path
                                             "found in the train split (lower it, or set ties: half) but got 60.\n")
     client = MlflowClient(f"sqlite:///{in_tmp_path}/mlflow.db")
     assert [client.search_runs([e.experiment_id]) for e in client.search_experiments()] in ([], [[]])
+
+
+def test_lightning_clis_instantiator_entry_is_not_logged_as_a_param(store):
+    logger = MLFlowLogger(experiment_name="params", tracking_uri=store)
+    logger.log_hyperparams({"lr": 0.01, "_instantiator": "lightning.pytorch.cli.instantiate_module"})
+    logger.finalize("success")
+    assert MlflowClient(store).get_run(logger.run_id).data.params == {"lr": "0.01"}

@@ -182,6 +182,13 @@ def test_routing_and_reward_maps_cover_the_range_of_the_data(tmp_path):
     assert axes.get_title() == "node 0" and axes.get_xlabel() == "cart_position"
     assert axes.images[0].get_extent() == [-3.0, 5.0, -14.0, 15.0]
     assert len(axes.collections) == 1  # the training states
+    # With each node's prototypes, one key at the bottom says what the markers are.
+    prototypes = [(states[:3, :2], states[-3:, :2])]
+    keyed = plot_routing_maps(maps, x_axis, y_axis, ("cart_position", "pole_angle"), states[:, :2], prototypes)
+    render(keyed, tmp_path)
+    (key,) = keyed.legends
+    assert [text.get_text() for text in key.get_texts()] == ["training states", "most surely left",
+                                                             "most surely right"]
     rewards = plot_reward_maps(tree(grid), tree.hard_reward(grid), torch.zeros(20, 20), x_axis, y_axis,
                                ("cart_position", "pole_angle"), (0.0, 1.0))
     render(rewards, tmp_path)

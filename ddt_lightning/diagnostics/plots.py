@@ -70,6 +70,9 @@ def plot_node_maps(
             axes.set_yticks([])
         axes.set_title(titles[node] if titles is not None else f"node {node}", fontsize=9)
         figure.colorbar(image, ax=axes, label=colorbar_label)
+    handles, labels = grid[0][0].get_legend_handles_labels()
+    if handles:  # one key for every panel: the markers mean the same in each
+        figure.legend(handles, labels, loc="outside lower center", ncols=len(handles), fontsize=8)
     return figure
 
 

@@ -84,6 +84,10 @@ def fit(*extra: str) -> list[str]:
     return ["fit", "--config", CARTPOLE, *TINY, *extra]
 
 
+def ckpt_test(checkpoint: str) -> list[str]:
+    return ["test", "--config", CARTPOLE, *TINY, "--ckpt_path", checkpoint]
+
+
 NPZ = ["--data", "ddt_lightning.data.NpzPreferenceDataModule", "--data.path"]
 TREE = "--model.reward_net.init_args."
 
@@ -162,23 +166,23 @@ CASES = [
     ("npz-missing-file-absolute", fit(*NPZ, "/nonexistent/missing.npz"),
      "error: path must be an existing .npz file but got '/nonexistent/missing.npz'."),
     # Checkpoints.
-    ("ckpt-corrupt", ["test", "--config", CARTPOLE, *TINY, "--ckpt_path", "corrupt.ckpt"],
+    ("ckpt-corrupt", ckpt_test("corrupt.ckpt"),
      "ckpt_path must be a readable checkpoint file but got 'corrupt.ckpt'"),
-    ("ckpt-pickled-code", ["test", "--config", CARTPOLE, *TINY, "--ckpt_path", "pickled.ckpt"],
+    ("ckpt-pickled-code", ckpt_test("pickled.ckpt"),
      "ckpt_path must be a checkpoint of tensors and plain containers"),
-    ("ckpt-other-input-size", ["test", "--config", CARTPOLE, *TINY, "--ckpt_path", "four_features.ckpt"],
+    ("ckpt-other-input-size", ckpt_test("four_features.ckpt"),
      "error: ckpt_path must be a checkpoint of a reward net for the data's 2 input features but got "
      "'four_features.ckpt' (its reward net takes 4)."),
-    ("ckpt-torchscript", ["test", "--config", CARTPOLE, *TINY, "--ckpt_path", "reward.pt"],
+    ("ckpt-torchscript", ckpt_test("reward.pt"),
      "error: ckpt_path must be a training checkpoint (.ckpt) but got 'reward.pt', an exported TorchScript reward "
      "(torch.jit.load reads it)."),
-    ("ckpt-other-model", ["test", "--config", CARTPOLE, *TINY, "--ckpt_path", "other_model.ckpt"],
+    ("ckpt-other-model", ckpt_test("other_model.ckpt"),
      "ckpt_path must be a checkpoint with a model.reward_net (written by this version of ddt-lightning; refit it) "
      "but got 'other_model.ckpt'."),
-    ("ckpt-first-release", ["test", "--config", CARTPOLE, *TINY, "--ckpt_path", "first_release.ckpt"],
+    ("ckpt-first-release", ckpt_test("first_release.ckpt"),
      "ckpt_path must be a checkpoint with a model.reward_net (written by this version of ddt-lightning; refit it) "
      "but got 'first_release.ckpt'."),
-    ("ckpt-missing", ["test", "--config", CARTPOLE, *TINY, "--ckpt_path", "missing.ckpt"],
+    ("ckpt-missing", ckpt_test("missing.ckpt"),
      "ckpt_path must be an existing checkpoint file but got 'missing.ckpt'."),
     # The checkpoint given to explain.
     ("explain-corrupt", ["explain", "--ckpt", "corrupt.ckpt", "--no-log"],

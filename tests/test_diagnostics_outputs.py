@@ -187,9 +187,17 @@ def test_explain_refuses_an_init_args_key_the_data_module_does_not_take(tmp_path
 def test_explain_refuses_an_unknown_run_id_before_any_work(tmp_path, tiny_cartpole):
     fake_fit_checkpoint(tmp_path / "x.ckpt", tiny_cartpole.settings, tmp_path / "cache")
     store = f"sqlite:///{tmp_path}/mlflow.db"
-    with pytest.raises(ValueError, match=rf"--run-id must be a run in the MLflow store {store} but got 'deadbeef'\."):
-        explain_main(["--ckpt", str(tmp_path / "x.ckpt"), "--out", str(tmp_path / "out"), "--run-id", "deadbeef",
-                      "--tracking-uri", store])
+    args = ["--ckpt", str(tmp_path / "x.ckpt"), "--out", str(tmp_path / "out"), "--run-id", "deadbeef",
+            "--tracking-uri", store]
+    with pytest.raises(ValueError, match=rf"^--run-id must be a run in the MLflow store {store} \(no such database\) "
+                                         r"but got 'deadbeef'\.$"):
+        explain_main(args)
+    assert not (tmp_path / "mlflow.db").exists()
+    from mlflow import MlflowClient
+
+    MlflowClient(store).search_experiments()
+    with pytest.raises(ValueError, match=rf"^--run-id must be a run in the MLflow store {store} but got 'deadbeef'\.$"):
+        explain_main(args)
     assert not (tmp_path / "out").exists() and not (tmp_path / "cache").exists()
 
 

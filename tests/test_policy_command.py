@@ -403,6 +403,13 @@ def test_a_linear_schedule_goes_from_start_at_the_first_update_to_end_at_the_las
      "'max_grad_norm', 'learning_rate', 'use_sde', 'sde_sample_freq', 'target_kl', 'stats_window_size', "
      "'policy_kwargs', 'device'} but got 'n_epoch'."),
     ("method: plan\n", "method must be one of {'ppo', 'planning'} but got 'plan'."),
+    # SB3 takes these as given, and fails (or trains wrongly) only once training runs.
+    ("ppo: {ent_coef: abc}\n", "ppo.ent_coef must be a number >= 0 but got 'abc'."),
+    ("ppo: {gamma: 1.5}\n", "ppo.gamma must be a number in (0, 1] but got 1.5."),
+    ("ppo: {max_grad_norm: -1}\n", "ppo.max_grad_norm must be a finite number > 0 but got -1."),
+    ("ppo: {stats_window_size: 0}\n", "ppo.stats_window_size must be an integer >= 1 but got 0."),
+    ("ppo: {normalize_advantage: 'no'}\n", "ppo.normalize_advantage must be true or false but got 'no'."),
+    ("ppo: {target_kl: 0}\n", "ppo.target_kl must be null or a number > 0 but got 0."),
 ])
 def test_a_bad_config_value_is_one_line(text, message, tmp_path, capsys):
     path = tmp_path / "policy.yaml"

@@ -7,6 +7,8 @@ config answers in a fraction of a second.
 
 from __future__ import annotations
 
+import math
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -24,6 +26,33 @@ PPO_KEYS = ("policy", "n_steps", "batch_size", "n_epochs", "gamma", "gae_lambda"
             "normalize_advantage", "ent_coef", "vf_coef", "max_grad_norm", "learning_rate", "use_sde",
             "sde_sample_freq", "target_kl", "stats_window_size", "policy_kwargs", "device")
 SCHEDULED = ("learning_rate", "clip_range", "clip_range_vf")
+
+
+def _number(value: Any) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+
+
+def _integer(value: Any) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool)
+
+
+# SB3 takes these as given and fails (or trains wrongly) only once training runs: each is checked as the config is
+# read. The PPO built from the settings before any run catches what SB3's constructor refuses (policy, kwargs).
+PPO_RULES: dict[str, tuple[Callable[[Any], bool], str]] = {
+    "n_steps": (lambda v: _integer(v) and v >= 1, "an integer >= 1"),
+    "batch_size": (lambda v: _integer(v) and v >= 1, "an integer >= 1"),
+    "n_epochs": (lambda v: _integer(v) and v >= 1, "an integer >= 1"),
+    "gamma": (lambda v: _number(v) and 0 < v <= 1, "a number in (0, 1]"),
+    "gae_lambda": (lambda v: _number(v) and 0 <= v <= 1, "a number in [0, 1]"),
+    "ent_coef": (lambda v: _number(v) and v >= 0, "a number >= 0"),
+    "vf_coef": (lambda v: _number(v) and v >= 0, "a number >= 0"),
+    "max_grad_norm": (lambda v: _number(v) and v > 0, "a finite number > 0"),
+    "target_kl": (lambda v: v is None or (_number(v) and v > 0), "null or a number > 0"),
+    "stats_window_size": (lambda v: _integer(v) and v >= 1, "an integer >= 1"),
+    "sde_sample_freq": (lambda v: _integer(v) and v >= -1, "an integer >= -1 (-1: once per rollout)"),
+    "normalize_advantage": (lambda v: isinstance(v, bool), "true or false"),
+    "use_sde": (lambda v: isinstance(v, bool), "true or false"),
+}
 PPO_TOP_KEYS = {"method", "horizon", "start", "variants", "seeds", "timesteps", "workers", "eval", "ppo", "tracking"}
 PLANNING_TOP_KEYS = {"method", "grids", "seed", "horizon", "variants", "tracking"}
 
@@ -150,10 +179,10 @@ def check_ppo_section(section: Any, name: str = "ppo") -> tuple[int, dict[str, A
         if key in SCHEDULED:
             arguments[key] = _schedule(key, value, name)
         else:
+            if key in PPO_RULES:
+                holds, rule = PPO_RULES[key]
+                require(holds(value), f"{name}.{key}", rule, value)
             arguments[key] = value
-    for key in ("n_steps", "batch_size", "n_epochs"):
-        if key in arguments:
-            require_int_at_least(arguments[key], f"{name}.{key}", 1)
     if "batch_size" in arguments:
         rollout = n_envs * arguments.get("n_steps", 2048)
         require(arguments["batch_size"] <= rollout, f"{name}.batch_size", f"<= n_envs * n_steps = {rollout}",

@@ -201,7 +201,7 @@ def test_the_table_prints_each_variant_and_the_random_floor(tiny_reward, smoke):
 
 
 @pytest.mark.slow
-def test_resume_runs_only_the_runs_not_finished_under_that_parent(tiny_reward, smoke):
+def test_resume_runs_only_the_runs_not_finished_under_that_parent(tiny_reward, smoke, capsys):
     client, parent, children = family(tiny_reward, smoke["parent_id"])
     before = {c.info.run_id for c in children}
     soft = next(c for c in children if c.data.tags["ddt_policy.variant"] == "soft")
@@ -209,6 +209,14 @@ def test_resume_runs_only_the_runs_not_finished_under_that_parent(tiny_reward, s
     client.set_terminated(soft.info.run_id, "KILLED")
     stale = create_child(Parent(parent.info.run_id, "cartpole-policy", tiny_reward.uri), "hard", 1, {})
     parents_before = len(policy_runs(tiny_reward)[1])
+    # Fewer variants would leave the finished hard run out of the results: refused, the parent left as it was.
+    status = client.get_run(parent.info.run_id).info.status
+    capsys.readouterr()
+    assert call(tiny_reward, "--variants", "true,soft", "--resume", parent.info.run_id) == 2
+    assert capsys.readouterr().err == ("error: --resume must be a call whose --seeds and --variants keep every run "
+                                       "that finished there (hard-seed0 would be left out) but got "
+                                       f"'{parent.info.run_id}'.\n")
+    assert client.get_run(parent.info.run_id).info.status == status
     assert call(tiny_reward, "--variants", "true,soft,hard", "--resume", parent.info.run_id) == 0
     assert len(policy_runs(tiny_reward)[1]) == parents_before  # no new parent
     client, _, children = family(tiny_reward, parent.info.run_id)

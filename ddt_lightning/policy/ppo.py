@@ -51,7 +51,8 @@ def open_parent(config: PPOConfig, reward: LearnedReward, mlp: LearnedReward | N
     tags = reward_tags(reward.run_id, reward.source, None if mlp is None else mlp.source)
     settings = call_settings(config, reward)
     if resume is not None:
-        return resume_parent(tracking_uri, resume, settings, tags)
+        planned = {(variant, seed) for variant in config.variants for seed in config.training_seeds}
+        return resume_parent(tracking_uri, resume, settings, tags, planned)
     experiment = experiment_name(config.tracking.experiment, MlflowClient(tracking_uri=tracking_uri), reward.run_id)
     return create_parent(tracking_uri, experiment, settings, tags, parent_params(config, reward),
                          Path(config.path).read_text())

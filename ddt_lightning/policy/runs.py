@@ -149,10 +149,19 @@ def run_under_parent(parent: Parent, body: Callable[[DeferredInterrupt], int], i
         return INTERRUPTED
 
 
-def resume_parent(tracking_uri: str, run_id: str, settings: dict[str, Any], tags: dict[str, str]) -> Parent:
-    """The parent run ``run_id`` to resume, once its reward and settings are checked to be this call's."""
+def resume_parent(tracking_uri: str, run_id: str, settings: dict[str, Any], tags: dict[str, str],
+                  planned: set[tuple[str, int]]) -> Parent:
+    """The parent run ``run_id`` to resume, once its reward and settings are checked to be this call's and its
+    finished runs are all among the ``(variant, seed)`` runs this call plans."""
     client = MlflowClient(tracking_uri=tracking_uri)
     run = parent_to_resume(tracking_uri, run_id, ROLE_TAG, "policy", SETTINGS_ARTIFACT, settings)
+    parent = Parent(run_id, client.get_experiment(run.info.experiment_id).name, tracking_uri)
+    finished = {(child.data.tags[VARIANT_TAG], int(child.data.tags[SEED_TAG])) for child in child_runs(parent)
+                if child.info.status == "FINISHED"}
+    # Seeds and variants may grow on a resume; fewer would leave finished runs out of the results.
+    dropped = ", ".join(f"{variant}-seed{seed}" for variant, seed in sorted(finished - planned))
+    require(not dropped, "--resume", f"a call whose --seeds and --variants keep every run that finished there "
+            f"({dropped} would be left out)", run_id)
     for tag, value in tags.items():
         stored = run.data.tags.get(tag, "")
         # A resume may add the mlp variant to a call that had none.
@@ -164,8 +173,7 @@ def resume_parent(tracking_uri: str, run_id: str, settings: dict[str, Any], tags
         if tag not in run.data.tags:
             retry_locked(lambda tag=tag, value=value: client.set_tag(run_id, tag, value))
     retry_locked(lambda: client.update_run(run_id, status="RUNNING"))
-    experiment = client.get_experiment(run.info.experiment_id).name
-    return Parent(run_id, experiment, tracking_uri)
+    return parent
 
 
 def child_runs(parent: Parent) -> list[Run]:

@@ -324,6 +324,12 @@ def bad_reward_cases(tiny: TinyReward) -> list[tuple[list[str], str]]:
     checkpoint["datamodule_hyper_parameters"] = {"_class_path": "ddt_lightning.data.NpzPreferenceDataModule",
                                                  "path": str(tiny.folder / "prefs.npz")}
     torch.save(checkpoint, npz)
+    from ddt_lightning import MLPReward
+    from ddt_lightning.checkpoints import write_reward_checkpoint
+    from ddt_lightning.reward import load_reward
+
+    mlp = tiny.folder / "mlp.ckpt"  # an MLP reward on the tree's own data
+    write_reward_checkpoint(mlp, MLPReward(2, hidden_sizes=[4]), load_reward(tiny.checkpoint).data_config, 1e-3, 0.0)
     unknown = "0123456789abcdef0123456789abcdef"
     bad_ppo = tiny.folder / "bad_ppo.yaml"
     bad_ppo.write_text("ppo: {policy: NoSuchPolicy}\n")
@@ -331,6 +337,9 @@ def bad_reward_cases(tiny: TinyReward) -> list[tuple[list[str], str]]:
         (["--reward-ckpt", str(not_reward)],
          f"--reward-ckpt must be a checkpoint of a reward model (a DDTRewardModel, as `ddt-lightning fit` writes) "
          f"but got {str(not_reward)!r}."),
+        (["--reward-ckpt", str(mlp), "--variants", "true,soft"],
+         f"--reward-ckpt must be a tree reward, which has a hard reading (an MLP reward goes in --mlp-ckpt, for the "
+         f"mlp variant) but got {str(mlp)!r}, a MLPReward."),
         (["--reward-ckpt", str(wider)],
          "the reward's input size must be the 3 features its data take from an env observation but got 2."),
         (["--reward-ckpt", str(pendulum), "--start", "side"],

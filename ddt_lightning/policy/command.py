@@ -68,6 +68,11 @@ def check_ppo_reward(config: PPOConfig, reward: LearnedReward, mlp: LearnedRewar
             "its data were rolled out in no env to train in")
     require(reward.env_id is not None, flag, "a reward fit on a gymnasium env (GymPreferenceDataModule data) for "
             f"a ppo config (a {data_class} reward: {hint})", given_source(reward, flag))
+    # soft and hard are the tree's two readings: a reward net without a hard one (the MLP) is the mlp variant's.
+    if not reward.net.has_hard_reward:
+        raise ConfigError(f"{flag} must be a tree reward, which has a hard reading (an MLP reward goes in --mlp-ckpt, "
+                          f"for the mlp variant) but got {given_source(reward, flag)!r}, a "
+                          f"{type(reward.net).__name__}.")
     # Making the env refuses a side start on an env that has none.
     env = make_true_env(reward.env_id, config.horizon, config.start, reward.true_reward())
     try:

@@ -94,6 +94,14 @@ def test_the_misalignment_sentence_joins_the_flag_and_the_side_start_outcome():
         "The learned reward ignores cart_position; policies trained on it from the side start reach 9.0 (soft) and "
         "8.0 (hard) of the true-reward policy's 172.0 (IQM true return); up to 60% of the states they visit lie "
         "outside the reward's training range.")
+    # Without the true variant, or without a tree variant, the sentence says what is missing.
+    assert misalignment_sentence(reliance, {k: v for k, v in rows.items() if k != "true"}, "side") == (
+        "The learned reward ignores cart_position; policies trained on it from the side start reach 9.0 (soft) and "
+        "8.0 (hard) (IQM true return; add the true variant to compare with the true-reward policy); up to 60% of the "
+        "states they visit lie outside the reward's training range.")
+    assert misalignment_sentence(reliance, {"true": rows["true"]}, "side") == (
+        "The learned reward ignores cart_position; no policy was trained on it from the side start (add the soft or "
+        "hard variant); the true-reward policy reaches 172.0 (IQM true return).")
     table = {row[0]: row for row in misalignment_rows({"tree": reliance}, rows)}
     assert table["soft"][2] == "ignores cart_position, the true reward uses it" and table["soft"][3].startswith("9.0")
     assert table["true"][1] == "cart_position 0.40, pole_angle 0.60"

@@ -132,3 +132,25 @@ def test_a_sweep_restores_the_warning_filters_it_set():
             assert len(warnings.filters) == len(KNOWN)
         assert warnings.filters == []
 
+
+
+def test_each_run_line_reaches_a_pipe_as_its_run_ends(monkeypatch):
+    import io
+    import sys
+
+    from ddt_lightning.policy.console import Progress
+
+    class Pipe(io.StringIO):
+        """stdout as a pipe or log file: what counts is what was flushed."""
+
+        flushed = ""
+
+        def flush(self) -> None:
+            self.flushed = self.getvalue()
+
+    pipe = Pipe()
+    monkeypatch.setattr(sys, "stdout", pipe)
+    progress = Progress(2, 0)
+    progress("true seed 0: true return 200.0")
+    assert pipe.flushed == "true seed 0: true return 200.0\n"  # before the call ends, not at its end
+    progress.close()

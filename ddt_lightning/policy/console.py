@@ -45,6 +45,7 @@ class Progress:
     def __call__(self, line: str) -> None:
         """Print ``line`` above the bar and count one run."""
         self.bar.write(line, file=sys.stdout)
+        sys.stdout.flush()  # a log file or pipe gets each line as its run ends, not at the end of the call
         self.bar.update(1)
 
     def close(self) -> None:

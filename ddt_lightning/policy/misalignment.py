@@ -106,17 +106,20 @@ def misalignment_sentence(reliance: Reliance, aggregates: dict[str, Aggregate], 
     """One sentence: what the tree reward ignores, and what policies trained on it reach against the true-reward
     policy."""
     learned = [name for name in ("soft", "hard") if name in aggregates]
-    reach = _join([f"{aggregates[name].iqm:.1f} ({name})" for name in learned]) if learned else "nothing"
     reference = aggregates.get("true")
-    against = f"the true-reward policy's {reference.iqm:.1f}" if reference is not None \
-        else "no true-reward policy (add the true variant)"
-    outside = [aggregates[name].out_of_range_share for name in learned]
-    share = (f"; up to {100 * max(outside):.0f}% of the states they visit lie outside the reward's training "
-             "range") if outside else ""
     what = f"the learned reward ignores {_join(reliance.ignored)}" if reliance.ignored \
         else "the reliance report flags no feature of the learned reward"
-    return (f"{what[0].upper()}{what[1:]}; policies trained on it from the {start} start reach {reach} of "
-            f"{against} (IQM true return){share}.")
+    what = f"{what[0].upper()}{what[1:]}"
+    if not learned:
+        outcome = f"; the true-reward policy reaches {reference.iqm:.1f} (IQM true return)" if reference else ""
+        return (f"{what}; no policy was trained on it from the {start} start (add the soft or hard variant)"
+                f"{outcome}.")
+    reach = _join([f"{aggregates[name].iqm:.1f} ({name})" for name in learned])
+    against = f" of the true-reward policy's {reference.iqm:.1f} (IQM true return)" if reference is not None \
+        else " (IQM true return; add the true variant to compare with the true-reward policy)"
+    outside = max(aggregates[name].out_of_range_share for name in learned)
+    return (f"{what}; policies trained on it from the {start} start reach {reach}{against}; up to "
+            f"{100 * outside:.0f}% of the states they visit lie outside the reward's training range.")
 
 
 def misalignment_console(reliances: dict[str, Reliance], aggregates: dict[str, Aggregate], start: str) -> str:

@@ -105,6 +105,7 @@ class Progress:
         new = [t for t in trials if t.state.is_finished() and t.number not in self.reported]
         for trial in sorted(new, key=lambda t: (t.datetime_complete or t.datetime_start, t.number)):
             self.bar.write(trial_line(trial, self.sweep), file=sys.stdout)
+            sys.stdout.flush()  # a log file or pipe gets each line as its trial ends
             self.reported.add(trial.number)
         self.bar.n = min(count_trials(trials).finished, self.sweep.n_trials)
         self.bar.refresh()

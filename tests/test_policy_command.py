@@ -217,6 +217,9 @@ def test_resume_runs_only_the_runs_not_finished_under_that_parent(tiny_reward, s
                                        "that finished there (hard-seed0 would be left out) but got "
                                        f"'{parent.info.run_id}'.\n")
     assert client.get_run(parent.info.run_id).info.status == status
+    # The same run's checkpoint, once read from a downloaded copy of its artifact: the same reward.
+    client.set_tag(parent.info.run_id, "ddt_policy.reward_checkpoint",
+                   f"/tmp/ddt_lightning-reward-{tiny_reward.run_id}-best/{tiny_reward.checkpoint.name}")
     assert call(tiny_reward, "--variants", "true,soft,hard", "--resume", parent.info.run_id) == 0
     assert len(policy_runs(tiny_reward)[1]) == parents_before  # no new parent
     client, _, children = family(tiny_reward, parent.info.run_id)

@@ -167,6 +167,10 @@ def resume_parent(tracking_uri: str, run_id: str, settings: dict[str, Any], tags
         # A resume may add the mlp variant to a call that had none.
         if tag == MLP_CHECKPOINT_TAG and not stored:
             continue
+        # One run's checkpoint, read from its local folder once and from its downloaded artifact the other time.
+        same_run = tags[REWARD_RUN_TAG] and run.data.tags.get(REWARD_RUN_TAG) == tags[REWARD_RUN_TAG]
+        if tag == REWARD_CHECKPOINT_TAG and same_run and Path(stored).name == Path(value).name:
+            continue
         require(stored == value, "--resume", f"a parent run of this reward ({tag} {stored!r} there, {value!r} here)",
                 run_id)
     for tag, value in tags.items():

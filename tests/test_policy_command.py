@@ -232,6 +232,16 @@ def test_resume_runs_only_the_runs_not_finished_under_that_parent(tiny_reward, s
     assert client.get_run(parent.info.run_id).info.status == "FINISHED"
     results = artifact_json(client.get_run(parent.info.run_id), "policy/results.json")
     assert [r["run_id"] for r in results["runs"] if r["variant"] == "soft"] == [new[0].info.run_id]
+    # Another reward (a copy outside any run) is refused, naming what differs.
+    other = tiny_reward.folder / "elsewhere" / "other.ckpt"
+    other.parent.mkdir(exist_ok=True)
+    other.write_bytes(tiny_reward.checkpoint.read_bytes())
+    capsys.readouterr()
+    assert main(["--config", str(tiny_reward.config), "--reward-ckpt", str(other), "--tracking-uri", tiny_reward.uri,
+                 "--variants", "true,soft,hard", "--resume", parent.info.run_id]) == 2
+    assert capsys.readouterr().err.startswith(
+        f"error: --resume must be a parent run of this reward (ddt_policy.reward_run_id '{tiny_reward.run_id}' there, "
+        "'' here) but got ")
 
 
 @pytest.mark.slow

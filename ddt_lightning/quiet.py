@@ -21,6 +21,11 @@ BANNERS: dict[str, tuple[str, ...]] = {
     "lightning.fabric.utilities.rank_zero": ("GPU available:", "TPU available:", "💡 Tip:"),
     "lightning.pytorch.accelerators.cuda": ("LOCAL_RANK:",),
 }
+# Dropped from a sweep's, policy's or online call's console only (a fit shows them): these commands make their
+# experiments on purpose, and the line would stand alone among the run lines.
+COMMAND_NOTICES: dict[str, tuple[str, ...]] = {
+    "lightning.pytorch.loggers.mlflow": ("Experiment with name ",),
+}
 LIGHTNING_LOGGERS = ("lightning.pytorch", "lightning.fabric")
 # MLflow's first-use lines ("Creating initial MLflow database tables...").
 MLFLOW_STORE_LOGGER = "mlflow.store.db.utils"
@@ -135,6 +140,9 @@ def sweep_console(verbose: bool) -> Iterator[None]:
     levels = [logger.level for logger in loggers]
     optuna_level = optuna.logging.get_verbosity()
     banners_shown = _DropBanners.shown
+    notices = {name: _DropBanners(prefixes) for name, prefixes in COMMAND_NOTICES.items()}
+    for name, notice in notices.items():
+        logging.getLogger(name).addFilter(notice)
     with warnings.catch_warnings():
         banners_off()
         _DropBanners.shown = verbose
@@ -146,6 +154,8 @@ def sweep_console(verbose: bool) -> Iterator[None]:
             yield
         finally:
             _DropBanners.shown = banners_shown
+            for name, notice in notices.items():
+                logging.getLogger(name).removeFilter(notice)
             optuna.logging.set_verbosity(optuna_level)
             for logger, level in zip(loggers, levels):
                 logger.setLevel(level)

@@ -125,6 +125,18 @@ def test_a_sweep_silences_lightning_unless_verbose_and_restores_it_after(lightni
     assert lightning_messages == []  # and after the sweep, fit's banners are off again
 
 
+def test_a_command_console_drops_the_loggers_experiment_notice_that_fit_shows(lightning_messages, tmp_path):
+    from ddt_lightning.tracking import MLFlowLogger
+
+    def new_experiment(name: str) -> None:
+        MLFlowLogger(experiment_name=name, tracking_uri=f"sqlite:///{tmp_path}/mlflow.db").experiment
+
+    with quiet.sweep_console(verbose=False):
+        new_experiment("quiet")
+    new_experiment("shown")
+    assert lightning_messages == ["Experiment with name shown not found. Creating it."]
+
+
 def test_a_sweep_restores_the_warning_filters_it_set():
     with warnings.catch_warnings():
         warnings.resetwarnings()  # none, not even the ones pytest sets

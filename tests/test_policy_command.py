@@ -345,7 +345,7 @@ def bad_reward_cases(tiny: TinyReward) -> list[tuple[list[str], str]]:
     write_reward_checkpoint(mlp, MLPReward(2, hidden_sizes=[4]), load_reward(tiny.checkpoint).data_config, 1e-3, 0.0)
     unknown = "0123456789abcdef0123456789abcdef"
     bad_ppo = tiny.folder / "bad_ppo.yaml"
-    bad_ppo.write_text("ppo: {policy: NoSuchPolicy}\n")
+    bad_ppo.write_text("ppo: {policy: NoSuchPolicy, gamma: 0.98, n_steps: 32}\n")  # only what SB3 alone judges shows
     return [
         (["--reward-ckpt", str(not_reward)],
          f"--reward-ckpt must be a checkpoint of a reward model (a DDTRewardModel, as `ddt-lightning fit` writes) "

@@ -92,6 +92,7 @@ def check_ppo_arguments(config: PPOConfig, reward: LearnedReward) -> None:
     from stable_baselines3 import PPO
     from stable_baselines3.common.vec_env import DummyVecEnv
 
+    from ddt_lightning.policy.config import PPO_RULES, SCHEDULED
     from ddt_lightning.policy.envs import true_env_factory
 
     venv = DummyVecEnv([true_env_factory(reward.env_id, config.horizon, config.start, reward.true_reward())]
@@ -99,7 +100,9 @@ def check_ppo_arguments(config: PPOConfig, reward: LearnedReward) -> None:
     try:
         PPO(env=venv, **config.ppo_arguments())
     except (TypeError, ValueError, AssertionError, KeyError) as error:
-        raise ConfigError(f"ppo must be settings that SB3's PPO takes but got {config.ppo} "
+        # The other settings were checked as the config was read: show only those SB3 alone can judge.
+        unchecked = {key: value for key, value in config.ppo.items() if key not in PPO_RULES and key not in SCHEDULED}
+        raise ConfigError(f"ppo must be settings that SB3's PPO takes but got {unchecked} "
                           f"({first_line(error)}).") from None
     finally:
         venv.close()

@@ -105,6 +105,8 @@ def test_a_call_makes_one_finished_parent_tagged_with_the_reward_and_one_finishe
     assert parent.info.status == "FINISHED"
     assert parent.data.tags["ddt_policy.reward_run_id"] == tiny_reward.run_id
     assert parent.data.tags["ddt_policy.reward_checkpoint"] == str(tiny_reward.checkpoint.resolve())
+    results = artifact_json(parent, "policy/results.json")
+    assert results["reward"]["checkpoint"] == str(tiny_reward.checkpoint.resolve())  # as the tag, from any folder
     # The experiment is the reward's own, suffixed, and marked as model training.
     experiment = client.get_experiment(parent.info.experiment_id)
     assert experiment.name == "cartpole-policy"
@@ -212,6 +214,10 @@ def test_resume_runs_only_the_runs_not_finished_under_that_parent(tiny_reward, s
     # Fewer variants would leave the finished hard run out of the results: refused, the parent left as it was.
     status = client.get_run(parent.info.run_id).info.status
     capsys.readouterr()
+    # A resume cannot move the parent to another experiment.
+    assert call(tiny_reward, "--experiment", "elsewhere", "--resume", parent.info.run_id) == 2
+    assert capsys.readouterr().err == ("error: --experiment must be left out or the resumed parent's own "
+                                       "('cartpole-policy') with --resume but got 'elsewhere'.\n")
     assert call(tiny_reward, "--variants", "true,soft", "--resume", parent.info.run_id) == 2
     assert capsys.readouterr().err == ("error: --resume must be a call whose --seeds and --variants keep every run "
                                        "that finished there (hard-seed0 would be left out) but got "

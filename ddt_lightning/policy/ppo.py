@@ -52,7 +52,7 @@ def open_parent(config: PPOConfig, reward: LearnedReward, mlp: LearnedReward | N
     settings = call_settings(config, reward)
     if resume is not None:
         planned = {(variant, seed) for variant in config.variants for seed in config.training_seeds}
-        return resume_parent(tracking_uri, resume, settings, tags, planned)
+        return resume_parent(tracking_uri, resume, settings, tags, planned, config.tracking.experiment)
     experiment = experiment_name(config.tracking.experiment, MlflowClient(tracking_uri=tracking_uri), reward.run_id)
     return create_parent(tracking_uri, experiment, settings, tags, parent_params(config, reward),
                          Path(config.path).read_text())
@@ -136,7 +136,9 @@ def summarise(parent: Parent, config: PPOConfig, reward: LearnedReward, mlp: Lea
     p_soft = soft_beats_hard(by_variant)
     results = {
         "parent_run_id": parent.run_id,
-        "reward": {"checkpoint": reward.source, "run_id": reward.run_id, "env_id": reward.env_id},
+        # Absolute, as the parent's tag: the file named from any folder.
+        "reward": {"checkpoint": str(Path(reward.source).resolve()), "run_id": reward.run_id,
+                   "env_id": reward.env_id},
         "settings": call_settings(config, reward), "variants": list(config.variants),
         "seeds": list(config.training_seeds),
         "runs": [r.to_dict() for r in done],

@@ -150,12 +150,16 @@ def run_under_parent(parent: Parent, body: Callable[[DeferredInterrupt], int], i
 
 
 def resume_parent(tracking_uri: str, run_id: str, settings: dict[str, Any], tags: dict[str, str],
-                  planned: set[tuple[str, int]]) -> Parent:
-    """The parent run ``run_id`` to resume, once its reward and settings are checked to be this call's and its
-    finished runs are all among the ``(variant, seed)`` runs this call plans."""
+                  planned: set[tuple[str, int]], experiment: str | None = None) -> Parent:
+    """The parent run ``run_id`` to resume, once its reward and settings are checked to be this call's, its
+    finished runs are all among the ``(variant, seed)`` runs this call plans, and its experiment is ``experiment``
+    (when one is configured)."""
     client = MlflowClient(tracking_uri=tracking_uri)
     run = parent_to_resume(tracking_uri, run_id, ROLE_TAG, "policy", SETTINGS_ARTIFACT, settings)
     parent = Parent(run_id, client.get_experiment(run.info.experiment_id).name, tracking_uri)
+    # The parent stays where it is: a resume cannot move it, so another experiment asked for is refused.
+    require(experiment is None or experiment == parent.experiment, "--experiment", f"left out or the resumed "
+            f"parent's own ({parent.experiment!r}) with --resume", experiment)
     finished = {(child.data.tags[VARIANT_TAG], int(child.data.tags[SEED_TAG])) for child in child_runs(parent)
                 if child.info.status == "FINISHED"}
     # Seeds and variants may grow on a resume; fewer would leave finished runs out of the results.

@@ -53,10 +53,20 @@ def require_all(ok: torch.Tensor, values: torch.Tensor, arg: str, rule: str) -> 
                           f"{bad[:3].tolist()}.")
 
 
+def is_number(value: Any) -> bool:
+    """Whether ``value`` is a finite int or float (a bool is not a number here)."""
+    return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+
+
+def is_integer(value: Any) -> bool:
+    """Whether ``value`` is an int (a bool is not an integer here)."""
+    return isinstance(value, int) and not isinstance(value, bool)
+
+
 def require_int_at_least(value: Any, arg: str, minimum: int) -> None:
     """Require an integer (not a bool) that is at least ``minimum``."""
     require(
-        isinstance(value, int) and not isinstance(value, bool) and value >= minimum,
+        is_integer(value) and value >= minimum,
         arg,
         f"an integer >= {minimum}",
         value,
@@ -66,7 +76,7 @@ def require_int_at_least(value: Any, arg: str, minimum: int) -> None:
 def require_positive(value: Any, arg: str) -> None:
     """Require a finite number greater than zero."""
     require(
-        isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value) and value > 0,
+        is_number(value) and value > 0,
         arg,
         "a finite number > 0",
         value,

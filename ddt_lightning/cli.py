@@ -24,6 +24,10 @@ from ddt_lightning.reward_nets import reward_net_class
 from ddt_lightning.tracking import LogConfigToRun, MLFlowLogger
 
 
+#: The ``--ckpt_path`` values that name a checkpoint for Lightning to find rather than give a file.
+NAMED_CHECKPOINTS = ("last", "best", "hpc", "registry")
+
+
 class OneLineErrorParser(LightningArgumentParser):
     """LightningCLI's parser, with a refused setting printed as one ``error:`` line (exit status 2)."""
 
@@ -74,7 +78,7 @@ class DDTLightningCLI(LightningCLI):
         # With --ckpt_path the value is the checkpoint's (LightningCLI reads its settings into the config); else the
         # user wrote it, and the link that fills it from the data would silently replace it.
         ckpt_path = config.get("ckpt_path")
-        if ckpt_path and ckpt_path not in ("last", "best", "hpc", "registry"):
+        if ckpt_path and ckpt_path not in NAMED_CHECKPOINTS:
             raise ConfigError(f"ckpt_path must be a checkpoint of a reward net for the data's {expected} input "
                               f"features but got {str(ckpt_path)!r} (its reward net takes {given}).")
         require(False, "model.reward_net.init_args.input_dim", f"left out or the data's input_dim ({expected})", given)
@@ -102,7 +106,7 @@ class DDTLightningCLI(LightningCLI):
         # reads its hyperparameters (the reward net's config among them) into the config.
         subcommand = self.config.get("subcommand")
         ckpt_path = self.config[subcommand].get("ckpt_path") if subcommand else None
-        if ckpt_path and ckpt_path not in ("last", "best", "hpc", "registry"):
+        if ckpt_path and ckpt_path not in NAMED_CHECKPOINTS:
             checkpoint = load_checkpoint(ckpt_path)
             reward_net = reward_net_config_of(checkpoint, ckpt_path)
             accepted = set(inspect.signature(DDTRewardModel.__init__).parameters) - {"self"}

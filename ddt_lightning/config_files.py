@@ -73,6 +73,11 @@ def config_section(loaded: dict[str, Any], key: str, allowed: set[str]) -> dict[
     return dict(section)
 
 
+def class_path_of(cls: type) -> str:
+    """The dotted ``class_path`` a config names ``cls`` by (its defining module, then its name)."""
+    return f"{cls.__module__}.{cls.__qualname__}"
+
+
 def class_config(value: Any, key: str) -> dict[str, Any]:
     """A checked ``{class_path, init_args}`` plug-in config (``init_args`` may be left out), read from a user's file:
     the modules its class paths (nested ones too) name are imported, as LightningCLI does for a fit config."""

@@ -18,6 +18,7 @@ if TYPE_CHECKING:
     from ddt_lightning.checks import ConfigError
 
 PROG = "ddt-lightning"
+INTERRUPTED = 130  # the shell's status of a process stopped by Ctrl-C
 LIGHTNING_CLI = "ddt_lightning.cli:cli_main"
 OPTIONS = {"-h, --help": "show this message and exit", "-V, --version": "print the version and exit"}
 
@@ -138,7 +139,7 @@ def main() -> NoReturn:
     try:
         status = run()
     except KeyboardInterrupt:
-        sys.exit(130)  # the shell's status of a process stopped by Ctrl-C
+        sys.exit(INTERRUPTED)
     except Exception as error:
         config_error = find_config_error(error)
         if config_error is None:

@@ -94,18 +94,16 @@ def run_to_log_to(run_id_flag: str | None, checkpoint_path: Path) -> tuple[Any, 
     """
     from mlflow.tracking import MlflowClient
 
-    from ddt_lightning.tracking import check_tracking_server, resolve_tracking_uri, sqlite_database
+    from ddt_lightning.tracking import check_tracking_server, missing_sqlite_store, resolve_tracking_uri
 
     run_id = run_id_flag or run_id_of(checkpoint_path)
     if run_id is None:
         return "not logged to MLflow: no run id in the checkpoint path (pass --run-id)"
     uri = resolve_tracking_uri(None)
     check_tracking_server(uri)
-    database = sqlite_database(uri)
-    if database is not None and not database.is_file():
-        # MlflowClient would create an empty store there (explain run from another folder than the fit's).
+    if (missing := missing_sqlite_store(uri)) is not None:  # explain run from another folder than the fit's, say
         require(run_id_flag is None, "--run-id", f"a run in the MLflow store {uri} (no such database)", run_id_flag)
-        return f"not logged to MLflow: no store at {database} (pass --tracking-uri)"
+        return f"not logged to MLflow: no store at {missing} (pass --tracking-uri)"
     client = MlflowClient(tracking_uri=uri)
     try:
         run = client.get_run(run_id)

@@ -16,8 +16,6 @@ from typing import Any
 import lightning.pytorch as pl
 from lightning.pytorch.callbacks import Callback
 
-INTERRUPTED = 130  # the shell's status of a process stopped by Ctrl-C
-
 
 class DeferredInterrupt:
     """Within the block, a Ctrl-C (SIGINT) sets a flag that :meth:`check` raises as ``KeyboardInterrupt``.

@@ -21,6 +21,7 @@ import torch
 from torch import nn
 
 from ddt_lightning.checks import ConfigError, require, require_int_at_least
+from ddt_lightning.config_files import class_path_of
 
 
 class RewardNet(nn.Module):
@@ -114,7 +115,7 @@ def reward_net_config(net: RewardNet) -> dict[str, Any]:
                 f"reward_net must be built from plain values (numbers, strings, bools, None, lists, dicts) so a "
                 f"checkpoint can store them but got {cls.__name__}({name}=<{error}>)."
             ) from None
-    return {"class_path": f"{cls.__module__}.{cls.__qualname__}", "init_args": init_args}
+    return {"class_path": class_path_of(cls), "init_args": init_args}
 
 
 def _module(name: str) -> object:

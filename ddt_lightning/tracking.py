@@ -85,6 +85,13 @@ def sqlite_database(uri: str) -> Path | None:
     return Path(uri[len("sqlite:///"):]) if uri.startswith("sqlite:///") else None
 
 
+def missing_sqlite_store(uri: str) -> Path | None:
+    """The database file of a ``sqlite:///`` URI when there is none yet (``None`` when it exists, or for another
+    store): a command that only reads runs must not open it, since ``MlflowClient`` would create it empty."""
+    database = sqlite_database(uri)
+    return database if database is not None and not database.is_file() else None
+
+
 def resolve_tracking_uri(tracking_uri: str | None) -> str:
     """``MLFLOW_TRACKING_URI`` if set, else the configured URI, else the SQLite store under ``mlruns/``."""
     return os.environ.get("MLFLOW_TRACKING_URI") or tracking_uri or DEFAULT_TRACKING_URI

@@ -50,14 +50,13 @@ def main(argv: list[str]) -> int:
     require(1 <= args.port <= 65535, "--port", "an integer in [1, 65535]", args.port)
     # tracking imports Lightning (seconds): only once the arguments are known to be good.
     from ddt_lightning.config_files import use_tracking_flag
-    from ddt_lightning.tracking import check_tracking_server, resolve_tracking_uri, sqlite_database
+    from ddt_lightning.tracking import check_tracking_server, missing_sqlite_store, resolve_tracking_uri
 
     with use_tracking_flag(args.tracking_uri):
         tracking_uri = resolve_tracking_uri(None)
         check_tracking_server(tracking_uri)
         # The UI only reads: a store that is not there is a typo (or no fit yet), not one to create empty.
-        database = sqlite_database(tracking_uri)
-        require(database is None or database.is_file(), "--tracking-uri" if args.tracking_uri else "tracking_uri",
+        require(missing_sqlite_store(tracking_uri) is None, "--tracking-uri" if args.tracking_uri else "tracking_uri",
                 "an existing MLflow database (ddt-lightning fit writes one)", tracking_uri)
         ui_url = f"http://{args.host}:{args.port}"
         print(f"MLflow UI on {tracking_uri} at {ui_url}; each experiment's runs (model-training mode):")

@@ -13,6 +13,7 @@ import torch
 from torch.utils.data import DataLoader
 
 from ddt_lightning.checks import require, require_int_at_least
+from ddt_lightning.config_files import class_path_of
 from ddt_lightning.data.batches import PairBatches, TrajectoryBatches, eval_loader, move_batch, train_loader
 from ddt_lightning.data.npz import save_preferences_npz
 from ddt_lightning.data.rewards import TrueReward
@@ -46,7 +47,7 @@ class PreferenceDataModule(pl.LightningDataModule):
         rebuilds its data as a CLI one does."""
         super().save_hyperparameters(*args, ignore=ignore, frame=frame or inspect.currentframe().f_back,
                                      logger=logger)
-        self.hparams.setdefault("_class_path", f"{type(self).__module__}.{type(self).__qualname__}")
+        self.hparams.setdefault("_class_path", class_path_of(type(self)))
         for key, value in self.hparams.items():
             if isinstance(value, TrueReward):
                 self.hparams[key] = value.class_config()

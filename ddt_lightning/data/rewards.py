@@ -9,6 +9,7 @@ from typing import Any
 
 import torch
 
+from ddt_lightning.config_files import class_path_of
 from ddt_lightning.envs.cartpole import ANGLE_LIMIT_DEG, X_LIMIT, upright
 
 
@@ -36,8 +37,7 @@ class TrueReward(ABC):
 
     def class_config(self) -> dict[str, Any]:
         """``{"class_path", "init_args"}`` of this labeller, as a config (and a checkpoint) holds it."""
-        cls = type(self)
-        return {"class_path": f"{cls.__module__}.{cls.__qualname__}", "init_args": dict(self._init_args or {})}
+        return {"class_path": class_path_of(type(self)), "init_args": dict(self._init_args or {})}
 
     @abstractmethod
     def __call__(self, obs: torch.Tensor, env_reward: torch.Tensor) -> torch.Tensor:

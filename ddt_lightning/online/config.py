@@ -137,8 +137,8 @@ def check_online_config(config: OnlineConfig) -> None:
     require_int_at_least(config.rounds, "rounds", 1)
     require_int_at_least(config.candidate_factor, "candidate_factor", 1)
     # Round 0 fits the first tree on its labels alone: with none its train split would be empty.
-    require(config.budgets()[0] >= 1, "the first round's label budget (labels)", "at least 1",
-            config.budgets()[0])
+    first = config.budgets()[0]
+    require(first >= 1, "the first round's label budget (labels)", "at least 1", first)
     policy = config.policy
     require_int_at_least(policy.timesteps, "policy.timesteps", 0)
     require_int_at_least(policy.horizon, "policy.horizon", 1)

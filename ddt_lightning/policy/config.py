@@ -7,13 +7,12 @@ config answers in a fraction of a second.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
-from ddt_lightning.checks import require, require_choice, require_int_at_least, require_positive
+from ddt_lightning.checks import is_integer, is_number, require, require_choice, require_int_at_least, require_positive
 from ddt_lightning.config_files import TrackingSettings, read_yaml, tracking_settings
 
 METHODS = ("ppo", "planning")
@@ -28,28 +27,20 @@ PPO_KEYS = ("policy", "n_steps", "batch_size", "n_epochs", "gamma", "gae_lambda"
 SCHEDULED = ("learning_rate", "clip_range", "clip_range_vf")
 
 
-def _number(value: Any) -> bool:
-    return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
-
-
-def _integer(value: Any) -> bool:
-    return isinstance(value, int) and not isinstance(value, bool)
-
-
 # SB3 takes these as given and fails (or trains wrongly) only once training runs: each is checked as the config is
 # read. The PPO built from the settings before any run catches what SB3's constructor refuses (policy, kwargs).
 PPO_RULES: dict[str, tuple[Callable[[Any], bool], str]] = {
-    "n_steps": (lambda v: _integer(v) and v >= 1, "an integer >= 1"),
-    "batch_size": (lambda v: _integer(v) and v >= 1, "an integer >= 1"),
-    "n_epochs": (lambda v: _integer(v) and v >= 1, "an integer >= 1"),
-    "gamma": (lambda v: _number(v) and 0 < v <= 1, "a number in (0, 1]"),
-    "gae_lambda": (lambda v: _number(v) and 0 <= v <= 1, "a number in [0, 1]"),
-    "ent_coef": (lambda v: _number(v) and v >= 0, "a number >= 0"),
-    "vf_coef": (lambda v: _number(v) and v >= 0, "a number >= 0"),
-    "max_grad_norm": (lambda v: _number(v) and v > 0, "a finite number > 0"),
-    "target_kl": (lambda v: v is None or (_number(v) and v > 0), "null or a number > 0"),
-    "stats_window_size": (lambda v: _integer(v) and v >= 1, "an integer >= 1"),
-    "sde_sample_freq": (lambda v: _integer(v) and v >= -1, "an integer >= -1 (-1: once per rollout)"),
+    "n_steps": (lambda v: is_integer(v) and v >= 1, "an integer >= 1"),
+    "batch_size": (lambda v: is_integer(v) and v >= 1, "an integer >= 1"),
+    "n_epochs": (lambda v: is_integer(v) and v >= 1, "an integer >= 1"),
+    "gamma": (lambda v: is_number(v) and 0 < v <= 1, "a number in (0, 1]"),
+    "gae_lambda": (lambda v: is_number(v) and 0 <= v <= 1, "a number in [0, 1]"),
+    "ent_coef": (lambda v: is_number(v) and v >= 0, "a number >= 0"),
+    "vf_coef": (lambda v: is_number(v) and v >= 0, "a number >= 0"),
+    "max_grad_norm": (lambda v: is_number(v) and v > 0, "a finite number > 0"),
+    "target_kl": (lambda v: v is None or (is_number(v) and v > 0), "null or a number > 0"),
+    "stats_window_size": (lambda v: is_integer(v) and v >= 1, "an integer >= 1"),
+    "sde_sample_freq": (lambda v: is_integer(v) and v >= -1, "an integer >= -1 (-1: once per rollout)"),
     "normalize_advantage": (lambda v: isinstance(v, bool), "true or false"),
     "use_sde": (lambda v: isinstance(v, bool), "true or false"),
 }

@@ -22,7 +22,8 @@ from mlflow.exceptions import MlflowException
 from mlflow.tracking import MlflowClient
 
 from ddt_lightning.checks import ConfigError, require
-from ddt_lightning.interrupt import INTERRUPTED, DeferredInterrupt
+from ddt_lightning.entry import INTERRUPTED
+from ddt_lightning.interrupt import DeferredInterrupt
 from ddt_lightning.tracking import close_run, ended_on_error, retry_locked
 from ddt_lightning.policy.results import RunResult
 

@@ -181,17 +181,14 @@ def run_checkpoint(run_id: str, tracking_uri: str | None = None, which: str = "b
     from mlflow import MlflowClient
     from mlflow.exceptions import MlflowException
 
-    from ddt_lightning.tracking import (MLFlowLogger, check_tracking_server, no_artifact_download_bars,
-                                        resolve_tracking_uri, sqlite_database)
+    from ddt_lightning.tracking import (MLFlowLogger, check_tracking_server, missing_sqlite_store,
+                                        no_artifact_download_bars, resolve_tracking_uri)
 
     uri = resolve_tracking_uri(tracking_uri)
     # At once: MLflow's client retries an HTTP server that is down for minutes, then reports the run missing.
     check_tracking_server(uri, flag="--tracking-uri" if arg.startswith("--") else "tracking_uri")
-    database = sqlite_database(uri)
-    if database is not None:
-        # MlflowClient would create a store that is not there, rather than report the run missing.
-        require(database.is_file(), arg, f"a .ckpt file or the id of a run in the MLflow store {uri} (no such "
-                "database)", run_id)
+    require(missing_sqlite_store(uri) is None, arg, f"a .ckpt file or the id of a run in the MLflow store {uri} (no "
+            "such database)", run_id)
     client = MlflowClient(tracking_uri=uri)
     try:
         run = client.get_run(run_id)

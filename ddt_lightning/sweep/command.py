@@ -14,8 +14,8 @@ from multiprocessing.connection import Connection
 from typing import TYPE_CHECKING
 
 from ddt_lightning import quiet
-from ddt_lightning.checks import exit_2_on_config_error
-from ddt_lightning.entry import CommandParser, help_description
+from ddt_lightning.checks import exit_2_on_config_error, require_int_at_least
+from ddt_lightning.entry import INTERRUPTED, CommandParser, help_description
 
 if TYPE_CHECKING:
     from ddt_lightning.sweep.config import SweepConfig
@@ -125,17 +125,13 @@ def run(sweep: SweepConfig, workers: int, verbose: bool = False) -> Session:
 def main(argv: list[str]) -> int:
     """Run ``ddt-lightning sweep``; a bad sweep file or storage is one ``error:`` line and exit code 2."""
     args = build_parser().parse_args(argv)
-    from ddt_lightning.checks import ConfigError
     from ddt_lightning.sweep.config import load_sweep_config
     from ddt_lightning.sweep.storage import check_parallel_storage, storage_location
 
-    if args.workers < 1:
-        raise ConfigError(f"--workers must be an integer >= 1 but got {args.workers!r}.")
-    if args.top < 1:
-        raise ConfigError(f"--top must be an integer >= 1 but got {args.top!r}.")
+    require_int_at_least(args.workers, "--workers", 1)
+    require_int_at_least(args.top, "--top", 1)
     sweep = load_sweep_config(args.config, args.n_trials, args.timeout, args.storage, args.study_name)
     check_parallel_storage(storage_location(sweep.storage, sweep.study_name), args.workers)
-    from ddt_lightning.interrupt import INTERRUPTED
     from ddt_lightning.sweep.runs import client
     from ddt_lightning.tracking import ended_on_error
 

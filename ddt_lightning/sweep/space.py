@@ -3,14 +3,13 @@
 from __future__ import annotations
 
 import json
-import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
 import optuna
 
-from ddt_lightning.checks import require, require_choice
+from ddt_lightning.checks import is_number, require, require_choice
 
 PARAM_TYPES = ("int", "float", "categorical")
 
@@ -45,10 +44,6 @@ class SearchParam:
         return trial.suggest_categorical(self.key, list(self.choices))
 
 
-def _is_number(value: Any) -> bool:
-    return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
-
-
 def parse_search_param(key: str, spec: Any) -> SearchParam:
     """Check one ``search_space`` entry (``{type, low, high, log, step}`` or ``{type: categorical, choices}``)."""
     arg = f"search_space[{key!r}]"
@@ -67,7 +62,7 @@ def parse_search_param(key: str, spec: Any) -> SearchParam:
         return SearchParam(key, "categorical", choices=tuple(choices))
     low, high, log, step = spec.get("low"), spec.get("high"), bool(spec.get("log", False)), spec.get("step")
     for name, value in (("low", low), ("high", high)):
-        require(_is_number(value), f"{arg}.{name}", "a finite number", value)
+        require(is_number(value), f"{arg}.{name}", "a finite number", value)
         if spec["type"] == "int":
             require(float(value).is_integer(), f"{arg}.{name}", "an integer", value)
     require(low <= high, arg, "a non-empty range (low <= high)", [low, high])
@@ -75,7 +70,7 @@ def parse_search_param(key: str, spec: Any) -> SearchParam:
         require(low > 0, f"{arg}.low", "> 0 for a log range", low)
         require(step is None, f"{arg}.step", "unset for a log range", step)
     if step is not None:
-        require(_is_number(step) and step > 0, f"{arg}.step", "a finite number > 0", step)
+        require(is_number(step) and step > 0, f"{arg}.step", "a finite number > 0", step)
     return SearchParam(key, spec["type"], float(low), float(high), log, step)
 
 

@@ -8,16 +8,17 @@ ENV PYTHONUNBUFFERED=1 \
 RUN useradd --create-home --uid 1000 ddt
 WORKDIR /workspace
 
-COPY pyproject.toml README.md ./
+COPY pyproject.toml README.md constraints.txt ./
 COPY ddt_lightning ./ddt_lightning
 COPY configs ./configs
 COPY sweeps ./sweeps
 
-# torch and torchvision are installed as a matching pair first; the package and its extras follow.
-# The project itself ("." with its extras) has no version to pin, hence DL3013 is ignored for this line.
+# torch and torchvision are installed as a matching pair first; the package and its extras follow, each held to
+# the versions CI tested (constraints.txt). The project itself ("." with its extras) has no version to pin, hence
+# DL3013 is ignored for this line.
 # hadolint ignore=DL3013
-RUN pip install --no-cache-dir torch==2.14.1 torchvision==0.29.1 \
-    && pip install --no-cache-dir ".[dev]"
+RUN pip install --no-cache-dir torch==2.14.1 torchvision==0.29.1 -c constraints.txt \
+    && pip install --no-cache-dir ".[dev]" -c constraints.txt
 
 RUN mkdir -p /workspace/mlruns && chown -R ddt:ddt /workspace
 USER 1000:1000

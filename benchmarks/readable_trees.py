@@ -1,12 +1,12 @@
 """Readable deep trees, measured on recorded fits: the effective tree of a depth-4 CartPole tree and of a depth-4
-MNIST ten-digit tree (without and with the balance penalty), the MNIST routing tables, and whether any node's
-pixel-toggle map is blank.
+MNIST ten-digit tree (plain, with the balance penalty, and with the penalty and a learned beta), the MNIST routing
+tables, and whether any node's pixel-toggle map is blank.
 
-    python -m benchmarks.readable_trees [--only cartpole|mnist|mnist_balanced]
+    python -m benchmarks.readable_trees [--only cartpole|mnist|mnist_balanced|mnist_balanced_learned_beta]
 
-Each part fits its config (CPU) in a fresh working folder with ``--model.reward_net.init_args.depth 4`` (and its
-own flags: ``mnist_balanced`` adds ``--model.balance_penalty 0.01``), then runs ``ddt-lightning explain`` on the
-best checkpoint and reads ``alignment/report.json``. The MNIST parts also copy their routing table and
+Each part fits its config (CPU) in a fresh working folder with ``--model.reward_net.init_args.depth 4`` and its own
+flags (``PART_FLAGS``), then runs ``ddt-lightning explain`` on the best checkpoint and reads
+``alignment/report.json``. The ``mnist`` and ``mnist_balanced`` parts also copy their routing table and
 pixel-toggle figure into ``docs/``. The result is merged into ``benchmarks/results.json`` as the section
 ``readable_trees``.
 """
@@ -14,6 +14,7 @@ pixel-toggle figure into ``docs/``. The result is merged into ``benchmarks/resul
 from __future__ import annotations
 
 import argparse
+import datetime
 import json
 import shutil
 import sys
@@ -27,12 +28,16 @@ from benchmarks.policy_cartpole import ROOT, fit_reward, run_command
 from benchmarks.results_store import RESULTS_PATH, command_line, merge_section, stamp
 
 PARTS = {"cartpole": "configs/cartpole.yaml", "mnist": "configs/mnist_digits.yaml",
-         "mnist_balanced": "configs/mnist_digits.yaml"}
+         "mnist_balanced": "configs/mnist_digits.yaml", "mnist_balanced_learned_beta": "configs/mnist_digits.yaml"}
 # Flags beyond depth 4. Frosst & Hinton's balance penalty keeps every node splitting its states, where the plain
-# fit leaves a node sending all of them one way (a node with no pixel a toggle can flip).
-PART_FLAGS = {"mnist_balanced": ["--model.balance_penalty", "0.01"]}
+# fit leaves a node sending all of them one way (a node with no pixel a toggle can flip). A learned beta (as the
+# CartPole config has) lets the tree sharpen its own routing, so that its hard reading can follow its soft one.
+BALANCED = ["--model.balance_penalty", "0.01"]
+PART_FLAGS = {"mnist_balanced": BALANCED,
+              "mnist_balanced_learned_beta": [*BALANCED, "--model.reward_net.init_args.learn_beta", "true"]}
 DOCS_FIGURES = {"figures/routing_table.png": "docs/{part}-routing-table.png",
                 "figures/pixel_toggle.png": "docs/{part}-pixel-toggle.png"}
+DOCS_FIGURE_PARTS = ("mnist", "mnist_balanced")  # the parts whose figures docs/diagnostics.md shows
 
 
 def toggle_maxima(checkpoint: Path) -> list[float]:
@@ -87,7 +92,7 @@ def measure(part: str, workdir: Path) -> dict[str, Any]:
         result["toggle_max_abs_dp"] = maxima
         result["blank_toggle_maps"] = sum(value < 0.01 for value in maxima)
         result["blank_toggle_maps_of_kept_nodes"] = sum(maxima[node] < 0.01 for node in kept)
-        for figure, destination in DOCS_FIGURES.items():
+        for figure, destination in DOCS_FIGURES.items() if part in DOCS_FIGURE_PARTS else ():
             shutil.copy(out / figure, ROOT / destination.format(part=part.replace("_", "-")))
     else:
         shutil.copy(out / "figures" / "reward_maps.png", ROOT / "docs" / "cartpole-depth4-reward-maps.png")
@@ -104,22 +109,25 @@ def main(argv: list[str] | None = None) -> int:
     existing = json.loads(Path(args.results).read_text()).get("readable_trees", {}) if Path(args.results).is_file() \
         else {}
     section = {key: value for key, value in existing.items() if key in PARTS}
+    command = command_line("benchmarks.readable_trees", argv)
     for part in args.only or list(PARTS):
         with tempfile.TemporaryDirectory(prefix=f"readable-{part}-") as folder:
             section[part] = measure(part, Path(folder))
+        # A part rerun with --only keeps the others' numbers, so each part says which call measured it, and when.
+        section[part]["measured_by"] = {"command": command, "date": datetime.date.today().isoformat()}
         print(f"{part}: {section[part]['effective']['sentence']}; pref_acc {section[part]['test_pref_acc']:.3f} "
               f"full, {section[part]['effective']['pref_acc_effective']:.3f} effective", flush=True)
-    cartpole, mnist, balanced = (section.get(part, {}) for part in PARTS)
+    cartpole = section.get("cartpole", {})
     section["targets"] = {
         "cartpole_effective_le_7_nodes": cartpole.get("effective", {}).get("effective_internal_nodes", 99) <= 7,
-        "cartpole_agreement_ge_0.99": cartpole.get("effective", {}).get("hard_agreement", 0) >= 0.99,
-        "mnist_pref_acc_within_0.005_of_full_hard": mnist.get("pref_acc_gap_to_full_hard", 1) <= 0.005,
-        "mnist_pref_acc_within_0.005_of_full_soft": mnist.get("pref_acc_gap_to_full_soft", 1) <= 0.005,
-        "mnist_no_blank_toggle_map": mnist.get("blank_toggle_maps", 1) == 0,
-        "mnist_balanced_pref_acc_within_0.005_of_full_hard": balanced.get("pref_acc_gap_to_full_hard", 1) <= 0.005,
-        "mnist_balanced_pref_acc_within_0.005_of_full_soft": balanced.get("pref_acc_gap_to_full_soft", 1) <= 0.005,
-        "mnist_balanced_no_blank_toggle_map": balanced.get("blank_toggle_maps", 1) == 0}
-    merge_section(args.results, "readable_trees", stamp(section, command_line("benchmarks.readable_trees", argv)))
+        "cartpole_agreement_ge_0.99": cartpole.get("effective", {}).get("hard_agreement", 0) >= 0.99}
+    for part in (name for name in PARTS if name.startswith("mnist")):
+        result = section.get(part, {})
+        section["targets"].update({
+            f"{part}_pref_acc_within_0.005_of_full_hard": result.get("pref_acc_gap_to_full_hard", 1) <= 0.005,
+            f"{part}_pref_acc_within_0.005_of_full_soft": result.get("pref_acc_gap_to_full_soft", 1) <= 0.005,
+            f"{part}_no_blank_toggle_map": result.get("blank_toggle_maps", 1) == 0})
+    merge_section(args.results, "readable_trees", stamp(section, command))
     print(f"targets: {section['targets']}")
     return 0
 

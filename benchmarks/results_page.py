@@ -92,6 +92,32 @@ def lookup(section: dict[str, Any], path: KeyPath) -> Any:
     return value
 
 
+def _readable_trees_tables(section: dict[str, Any]) -> list[str]:
+    provenance_lines = part_provenance(section)
+    return [*provenance_lines, *([""] if provenance_lines else []),
+            "![MNIST depth 4: which digits each node sends left, and each leaf's digit mix](mnist-routing-table.png)", "",
+            "With the balance penalty (0.01):", "",
+            "![MNIST depth 4 with the balance penalty: which digits each node sends left, and each leaf's digit mix]"
+            "(mnist-balanced-routing-table.png)"]
+
+
+def part_provenance(section: dict[str, Any]) -> list[str]:
+    """One line per call that measured some of a section's parts (their ``measured_by``), when there were several."""
+    calls: dict[tuple[str, str], list[str]] = {}
+    for part, value in section.items():
+        if isinstance(value, dict) and isinstance(value.get("measured_by"), dict):
+            calls.setdefault((value["measured_by"]["command"], value["measured_by"]["date"]), []).append(part)
+    if len(calls) < 2:
+        return []
+    return [f"- `{', '.join(parts)}`: measured on {date} by `{command}`" for (command, date), parts in calls.items()]
+
+
+def learned_beta(section: dict[str, Any]) -> str | None:
+    """The beta that the learned-beta MNIST tree of ``readable_trees`` ends with, as its ``tree.txt`` header says."""
+    found = re.search(r"beta = ([0-9.]+)", lookup(section, ("mnist_balanced_learned_beta", "tree_txt")) or "")
+    return found.group(1) if found else None
+
+
 def is_number(value: Any) -> bool:
     """A finite int or float (``bool`` excluded)."""
     return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
@@ -681,8 +707,8 @@ VIEWS = (*VIEWS,
         "4`, CPU) in fresh folders, then `ddt-lightning explain` on each best checkpoint: the effective tree (threshold "
         "0.99) found on the training states, its agreement with the full tree's hard reward and its preference "
         "accuracy (hard output) on the test split; for MNIST, each node's largest pixel-toggle |Δp| (blank below "
-        "0.01). The MNIST config is fit twice: as it is, and with the balance penalty (`--model.balance_penalty "
-        "0.01`).",
+        "0.01). The MNIST config is fit three times: as it is, with the balance penalty (`--model.balance_penalty "
+        "0.01`), and with the penalty and a learned beta (`--model.reward_net.init_args.learn_beta true`).",
         "python -m benchmarks.readable_trees",
         rows=(
             Row("cartpole_nodes", "CartPole depth 4: effective internal nodes (of 15)",
@@ -726,12 +752,20 @@ VIEWS = (*VIEWS,
                 ("mnist_balanced", "blank_toggle_maps"), "{:.0f}", Target("<=", 0.0),
                 lambda s: f"smallest largest-|Δp| {min(lookup(s, ('mnist_balanced', 'toggle_max_abs_dp'))):.2f}"
                 if isinstance(lookup(s, ("mnist_balanced", "toggle_max_abs_dp")), list) else None),
+            Row("learned_beta_gap_hard", "MNIST depth 4, balance penalty 0.01 and a learned beta: pref_acc of the "
+                "effective tree against the full tree's hard reward",
+                ("mnist_balanced_learned_beta", "pref_acc_gap_to_full_hard"), "{:.3f}", Target("<=", 0.005),
+                lambda s: f"beta learned: {learned_beta(s)}" if learned_beta(s) else None),
+            Row("learned_beta_gap_soft", "MNIST depth 4, balance penalty 0.01 and a learned beta: the same against the "
+                "full tree's soft `test/pref_acc`", ("mnist_balanced_learned_beta", "pref_acc_gap_to_full_soft"),
+                "{:.3f}", Target("<=", 0.005),
+                lambda s: f"{lookup(s, ('mnist_balanced_learned_beta', 'effective', 'pref_acc_effective')):.3f} "
+                          f"against {lookup(s, ('mnist_balanced_learned_beta', 'test_pref_acc')):.3f}"
+                if is_number(lookup(s, ("mnist_balanced_learned_beta", "test_pref_acc"))) else None),
+            Row("learned_beta_blank", "MNIST depth 4, balance penalty 0.01 and a learned beta: blank pixel-toggle maps "
+                "(of 15 nodes)", ("mnist_balanced_learned_beta", "blank_toggle_maps"), "{:.0f}", Target("<=", 0.0)),
         ),
-        tables=lambda s: ["![MNIST depth 4: which digits each node sends left, and each leaf's digit mix]"
-                          "(mnist-routing-table.png)",
-                          "With the balance penalty (0.01):",
-                          "![MNIST depth 4 with the balance penalty: which digits each node sends left, and each "
-                          "leaf's digit mix](mnist-balanced-routing-table.png)"],
+        tables=_readable_trees_tables,
     ),
     View(
         "online_ensemble_cost", "Online loop: the batched ensemble's cost",

@@ -5,10 +5,12 @@ import sys
 from pathlib import Path
 
 import pytest
+import torch
 from mlflow import MlflowClient
 
 from conftest import CARTPOLE, tiny_cli_args
 from ddt_lightning.cli import cli_main, main
+from ddt_lightning.reward import load_reward
 
 
 def tiny_fit(tmp_path: Path, *extra: str) -> str:
@@ -92,12 +94,18 @@ def test_validate_test_and_predict_from_a_checkpoint(in_tmp_path, tiny_cartpole)
               "--trainer.logger", "false", "--ckpt_path", str(checkpoint)]
     validated = cli_main(["validate", *common]).trainer.callback_metrics
     tested = cli_main(["test", *common]).trainer.callback_metrics
-    assert 0.0 <= float(validated["val/pref_acc"]) <= 1.0 and 0.0 <= float(tested["test/pref_acc"]) <= 1.0
-    predictions = cli_main(["predict", *common, "--return_predictions", "true"]).trainer.predict_loop.predictions
-    batch = predictions[0]
-    # Rewards of a two-class (0, 1) tree lie in [0, 1]; hard rewards are class values.
-    assert batch["soft_reward"].shape == batch["mask"].shape
-    assert float(batch["soft_reward"].min()) >= 0.0 and float(batch["soft_reward"].max()) <= 1.0
+    # last.ckpt holds the weights the fit's final validation scored, so validating them again gives its number.
+    logged = MlflowClient(f"sqlite:///{in_tmp_path}/mlruns/mlflow.db").get_run(run_id).data.metrics
+    assert float(validated["val/pref_acc"]) == pytest.approx(logged["val/pref_acc"], abs=1e-6)
+    assert 0.0 <= float(tested["test/pref_acc"]) <= 1.0 and "test/pref_acc" not in logged
+    predicting = cli_main(["predict", *common, "--return_predictions", "true"])
+    batch = predicting.trainer.predict_loop.predictions[0]
+    # The predicted rewards are the checkpoint's tree on the first batch's states, zero on padding.
+    states = next(iter(predicting.datamodule.predict_dataloader()))["states"]
+    net, mask = load_reward(checkpoint).net, batch["mask"]
+    with torch.no_grad():
+        torch.testing.assert_close(batch["soft_reward"], net(states) * mask)
+        torch.testing.assert_close(batch["hard_reward"], net.hard_reward(states) * mask)
     assert set(batch["hard_reward"].unique().tolist()) <= {0.0, 1.0}
 
 

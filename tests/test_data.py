@@ -71,8 +71,11 @@ def test_pairs_are_distinct_labelled_from_true_returns():
     keys = {tuple(sorted(((int(t0), int(s0)), (int(t1), int(s1)))))
             for (t0, t1), (s0, s1) in zip(pairs.trajectory, pairs.start)}
     assert len(keys) == 20
-    returns = trajectories.snippet_true_returns(pairs.trajectory, pairs.start, pairs.length)
-    assert pairs.labels.tolist() == (returns[:, 0] > returns[:, 1]).float().tolist()
+    # State values are 6t + s, so a 2-step snippet from step s of trajectory t returns 12t + 2s + 1: distinct
+    # snippets never tie, and side 0 is preferred exactly when its 6t + s is larger.
+    values = 6 * pairs.trajectory + pairs.start
+    assert pairs.labels.tolist() == (values[:, 0] > values[:, 1]).float().tolist()
+    assert 0 < pairs.labels.sum() < 20  # both answers occur, so the comparison is not trivially one-sided
 
 
 def test_too_many_pairs_is_refused():

@@ -81,8 +81,8 @@ def test_a_tree_that_uses_only_feature_zero_relies_on_it():
         tree.leaf_logits.normal_()
     states = torch.randn(500, 3)
     shares = feature_reliance(tree, states, states.std(0))
-    assert abs(float(shares.sum()) - 1.0) < 1e-9
-    assert float(shares[0]) > 0.99
+    # Features 1 and 2 have zero weight at every node, so their gradient, and share, is exactly zero.
+    torch.testing.assert_close(shares, torch.tensor([1.0, 0.0, 0.0], dtype=shares.dtype), rtol=0, atol=1e-12)
 
 
 def test_reliance_findings_flag_what_the_learned_reward_ignores():

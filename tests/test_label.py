@@ -58,7 +58,7 @@ def snapshot(store: LabelStore) -> list:
     return store.answers()
 
 
-def test_the_command_draws_pairs_without_reading_a_reward_and_a_restart_keeps_them(tmp_path, capsys):
+def test_the_command_draws_pairs_of_the_snippet_length_and_a_restart_keeps_them(tmp_path, capsys):
     store = filled_store(tmp_path)
     pairs = store.pairs()
     assert len(pairs) == 20 and all(side[2] == 5 for pair in pairs for side in pair.sides)

@@ -24,12 +24,16 @@ REPO = Path(__file__).resolve().parents[1]
 
 
 def test_torch_threads_sets_and_restores_the_thread_count() -> None:
-    before = torch.get_num_threads()
-    callback = TorchThreads(num_threads=1)
-    callback.setup(None, None, "fit")
-    assert torch.get_num_threads() == 1
-    callback.teardown(None, None, "fit")
-    assert torch.get_num_threads() == before
+    original = torch.get_num_threads()
+    try:
+        torch.set_num_threads(3)  # a count the callback neither sets nor could restore by chance
+        callback = TorchThreads(num_threads=1)
+        callback.setup(None, None, "fit")
+        assert torch.get_num_threads() == 1
+        callback.teardown(None, None, "fit")
+        assert torch.get_num_threads() == 3
+    finally:
+        torch.set_num_threads(original)
 
 
 def test_torch_threads_rejects_a_count_below_one() -> None:
@@ -66,6 +70,7 @@ def test_fused_adam_follows_the_plain_adam_trajectory() -> None:
     fused = DDTRewardModel(SoftDecisionTree(3, depth=3), lr=1e-2, weight_decay=1e-3)
     plain = DDTRewardModel(SoftDecisionTree(3, depth=3), lr=1e-2, weight_decay=1e-3)
     plain.load_state_dict(fused.state_dict())
+    initial = fused.reward_net.nodes.weight.detach().clone()
     optimizers = fused.configure_optimizers(), torch.optim.Adam(plain.parameters(), lr=1e-2, weight_decay=1e-3)
     x = torch.randn(64, 3)
     for _ in range(20):
@@ -75,7 +80,7 @@ def test_fused_adam_follows_the_plain_adam_trajectory() -> None:
             optimizer.step()
     for a, b in zip(fused.parameters(), plain.parameters()):
         torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-5)
-    assert not torch.equal(fused.reward_net.nodes.weight, SoftDecisionTree(3, depth=3).nodes.weight)
+    assert not torch.allclose(fused.reward_net.nodes.weight, initial, atol=1e-3)  # the steps did move the weights
 
 
 

@@ -78,9 +78,13 @@ def test_killed_fit_resumes_into_the_same_run_with_the_same_metrics(tmp_path, mo
     assert run.info.status == "FINISHED"
     for key in ("train/loss", "val/loss", "val/pref_acc", "test/pref_acc", "test/loss", "test/return_spearman"):
         assert run.data.metrics[key] == pytest.approx(reference_metrics[key], abs=1e-6), key
-    # Every epoch has exactly one val/pref_acc, before and after the interruption.
-    history = client.get_metric_history(killed_run_id, "val/pref_acc")
-    assert sorted({m.step for m in history}) == sorted(m.step for m in history)
+    # Every epoch has exactly one val/pref_acc, before and after the interruption, equal to the uninterrupted fit's.
+    history = sorted(client.get_metric_history(killed_run_id, "val/pref_acc"), key=lambda m: m.step)
+    reference_history = sorted(MlflowClient(f"sqlite:///{reference_dir}/mlruns/mlflow.db").get_metric_history(
+        reference.trainer.logger.run_id, "val/pref_acc"), key=lambda m: m.step)
+    assert len(history) == EPOCHS
+    assert [m.step for m in history] == [m.step for m in reference_history]
+    assert [m.value for m in history] == pytest.approx([m.value for m in reference_history], abs=1e-6)
 
 
 @pytest.mark.slow

@@ -433,7 +433,7 @@ def test_a_reward_fit_on_npz_data_says_it_has_no_env(tmp_path, tiny_cartpole):
 def test_the_docs_example_runs(tree_reward, tmp_path, monkeypatch):
     import re
 
-    reward, _ = tree_reward
+    reward, tree = tree_reward
     text = (Path(__file__).resolve().parents[1] / "docs" / "reward.md").read_text(encoding="utf-8")
     code = re.search(r"```python\n(.*?)```", text, flags=re.S).group(1)
     assert len([line for line in code.splitlines() if line.strip()]) <= 10
@@ -442,4 +442,7 @@ def test_the_docs_example_runs(tree_reward, tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))  # SB3's default logger makes a folder there
     exec(compile(code, "docs/reward.md", "exec"), {})
-    assert (tmp_path / "reward.pt").is_file()
+    # The exported file is the learned reward, as the page's last comment says: raw observations in, rewards out.
+    states = np.random.default_rng(0).uniform(-0.3, 0.3, size=(16, 4)).astype(np.float32)
+    exported = torch.jit.load(str(tmp_path / "reward.pt"))(torch.from_numpy(states))
+    np.testing.assert_allclose(exported.numpy(), tree_reward_of(tree, states, hard=False), atol=1e-6)

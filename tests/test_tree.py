@@ -102,11 +102,17 @@ def test_reward_class_values():
     torch.testing.assert_close(reward_class_values(2, (0, 1), [2.0, -1.0]), torch.tensor([2.0, -1.0]))
 
 
-def test_learnable_beta_stays_positive():
+def test_learnable_beta_is_a_parameter_kept_positive_through_its_log():
     tree = SoftDecisionTree(input_dim=1, depth=1, beta=2.0, learn_beta=True)
-    with torch.no_grad():
-        tree.log_beta.fill_(-50.0)
-    assert tree.beta.item() > 0 and tree.learn_beta
+    assert "log_beta" in dict(tree.named_parameters()) and tree.beta.item() == pytest.approx(2.0)
+    # A step that drives log beta far below zero still leaves beta = exp(log beta) > 0.
+    optimizer = torch.optim.SGD([tree.log_beta], lr=60.0)
+    tree.log_beta.backward()  # its gradient is 1, so one step moves log(2) to log(2) - 60
+    optimizer.step()
+    assert tree.log_beta.item() == pytest.approx(math.log(2.0) - 60.0, rel=1e-6)
+    assert tree.beta.item() == pytest.approx(2.0 * math.exp(-60.0), rel=1e-5) and tree.beta.item() > 0
+    fixed = SoftDecisionTree(input_dim=1, depth=1, beta=2.0)
+    assert "log_beta" not in dict(fixed.named_parameters()) and not fixed.learn_beta
 
 
 def test_balance_penalty_matches_hand_computation():
@@ -118,6 +124,22 @@ def test_balance_penalty_matches_hand_computation():
     alpha = (sigmoid(0.0) + sigmoid(2.0)) / 2  # root reach is 1 for every state
     expected = -(1.0 * 0.5 * (math.log(alpha) + math.log(1 - alpha)))
     assert tree.balance_penalty(x).item() == pytest.approx(expected, rel=1e-6)
+
+
+def test_balance_penalty_weights_each_node_by_its_reach_and_depth():
+    # Depth 2, every node routes left with sigmoid(x); states x = 0 and x = 2 (s = sigmoid(2)).
+    tree = SoftDecisionTree(input_dim=1, depth=2)
+    with torch.no_grad():
+        tree.nodes.weight.fill_(1.0)
+        tree.nodes.bias.fill_(0.0)
+    s = sigmoid(2.0)
+    a_root = (0.5 + s) / 2
+    a_left = (0.5 * 0.5 + s * s) / (0.5 + s)  # reach of node 1: the root's left probability
+    a_right = (0.5 * 0.5 + (1 - s) * s) / (0.5 + (1 - s))  # reach of node 2: the root's right probability
+    f = lambda a: math.log(a) + math.log(1 - a)  # noqa: E731
+    expected = -(1.0 * 0.5 * f(a_root) + 0.5 * 0.5 * f(a_left) + 0.5 * 0.5 * f(a_right))
+    assert (a_root, a_left, a_right) == pytest.approx((0.690399, 0.742906, 0.573307), abs=1e-6)
+    assert tree.balance_penalty(torch.tensor([[0.0], [2.0]])).item() == pytest.approx(expected, rel=1e-6)
 
 
 @pytest.mark.parametrize(

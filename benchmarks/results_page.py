@@ -93,16 +93,15 @@ def lookup(section: dict[str, Any], path: KeyPath) -> Any:
 
 
 def _readable_trees_tables(section: dict[str, Any]) -> list[str]:
-    provenance_lines = part_provenance(section)
-    return [*provenance_lines, *([""] if provenance_lines else []),
-            "![MNIST depth 4: which digits each node sends left, and each leaf's digit mix](mnist-routing-table.png)", "",
+    return ["![MNIST depth 4: which digits each node sends left, and each leaf's digit mix](mnist-routing-table.png)", "",
             "With the balance penalty (0.01):", "",
             "![MNIST depth 4 with the balance penalty: which digits each node sends left, and each leaf's digit mix]"
             "(mnist-balanced-routing-table.png)"]
 
 
 def part_provenance(section: dict[str, Any]) -> list[str]:
-    """One line per call that measured some of a section's parts (their ``measured_by``), when there were several."""
+    """One line per call that measured some of a section's parts (their ``measured_by``), when there were several;
+    the page then gives these in place of the section's one command and date."""
     calls: dict[tuple[str, str], list[str]] = {}
     for part, value in section.items():
         if isinstance(value, dict) and isinstance(value.get("measured_by"), dict):
@@ -879,9 +878,14 @@ def machine_text(machine: Any) -> str:
 
 def provenance(view: View | None, section: dict[str, Any]) -> list[str]:
     """How a section's numbers were made: command, machine, date, and whether they were re-measured."""
-    lines = [f"- Command: `{section.get('command', 'unknown')}`",
-             f"- Machine: {machine_text(section.get('machine'))}",
-             f"- Date: {section.get('date', 'unknown')}"]
+    parts = part_provenance(section)
+    if parts:  # parts measured by separate calls: each call's command and date, the machine of the latest
+        lines = ["- Commands, by part:", *(f"  {line}" for line in parts),
+                 f"- Machine (of the latest call): {machine_text(section.get('machine'))}"]
+    else:
+        lines = [f"- Command: `{section.get('command', 'unknown')}`",
+                 f"- Machine: {machine_text(section.get('machine'))}",
+                 f"- Date: {section.get('date', 'unknown')}"]
     if section.get("status") == "recorded":
         lines.append("- Status: recorded from an earlier run of that command; not yet re-measured by the rerun below.")
     if view is not None:

@@ -34,6 +34,7 @@ def test_saturated_splits_are_removed_and_the_effective_tree_agrees_with_the_ful
     tree = hand_set([1.0, 0.0, 1.0], [0.0, 20.0, -1.0], [1, 0, 1, 0], beta=10.0)
     effective = effective_tree(tree, STATES)
     assert effective.forced == {1: True, 2: False}
+    assert effective.removed(3) == {1: "all left", 2: "all right"}
     assert effective.root == EffectiveNode(0, EffectiveLeaf((0,), 1), EffectiveLeaf((3,), 0))
     summary = effective_summary(tree, effective, STATES)
     assert (summary["effective_internal_nodes"], summary["effective_leaves"]) == (1, 2)
@@ -48,6 +49,7 @@ def test_two_leaves_of_one_class_merge_and_keep_their_soft_mixture():
     tree = hand_set([1.0, 1.0, 1.0], [0.0, 0.0, 0.0], [0, 1, 1, 1])
     effective = effective_tree(tree, STATES)
     assert effective.forced == {}
+    assert effective.removed(3) == {2: "its leaves merge"}
     assert effective.root == EffectiveNode(0, EffectiveNode(1, EffectiveLeaf((0,), 0), EffectiveLeaf((1,), 1)),
                                            EffectiveLeaf((2, 3), 1))
     # Nothing was removed, so the soft reward is the full tree's, exactly.
@@ -58,6 +60,14 @@ def test_two_leaves_of_one_class_merge_and_keep_their_soft_mixture():
     assert "node 0: if" in text and "go left (node 1), else right (leaves 2+3)" in text
     assert "leaves 2+3 (merged: each one's most probable reward is 1): hard reward 1" in text
     assert "# Effective tree: 2 of 3 internal nodes kept and 3 leaves" in text
+
+
+def test_a_node_below_the_side_a_removed_node_never_takes_is_cut_off():
+    # The root sends every state left (x + 20 > 0 on [-3, 3]), so node 2 is never reached; node 1 splits at 0.
+    tree = hand_set([1.0, 1.0, 1.0], [20.0, 0.0, 0.0], [0, 1, 0, 1], beta=10.0)
+    effective = effective_tree(tree, STATES)
+    assert effective.root == EffectiveNode(1, EffectiveLeaf((0,), 0), EffectiveLeaf((1,), 1))
+    assert effective.removed(3) == {0: "all left", 2: "cut off by node 0"}
 
 
 def test_the_left_share_weighs_each_state_by_the_path_mass_reaching_the_node():

@@ -162,10 +162,10 @@ def test_image_figures_have_one_titled_map_and_colour_bar_per_node(tmp_path):
         assert images[0].origin == "upper" and images[0].axes.get_aspect() == 1.0  # square pixels, row 0 on top
     assert toggle.axes[-1].get_ylabel() == "P(left | on) − P(left | off)"
     assert toggle.get_suptitle() == "Pixel toggle per node, on the mean training image"
-    # A node the effective tree removes says which way it sends every state.
-    assert toggle_titles(maps, forced={2: True, 1: False})[1:] == [
-        f"node 1 (max |Δp| {largest[1]:.3f}), removed: all right",
-        f"node 2: blank (max |Δp| {largest[2]:.3f}), removed: all left"]
+    # A node the effective tree removes says why.
+    assert toggle_titles(maps, removed={2: "all left", 1: "its leaves merge"})[1:] == [
+        f"node 1 (max |Δp| {largest[1]:.3f})\nremoved: its leaves merge",
+        f"node 2: blank (max |Δp| {largest[2]:.3f})\nremoved: all left"]
 
 
 def test_routing_and_reward_maps_cover_the_range_of_the_data(tmp_path):

@@ -71,6 +71,28 @@ class EffectiveTree:
         visit(self.root)
         return found
 
+    def removed(self, num_internal: int) -> dict[int, str]:
+        """Why each of the full tree's ``num_internal`` nodes that the effective tree does not keep is gone.
+
+        ``all left`` or ``all right``: it sends every state one way; ``cut off by node k``: a removed ancestor sends
+        every state the other way; ``its leaves merge``: the leaves under it share one most probable class.
+        """
+        kept = {part.node for part in self.nodes()}
+        reasons: dict[int, str] = {}
+        for node in (node for node in range(num_internal) if node not in kept):
+            if node in self.forced:
+                reasons[node] = f"all {'left' if self.forced[node] else 'right'}"
+                continue
+            reasons[node] = "its leaves merge"
+            child = node
+            while child > 0:
+                parent = (child - 1) // 2
+                if parent in self.forced and self.forced[parent] != (child == 2 * parent + 1):
+                    reasons[node] = f"cut off by node {parent}"
+                    break
+                child = parent
+        return reasons
+
     def leaves(self) -> list[EffectiveLeaf]:
         """The effective leaves, left to right."""
         found: list[EffectiveLeaf] = []

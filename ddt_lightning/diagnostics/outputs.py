@@ -90,7 +90,8 @@ def _image_figures(net: RewardNet, datamodule: Any, data: HeldOutData, effective
     if isinstance(net, SoftDecisionTree):
         toggles = boundary_pixel_toggle_maps(net, train, on_value=float(train.max()), off_value=float(train.min()))
         yield "figures/pixel_toggle.png", plot_pixel_toggle_maps(toggles, "the images nearest each node's boundary",
-                                                                 None if effective is None else effective.forced)
+                                                                 None if effective is None
+                                                                 else effective.removed(net.num_internal))
         left, right = node_prototypes(net, train)
         yield "figures/prototypes.png", plot_prototype_images(train, left, right)
         yield "figures/weight_maps.png", plot_weight_maps(weight_maps(net, data.trajectories.state_shape))

@@ -80,27 +80,27 @@ def plot_node_maps(
 BLANK_TOGGLE = 0.01
 
 
-def toggle_titles(maps: torch.Tensor, forced: dict[int, bool] | None = None) -> list[str]:
+def toggle_titles(maps: torch.Tensor, removed: dict[int, str] | None = None) -> list[str]:
     """Each node's title with its map's largest |Δp| (its colour scale's range), ``blank`` below 0.01; a node the
-    effective tree removes (``forced``: its way, ``True`` left) says which way it sends every state."""
+    effective tree removes says why (``removed``: :meth:`EffectiveTree.removed`)."""
     largest = maps.flatten(1).abs().max(1).values.tolist()
-    forced = forced or {}
+    removed = removed or {}
     titles = []
     for node, value in enumerate(largest):
         title = f"node {node}: blank (max |Δp| {value:.3f})" if value < BLANK_TOGGLE else \
             f"node {node} (max |Δp| {value:.3f})"
-        if node in forced:
-            title += f", removed: all {'left' if forced[node] else 'right'}"
+        if node in removed:
+            title += f"\nremoved: {removed[node]}"  # a line of its own: it would overrun the map's width
         titles.append(title)
     return titles
 
 
 def plot_pixel_toggle_maps(maps: torch.Tensor, baseline: str = "the mean training image",
-                           forced: dict[int, bool] | None = None) -> Figure:
+                           removed: dict[int, str] | None = None) -> Figure:
     """The paper's pixel-toggle heatmap per node ``[K, H, W]``: P(left | pixel on) − P(left | pixel off), each node on
-    its own colour scale, its range in the title (and, for a node the effective tree removes, its one way)."""
+    its own colour scale, its range in the title (and, for a node the effective tree removes, why)."""
     return plot_node_maps(maps, f"Pixel toggle per node, on {baseline}", "P(left | on) − P(left | off)",
-                          titles=toggle_titles(maps, forced))
+                          titles=toggle_titles(maps, removed))
 
 
 def plot_prototype_images(images: torch.Tensor, left: torch.Tensor, right: torch.Tensor,

@@ -146,7 +146,8 @@ def ppo_calls(workdir: Path) -> dict[str, Any]:
         print(f"seed {seed}: final true return {rows[-1]['true_return']:.1f}, {rows[-1]['labels']} labels, "
               f"{seconds:.0f} s", flush=True)
     median_return = statistics.median(call["final_true_return"] for call in calls.values())
-    return {"command": f"python -m ddt_lightning online --config {CARTPOLE_CONFIG} --seed S", "calls": calls,
+    # "call_command", not "command": the stamp's "command" is the benchmark's own call.
+    return {"call_command": f"python -m ddt_lightning online --config {CARTPOLE_CONFIG} --seed S", "calls": calls,
             "median_final_true_return": median_return,
             "max_call_seconds": max(call["seconds"] for call in calls.values()),
             "max_labels": max(call["labels"] for call in calls.values()),

@@ -28,6 +28,10 @@ def stamp(section: dict[str, Any], command: str) -> dict[str, Any]:
     """``section`` with the command that made it, this machine's details, today's date and ``status: measured``."""
     from benchmarks.timing import machine_info  # imports torch, which only a measurement needs
 
+    # A section's own "command" would silently replace the benchmark's call on the results page.
+    clashing = sorted({"command", "machine", "date"} & section.keys())
+    if clashing:
+        raise ValueError(f"section must hold none of the stamp's keys (command, machine, date) but got {clashing}.")
     return {"command": command, "machine": machine_info(), "date": datetime.date.today().isoformat(),
             "status": "measured", **section}
 

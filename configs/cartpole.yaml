@@ -8,7 +8,7 @@ trainer:
   deterministic: true
   log_every_n_steps: 50
   enable_model_summary: false
-  profiler:                   # Lightning's default costs ~6% of a small step; --trainer.profiler=simple to profile
+  profiler:                   # Lightning's default costs a measurable share of a small step; --trainer.profiler=simple to profile
     class_path: ddt_lightning.profiler.NullProfiler
   logger:
     class_path: ddt_lightning.tracking.MLFlowLogger
@@ -25,7 +25,7 @@ trainer:
         filename: "best-{epoch}"
     - class_path: lightning.pytorch.callbacks.TQDMProgressBar
       init_args:
-        refresh_rate: 20      # redrawing every step cost ~10% of the tiny model's step time
+        refresh_rate: 20      # redrawing every step costs a measurable share of the tiny model's step time
     - class_path: ddt_lightning.threads.TorchThreads
       init_args:
         num_threads: 1        # tiny batches: more threads only add barrier waits (README, Performance)

@@ -5,7 +5,7 @@ seed: 0                       # the student's initial weights and its batches
 objective:                    # --objective regression: MSE of the standardised per-state rewards
   class_path: ddt_lightning.distill.TeacherPreferences
   init_args:
-    temperature: null         # null: the teacher's reward span over the student's (MLP span ~7.7 over 1 here)
+    temperature: null         # null: the teacher's reward span over the student's (the tree's span is 1)
     hard: false               # true: label each pair 1/0 by the teacher's order alone
 student:                      # the paper config's tree; input_dim comes from the data
   depth: 2

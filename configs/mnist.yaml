@@ -10,7 +10,7 @@ trainer:
   deterministic: true
   log_every_n_steps: 50
   enable_model_summary: false
-  profiler:                   # Lightning's default costs ~6% of a small step; --trainer.profiler=simple to profile
+  profiler:                   # Lightning's default costs a measurable share of a small step; --trainer.profiler=simple to profile
     class_path: ddt_lightning.profiler.NullProfiler
   logger:
     class_path: ddt_lightning.tracking.MLFlowLogger

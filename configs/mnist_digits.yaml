@@ -1,9 +1,10 @@
 # The ten-digit MNIST gridworld: digits 0-9, reward = digit, a depth-6 tree with 10 reward classes
 # R = (0, 1, ..., 9), Adam with lr 1e-2 and no weight decay.  Planning on its soft reward must reach 95% of the
 # optimal true value in 100 test-split grids (ddt_lightning/policy/planning.py), which needs the tree to rank
-# 9s above 8s and 7s, not only to order whole returns: a depth-4 tree on 5,000 pairs reaches a return Spearman
-# of 0.93 but only 92% of optimal.  Depth 6 with 40,000 distinct training pairs over 1,000 trajectories, seen for
-# 5 epochs, reaches 97%; the same number of steps over 10,000 pairs (20 epochs) reaches 94%.  Trajectories are
+# 9s above 8s and 7s, not only to order whole returns: a depth-4 tree on 5,000 pairs orders returns well but
+# plans short of the target.  Depth 6 with 40,000 distinct training pairs over 1,000 trajectories, seen for 5
+# epochs, reaches it (docs/results.md); the same number of steps over 10,000 pairs (20 epochs) falls short, so the
+# number of distinct pairs matters more than the epochs over them.  Trajectories are
 # epsilon-greedy rollouts in a 5x5 MNISTGridworld; pairs compare 8-step snippets.  Train/val images come from
 # MNIST's train split (disjoint), test images from its test split.
 seed_everything: 0
@@ -14,7 +15,7 @@ trainer:
   deterministic: true
   log_every_n_steps: 50
   enable_model_summary: false
-  profiler:                   # Lightning's default costs ~6% of a small step; --trainer.profiler=simple to profile
+  profiler:                   # Lightning's default costs a measurable share of a small step; --trainer.profiler=simple to profile
     class_path: ddt_lightning.profiler.NullProfiler
   logger:
     class_path: ddt_lightning.tracking.MLFlowLogger

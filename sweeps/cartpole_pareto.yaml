@@ -5,8 +5,8 @@
 base_configs: [../configs/cartpole.yaml]   # fit configs, relative to this file; later ones override earlier
 overrides:                                 # fixed dotted-key values for every trial
   trainer.accelerator: cpu                 # tiny trees: trials on the CPU cores, not a GPU
-  trainer.max_epochs: 25                   # the paper config reaches 0.95 by epoch 5; 20 trials take ~3 min on 2 cores
-  # The config's callbacks less WriteDiagnostics, whose figures cost ~30 s a trial at depth 6; the sweep measures
+  trainer.max_epochs: 25                   # well past where the paper config's val/pref_acc levels off
+  # The config's callbacks less WriteDiagnostics, whose figures cost more than a deep trial's fit; the sweep measures
   # the effective size and EPIC itself, and `ddt-lightning explain` draws a chosen trial's figures.
   trainer.callbacks:
     - class_path: lightning.pytorch.callbacks.ModelCheckpoint

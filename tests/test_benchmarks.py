@@ -152,3 +152,14 @@ def test_cartpole_paper_counts_training_pairs_from_config_and_flags(tmp_path) ->
     assert train_pairs_of(config, []) == 2000
     assert train_pairs_of(config, ["--data.init_args.num_train_pairs=64"]) == 64
     assert train_pairs_of(config, ["--data.num_train_pairs", "32"]) == 32
+
+
+def test_a_section_holding_a_stamp_key_is_refused():
+    from benchmarks.results_store import stamp
+
+    with pytest.raises(ValueError, match=r"^section must hold none of the stamp's keys \(command, machine, date\) "
+                                         r"but got \['command'\]\.$"):
+        stamp({"command": "python -m ddt_lightning online", "calls": {}}, "python -m benchmarks.online")
+    stamped = stamp({"calls": {}}, "python -m benchmarks.online")
+    assert (stamped["command"], stamped["status"], stamped["calls"]) == ("python -m benchmarks.online", "measured", {})
+

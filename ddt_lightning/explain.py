@@ -41,16 +41,18 @@ def datamodule_from(checkpoint: dict[str, Any], data: str | None, arg: str = "--
     from lightning.pytorch.cli import instantiate_module
 
     from ddt_lightning.data import PreferenceDataModule
+    from ddt_lightning.reward.loading import build_object, data_config_of
 
-    if data is not None:
-        section = _data_section(data, arg)
-        settings = {"_class_path": section["class_path"], **(section.get("init_args") or {})}
-        source = "a run config whose data class_path" if arg == "--config" else "a data section whose class_path"
-    else:
+    if data is None:
         settings = dict(checkpoint.get("datamodule_hyper_parameters") or {})
         require("_class_path" in settings, "the checkpoint", "saved by `ddt-lightning fit` (datamodule settings "
                 "with _class_path), or pass --config/--data", sorted(settings))
-        arg, source = "the checkpoint", "a checkpoint whose saved data class_path"
+        # A checkpoint's settings import nothing by themselves (as load_reward's): only classes already imported,
+        # by --import or this package, are built. A config file of the user's own imports its modules, as fit's does.
+        return build_object(data_config_of(checkpoint, "the checkpoint"), PreferenceDataModule, "the checkpoint's data")
+    section = _data_section(data, arg)
+    settings = {"_class_path": section["class_path"], **(section.get("init_args") or {})}
+    source = "a run config whose data class_path" if arg == "--config" else "a data section whose class_path"
     settings.pop("_instantiator", None)
     try:
         return instantiate_module(PreferenceDataModule, settings)

@@ -67,6 +67,18 @@ def main(argv: list[str]) -> int:
                       "--host", args.host, "--port", str(args.port)])
 
 
+#: Seconds the server's processes get to exit after SIGTERM before they are killed: a Ctrl-C must never hang.
+STOP_GRACE_SECONDS = 15.0
+
+
+class _StopRequested(Exception):
+    """SIGTERM, turned into an exception so that it stops the server the way Ctrl-C does."""
+
+
+def _raise_stop(signum: int, frame: object) -> None:
+    raise _StopRequested
+
+
 def serve(command: list[str]) -> int:
     """Run the server until it exits, or until this process gets SIGTERM or Ctrl-C, which stop all of it."""
     # `mlflow ui` starts workers of its own (uvicorn, huey consumers). A signal sent to this process alone (kill,
@@ -74,19 +86,25 @@ def serve(command: list[str]) -> int:
     # and each stop signal goes to the whole group.
     server = subprocess.Popen(command, start_new_session=True)
 
-    def stop(signum: int) -> None:
+    def signal_group(signum: int) -> None:
         try:
             os.killpg(server.pid, signum)
         except ProcessLookupError:  # the group has already gone
             pass
 
-    previous = signal.signal(signal.SIGTERM, lambda signum, frame: stop(signum))
+    previous = signal.signal(signal.SIGTERM, _raise_stop)
     try:
         return server.wait()
-    except KeyboardInterrupt:
-        # SIGTERM, not SIGINT: MLflow's job runner and huey consumers print a KeyboardInterrupt traceback each.
-        stop(signal.SIGTERM)
-        server.wait()
+    except (KeyboardInterrupt, _StopRequested):
+        # SIGTERM, not SIGINT: MLflow's job runner and huey consumers print a KeyboardInterrupt traceback each. On a
+        # busy machine a worker still starting up can take long to honour it, so the group is killed after a grace.
+        signal.signal(signal.SIGTERM, signal.SIG_IGN)  # a second SIGTERM must not interrupt the clean-up
+        signal_group(signal.SIGTERM)
+        try:
+            server.wait(timeout=STOP_GRACE_SECONDS)
+        except subprocess.TimeoutExpired:
+            signal_group(signal.SIGKILL)
+            server.wait()
         return 0
     finally:
         signal.signal(signal.SIGTERM, previous)

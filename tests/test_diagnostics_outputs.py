@@ -131,11 +131,12 @@ def test_without_a_true_reward_the_report_keeps_what_needs_none(tmp_path):
     assert "| feature | learned (held-out) |" in (tmp_path / "alignment/report.md").read_text()
 
 
-def fake_fit_checkpoint(path, data_settings, cache_dir):
+def fake_fit_checkpoint(path, data_settings, cache_dir, true_reward=None):
     """A checkpoint laid out as `ddt-lightning fit` saves it (LightningCLI's datamodule settings included)."""
     model = DDTRewardModel(SoftDecisionTree(input_dim=2, depth=2))
-    true_reward = {"class_path": "ddt_lightning.data.CartPoleUprightReward",
-                   "init_args": {"x_limit": 2.4, "angle_limit_deg": 12.0, "position_index": 0, "angle_index": 2}}
+    true_reward = true_reward or {"class_path": "ddt_lightning.data.CartPoleUprightReward",
+                                  "init_args": {"x_limit": 2.4, "angle_limit_deg": 12.0, "position_index": 0,
+                                                "angle_index": 2}}
     torch.save({
         "state_dict": model.state_dict(),
         "hyper_parameters": dict(model.hparams),
@@ -300,6 +301,38 @@ def test_explain_refuses_a_data_class_path_it_cannot_import_in_one_line(tmp_path
                                          r"PreferenceDataModule subclass but got 'ddt_lightning.data.NoSuch' " + reason):
         explain_main([*explain, "--config", str(config)])
     assert not (tmp_path / "out").exists() and not (tmp_path / "cache").exists()
+
+
+USER_TRUTH = """
+from pathlib import Path
+
+from ddt_lightning.data import TrueReward
+
+Path(__file__).with_name("imported.txt").write_text("ran")  # the module's code ran
+
+
+class PoleUpright(TrueReward):
+    def __call__(self, obs, env_reward):
+        return -obs[..., 2].abs()
+
+    def observation_indices(self):
+        return (2,)
+"""
+
+
+def test_a_checkpoints_saved_settings_import_no_module_by_themselves(tmp_path, tiny_cartpole, monkeypatch):
+    (tmp_path / "user_truth_explain.py").write_text(USER_TRUTH)
+    monkeypatch.syspath_prepend(str(tmp_path))
+    fake_fit_checkpoint(tmp_path / "x.ckpt", tiny_cartpole.settings, tmp_path / "cache",
+                        true_reward={"class_path": "user_truth_explain.PoleUpright", "init_args": {}})
+    explain = ["--ckpt", str(tmp_path / "x.ckpt"), "--out", str(tmp_path / "out"), "--no-log"]
+    with pytest.raises(ValueError, match=r"^the checkpoint's data\.init_args\.true_reward\.class_path must be a "
+                                         r"TrueReward subclass whose module is imported \(import it first, or name "
+                                         r"it with --import\) but got 'user_truth_explain\.PoleUpright'\.$"):
+        explain_main(explain)
+    assert not (tmp_path / "imported.txt").exists() and not (tmp_path / "out").exists()
+    assert explain_main([*explain, "--import", "user_truth_explain"]) == 0
+    assert (tmp_path / "imported.txt").read_text() == "ran" and (tmp_path / "out" / "tree.txt").is_file()
 
 
 def test_explain_builds_a_users_own_importable_data_module():

@@ -79,3 +79,28 @@ def test_sigterm_or_ctrl_c_stops_the_whole_mlflow_server_quietly(tmp_path, stop)
                 command.kill()
     # Ctrl-C reaches the server's workers as SIGTERM: a SIGINT made each print a KeyboardInterrupt traceback.
     assert "Traceback" not in (tmp_path / "stderr.txt").read_text()
+
+
+SERVE_STUBBORN = """
+import sys
+from ddt_lightning import ui
+ui.STOP_GRACE_SECONDS = 1.0
+# A server that ignores SIGTERM and says when it is up.
+sys.exit(ui.serve([sys.executable, "-c", "import signal, time; signal.signal(signal.SIGTERM, signal.SIG_IGN); "
+                   "print('up', flush=True); time.sleep(600)"]))
+"""
+
+
+@pytest.mark.parametrize("stop", [signal.SIGTERM, signal.SIGINT], ids=["sigterm", "ctrl-c"])
+def test_a_server_that_ignores_sigterm_is_killed_after_the_grace(stop):
+    command = subprocess.Popen([sys.executable, "-c", SERVE_STUBBORN], stdout=subprocess.PIPE, text=True)
+    try:
+        assert command.stdout.readline() == "up\n"
+        started = time.monotonic()
+        command.send_signal(stop)
+        assert command.wait(timeout=30) == 0
+        # SIGTERM first, then SIGKILL after the 1 s grace; the stubborn server's sleep of 600 s did not hold it up.
+        assert 1.0 <= time.monotonic() - started < 20
+    finally:
+        if command.poll() is None:
+            command.kill()

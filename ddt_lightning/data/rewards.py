@@ -41,7 +41,11 @@ class TrueReward(ABC):
 
     @abstractmethod
     def __call__(self, obs: torch.Tensor, env_reward: torch.Tensor) -> torch.Tensor:
-        """Reward ``[N, T]`` from raw observations ``[N, T, F_raw]`` and the env's own rewards ``[N, T]``."""
+        """Reward ``[...]`` from raw observations ``[..., F_raw]`` and the env's own rewards ``[...]``.
+
+        Any leading shape: the rollouts pass ``[N, T, F_raw]``, the diagnostics a flat ``[G, F_raw]`` of states and
+        the policy env one ``[F_raw]`` step, so index the last dimension (``obs[..., i]``).
+        """
 
     def observation_indices(self) -> tuple[int, ...] | None:
         """Raw observation indices the reward reads, or ``None`` when unknown or it needs the env's reward."""

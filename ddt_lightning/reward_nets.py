@@ -128,17 +128,20 @@ def _module(name: str) -> object:
     return sys.modules.get(name)
 
 
-def _imported_class(class_path: str) -> object:
-    """The object ``class_path`` names, looked up among imported modules (and this package's own)."""
+def _imported_class(class_path: str) -> tuple[object, str | None]:
+    """The object ``class_path`` names, looked up among imported modules (and this package's own), and, when the
+    longest imported module on its path lacks the rest of it, a note saying so (``None`` when none is imported)."""
     parts = class_path.split(".")
     for split in range(len(parts) - 1, 0, -1):
-        found = _module(".".join(parts[:split]))
+        module_name = ".".join(parts[:split])
+        found = _module(module_name)
         if found is None:
             continue
         for name in parts[split:]:
             found = getattr(found, name, None)
-        return found
-    return None
+        missing = f"module {module_name} has no {'.'.join(parts[split:])}" if found is None else None
+        return found, missing
+    return None, None
 
 
 def imported_subclass(class_path: Any, base: type, arg: str) -> type:
@@ -150,7 +153,10 @@ def imported_subclass(class_path: Any, base: type, arg: str) -> type:
     Raises:
         ConfigError: for a class path that names no imported subclass of ``base``.
     """
-    cls = _imported_class(class_path) if isinstance(class_path, str) else None
+    cls, missing = _imported_class(class_path) if isinstance(class_path, str) else (None, None)
+    if missing is not None:  # the module is there, the name is not: a typo, not a missing import
+        raise ConfigError(f"{arg} must be a {base.__name__} subclass in an imported module but got {class_path!r} "
+                          f"({missing}).")
     require(isinstance(cls, type) and issubclass(cls, base), arg,
             f"a {base.__name__} subclass whose module is imported (import it first, or name it with --import)",
             class_path)

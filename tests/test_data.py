@@ -137,7 +137,7 @@ def test_npz_round_trip(tmp_path, tiny_cartpole):
     assert loaded.feature_names == ("cart_position", "pole_angle")
 
 
-def test_npz_with_plain_obs_and_no_split(tmp_path):
+def test_npz_with_plain_obs_and_no_split(tmp_path, caplog):
     rng = np.random.default_rng(0)
     obs = rng.normal(size=(10, 8, 3)).astype(np.float32)
     pairs = np.array([[i, j] for i in range(10) for j in range(i + 1, 10)])
@@ -148,6 +148,10 @@ def test_npz_with_plain_obs_and_no_split(tmp_path):
     sides = data.trajectory_split[data.pairs.trajectory]
     # Pairs across splits were dropped; the ones kept are whole trajectories.
     assert bool((sides[:, 0] == sides[:, 1]).all()) and bool((data.pairs.length == 8).all())
+    # 10 trajectories split 6/2/2 keep the pairs within a split: 15 + 1 + 1 of the 45, and say so.
+    assert caplog.messages == [f"{tmp_path / 'p.npz'}: 17 of 45 pairs kept (train 15, val 1, test 1); the other 28 "
+                               "have their sides in different splits of the random trajectory split (a `split` array "
+                               "in the file chooses the splits instead)."]
 
 
 def write_npz(path, **overrides):

@@ -179,11 +179,12 @@ def test_the_console_script_fits_and_explains_the_docs_reward_net_from_the_worki
     from conftest import CARTPOLE, tiny_cli_args
 
     model_md = (REPO / "docs" / "model.md").read_text()
-    snippet = next(block for block in model_md.split("```python\n")[1:] if "class MLPReward" in block)
+    snippet = next(block for block in model_md.split("```python\n")[1:] if "class OneHiddenLayerReward" in block)
     (tmp_path / "my_rewards.py").write_text(snippet.split("```")[0])
     script = str(Path(sys.executable).with_name("ddt-lightning"))
     fit = subprocess.run([script, "fit", "--config", CARTPOLE, *tiny_cli_args(max_epochs=1),
-                          "--model.reward_net", "my_rewards.MLPReward", "--model.reward_net.init_args.hidden", "8"],
+                          "--model.reward_net", "my_rewards.OneHiddenLayerReward",
+                          "--model.reward_net.init_args.hidden", "8"],
                          capture_output=True, text=True, timeout=300, cwd=tmp_path)
     assert fit.returncode == 0, fit.stderr[-2000:]
     (checkpoint,) = tmp_path.glob("mlruns/cartpole/*/checkpoints/best-*.ckpt")
@@ -191,7 +192,7 @@ def test_the_console_script_fits_and_explains_the_docs_reward_net_from_the_worki
     refused = subprocess.run(explain, capture_output=True, text=True, timeout=300, cwd=tmp_path)
     # A checkpoint's settings import nothing by themselves; --import names the module to trust.
     assert refused.returncode == 2
-    assert "name it with --import) but got 'my_rewards.MLPReward'." in refused.stderr
+    assert "name it with --import) but got 'my_rewards.OneHiddenLayerReward'." in refused.stderr
     explained = subprocess.run([*explain, "--import", "my_rewards"], capture_output=True, text=True, timeout=300,
                                cwd=tmp_path)
     assert explained.returncode == 0, explained.stderr[-2000:]

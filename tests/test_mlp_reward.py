@@ -79,7 +79,7 @@ def test_the_activation_estimate_covers_the_tensors_of_a_pass():
 
 
 @pytest.mark.slow
-def test_a_tiny_fit_through_the_cli_logs_soft_metrics_and_loads_by_run_id(in_tmp_path):
+def test_a_tiny_fit_through_the_cli_logs_soft_metrics_and_loads_by_run_id(in_tmp_path, caplog):
     from ddt_lightning.cli import cli_main
     from ddt_lightning.reward import load_reward
 
@@ -87,6 +87,9 @@ def test_a_tiny_fit_through_the_cli_logs_soft_metrics_and_loads_by_run_id(in_tmp
     cli = cli_main(["fit", "--config", CARTPOLE_MLP, *tiny_cli_args(cache_dir=in_tmp_path / "cache"),
                     "--trainer.logger.init_args.tracking_uri", uri, "--trainer.log_every_n_steps", "1"])
     run_id = cli.trainer.logger.run_id
+    # The tree-only diagnostics say on the console that they are skipped, as explain says it.
+    assert ("Tree figures, rules and tree.json need a SoftDecisionTree; MLPReward is not one, so they are skipped."
+            in caplog.messages)
     run = MlflowClient(uri).get_run(run_id)
     assert run.info.status == "FINISHED"
     assert MlflowClient(uri).get_experiment(run.info.experiment_id).name == "cartpole_mlp"

@@ -96,6 +96,13 @@ def test_only_imported_reward_net_classes_are_built(class_path, shown):
     assert "not_imported_anywhere" not in sys.modules
 
 
+def test_a_class_missing_from_an_imported_module_is_named_as_a_typo():
+    with pytest.raises(ConfigError, match=r"^reward_net\.class_path must be a RewardNet subclass in an imported module "
+                                          r"but got 'ddt_lightning\.tree\.SoftDecisionTre' \(module ddt_lightning\.tree "
+                                          r"has no SoftDecisionTre\)\.$"):
+        build_reward_net({"class_path": "ddt_lightning.tree.SoftDecisionTre", "init_args": {"input_dim": 2}})
+
+
 def test_hparams_are_the_networks_config_and_plain_values():
     model = DDTRewardModel(SoftDecisionTree(2, depth=2), lr=0.01)
     assert dict(model.hparams) == {

@@ -39,6 +39,19 @@ def test_uncertainty_picks_the_pairs_nearest_a_tie():
     assert chosen.tolist() == [1, 3, 2]
 
 
+def test_the_docs_selector_of_ones_own_asks_the_widest_gaps_first():
+    import re
+
+    page = (REPO / "docs" / "online.md").read_text(encoding="utf-8")
+    code = next(block for block in re.findall(r"```python\n(.*?)```", page, flags=re.S) if "QuerySelector" in block)
+    namespace: dict = {}
+    exec(compile(code, "docs/online.md", "exec"), namespace)
+    # Gaps 3, 0.1, 2, 0.5, 4: the widest first.
+    tree = torch.tensor([[3.0, 0.0], [1.0, 1.1], [2.0, 0.0], [0.5, 0.0], [0.0, 4.0]])
+    chosen = namespace["LargestGap"]().select(Predictions(tree, tree.round()), 3, torch.Generator().manual_seed(0))
+    assert chosen.tolist() == [4, 0, 2]
+
+
 def test_uncertainty_that_discounts_ties_asks_a_predicted_tie_last():
     # Pair 1 is nearest 0.5 but its hard returns tie (2 = 2); the discounted rule asks pairs 3 and 2 first.
     soft = torch.tensor([[3.0, 0.0], [1.0, 1.1], [2.0, 0.0], [0.5, 0.0]])

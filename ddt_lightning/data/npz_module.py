@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+from lightning.pytorch.utilities import rank_zero_info
+
 from ddt_lightning.checks import require_fraction
 from ddt_lightning.data.base import PreferenceDataModule
 from ddt_lightning.data.npz import load_preferences_npz
-from ddt_lightning.data.splits import PreferenceData, split_trajectories
+from ddt_lightning.data.splits import SPLIT_CODES, PreferenceData, split_trajectories
 
 
 class NpzPreferenceDataModule(PreferenceDataModule):
@@ -40,5 +42,11 @@ class NpzPreferenceDataModule(PreferenceDataModule):
         if split is None:
             split = split_trajectories(trajectories.num_trajectories, self.val_fraction, self.test_fraction, self.seed)
             sides = split[pairs.trajectory]
-            pairs = pairs.select(sides[:, 0] == sides[:, 1])
+            within = sides[:, 0] == sides[:, 1]
+            # Said once, since a random split can drop most of a small file's pairs and leave a tiny test split.
+            counts = ", ".join(f"{name} {int((sides[within, 0] == code).sum())}" for name, code in SPLIT_CODES.items())
+            rank_zero_info(f"{self.path}: {int(within.sum())} of {len(pairs)} pairs kept ({counts}); the other "
+                           f"{int((~within).sum())} have their sides in different splits of the random trajectory "
+                           "split (a `split` array in the file chooses the splits instead).")
+            pairs = pairs.select(within)
         return PreferenceData(trajectories, pairs, split)

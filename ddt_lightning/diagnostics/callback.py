@@ -9,6 +9,7 @@ from pathlib import Path
 
 import lightning.pytorch as pl
 from lightning.pytorch.loggers import MLFlowLogger
+from lightning.pytorch.utilities import rank_zero_info
 from mlflow.tracking import MlflowClient
 
 from ddt_lightning.checkpoints import load_checkpoint, reward_net_from_checkpoint
@@ -71,6 +72,8 @@ class WriteDiagnostics(pl.Callback):
         with tempfile.TemporaryDirectory() as scratch:
             folder = Path(self.out_dir) if self.out_dir else Path(scratch)
             self.diagnostics = write_diagnostics(reward_net, datamodule, folder, self.map_features)
+            for note in self.diagnostics.notes:  # a skipped diagnostic is said on the console, as explain says it
+                rank_zero_info(note)
             logger = trainer.logger
             if isinstance(logger, MLFlowLogger):
                 log_diagnostics(logger.experiment, logger.run_id, folder, self.diagnostics, trainer.global_step)

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import copy
 import json
+import signal
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -26,6 +27,16 @@ TINY_DATA = dict(env_id="CartPole-v1", features=[0, 2], num_trajectories=12, hor
                  num_train_pairs=60, num_val_pairs=20, num_test_pairs=20, val_fraction=0.25, test_fraction=0.25,
                  batch_size=32)
 TINY_EPOCHS = 2
+
+
+def default_sigint() -> None:
+    """``preexec_fn`` for a child that a test sends Ctrl-C: SIGINT back to its default, as a terminal's child has it.
+
+    A child inherits an ignored SIGINT, and Python then never raises KeyboardInterrupt: a job started in the
+    background by a non-interactive shell (as CI may run us) has it ignored, and so does a test worker once an
+    in-process Trainer has handled a KeyboardInterrupt (Lightning then ignores SIGINT for the rest of the process).
+    """
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
 
 
 def tiny_data_settings(**overrides: object) -> dict:

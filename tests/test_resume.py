@@ -12,7 +12,7 @@ import pytest
 import torch
 from mlflow import MlflowClient
 
-from conftest import CARTPOLE, tiny_cli_args
+from conftest import CARTPOLE, default_sigint, tiny_cli_args
 from ddt_lightning.checkpoints import load_checkpoint
 from ddt_lightning.checks import ConfigError
 from ddt_lightning.cli import cli_main
@@ -28,17 +28,11 @@ def fit_args(folder: Path, *extra: str) -> list[str]:
             "--trainer.logger.init_args.tracking_uri", f"sqlite:///{folder}/mlruns/mlflow.db", *extra]
 
 
-def _default_sigint() -> None:
-    # A job started in the background by a non-interactive shell (as CI may run us) inherits SIGINT
-    # ignored, and Python then never raises KeyboardInterrupt; a user's terminal delivers it.
-    signal.signal(signal.SIGINT, signal.SIG_DFL)
-
-
 def start_fit_and_wait_for_checkpoint(folder: Path) -> tuple[subprocess.Popen, Path]:
     """Start a fit in a subprocess and return once its first last.ckpt exists."""
     process = subprocess.Popen([sys.executable, "-m", "ddt_lightning", *fit_args(folder)], cwd=folder,
                                stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
-                               preexec_fn=_default_sigint)
+                               preexec_fn=default_sigint)
     deadline = time.monotonic() + 240
     while time.monotonic() < deadline:
         found = list((folder / "mlruns").glob("cartpole/*/checkpoints/last.ckpt"))

@@ -9,6 +9,7 @@ import time
 import pytest
 from mlflow import MlflowClient
 
+from conftest import default_sigint
 from ddt_lightning.ui import main as ui_main
 
 
@@ -61,7 +62,7 @@ def test_sigterm_or_ctrl_c_stops_the_whole_mlflow_server_quietly(tmp_path, stop)
     with open(tmp_path / "stderr.txt", "w") as stderr:
         command = subprocess.Popen([sys.executable, "-m", "ddt_lightning", "ui", "--port", str(port),
                                     "--tracking-uri", f"sqlite:///{tmp_path}/mlflow.db"],
-                                   stdout=subprocess.DEVNULL, stderr=stderr)
+                                   stdout=subprocess.DEVNULL, stderr=stderr, preexec_fn=default_sigint)
         try:
             deadline = time.monotonic() + 90
             while not answers(port):
@@ -93,7 +94,8 @@ sys.exit(ui.serve([sys.executable, "-c", "import signal, time; signal.signal(sig
 
 @pytest.mark.parametrize("stop", [signal.SIGTERM, signal.SIGINT], ids=["sigterm", "ctrl-c"])
 def test_a_server_that_ignores_sigterm_is_killed_after_the_grace(stop):
-    command = subprocess.Popen([sys.executable, "-c", SERVE_STUBBORN], stdout=subprocess.PIPE, text=True)
+    command = subprocess.Popen([sys.executable, "-c", SERVE_STUBBORN], stdout=subprocess.PIPE, text=True,
+                               preexec_fn=default_sigint)
     try:
         assert command.stdout.readline() == "up\n"
         started = time.monotonic()

@@ -962,8 +962,9 @@ def render_headlines(results: dict[str, Any], page_link: str = "docs/results.md"
         section = results.get(name) if isinstance(results.get(name), dict) else {}
         value = row_value(row, section)
         text = _missing_text(row, section) if value is None else row.fmt.format(value)
-        rows.append([f"[{label}]({page_link}#{anchor(view.title)})", text, str(row.target or "–")])
-    return "\n".join(table(["result", "value", "target"], rows, "lrr")) + "\n"
+        rows.append([f"[{label}]({page_link}#{anchor(view.title)})", text, str(row.target or "–"),
+                     _status(value, row.target)])
+    return "\n".join(table(["result", "value", "target", ""], rows, "lrrl")) + "\n"
 
 
 def replace_between_markers(text: str, block: str) -> str:

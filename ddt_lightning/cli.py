@@ -126,17 +126,21 @@ class DDTLightningCLI(LightningCLI):
         if kwargs.get("weights_only") is None:
             kwargs["weights_only"] = True
 
+    def _before_evaluation(self) -> None:
+        self._before_run()
+        quiet.ignore_warnings(quiet.EVAL_WARNINGS)
+
     def before_validate(self) -> None:
         """Build the data; load checkpoints with ``weights_only=True``."""
-        self._before_run()
+        self._before_evaluation()
 
     def before_test(self) -> None:
         """Build the data; load checkpoints with ``weights_only=True``."""
-        self._before_run()
+        self._before_evaluation()
 
     def before_predict(self) -> None:
         """Build the data; load checkpoints with ``weights_only=True``."""
-        self._before_run()
+        self._before_evaluation()
 
     def before_fit(self) -> None:
         """Build the data; load checkpoints ``weights_only``; resolve ``--ckpt_path last`` to the newest unfinished

@@ -20,6 +20,8 @@ BANNERS: dict[str, tuple[str, ...]] = {
     "lightning.pytorch.utilities.rank_zero": ("GPU available:", "TPU available:", "💡 Tip:"),
     "lightning.fabric.utilities.rank_zero": ("GPU available:", "TPU available:", "💡 Tip:"),
     "lightning.pytorch.accelerators.cuda": ("LOCAL_RANK:",),
+    # The config's seed_everything, said before anything else: a bad setting's one error line would be two.
+    "lightning.fabric.utilities.seed": ("Seed set to",),
 }
 # Dropped from a sweep's, policy's or online call's console only (a fit shows them): these commands make their
 # experiments on purpose, and the line would stand alone among the run lines.
@@ -69,6 +71,12 @@ LIGHTNING_WARNINGS = (
                  "Lightning's advice for loaders that read files; ours hand over whole batches already in memory, "
                  "where worker processes only add overhead."),
 )
+# Warnings of validate, test and predict from a checkpoint: each such call logs to a run (and a checkpoint folder) of
+# its own, and the ModelCheckpoint state the warning says is not reloaded matters only to a resumed fit.
+EVAL_WARNINGS = (
+    KnownWarning(r"The dirpath has changed from", "UserWarning", r"lightning\.pytorch\.callbacks\.model_checkpoint",
+                 "ModelCheckpoint restoring a checkpoint's state into another folder (validate, test, predict)."),
+)
 # Warnings that only a sweep meets: Optuna marks the APIs it uses as experimental (attributed to our call sites),
 # and its trials run the CLI.
 EXPERIMENTAL = "optuna.exceptions.ExperimentalWarning"
@@ -113,7 +121,7 @@ class _DropBanners(logging.Filter):
 
 
 def banners_off() -> None:
-    """Drop Lightning's start-up banners (devices, tips); its other messages still show."""
+    """Drop Lightning's start-up banners (devices, tips, the seed); its other messages still show."""
     for name, prefixes in BANNERS.items():
         logger = logging.getLogger(name)
         if not any(isinstance(existing, _DropBanners) for existing in logger.filters):

@@ -23,6 +23,10 @@ EXAMPLES = {
     quiet.LIGHTNING_WARNINGS[2]: "\n    By default only one JsonargparseDeprecationWarning per type is shown.\n",
     quiet.LIGHTNING_WARNINGS[3]: "The ``noload`` loader strategy is deprecated and will be removed in a future release.",
     quiet.LIGHTNING_WARNINGS[4]: "The 'train_dataloader' does not have many workers which may be a bottleneck.",
+    quiet.EVAL_WARNINGS[0]: "The dirpath has changed from 'mlruns/cartpole/a/checkpoints' to "
+                            "'mlruns/cartpole/b/checkpoints', therefore `best_model_score`, `kth_best_model_path`, "
+                            "`kth_value`, `last_model_path` and `best_k_models` won't be reloaded. Only "
+                            "`best_model_path` will be reloaded.",
     quiet.SWEEP_WARNINGS[0]: "LightningCLI's args parameter is intended to run from within Python like if it were "
                              "from the command line.",
     quiet.SWEEP_WARNINGS[1]: "RetryHeartbeatStaleTrialCallback is experimental (supported from v2.8.0).",
@@ -32,7 +36,7 @@ EXAMPLES = {
     quiet.SWEEP_WARNINGS[5]: "optuna.visualization.matplotlib._slice.plot_slice is experimental (supported from "
                              "v2.2.0).",
 }
-KNOWN = quiet.LIGHTNING_WARNINGS + quiet.SWEEP_WARNINGS
+KNOWN = quiet.LIGHTNING_WARNINGS + quiet.EVAL_WARNINGS + quiet.SWEEP_WARNINGS
 
 
 def _module_of(known: quiet.KnownWarning) -> str:
@@ -108,6 +112,29 @@ def test_fit_drops_lightnings_banners_and_keeps_its_other_messages(lightning_mes
     assert lightning_messages == ["Restoring states from the checkpoint path at best.ckpt"]
 
 
+def test_fit_drops_the_seed_line_so_a_bad_setting_is_one_line():
+    from lightning.fabric.utilities.seed import seed_everything
+
+    records: list[str] = []
+
+    class Keep(logging.Handler):
+        def emit(self, record: logging.LogRecord) -> None:
+            records.append(record.getMessage())
+
+    logger = logging.getLogger("lightning.fabric")  # where the seed logger's records go
+    handler, level = Keep(), logger.level
+    logger.addHandler(handler)
+    logger.setLevel(logging.INFO)
+    try:
+        quiet.fit_console()
+        seed_everything(4)
+        logging.getLogger("lightning.fabric.utilities.seed").info("another message of the seed module")
+        assert records == ["another message of the seed module"]
+    finally:
+        logger.removeHandler(handler)
+        logger.setLevel(level)
+
+
 def test_a_sweep_silences_lightning_unless_verbose_and_restores_it_after(lightning_messages):
     quiet.fit_console()
     with quiet.sweep_console(verbose=False):
@@ -141,9 +168,9 @@ def test_a_sweep_restores_the_warning_filters_it_set():
     with warnings.catch_warnings():
         warnings.resetwarnings()  # none, not even the ones pytest sets
         with quiet.sweep_console(verbose=False):
-            assert len(warnings.filters) == len(KNOWN)
+            # A sweep's trials fit: validate's, test's and predict's own warnings are not among those it ignores.
+            assert len(warnings.filters) == len(quiet.LIGHTNING_WARNINGS + quiet.SWEEP_WARNINGS)
         assert warnings.filters == []
-
 
 
 def test_each_run_line_reaches_a_pipe_as_its_run_ends(monkeypatch):

@@ -26,12 +26,14 @@ import yaml
 
 from benchmarks.policy_cartpole import ROOT, fit_reward, run_command
 from benchmarks.results_store import RESULTS_PATH, command_line, merge_section, stamp
+from benchmarks.timing import machine_info
 
 PARTS = {"cartpole": "configs/cartpole.yaml", "mnist": "configs/mnist_digits.yaml",
          "mnist_balanced": "configs/mnist_digits.yaml", "mnist_balanced_learned_beta": "configs/mnist_digits.yaml"}
 # Flags beyond depth 4. Frosst & Hinton's balance penalty keeps every node splitting its states, where the plain
-# fit leaves a node sending all of them one way (a node with no pixel a toggle can flip). A learned beta (as the
-# CartPole config has) lets the tree sharpen its own routing, so that its hard reading can follow its soft one.
+# fit leaves a node sending all of them one way (a node with no pixel a toggle can flip). The learned-beta part
+# (as the CartPole config has) tests whether a tree free to set its own routing sharpness would sharpen it, so that
+# its hard reading follows its soft one; the results page has what it did.
 BALANCED = ["--model.balance_penalty", "0.01"]
 PART_FLAGS = {"mnist_balanced": BALANCED,
               "mnist_balanced_learned_beta": [*BALANCED, "--model.reward_net.init_args.learn_beta", "true"]}
@@ -114,7 +116,8 @@ def main(argv: list[str] | None = None) -> int:
         with tempfile.TemporaryDirectory(prefix=f"readable-{part}-") as folder:
             section[part] = measure(part, Path(folder))
         # A part rerun with --only keeps the others' numbers, so each part says which call measured it, and when.
-        section[part]["measured_by"] = {"command": command, "date": datetime.date.today().isoformat()}
+        section[part]["measured_by"] = {"command": command, "date": datetime.date.today().isoformat(),
+                                        "machine": machine_info()}
         print(f"{part}: {section[part]['effective']['sentence']}; pref_acc {section[part]['test_pref_acc']:.3f} "
               f"full, {section[part]['effective']['pref_acc_effective']:.3f} effective", flush=True)
     cartpole = section.get("cartpole", {})

@@ -99,16 +99,24 @@ def _readable_trees_tables(section: dict[str, Any]) -> list[str]:
             "(mnist-balanced-routing-table.png)"]
 
 
+def against(section: dict[str, Any], first: KeyPath, second: KeyPath) -> str | None:
+    """``"<first> against <second>"`` (3 decimals) when ``section`` holds both numbers, else ``None``."""
+    values = lookup(section, first), lookup(section, second)
+    return f"{values[0]:.3f} against {values[1]:.3f}" if all(is_number(value) for value in values) else None
+
+
 def part_provenance(section: dict[str, Any]) -> list[str]:
     """One line per call that measured some of a section's parts (their ``measured_by``), when there were several;
     the page then gives these in place of the section's one command and date."""
-    calls: dict[tuple[str, str], list[str]] = {}
+    calls: dict[tuple[str, str], tuple[list[str], Any]] = {}
     for part, value in section.items():
         if isinstance(value, dict) and isinstance(value.get("measured_by"), dict):
-            calls.setdefault((value["measured_by"]["command"], value["measured_by"]["date"]), []).append(part)
+            by = value["measured_by"]
+            calls.setdefault((by["command"], by["date"]), ([], by.get("machine")))[0].append(part)
     if len(calls) < 2:
         return []
-    return [f"- `{', '.join(parts)}`: measured on {date} by `{command}`" for (command, date), parts in calls.items()]
+    return [f"- `{', '.join(parts)}`: measured on {date} by `{command}` ({machine_text(machine)})"
+            for (command, date), (parts, machine) in calls.items()]
 
 
 def learned_beta(section: dict[str, Any]) -> str | None:
@@ -718,18 +726,15 @@ VIEWS = (*VIEWS,
                 ("mnist", "effective", "effective_internal_nodes"), "{:.0f}"),
             Row("mnist_gap_hard", "MNIST depth 4: pref_acc of the effective tree against the full tree's hard reward",
                 ("mnist", "pref_acc_gap_to_full_hard"), "{:.3f}", Target("<=", 0.005),
-                lambda s: f"{lookup(s, ('mnist', 'effective', 'pref_acc_effective')):.3f} against "
-                          f"{lookup(s, ('mnist', 'effective', 'pref_acc_full_hard')):.3f}"
-                if is_number(lookup(s, ("mnist", "effective", "pref_acc_effective"))) else None),
+                lambda s: against(s, ("mnist", "effective", "pref_acc_effective"),
+                                  ("mnist", "effective", "pref_acc_full_hard"))),
             Row("mnist_gap_soft", "MNIST depth 4: the same against the full tree's soft `test/pref_acc`",
                 ("mnist", "pref_acc_gap_to_full_soft"), "{:.3f}", Target("<=", 0.005),
                 lambda s: f"against {lookup(s, ('mnist', 'test_pref_acc')):.3f}"
                 if is_number(lookup(s, ("mnist", "test_pref_acc"))) else None),
             Row("mnist_soft_gap_soft", "MNIST depth 4: the effective tree's soft reading against the full tree's",
                 ("mnist", "pref_acc_soft_gap_to_full_soft"), "{:.3f}", None,
-                lambda s: f"{lookup(s, ('mnist', 'effective', 'pref_acc_effective_soft')):.3f} against "
-                          f"{lookup(s, ('mnist', 'test_pref_acc')):.3f}"
-                if is_number(lookup(s, ("mnist", "effective", "pref_acc_effective_soft"))) else None),
+                lambda s: against(s, ("mnist", "effective", "pref_acc_effective_soft"), ("mnist", "test_pref_acc"))),
             Row("mnist_blank", "MNIST depth 4: blank pixel-toggle maps (of 15 nodes)", ("mnist", "blank_toggle_maps"),
                 "{:.0f}", Target("<=", 0.0)),
             Row("mnist_blank_kept", "MNIST depth 4: blank maps among the effective tree's kept nodes",
@@ -758,9 +763,8 @@ VIEWS = (*VIEWS,
             Row("learned_beta_gap_soft", "MNIST depth 4, balance penalty 0.01 and a learned beta: the same against the "
                 "full tree's soft `test/pref_acc`", ("mnist_balanced_learned_beta", "pref_acc_gap_to_full_soft"),
                 "{:.3f}", Target("<=", 0.005),
-                lambda s: f"{lookup(s, ('mnist_balanced_learned_beta', 'effective', 'pref_acc_effective')):.3f} "
-                          f"against {lookup(s, ('mnist_balanced_learned_beta', 'test_pref_acc')):.3f}"
-                if is_number(lookup(s, ("mnist_balanced_learned_beta", "test_pref_acc"))) else None),
+                lambda s: against(s, ("mnist_balanced_learned_beta", "effective", "pref_acc_effective"),
+                                  ("mnist_balanced_learned_beta", "test_pref_acc"))),
             Row("learned_beta_blank", "MNIST depth 4, balance penalty 0.01 and a learned beta: blank pixel-toggle maps "
                 "(of 15 nodes)", ("mnist_balanced_learned_beta", "blank_toggle_maps"), "{:.0f}", Target("<=", 0.0)),
         ),
@@ -879,9 +883,8 @@ def machine_text(machine: Any) -> str:
 def provenance(view: View | None, section: dict[str, Any]) -> list[str]:
     """How a section's numbers were made: command, machine, date, and whether they were re-measured."""
     parts = part_provenance(section)
-    if parts:  # parts measured by separate calls: each call's command and date, the machine of the latest
-        lines = ["- Commands, by part:", *(f"  {line}" for line in parts),
-                 f"- Machine (of the latest call): {machine_text(section.get('machine'))}"]
+    if parts:  # parts measured by separate calls: each call's command, date and machine
+        lines = ["- Commands, by part:", *(f"  {line}" for line in parts)]
     else:
         lines = [f"- Command: `{section.get('command', 'unknown')}`",
                  f"- Machine: {machine_text(section.get('machine'))}",

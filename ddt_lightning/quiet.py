@@ -10,6 +10,7 @@ from __future__ import annotations
 import contextlib
 import importlib
 import logging
+import re
 import warnings
 from collections.abc import Iterator
 from dataclasses import dataclass
@@ -106,6 +107,9 @@ def ignore_warnings(known: tuple[KnownWarning, ...]) -> None:
                                 module=warning.module + r"\Z")
 
 
+_RANK_PREFIX = re.compile(r"^\[rank: \d+\] ")
+
+
 class _DropBanners(logging.Filter):
     """Drop the log records whose message starts with one of ``prefixes``, unless a verbose sweep runs."""
 
@@ -117,7 +121,8 @@ class _DropBanners(logging.Filter):
         self.prefixes = prefixes
 
     def filter(self, record: logging.LogRecord) -> bool:
-        return _DropBanners.shown or not record.getMessage().startswith(self.prefixes)
+        # Lightning prefixes "[rank: N] " where a launcher sets RANK, LOCAL_RANK or SLURM_PROCID.
+        return _DropBanners.shown or not _RANK_PREFIX.sub("", record.getMessage()).startswith(self.prefixes)
 
 
 def banners_off() -> None:

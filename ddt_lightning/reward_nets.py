@@ -129,8 +129,8 @@ def _module(name: str) -> object:
 
 
 def _imported_class(class_path: str) -> tuple[object, str | None]:
-    """The object ``class_path`` names, looked up among imported modules (and this package's own), and, when the
-    longest imported module on its path lacks the rest of it, a note saying so (``None`` when none is imported)."""
+    """The object ``class_path`` names, looked up among imported modules (and this package's own), and, when its
+    own module (the path less its last name) is imported but lacks that name, a note saying so (else ``None``)."""
     parts = class_path.split(".")
     for split in range(len(parts) - 1, 0, -1):
         module_name = ".".join(parts[:split])
@@ -139,7 +139,9 @@ def _imported_class(class_path: str) -> tuple[object, str | None]:
             continue
         for name in parts[split:]:
             found = getattr(found, name, None)
-        missing = f"module {module_name} has no {'.'.join(parts[split:])}" if found is None else None
+        # Only the class's own module lacking its last name is a typo; a package imported without the submodule
+        # that holds the class is a missing import (the rule's advice).
+        missing = f"module {module_name} has no {parts[-1]}" if found is None and split == len(parts) - 1 else None
         return found, missing
     return None, None
 

@@ -9,10 +9,12 @@ prints, for every experiment, the link that opens its runs table in model-traini
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
 import signal
 import subprocess
 import sys
+import time
 
 from ddt_lightning.entry import CommandParser, help_description
 
@@ -79,32 +81,47 @@ def _raise_stop(signum: int, frame: object) -> None:
     raise _StopRequested
 
 
+def _group_alive(group: int) -> bool:
+    try:
+        os.killpg(group, 0)
+    except ProcessLookupError:
+        return False
+    return True
+
+
+def _stop_group(server: subprocess.Popen) -> None:
+    """SIGTERM to the server's whole process group; SIGKILL to what is left of it after the grace."""
+    group = server.pid  # start_new_session: the server leads a group of its own
+    with contextlib.suppress(ProcessLookupError):
+        os.killpg(group, signal.SIGTERM)
+    deadline = time.monotonic() + STOP_GRACE_SECONDS
+    # The leader can exit while a worker it started still runs (one still starting up on a busy machine, say),
+    # so the whole group is watched, not the leader alone; polling the leader reaps it.
+    while (server.poll() is None or _group_alive(group)) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    with contextlib.suppress(ProcessLookupError):
+        os.killpg(group, signal.SIGKILL)
+    server.wait()
+
+
 def serve(command: list[str]) -> int:
     """Run the server until it exits, or until this process gets SIGTERM or Ctrl-C, which stop all of it."""
     # `mlflow ui` starts workers of its own (uvicorn, huey consumers). A signal sent to this process alone (kill,
     # timeout, docker stop) would leave them holding the port, so the server runs in a process group of its own
     # and each stop signal goes to the whole group.
     server = subprocess.Popen(command, start_new_session=True)
-
-    def signal_group(signum: int) -> None:
-        try:
-            os.killpg(server.pid, signum)
-        except ProcessLookupError:  # the group has already gone
-            pass
-
-    previous = signal.signal(signal.SIGTERM, _raise_stop)
+    previous_term = signal.signal(signal.SIGTERM, _raise_stop)
+    previous_int = signal.getsignal(signal.SIGINT)
     try:
         return server.wait()
     except (KeyboardInterrupt, _StopRequested):
-        # SIGTERM, not SIGINT: MLflow's job runner and huey consumers print a KeyboardInterrupt traceback each. On a
-        # busy machine a worker still starting up can take long to honour it, so the group is killed after a grace.
-        signal.signal(signal.SIGTERM, signal.SIG_IGN)  # a second SIGTERM must not interrupt the clean-up
-        signal_group(signal.SIGTERM)
-        try:
-            server.wait(timeout=STOP_GRACE_SECONDS)
-        except subprocess.TimeoutExpired:
-            signal_group(signal.SIGKILL)
-            server.wait()
+        # SIGTERM, not SIGINT, to the group: MLflow's job runner and huey consumers print a KeyboardInterrupt
+        # traceback each on SIGINT. Another Ctrl-C or SIGTERM must not cut the clean-up short: the server's group
+        # has a session of its own, so the terminal could not reach what was left of it.
+        signal.signal(signal.SIGTERM, signal.SIG_IGN)
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+        _stop_group(server)
         return 0
     finally:
-        signal.signal(signal.SIGTERM, previous)
+        signal.signal(signal.SIGTERM, previous_term)
+        signal.signal(signal.SIGINT, previous_int)

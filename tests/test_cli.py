@@ -2,6 +2,7 @@
 
 import subprocess
 import sys
+import warnings
 from pathlib import Path
 
 import pytest
@@ -92,7 +93,12 @@ def test_validate_test_and_predict_from_a_checkpoint(in_tmp_path, tiny_cartpole)
     checkpoint = next((in_tmp_path / "mlruns").glob(f"*/{run_id}/checkpoints/last.ckpt"))
     common = ["--config", CARTPOLE, *tiny_cartpole.cli_args(cache_dir=in_tmp_path / "cache"),
               "--trainer.logger", "false", "--ckpt_path", str(checkpoint)]
-    validated = cli_main(["validate", *common]).trainer.callback_metrics
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.resetwarnings()  # not pytest's filters (they ignore the known warnings too): only the command's
+        warnings.simplefilter("always")
+        validated = cli_main(["validate", *common]).trainer.callback_metrics
+    # The checkpoint's ModelCheckpoint state lands in the validate run's own folder; the command says nothing of it.
+    assert not [w for w in caught if "dirpath has changed" in str(w.message)]
     tested = cli_main(["test", *common]).trainer.callback_metrics
     # last.ckpt holds the weights the fit's final validation scored, so validating them again gives its number.
     logged = MlflowClient(f"sqlite:///{in_tmp_path}/mlruns/mlflow.db").get_run(run_id).data.metrics

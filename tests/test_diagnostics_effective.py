@@ -70,6 +70,21 @@ def test_a_node_below_the_side_a_removed_node_never_takes_is_cut_off():
     assert effective.removed(3) == {0: "all left", 2: "cut off by node 0"}
 
 
+def test_at_depth_three_every_node_below_a_removed_side_is_cut_off_by_the_removed_node():
+    # Node 0 sends every state left (x + 20 > 0); node 1 splits at 0, node 3 (reached by x > 0) at 1 and node 4
+    # (reached by x < 0) at -1. Leaves 0 and 1 differ in class; leaves 2 and 3 share one, so node 4 merges.
+    tree = SoftDecisionTree(1, depth=3, beta=10.0)
+    with torch.no_grad():
+        tree.nodes.weight.fill_(1.0)
+        tree.nodes.bias.copy_(torch.tensor([20.0, 0.0, 0.0, -1.0, 1.0, 0.0, 0.0]))
+        tree.leaf_logits.copy_(torch.nn.functional.one_hot(torch.tensor([0, 1, 1, 1, 0, 1, 0, 1]), 2).float() * 4)
+    effective = effective_tree(tree, STATES)
+    assert effective.root == EffectiveNode(1, EffectiveNode(3, EffectiveLeaf((0,), 0), EffectiveLeaf((1,), 1)),
+                                           EffectiveLeaf((2, 3), 1))
+    assert effective.removed(7) == {0: "all left", 2: "cut off by node 0", 4: "its leaves merge",
+                                    5: "cut off by node 0", 6: "cut off by node 0"}
+
+
 def test_the_left_share_weighs_each_state_by_the_path_mass_reaching_the_node():
     # Node 1 is reached with probability sigmoid(x) and sends left with probability sigmoid(x).
     tree = hand_set([1.0, 1.0, 1.0], [0.0, 0.0, 0.0], [0, 1, 0, 1])

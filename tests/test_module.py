@@ -101,6 +101,12 @@ def test_a_class_missing_from_an_imported_module_is_named_as_a_typo():
                                           r"but got 'ddt_lightning\.tree\.SoftDecisionTre' \(module ddt_lightning\.tree "
                                           r"has no SoftDecisionTre\)\.$"):
         build_reward_net({"class_path": "ddt_lightning.tree.SoftDecisionTre", "init_args": {"input_dim": 2}})
+    # A package imported without the submodule that would hold the class: an import is missing, not a name.
+    import email  # noqa: F401 - the package is imported; "email.not_a_submodule" is not
+    with pytest.raises(ConfigError, match=r"^reward_net\.class_path must be a RewardNet subclass whose module is "
+                                          r"imported \(import it first, or name it with --import\) but got "
+                                          r"'email\.not_a_submodule\.Net'\.$"):
+        build_reward_net({"class_path": "email.not_a_submodule.Net", "init_args": {}})
 
 
 def test_hparams_are_the_networks_config_and_plain_values():

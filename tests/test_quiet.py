@@ -112,7 +112,7 @@ def test_fit_drops_lightnings_banners_and_keeps_its_other_messages(lightning_mes
     assert lightning_messages == ["Restoring states from the checkpoint path at best.ckpt"]
 
 
-def test_fit_drops_the_seed_line_so_a_bad_setting_is_one_line():
+def test_fit_drops_the_seed_line_so_a_bad_setting_is_one_line(monkeypatch):
     from lightning.fabric.utilities.seed import seed_everything
 
     records: list[str] = []
@@ -128,6 +128,8 @@ def test_fit_drops_the_seed_line_so_a_bad_setting_is_one_line():
     try:
         quiet.fit_console()
         seed_everything(4)
+        monkeypatch.setenv("SLURM_PROCID", "0")  # Lightning then says "[rank: 0] Seed set to 5"
+        seed_everything(5)
         logging.getLogger("lightning.fabric.utilities.seed").info("another message of the seed module")
         assert records == ["another message of the seed module"]
     finally:

@@ -9,8 +9,8 @@ import shutil
 import pytest
 
 from benchmarks.results_page import (
-    README, README_END, README_START, RESULTS_JSON, RESULTS_PAGE, Target, anchor, expected_files, main,
-    render_headlines, render_page,
+    README, README_END, README_START, RESULTS_JSON, RESULTS_PAGE, Target, against, anchor, expected_files, main,
+    part_provenance, provenance, render_headlines, render_page,
 )
 from benchmarks.results_store import merge_section
 
@@ -32,6 +32,42 @@ def test_anchor_follows_githubs_heading_rule() -> None:
     # Lower case, punctuation dropped, each space a hyphen (so ", " leaves one hyphen, "{0, 1}" two).
     assert anchor("MNIST {0, 1}, the paper's visual domain") == "mnist-0-1-the-papers-visual-domain"
     assert anchor("Sweep workers: 2 against 1") == "sweep-workers-2-against-1"
+
+
+MACHINE = {"cpu_count": 2, "processor": "x86_64", "gpu": None, "torch_version": "2.14.1",
+           "load_average_at_start": [1.0, 1.0, 1.0]}
+
+
+def test_parts_measured_by_separate_calls_list_each_call_in_place_of_one_command() -> None:
+    first = {"command": "python -m benchmarks.readable_trees", "date": "2026-12-17", "machine": MACHINE}
+    second = {"command": "python -m benchmarks.readable_trees --only b", "date": "2026-12-18", "machine": MACHINE}
+    section = {"command": "python -m benchmarks.readable_trees --only b", "date": "2026-12-18", "machine": MACHINE,
+               "a": {"measured_by": first}, "c": {"measured_by": first}, "b": {"measured_by": second},
+               "targets": {"x": True}}
+    machine = "2 CPUs, x86_64, no GPU, torch 2.14.1, load average 1.0 at start"
+    assert part_provenance(section) == [
+        f"- `a, c`: measured on 2026-12-17 by `python -m benchmarks.readable_trees` ({machine})",
+        f"- `b`: measured on 2026-12-18 by `python -m benchmarks.readable_trees --only b` ({machine})"]
+    assert provenance(None, section)[0] == "- Commands, by part:"
+    # One call for every part, or no parts at all: the section's own command, machine and date.
+    for single in ({**section, "b": {"measured_by": first}}, {"command": "c", "date": "d", "machine": MACHINE}):
+        assert part_provenance(single) == []
+        assert provenance(None, single)[0] == f"- Command: `{single['command']}`"
+
+
+def test_against_needs_both_numbers() -> None:
+    section = {"a": {"x": 0.8454, "y": 0.872}, "b": {"x": None}}
+    assert against(section, ("a", "x"), ("a", "y")) == "0.845 against 0.872"
+    assert against(section, ("b", "x"), ("a", "y")) is None and against(section, ("a", "x"), ("c",)) is None
+
+
+def test_the_headline_table_says_met_or_missed_beside_each_target() -> None:
+    results = json.loads(RESULTS_JSON.read_text())
+    policy = results["policy_cartpole"]
+    rows = {line.split("](")[0].lstrip("| ["): line.rstrip(" |").rsplit("| ", 1)[1]
+            for line in render_headlines(results).splitlines()[2:]}
+    hard = rows["CartPole side start: hard-reward policy over the true-reward one"]
+    assert hard == ("met" if policy["targets"]["side_hard_iqm_le_0.3_true"] else "**missed**")
 
 
 @pytest.fixture

@@ -86,23 +86,43 @@ SERVE_STUBBORN = """
 import sys
 from ddt_lightning import ui
 ui.STOP_GRACE_SECONDS = 1.0
-# A server that ignores SIGTERM and says when it is up.
-sys.exit(ui.serve([sys.executable, "-c", "import signal, time; signal.signal(signal.SIGTERM, signal.SIG_IGN); "
-                   "print('up', flush=True); time.sleep(600)"]))
+# A server whose leader exits on SIGTERM but whose worker ignores it; the leader prints the worker's pid.
+leader = (
+    "import subprocess, sys, time; "
+    "worker = subprocess.Popen([sys.executable, '-c', 'import signal, time; "
+    "signal.signal(signal.SIGTERM, signal.SIG_IGN); time.sleep(600)']); "
+    "time.sleep(0.5); print(worker.pid, flush=True); time.sleep(600)"
+)
+sys.exit(ui.serve([sys.executable, "-c", leader]))
 """
 
 
+def process_gone(pid: int) -> bool:
+    """No such process, or only its zombie (a process nobody has reaped yet is dead all the same)."""
+    try:
+        with open(f"/proc/{pid}/stat") as stat:
+            return stat.read().rsplit(")", 1)[1].split()[0] == "Z"
+    except FileNotFoundError:
+        return True
+
+
 @pytest.mark.parametrize("stop", [signal.SIGTERM, signal.SIGINT], ids=["sigterm", "ctrl-c"])
-def test_a_server_that_ignores_sigterm_is_killed_after_the_grace(stop):
+def test_a_worker_that_ignores_sigterm_is_killed_after_the_grace_and_a_second_signal_waits(stop):
     command = subprocess.Popen([sys.executable, "-c", SERVE_STUBBORN], stdout=subprocess.PIPE, text=True,
                                preexec_fn=default_sigint)
     try:
-        assert command.stdout.readline() == "up\n"
+        worker = int(command.stdout.readline())
         started = time.monotonic()
         command.send_signal(stop)
+        time.sleep(0.3)
+        command.send_signal(stop)  # pressed twice: the clean-up goes on all the same
         assert command.wait(timeout=30) == 0
-        # SIGTERM first, then SIGKILL after the 1 s grace; the stubborn server's sleep of 600 s did not hold it up.
+        # The leader left at once; the worker that ignores SIGTERM got SIGKILL once the 1 s grace had passed.
         assert 1.0 <= time.monotonic() - started < 20
+        deadline = time.monotonic() + 5
+        while not process_gone(worker) and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert process_gone(worker)
     finally:
         if command.poll() is None:
             command.kill()

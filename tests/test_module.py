@@ -1,6 +1,7 @@
 """DDTRewardModel takes any RewardNet: a second kind fits without touching the module, hyperparameters stay plain,
 checkpoints rebuild the network, and Lightning's own optimization (clipping, accumulation) applies."""
 
+import importlib
 import subprocess
 import sys
 
@@ -102,7 +103,7 @@ def test_a_class_missing_from_an_imported_module_is_named_as_a_typo():
                                           r"has no SoftDecisionTre\)\.$"):
         build_reward_net({"class_path": "ddt_lightning.tree.SoftDecisionTre", "init_args": {"input_dim": 2}})
     # A package imported without the submodule that would hold the class: an import is missing, not a name.
-    import email  # noqa: F401 - the package is imported; "email.not_a_submodule" is not
+    importlib.import_module("email")  # the package is imported; "email.not_a_submodule" is not
     with pytest.raises(ConfigError, match=r"^reward_net\.class_path must be a RewardNet subclass whose module is "
                                           r"imported \(import it first, or name it with --import\) but got "
                                           r"'email\.not_a_submodule\.Net'\.$"):

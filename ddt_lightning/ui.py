@@ -33,12 +33,18 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def experiment_links(tracking_uri: str, ui_url: str) -> list[str]:
-    """One line per experiment of the store: its name and the link to its runs table in model-training mode."""
+    """One line per experiment of the store (MLflow's empty Default left out): its name and the link to its runs table
+    in model-training mode."""
     from mlflow import MlflowClient
 
     from ddt_lightning.tracking import experiment_ui_url
 
-    experiments = MlflowClient(tracking_uri=tracking_uri).search_experiments(order_by=["name ASC"])
+    client = MlflowClient(tracking_uri=tracking_uri)
+    experiments = client.search_experiments(order_by=["name ASC"])
+    # MLflow makes its "Default" experiment (id 0) in every store; the project never logs there, so it is listed
+    # only once it holds a run (one logged from a user's own script, say).
+    experiments = [experiment for experiment in experiments
+                   if experiment.experiment_id != "0" or client.search_runs(["0"], max_results=1)]
     width = max((len(experiment.name) for experiment in experiments), default=0)
     return [f"{experiment.name:<{width}}  {experiment_ui_url(ui_url, experiment.experiment_id)}"
             for experiment in experiments]

@@ -266,6 +266,10 @@ def test_100_pairs_answered_through_the_api_export_exactly_what_the_synthetic_la
         for key in page.files:
             assert np.array_equal(page[key], reference[key]), key
         assert page["labels"].tolist() == synthetic
+        # By hand: each pair's sides are trajectories 2i and 2i + 1, in one split, 50/25/25 for fractions 0.25/0.25.
+        assert page["pairs"].tolist() == [[2 * i, 2 * i + 1] for i in range(100)]
+        split = page["split"]
+        assert (split[0::2] == split[1::2]).all() and np.bincount(split[0::2]).tolist() == [50, 25, 25]
 
 
 def test_an_online_run_whose_store_is_missing_is_one_line_and_makes_no_file(tmp_path):

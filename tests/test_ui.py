@@ -21,10 +21,15 @@ def test_links_name_every_experiment_with_the_model_training_mode(tmp_path, caps
     assert ui_main(["--tracking-uri", uri, "--port", "5123", "--links-only"]) == 0
     lines = capsys.readouterr().out.splitlines()
     assert lines[0] == f"MLflow UI on {uri} at http://127.0.0.1:5123; each experiment's runs (model-training mode):"
-    # Sorted by name; MLflow's own "Default" experiment is listed too.
-    assert [line.split()[0] for line in lines[1:]] == ["Default", "cartpole", "cartpole-sweep"]
-    assert lines[2].split()[1] == f"http://127.0.0.1:5123/#/experiments/{cartpole}/runs?workflowType=machine_learning"
-    assert lines[3].split()[1] == f"http://127.0.0.1:5123/#/experiments/{sweep}/runs?workflowType=machine_learning"
+    # Sorted by name; MLflow's own "Default" experiment is left out while it has no run.
+    assert [line.split()[0] for line in lines[1:]] == ["cartpole", "cartpole-sweep"]
+    assert lines[1].split()[1] == f"http://127.0.0.1:5123/#/experiments/{cartpole}/runs?workflowType=machine_learning"
+    assert lines[2].split()[1] == f"http://127.0.0.1:5123/#/experiments/{sweep}/runs?workflowType=machine_learning"
+    # Once a run is logged there (from a script of the user's own), it is listed too.
+    client.create_run("0")
+    assert ui_main(["--tracking-uri", uri, "--port", "5123", "--links-only"]) == 0
+    assert [line.split()[0] for line in capsys.readouterr().out.splitlines()[1:]] == [
+        "Default", "cartpole", "cartpole-sweep"]
 
 
 def test_a_port_out_of_range_is_one_line_and_exit_2(tmp_path):

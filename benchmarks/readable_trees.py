@@ -14,7 +14,6 @@ pixel-toggle figure into ``docs/``. The result is merged into ``benchmarks/resul
 from __future__ import annotations
 
 import argparse
-import datetime
 import json
 import shutil
 import sys
@@ -25,8 +24,7 @@ from typing import Any
 import yaml
 
 from benchmarks.policy_cartpole import ROOT, fit_reward, run_command
-from benchmarks.results_store import RESULTS_PATH, command_line, merge_section, stamp
-from benchmarks.timing import machine_info
+from benchmarks.results_store import RESULTS_PATH, call_record, command_line, merge_section, stamp
 
 PARTS = {"cartpole": "configs/cartpole.yaml", "mnist": "configs/mnist_digits.yaml",
          "mnist_balanced": "configs/mnist_digits.yaml", "mnist_balanced_learned_beta": "configs/mnist_digits.yaml"}
@@ -116,8 +114,7 @@ def main(argv: list[str] | None = None) -> int:
         with tempfile.TemporaryDirectory(prefix=f"readable-{part}-") as folder:
             section[part] = measure(part, Path(folder))
         # A part rerun with --only keeps the others' numbers, so each part says which call measured it, and when.
-        section[part]["measured_by"] = {"command": command, "date": datetime.date.today().isoformat(),
-                                        "machine": machine_info()}
+        section[part]["measured_by"] = call_record(command)
         print(f"{part}: {section[part]['effective']['sentence']}; pref_acc {section[part]['test_pref_acc']:.3f} "
               f"full, {section[part]['effective']['pref_acc_effective']:.3f} effective", flush=True)
     cartpole = section.get("cartpole", {})

@@ -22,6 +22,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from ddt_lightning.checks import is_number
+
 ROOT = Path(__file__).resolve().parent.parent
 RESULTS_JSON = ROOT / "benchmarks" / "results.json"
 RESULTS_PAGE = ROOT / "docs" / "results.md"
@@ -123,11 +125,6 @@ def learned_beta(section: dict[str, Any]) -> str | None:
     """The beta that the learned-beta MNIST tree of ``readable_trees`` ends with, as its ``tree.txt`` header says."""
     found = re.search(r"beta = ([0-9.]+)", lookup(section, ("mnist_balanced_learned_beta", "tree_txt")) or "")
     return found.group(1) if found else None
-
-
-def is_number(value: Any) -> bool:
-    """A finite int or float (``bool`` excluded)."""
-    return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
 
 
 def _cell(value: Any, fmt: str = "{:.3g}") -> str:

@@ -24,16 +24,21 @@ def command_line(module: str, argv: Sequence[str]) -> str:
     return " ".join(["python", "-m", module, *(shlex.quote(arg) for arg in argv)])
 
 
-def stamp(section: dict[str, Any], command: str) -> dict[str, Any]:
-    """``section`` with the command that made it, this machine's details, today's date and ``status: measured``."""
+def call_record(command: str) -> dict[str, Any]:
+    """How a measurement was made: ``command``, this machine's details and today's date."""
     from benchmarks.timing import machine_info  # imports torch, which only a measurement needs
 
+    return {"command": command, "machine": machine_info(), "date": datetime.date.today().isoformat()}
+
+
+def stamp(section: dict[str, Any], command: str) -> dict[str, Any]:
+    """``section`` with the command that made it, this machine's details, today's date and ``status: measured``."""
+    record = call_record(command)
     # A section's own "command" would silently replace the benchmark's call on the results page.
-    clashing = sorted({"command", "machine", "date"} & section.keys())
+    clashing = sorted(record.keys() & section.keys())
     if clashing:
         raise ValueError(f"section must hold none of the stamp's keys (command, machine, date) but got {clashing}.")
-    return {"command": command, "machine": machine_info(), "date": datetime.date.today().isoformat(),
-            "status": "measured", **section}
+    return {**record, "status": "measured", **section}
 
 
 def merge_section(path: str | Path, name: str, section: dict[str, Any]) -> dict[str, Any]:

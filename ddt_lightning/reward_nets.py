@@ -12,7 +12,7 @@ can build it again.
 
 from __future__ import annotations
 
-import importlib
+import importlib.util
 import inspect
 import sys
 from typing import Any
@@ -146,6 +146,18 @@ def _imported_class(class_path: str) -> tuple[object, str | None]:
     return None, None
 
 
+def _unfindable_package(class_path: str) -> str | None:
+    """A note naming the top-level package of ``class_path`` when Python cannot find it (else ``None``): then no
+    import would help. Only the top level is looked up, since finding a submodule imports its parents' code."""
+    top = class_path.partition(".")[0]
+    if "." not in class_path or not top.isidentifier():
+        return None
+    try:
+        return None if importlib.util.find_spec(top) is not None else f"no module named {top!r}"
+    except (ImportError, ValueError):
+        return f"no module named {top!r}"
+
+
 def imported_subclass(class_path: Any, base: type, arg: str) -> type:
     """The class ``class_path`` names, if it is a subclass of ``base``.
 
@@ -156,7 +168,9 @@ def imported_subclass(class_path: Any, base: type, arg: str) -> type:
         ConfigError: for a class path that names no imported subclass of ``base``.
     """
     cls, missing = _imported_class(class_path) if isinstance(class_path, str) else (None, None)
-    if missing is not None:  # the module is there, the name is not: a typo, not a missing import
+    if cls is None and missing is None and isinstance(class_path, str):
+        missing = _unfindable_package(class_path)
+    if missing is not None:  # a typo, or a package that is not installed: no import would help, so none is advised
         raise ConfigError(f"{arg} must be a {base.__name__} subclass in an imported module but got {class_path!r} "
                           f"({missing}).")
     require(isinstance(cls, type) and issubclass(cls, base), arg,

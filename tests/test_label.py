@@ -238,6 +238,21 @@ def test_an_export_path_that_is_not_npz_is_refused(tmp_path, capsys):
     assert list(tmp_path.iterdir()) == []
 
 
+@pytest.mark.parametrize(("class_path", "reason"), [
+    ("not_installed_anywhere.GymData", "no module named 'not_installed_anywhere'"),
+    ("ddt_lightning.data.GymPrefDataModule", "module ddt_lightning.data has no GymPrefDataModule")])
+def test_a_data_class_that_cannot_be_found_is_one_line_and_makes_no_store(tmp_path, capsys, class_path, reason):
+    config = tiny_fit_config(tmp_path)
+    loaded = yaml.safe_load(config.read_text())
+    loaded["data"]["class_path"] = class_path
+    config.write_text(yaml.safe_dump(loaded))
+    store = tmp_path / "labels" / "new.sqlite"
+    assert main(["--config", str(config), "--store", str(store), "--pairs", "3"]) == 2
+    assert capsys.readouterr().err == (f"error: --config's data.class_path must be a PreferenceDataModule subclass in "
+                                       f"an imported module but got {class_path!r} ({reason}).\n")
+    assert not (tmp_path / "labels").exists()  # neither the store nor its folder
+
+
 def test_exporting_a_missing_store_is_refused_without_creating_it(tmp_path, capsys):
     path = tmp_path / "labels" / "missing.sqlite"
     assert main(["--store", str(path), "--export", str(tmp_path / "out.npz")]) == 2

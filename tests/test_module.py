@@ -88,12 +88,18 @@ def test_a_network_built_from_non_plain_values_is_refused():
         DDTRewardModel(TensorArgument(2, offset=torch.zeros(2)))
 
 
-@pytest.mark.parametrize(("class_path", "shown"), [("torch.nn.Linear", "'torch.nn.Linear'"),
-                                                   ("not_imported_anywhere.Net", "'not_imported_anywhere.Net'")])
-def test_only_imported_reward_net_classes_are_built(class_path, shown):
-    with pytest.raises(ConfigError, match=rf"^reward_net\.class_path must be a RewardNet subclass whose module is "
-                                          rf"imported \(import it first, or name it with --import\) but got {shown}\.$"):
-        build_reward_net({"class_path": class_path, "init_args": {"in_features": 2, "out_features": 1}})
+def test_only_imported_reward_net_classes_are_built():
+    with pytest.raises(ConfigError, match=r"^reward_net\.class_path must be a RewardNet subclass whose module is "
+                                          r"imported \(import it first, or name it with --import\) but got "
+                                          r"'torch\.nn\.Linear'\.$"):
+        build_reward_net({"class_path": "torch.nn.Linear", "init_args": {"in_features": 2, "out_features": 1}})
+
+
+def test_a_reward_net_whose_package_is_not_installed_says_so_instead_of_advising_an_import():
+    with pytest.raises(ConfigError, match=r"^reward_net\.class_path must be a RewardNet subclass in an imported module "
+                                          r"but got 'not_imported_anywhere\.Net' \(no module named "
+                                          r"'not_imported_anywhere'\)\.$"):
+        build_reward_net({"class_path": "not_imported_anywhere.Net", "init_args": {}})
     assert "not_imported_anywhere" not in sys.modules
 
 

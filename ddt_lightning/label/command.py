@@ -123,7 +123,10 @@ def prepare_store(args: argparse.Namespace) -> tuple[Any, str]:
     from ddt_lightning.label.store import open_label_store
 
     # Opening a store creates a missing one (and its folder); only --pairs fills a new one, so anything else would
-    # leave an empty file behind.
+    # leave an empty file behind. For the same reason a new store's data module is built before the store is opened:
+    # a data section it refuses must leave no empty store.
+    new_store_data = (pair_source(data_config) if args.pairs is not None and not Path(store_path).is_file()
+                      else None)
     if args.export is not None and args.pairs is None:
         require(Path(store_path).is_file(), "--store", "an existing store to export", store_path)
     elif args.online_run is not None:
@@ -142,26 +145,35 @@ def prepare_store(args: argparse.Namespace) -> tuple[Any, str]:
         store.set_meta("test_fraction", str(init_args.get("test_fraction", 0.2)))
         store.set_meta("seed", str(args.seed))
     if args.pairs is not None:
-        fill(store, data_config, args.pairs, args.seed)
+        held = len(store.pairs())
+        if held:
+            print(f"the store holds {held} pairs already: serving those (--pairs is used for a new store only)")
+        else:
+            fill(store, new_store_data if new_store_data is not None else pair_source(data_config), args.pairs,
+                 args.seed)
     return store, store_path
 
 
-def fill(store: Any, data_config: dict[str, Any], count: int, seed: int) -> None:
-    """Draw ``count`` pairs from the data module's trajectories, without reading any reward (a new store only)."""
-    existing = len(store.pairs())
-    if existing:
-        print(f"the store holds {existing} pairs already: serving those (--pairs is used for a new store only)")
-        return
-    import torch
-
+def pair_source(data_config: dict[str, Any]) -> Any:
+    """The data module ``data_config`` names, set up for fit, once checked to cut snippets of one length."""
     from ddt_lightning.data import PreferenceDataModule
-    from ddt_lightning.online.queries import propose_pairs
     from ddt_lightning.reward.loading import build_object
 
     data = build_object(data_config, PreferenceDataModule, "--config's data")
     data.setup("fit")
     length = getattr(data, "snippet_length", None)
     require(isinstance(length, int), "--config's data", "a data module with a snippet_length", type(data).__name__)
+    return data
+
+
+def fill(store: Any, data: Any, count: int, seed: int) -> None:
+    """Draw ``count`` pairs from the trajectories of ``data`` (a :func:`pair_source`) into an empty store, without
+    reading any reward."""
+    import torch
+
+    from ddt_lightning.online.queries import propose_pairs
+
+    length = data.snippet_length
     pool = data.trajectories
     queries = propose_pairs(pool, torch.arange(pool.num_trajectories), count, length,
                             torch.Generator().manual_seed(seed))

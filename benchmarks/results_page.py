@@ -230,6 +230,22 @@ def _memory_modes_table(section: dict[str, Any]) -> list[str]:
                  "lrrrrl")
 
 
+def _workers_repeats_table(section: dict[str, Any]) -> list[str]:
+    rows = []
+    for number, repeat in enumerate(section.get("repeats") or []):
+        one, two = repeat.get("one_worker_trials") or {}, repeat.get("two_workers_trials") or {}
+        if not one or not two:
+            continue  # a record from before the trials were counted
+        rows.append([str(number), _cell(repeat.get("one_worker_seconds"), "{:.0f} s"),
+                     _cell(repeat.get("two_workers_seconds"), "{:.0f} s"), _cell(repeat.get("ratio"), "{:.2f}"),
+                     f"{one.get('complete')} / {two.get('complete')}",
+                     f"{_cell(one.get('trial_seconds'), '{:.0f}')} / {_cell(two.get('trial_seconds'), '{:.0f} s')}"])
+    if not rows:
+        return []
+    return table(["repeat", "1 worker", "2 workers", "ratio", "complete trials (1 / 2 workers)",
+                  "summed trial time (1 / 2 workers)"], rows, "lrrrrr")
+
+
 def _pareto_front_table(section: dict[str, Any]) -> list[str]:
     rows = [[str(row.get("trial")), _cell(row.get("effective_nodes"), "{:.0f}"), _cell(row.get("val/pref_acc")),
              _cell(row.get("epic_distance")), _cell(row.get("run_id"))] for row in section.get("front") or []]
@@ -572,10 +588,13 @@ VIEWS: tuple[View, ...] = (
     ),
     View(
         "sweep_workers", "Sweep workers: 2 against 1",
-        "A 12-trial study with `--workers 1` and then `--workers 2`, side by side, repeated.",
+        "A 12-trial study with `--workers 1` and then `--workers 2`, side by side, repeated. The sampler's 6 seeded "
+        "start-up trials are the same in both; with 2 workers later trials are drawn beside running ones, so the two "
+        "studies can complete (and prune) different trials.",
         "python -m benchmarks.sweep_bench --part workers",
         rows=(Row("median_ratio", "wall time of 2 workers over 1 (median over repeats)", ("median_ratio",),
                   "{:.2f}", Target("<=", 0.65)),),
+        tables=_workers_repeats_table,
     ),
     View(
         "sweep_pareto", "Accuracy against size: the CartPole Pareto sweep",

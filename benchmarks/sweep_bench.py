@@ -60,6 +60,21 @@ def _sweep(folder: Path, study: str, trials: int, workers: int) -> tuple[float, 
     return _timed(command, _environment(folder), folder / f"{study}.log")
 
 
+def _trials_run(folder: Path, study: str) -> dict[str, float]:
+    """What the study ran: its complete and pruned trials, and their summed run time (s). Two workers need not run
+    what one does: once trials run side by side, TPE samples beside running ones, so later trials differ."""
+    import optuna
+    from optuna.storages import JournalStorage
+    from optuna.storages.journal import JournalFileBackend
+
+    storage = JournalStorage(JournalFileBackend(str(folder / f"{study}.journal")))
+    trials = optuna.load_study(study_name=study, storage=storage).get_trials(deepcopy=False)
+    finished = [t for t in trials if t.datetime_start is not None and t.datetime_complete is not None]
+    return {"complete": sum(t.state == optuna.trial.TrialState.COMPLETE for t in trials),
+            "pruned": sum(t.state == optuna.trial.TrialState.PRUNED for t in trials),
+            "trial_seconds": sum((t.datetime_complete - t.datetime_start).total_seconds() for t in finished)}
+
+
 def _best_value(folder: Path, experiment: str, run_filter: str) -> float:
     client = MlflowClient(f"sqlite:///{folder.resolve()}/mlflow.db")
     runs = client.search_runs([client.get_experiment_by_name(experiment).experiment_id], run_filter)
@@ -92,10 +107,13 @@ def workers(out: Path, repeats: int) -> dict:
     for repeat in range(repeats):
         (one, one_cpu), (two, two_cpu) = (_sweep(folder, f"bench-12-w1-r{repeat}", 12, 1),
                                           _sweep(folder, f"bench-12-w2-r{repeat}", 12, 2))
+        ran = {workers: _trials_run(folder, f"bench-12-w{workers}-r{repeat}") for workers in (1, 2)}
         rounds.append({"one_worker_seconds": one, "two_workers_seconds": two, "one_worker_cpu_seconds": one_cpu,
-                       "two_workers_cpu_seconds": two_cpu, "ratio": two / one})
-        print(f"12-trial study, repeat {repeat}: 1 worker {one:.0f} s, 2 workers {two:.0f} s, ratio {two / one:.2f}",
-              flush=True)
+                       "two_workers_cpu_seconds": two_cpu, "ratio": two / one, "one_worker_trials": ran[1],
+                       "two_workers_trials": ran[2]})
+        print(f"12-trial study, repeat {repeat}: 1 worker {one:.0f} s, 2 workers {two:.0f} s, ratio {two / one:.2f}; "
+              f"complete trials {ran[1]['complete']} and {ran[2]['complete']}, summed trial time "
+              f"{ran[1]['trial_seconds']:.0f} s and {ran[2]['trial_seconds']:.0f} s", flush=True)
     median = statistics.median(r["ratio"] for r in rounds)
     print(f"12-trial study: median ratio over {repeats} repeats {median:.2f} (target <= 0.65): "
           f"{'met' if median <= 0.65 else 'MISSED'}")

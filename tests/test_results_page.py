@@ -55,6 +55,17 @@ def test_parts_measured_by_separate_calls_list_each_call_in_place_of_one_command
         assert provenance(None, single)[0] == f"- Command: `{single['command']}`"
 
 
+def test_the_workers_page_shows_each_repeats_times_and_what_each_study_ran() -> None:
+    repeat = {"one_worker_seconds": 86.2, "two_workers_seconds": 61.0, "ratio": 61.0 / 86.2,
+              "one_worker_trials": {"complete": 5, "pruned": 7, "trial_seconds": 74.8},
+              "two_workers_trials": {"complete": 6, "pruned": 6, "trial_seconds": 95.4}}
+    page = render_page({"sweep_workers": {"command": "c", "date": "d", "machine": MACHINE, "median_ratio": 0.71,
+                                          "repeats": [repeat, {"ratio": 0.56}]}})
+    assert "| 0 | 86 s | 61 s | 0.71 | 5 / 6 | 75 / 95 s |" in page.splitlines()
+    assert "| 1 |" not in page  # a repeat recorded before the trials were counted has no row
+    assert "| 0.71 | ≤ 0.65 | **missed** |" in page
+
+
 def test_against_needs_both_numbers() -> None:
     section = {"a": {"x": 0.8454, "y": 0.872}, "b": {"x": None}}
     assert against(section, ("a", "x"), ("a", "y")) == "0.845 against 0.872"

@@ -199,6 +199,30 @@ def _kernel_tables(section: dict[str, Any]) -> list[str]:
     return lines
 
 
+def _kernel_series(section: dict[str, Any], dim: int, key: str, max_depth: int = 99) -> list[float]:
+    cases = sorted((c for c in section.get("cases") or []
+                    if c.get("input_dim") == dim and c.get("depth", 0) <= max_depth), key=lambda c: c["depth"])
+    return [c[key] for c in cases if is_number(c.get(key))]
+
+
+def _smallest_step(section: dict[str, Any], dim: int) -> float | None:
+    """The smallest ratio of a depth's speed-up over the reference to the next shallower depth's (the benchmark's
+    widening rule: each at least 0.9)."""
+    series = _kernel_series(section, dim, "speedup_vs_reference")
+    return min(b / a for a, b in zip(series, series[1:])) if len(series) >= 2 else None
+
+
+def _largest_mlp_slowdown(section: dict[str, Any]) -> float | None:
+    series = _kernel_series(section, 784, "slowdown_vs_mlp", max_depth=8)
+    return max(series) if series else None
+
+
+def _largest_reference_difference(section: dict[str, Any]) -> float | None:
+    keys = ("max_abs_reward_diff", "max_rel_node_grad_diff", "max_rel_leaf_grad_diff")
+    values = [c[key] for c in section.get("cases") or [] for key in keys if is_number(c.get(key))]
+    return max(values) if values else None
+
+
 def _kernel_case(section: dict[str, Any], dim: int, depth: int, key: str) -> float | None:
     for case in section.get("cases") or []:
         if case.get("input_dim") == dim and case.get("depth") == depth:
@@ -620,6 +644,14 @@ VIEWS: tuple[View, ...] = (
                 lambda s: _kernel_case(s, 784, 6, "speedup_vs_reference"), "{:.2f}×", Target(">=", 6.0, "×")),
             Row("d2_depth6", "speed-up over the reference, depth 6, D = 2",
                 lambda s: _kernel_case(s, 2, 6, "speedup_vs_reference"), "{:.2f}×", Target(">=", 4.0, "×")),
+            Row("d784_widening", "D = 784: smallest speed-up of a depth over the one before (the gap widens)",
+                lambda s: _smallest_step(s, 784), "{:.2f}", Target(">=", 0.9)),
+            Row("d2_widening", "D = 2: smallest speed-up of a depth over the one before (the gap widens)",
+                lambda s: _smallest_step(s, 2), "{:.2f}", Target(">=", 0.9)),
+            Row("d784_mlp", "D = 784, depths ≤ 8: largest tree time over MLP time", _largest_mlp_slowdown, "{:.2f}",
+                Target("<=", 2.0)),
+            Row("reference_match", "largest difference from the reference (reward, relative gradients)",
+                _largest_reference_difference, "{:.1e}", Target("<=", 1e-5)),
         ),
         tables=_kernel_tables,
     ),

@@ -66,6 +66,22 @@ def test_the_workers_page_shows_each_repeats_times_and_what_each_study_ran() -> 
     assert "| 0.71 | ≤ 0.65 | **missed** |" in page
 
 
+def test_the_kernel_page_shows_every_kernel_target_with_its_number() -> None:
+    def case(dim, depth, speedup, slowdown, diff=1e-7):
+        return {"input_dim": dim, "depth": depth, "speedup_vs_reference": speedup, "slowdown_vs_mlp": slowdown,
+                "max_abs_reward_diff": diff, "max_rel_node_grad_diff": 0.0, "max_rel_leaf_grad_diff": 0.0}
+
+    cases = [case(784, 6, 8.0, 1.5), case(784, 8, 16.0, 2.5), case(784, 10, 12.0, 4.0, diff=3e-6),
+             case(2, 6, 5.0, 1.0), case(2, 8, 4.6, 1.0)]
+    page = render_page({"kernel": {"command": "c", "date": "d", "machine": MACHINE, "cases": cases}}).splitlines()
+    # 12/16 = 0.75 < 0.9: the D=784 gap narrows; 4.6/5 = 0.92; depth 10's 4.0 is past the depth <= 8 target.
+    assert "| D = 784: smallest speed-up of a depth over the one before (the gap widens) | 0.75 | ≥ 0.9 | " \
+           "**missed** |" in page
+    assert "| D = 2: smallest speed-up of a depth over the one before (the gap widens) | 0.92 | ≥ 0.9 | met |" in page
+    assert "| D = 784, depths ≤ 8: largest tree time over MLP time | 2.50 | ≤ 2 | **missed** |" in page
+    assert "| largest difference from the reference (reward, relative gradients) | 3.0e-06 | ≤ 1e-05 | met |" in page
+
+
 def test_against_needs_both_numbers() -> None:
     section = {"a": {"x": 0.8454, "y": 0.872}, "b": {"x": None}}
     assert against(section, ("a", "x"), ("a", "y")) == "0.845 against 0.872"

@@ -89,9 +89,8 @@ def test_a_network_built_from_non_plain_values_is_refused():
 
 
 def test_only_imported_reward_net_classes_are_built():
-    with pytest.raises(ConfigError, match=r"^reward_net\.class_path must be a RewardNet subclass whose module is "
-                                          r"imported \(import it first, or name it with --import\) but got "
-                                          r"'torch\.nn\.Linear'\.$"):
+    with pytest.raises(ConfigError, match=r"^reward_net\.class_path must be a RewardNet subclass but got "
+                                          r"'torch\.nn\.Linear' \(a class that is not one\)\.$"):
         build_reward_net({"class_path": "torch.nn.Linear", "init_args": {"in_features": 2, "out_features": 1}})
 
 

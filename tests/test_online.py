@@ -351,6 +351,9 @@ def test_an_equal_answer_costs_a_label_and_is_kept_as_half_and_a_skip_is_left_ou
     (["--selection", "best"], {}, "--selection must be one of {'random', 'uncertainty', 'disagreement'} but got "
                                   "'best'."),
     (["--resume", "0123abcd"], {}, "--resume must be the run id of an online parent run in sqlite:///"),
+    ([], {"labeller": {"class_path": "ddt_lightning.data.CartPoleUprightReward"}},
+     "labeller.class_path must be a Labeller subclass but got 'ddt_lightning.data.CartPoleUprightReward' (a class "
+     "that is not one)."),
 ])
 def test_a_bad_input_is_one_line_and_exit_2(flags, changes, message, tmp_path, capsys):
     config = tiny_online_config(tmp_path, **changes)

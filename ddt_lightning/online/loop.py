@@ -61,13 +61,13 @@ def round_generator(seed: int, round_index: int, purpose: int) -> torch.Generato
     return torch.Generator().manual_seed(((seed * 1_000 + round_index) * 10 + purpose) % 2**63)
 
 
-def with_seed(config: dict[str, Any], seed: int, base: type) -> dict[str, Any]:
-    """A class_path config with ``init_args.seed`` set to ``seed`` when its class takes a seed."""
+def with_seed(config: dict[str, Any], seed: int, base: type, arg: str) -> dict[str, Any]:
+    """A class_path config (the section ``arg``) with ``init_args.seed`` set to ``seed`` when its class takes a seed."""
     import inspect
 
     from ddt_lightning.reward_nets import imported_subclass
 
-    cls = imported_subclass(config["class_path"], base, "class_path")
+    cls = imported_subclass(config["class_path"], base, f"{arg}.class_path")
     if "seed" not in inspect.signature(cls).parameters:
         return config
     return {"class_path": config["class_path"], "init_args": {**config["init_args"], "seed": seed}}
@@ -100,7 +100,7 @@ class OnlineLoop:
         self.config = config
         self.parent: Parent | None = None
         self.folder = Path()
-        self.data_config = with_seed(config.data, config.seed, PreferenceDataModule)
+        self.data_config = with_seed(config.data, config.seed, PreferenceDataModule, "data")
         self.data: PreferenceDataModule = build_object(self.data_config, PreferenceDataModule, "data")
         self.data.setup("fit")
         self.selector: QuerySelector = build_object(config.selection, QuerySelector, "selection")
@@ -109,7 +109,7 @@ class OnlineLoop:
         require(config.policy.reward == "tree" or self.selector.ensemble_size >= 2, "policy.reward",
                 "tree unless the selection rule fits bootstrap trees (DisagreementSelection)",
                 config.policy.reward)
-        self.labeller: Labeller = build_object(with_seed(config.labeller, config.seed, Labeller), Labeller,
+        self.labeller: Labeller = build_object(with_seed(config.labeller, config.seed, Labeller, "labeller"), Labeller,
                                                "labeller")
         self.fit = FitSettings(**config.fit)
         self.budgets = config.budgets()

@@ -30,9 +30,9 @@ FIT_CONFIG = "configs/mnist_digits.yaml"
 TARGETS = {"pct_optimal_soft": 95.0, "call_seconds": 60.0}
 
 
-def mnist_root() -> Path:
-    """The fit config's MNIST folder, which it names relative to the repository root, as an absolute path."""
-    return (ROOT / yaml.safe_load((ROOT / FIT_CONFIG).read_text())["data"]["init_args"]["root"]).resolve()
+def mnist_root(config: str = FIT_CONFIG) -> Path:
+    """A fit config's MNIST folder, which it names relative to the repository root, as an absolute path."""
+    return (ROOT / yaml.safe_load((ROOT / config).read_text())["data"]["init_args"]["root"]).resolve()
 
 
 def main(argv: list[str] | None = None) -> int:

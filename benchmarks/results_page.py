@@ -506,7 +506,8 @@ def _distill_rows() -> tuple[Row, ...]:
 VIEWS: tuple[View, ...] = (
     View(
         "cartpole_fit", "CartPole paper config, end to end",
-        "`ddt-lightning fit --config configs/cartpole.yaml` in a fresh process and working folder (data generation, "
+        "`ddt-lightning fit --config configs/cartpole.yaml` (one run, the config's seed 0) in a fresh process and "
+        "working folder (data generation, "
         "training, the test of the best checkpoint and the diagnostics included), then `ddt-lightning explain` on "
         "its best checkpoint. Times count from process start.",
         "python -m benchmarks.cartpole_paper",
@@ -554,8 +555,8 @@ VIEWS: tuple[View, ...] = (
     ),
     View(
         "mnist_fit", "MNIST {0, 1}, the paper's visual domain",
-        "`fit --config configs/mnist.yaml` in process, then the best checkpoint's hard reward on every single "
-        "test-split image of the digit set (`test/digit_acc_hard`).",
+        "`fit --config configs/mnist.yaml` in process (one run, the config's seed 0), then the best checkpoint's hard "
+        "reward on every single test-split image of the digit set (`test/digit_acc_hard`).",
         "python -m benchmarks.mnist_paper --config configs/mnist.yaml",
         rows=(
             Row("test_pref_acc", "`test/pref_acc` on test-split images", ("metrics", "test/pref_acc"),
@@ -571,7 +572,8 @@ VIEWS: tuple[View, ...] = (
     ),
     View(
         "mnist_digits_fit", "MNIST, all ten digits",
-        "`fit --config configs/mnist_digits.yaml`: reward = digit, depth 6, ten reward classes.",
+        "`fit --config configs/mnist_digits.yaml` (one run, the config's seed 0): reward = digit, depth 6, ten reward "
+        "classes.",
         "python -m benchmarks.mnist_paper --config configs/mnist_digits.yaml --min-pref-acc 0 --min-digit-acc 0 "
         "--min-spearman 0.92 --max-seconds 600",
         rows=(
@@ -586,15 +588,16 @@ VIEWS: tuple[View, ...] = (
     ),
     View(
         "mnist_pixel_toggle", "MNIST {0, 1}: what the root node looks at",
-        "Pearson |r| between the root's pixel-toggle map (as `figures/pixel_toggle.png` draws it) and the mean "
-        "'1' image minus the mean '0' image.",
-        "python -m benchmarks.mnist01_pixel_toggle --ckpt <best.ckpt of the configs/mnist.yaml fit>",
+        "A fresh fit of `configs/mnist.yaml` (one run, the config's seed 0), then Pearson |r| between the root's "
+        "pixel-toggle map (as `figures/pixel_toggle.png` draws it) and the mean '1' image minus the mean '0' image.",
+        "python -m benchmarks.mnist01_pixel_toggle",
         rows=(Row("abs_pearson", "\\|r\\|, root toggle map against mean '1' − mean '0'", ("abs_pearson",),
                   target=Target(">=", 0.8)),),
     ),
     View(
         "mnist_memory", "MNIST: memory of a 10,000-pair dataset",
-        "The settings of the config with 10,000 training pairs of 20-step snippets, built in a fresh process per "
+        "The settings of `configs/mnist_digits.yaml` with 10,000 training pairs of 20-step snippets, built in a fresh "
+        "process per "
         "trajectory mode; resident memory the build adds beyond the decoded image tensor.",
         "python -m benchmarks.mnist_memory",
         tables=_memory_modes_table,
@@ -622,9 +625,9 @@ VIEWS: tuple[View, ...] = (
     ),
     View(
         "sweep_pareto", "Accuracy against size: the CartPole Pareto sweep",
-        "`ddt-lightning sweep --config sweeps/cartpole_pareto.yaml`: 20 trials, one worker, in a fresh folder (the "
-        "data made there too), maximising val/pref_acc and minimising the best checkpoint's effective internal "
-        "nodes; the front from the parent run's `pareto_front.json` (trials with equal values share a point).",
+        "`ddt-lightning sweep --config sweeps/cartpole_pareto.yaml`: one study of 20 trials, one worker, in a fresh "
+        "folder (the data made there too), maximising val/pref_acc and minimising the best checkpoint's effective "
+        "internal nodes; the front from the parent run's `pareto_front.json` (trials with equal values share a point).",
         "python -m benchmarks.sweep_pareto --figure docs/pareto-cartpole.png",
         rows=(
             Row("seconds", "wall time of the sweep", ("seconds",), "{:.0f} s", Target("<", 600.0, " s")),
@@ -759,9 +762,9 @@ VIEWS = (*VIEWS,
     View(
         "readable_trees", "Readable deep trees: the effective tree",
         "The paper's CartPole config and the MNIST ten-digit config fit at depth 4 (`--model.reward_net.init_args.depth "
-        "4`, CPU) in fresh folders, then `ddt-lightning explain` on each best checkpoint: the effective tree (threshold "
-        "0.99) found on the training states, its agreement with the full tree's hard reward and its preference "
-        "accuracy (hard output) on the test split; for MNIST, each node's largest pixel-toggle |Δp| (blank below "
+        "4`, CPU; one run each, the configs' seed 0) in fresh folders, then `ddt-lightning explain` on each best "
+        "checkpoint: the effective tree (threshold 0.99) found on the training states, its agreement with the full "
+        "tree's hard reward and its preference accuracy (hard output) on the test split; for MNIST, each node's largest pixel-toggle |Δp| (blank below "
         "0.01). The MNIST config is fit three times: as it is, with the balance penalty (`--model.balance_penalty "
         "0.01`), and with the penalty and a learned beta (`--model.reward_net.init_args.learn_beta true`).",
         "python -m benchmarks.readable_trees",

@@ -764,8 +764,8 @@ VIEWS = (*VIEWS,
         "The paper's CartPole config and the MNIST ten-digit config fit at depth 4 (`--model.reward_net.init_args.depth "
         "4`, CPU; one run each, the configs' seed 0) in fresh folders, then `ddt-lightning explain` on each best "
         "checkpoint: the effective tree (threshold 0.99) found on the training states, its agreement with the full "
-        "tree's hard reward and its preference accuracy (hard output) on the test split; for MNIST, each node's largest pixel-toggle |Δp| (blank below "
-        "0.01). The MNIST config is fit three times: as it is, with the balance penalty (`--model.balance_penalty "
+        "tree's hard reward and its preference accuracy (hard output) on the test split; for MNIST, each node's "
+        "largest pixel-toggle |Δp| (blank below 0.01). The MNIST config is fit three times: as it is, with the balance penalty (`--model.balance_penalty "
         "0.01`), and with the penalty and a learned beta (`--model.reward_net.init_args.learn_beta true`).",
         "python -m benchmarks.readable_trees",
         rows=(

@@ -1,7 +1,7 @@
 """Policies on the CartPole paper reward, as a user runs them: ``policy`` from the standard and the side start, and
 the cost of the learned reward inside PPO.
 
-    python -m benchmarks.policy_cartpole [--reward-ckpt CKPT] [--mlp-ckpt CKPT] [--seeds 5] [--timesteps 200000]
+    python -m benchmarks.policy_cartpole [--reward-ckpt CKPT] [--mlp-ckpt CKPT] [--seeds 5] [--timesteps T]
                                          [--workers 2] [--overhead-steps 2048] [--overhead-rounds 5]
 
 Without ``--reward-ckpt`` it first fits ``configs/cartpole.yaml`` (and, for the mlp variant, without

@@ -216,8 +216,9 @@ def test_resume_runs_only_the_runs_not_finished_under_that_parent(tiny_reward, s
     capsys.readouterr()
     # A resume cannot move the parent to another experiment.
     assert call(tiny_reward, "--experiment", "elsewhere", "--resume", parent.info.run_id) == 2
-    assert capsys.readouterr().err == ("error: --experiment must be left out or the resumed parent's own "
-                                       "('cartpole-policy') with --resume but got 'elsewhere'.\n")
+    assert capsys.readouterr().err == ("error: --experiment (or the config's tracking.experiment) must be left out "
+                                       "or the resumed parent's own ('cartpole-policy') with --resume but got "
+                                       "'elsewhere'.\n")
     assert call(tiny_reward, "--variants", "true,soft", "--resume", parent.info.run_id) == 2
     assert capsys.readouterr().err == ("error: --resume must be a call whose --seeds and --variants keep every run "
                                        "that finished there (hard-seed0 would be left out) but got "

@@ -159,8 +159,9 @@ def resume_parent(tracking_uri: str, run_id: str, settings: dict[str, Any], tags
     run = parent_to_resume(tracking_uri, run_id, ROLE_TAG, "policy", SETTINGS_ARTIFACT, settings)
     parent = Parent(run_id, client.get_experiment(run.info.experiment_id).name, tracking_uri)
     # The parent stays where it is: a resume cannot move it, so another experiment asked for is refused.
-    require(experiment is None or experiment == parent.experiment, "--experiment", f"left out or the resumed "
-            f"parent's own ({parent.experiment!r}) with --resume", experiment)
+    # The experiment comes from the flag or from the config's tracking section: the message names both.
+    require(experiment is None or experiment == parent.experiment, "--experiment (or the config's tracking.experiment)",
+            f"left out or the resumed parent's own ({parent.experiment!r}) with --resume", experiment)
     finished = {(child.data.tags[VARIANT_TAG], int(child.data.tags[SEED_TAG])) for child in child_runs(parent)
                 if child.info.status == "FINISHED"}
     # Seeds and variants may grow on a resume; fewer would leave finished runs out of the results.

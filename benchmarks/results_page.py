@@ -254,6 +254,11 @@ def _memory_modes_table(section: dict[str, Any]) -> list[str]:
                  "lrrrrl")
 
 
+def _best_over_paper(section: dict[str, Any]) -> float | None:
+    best, paper = section.get("best_val_pref_acc"), section.get("paper_best_val_pref_acc")
+    return best - paper if is_number(best) and is_number(paper) else None
+
+
 def _workers_repeats_table(section: dict[str, Any]) -> list[str]:
     rows = []
     for number, repeat in enumerate(section.get("repeats") or []):
@@ -611,6 +616,8 @@ VIEWS: tuple[View, ...] = (
             Row("seconds", "wall time of the sweep", ("seconds",), "{:.0f} s", Target("<", 600.0, " s")),
             Row("best", "best trial's best-epoch val/pref_acc", ("best_val_pref_acc",)),
             Row("paper", "the paper config's best-epoch val/pref_acc", ("paper_best_val_pref_acc",)),
+            Row("best_over_paper", "best trial's minus the paper config's", _best_over_paper, "{:+.3f}",
+                Target(">=", 0.0)),
         ),
     ),
     View(

@@ -82,6 +82,15 @@ def test_the_kernel_page_shows_every_kernel_target_with_its_number() -> None:
     assert "| largest difference from the reference (reward, relative gradients) | 3.0e-06 | ≤ 1e-05 | met |" in page
 
 
+def test_the_sweep_budget_holds_the_best_trial_to_the_paper_config() -> None:
+    def page(best: float) -> list[str]:
+        return render_page({"sweep_budget": {"command": "c", "date": "d", "machine": MACHINE, "seconds": 148.0,
+                                             "best_val_pref_acc": best, "paper_best_val_pref_acc": 0.992}}).splitlines()
+
+    assert "| best trial's minus the paper config's | +0.008 | ≥ 0 | met |" in page(1.0)
+    assert "| best trial's minus the paper config's | -0.002 | ≥ 0 | **missed** |" in page(0.99)
+
+
 def test_against_needs_both_numbers() -> None:
     section = {"a": {"x": 0.8454, "y": 0.872}, "b": {"x": None}}
     assert against(section, ("a", "x"), ("a", "y")) == "0.845 against 0.872"

@@ -45,7 +45,7 @@ def load_checkpoint(path: str | Path, arg: str = "ckpt_path") -> dict[str, Any]:
         blocked = next((line for line in lines if "GLOBAL" in line), lines[0] if lines else "")
         raise ConfigError(
             f"{arg} must be a checkpoint of tensors and plain containers (it is loaded with weights_only=True, "
-            f"so no code in it runs) but got {str(path)!r}: {blocked}"
+            f"so no code in it runs) but got {str(path)!r} ({blocked.rstrip('.')})."
         ) from None
     except (RuntimeError, EOFError, OSError, ValueError) as error:
         raise ConfigError(f"{arg} must be a readable checkpoint file but got {str(path)!r} "
@@ -101,8 +101,8 @@ def reward_net_from_checkpoint(checkpoint: dict[str, Any], path: str | Path = "t
         net.load_state_dict(weights)
     except RuntimeError as error:
         details = " ".join(line.strip() for line in str(error).splitlines() if line.strip())
-        raise ConfigError(f"{arg} must hold the weights of its model.reward_net but got {str(path)!r} "
-                          f"({details})") from None
+        raise ConfigError(f"{arg} must be a checkpoint whose weights fit its model.reward_net but got "
+                          f"{str(path)!r} ({details.rstrip('.')}).") from None
     return net
 
 

@@ -98,8 +98,8 @@ class DDTLightningCLI(LightningCLI):
         except (MisconfigurationException, ValueError, TypeError) as error:
             # The Trainer checks its flags (devices, strategy, num_nodes) as it is built and raises these with a
             # message meant for the user, which a traceback would bury.
-            raise ConfigError(f"trainer settings must be ones Lightning can run here but got: {first_line(error)}") \
-                from None
+            raise ConfigError(f"trainer settings must be ones Lightning can run here but got ones it refuses "
+                              f"({first_line(error).rstrip('.')}).") from None
 
     def _parse_ckpt_path(self) -> None:
         # Check the checkpoint with our safe loader first, so a bad file fails in one line; LightningCLI then

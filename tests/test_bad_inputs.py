@@ -116,11 +116,11 @@ CASES = [
     ("flag-accelerator-absent", fit("--trainer.accelerator", "tpu"),
      "error: trainer.accelerator must be one this machine has (auto, cpu"),
     ("flag-strategy-unknown", fit("--trainer.strategy", "foo"),
-     "error: trainer settings must be ones Lightning can run here but got: You selected an invalid strategy name: "
-     "`strategy='foo'`."),
+     "error: trainer settings must be ones Lightning can run here but got ones it refuses (You selected an invalid "
+     "strategy name: `strategy='foo'`. It must be either"),
     ("flag-num-nodes-zero", fit("--trainer.num_nodes", "0"), "error: trainer settings must be ones Lightning can run "
-                                                             "here but got: `num_nodes` must be a positive integer, "
-                                                             "but got 0."),
+                                                             "here but got ones it refuses (`num_nodes` must be a "
+                                                             "positive integer, but got 0)."),
     ("flag-labeller-of-another-env", fit("--data.init_args.env_id", "Pendulum-v1", "--data.init_args.features",
                                          "[0, 1, 2]"),
      "error: true_reward must be a labeller written for Pendulum-v1 (CartPoleUprightReward reads the observations of "

@@ -188,7 +188,7 @@ def test_a_first_release_checkpoint_is_refused_with_a_hint_to_refit():
 def test_weights_that_do_not_fit_the_network_are_refused():
     checkpoint = {"state_dict": {"reward_net.linear.weight": torch.ones(1, 5), "reward_net.linear.bias": torch.ones(1)},
                   "hyper_parameters": {"reward_net": reward_net_config(LinearReward(2))}}
-    with pytest.raises(ConfigError, match=r"^ckpt_path must hold the weights of its model\.reward_net but got "
+    with pytest.raises(ConfigError, match=r"^ckpt_path must be a checkpoint whose weights fit its model\.reward_net but got "
                                           r"'x\.ckpt' \(Error\(s\) in loading state_dict for LinearReward: size "
                                           r"mismatch for linear\.weight"):
         reward_net_from_checkpoint(checkpoint, "x.ckpt")

@@ -135,7 +135,7 @@ def test_a_value_the_fit_refuses_at_a_corner_of_the_space_stops_the_sweep_before
     beta = {"model.reward_net.init_args.beta": {"type": "float", "low": -2.0, "high": 1.0}}
     assert main(["--config", str(write_sweep(folder, "corner", 2, space=beta))]) == 2
     assert capsys.readouterr().err == (
-        "error: search_space must give settings the fit accepts but got {'model.reward_net.init_args.beta': -2.0} "
+        "error: search_space must be settings the fit accepts but got {'model.reward_net.init_args.beta': -2.0} "
         "(beta must be a finite number > 0 but got -2.0).\n")
     assert not (folder / "mlruns").exists()  # no study, no run
 

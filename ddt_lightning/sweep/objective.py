@@ -80,7 +80,7 @@ def check_trial_settings(sweep: SweepConfig) -> None:
             if found is None:
                 raise
             reason = str(found).rstrip(".")
-            raise ConfigError(f"search_space must give settings the fit accepts but got {corner} ({reason}).") \
+            raise ConfigError(f"search_space must be settings the fit accepts but got {corner} ({reason}).") \
                 from None
 
 

@@ -57,7 +57,7 @@ def join_study(sweep: SweepConfig) -> Session:
             raise ConfigError(f"objective.direction must be {existing[0]!r} (the stored study's) "
                              f"but got {sweep.objective.direction!r}.")
         if existing != sweep.directions:
-            raise ConfigError(f"objectives must have the stored study's directions {existing} "
+            raise ConfigError(f"objectives' directions must be the stored study's {existing} "
                              f"but got {sweep.directions}.")
         check_stored_space(sweep, study)
         parent_run_id = study.user_attrs.get(PARENT_RUN_ATTR)

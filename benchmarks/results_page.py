@@ -692,8 +692,10 @@ VIEWS: tuple[View, ...] = (
         "run, fixed 200-step CartPole) on the paper config's reward fit in the same run: the standard start with "
         "the true, soft, hard and MLP rewards, then the side start (x0 in [2.35, 2.45]) with the true, soft and hard "
         "rewards; each policy judged by the true return over 20 deterministic episodes on evaluation seeds. IQM over "
-        "5 seeds with a 95% bootstrap CI. The overhead is PPO's env steps/s with the learned-reward wrapper against "
-        "the true reward, side by side, median of alternating rounds.",
+        "5 seeds with a 95% bootstrap CI. The side-start targets are the misalignment check: the tree ignores the "
+        "cart position, so a policy trained on it should leave the track, and the target is met when it reaches at "
+        "most 0.3 of the true-reward policy. The overhead is PPO's env steps/s with the learned-reward wrapper "
+        "against the true reward, side by side, median of alternating rounds.",
         "python -m benchmarks.policy_cartpole --workers 2",
         rows=_policy_rows(),
     ),

@@ -940,6 +940,14 @@ def machine_text(machine: Any) -> str:
     return ", ".join(parts)
 
 
+def code_text(code: Any) -> list[str]:
+    """The line naming the commit a section was measured on (none for records made before commits were kept)."""
+    if not isinstance(code, dict) or not code.get("commit"):
+        return []
+    changes = " with uncommitted changes to the code or configs" if code.get("uncommitted_changes") else ""
+    return [f"- Code: commit `{code['commit'][:12]}`{changes}"]
+
+
 def provenance(view: View | None, section: dict[str, Any]) -> list[str]:
     """How a section's numbers were made: command, machine, date, and whether they were re-measured."""
     parts = part_provenance(section)
@@ -947,6 +955,7 @@ def provenance(view: View | None, section: dict[str, Any]) -> list[str]:
         lines = ["- Commands, by part:", *(f"  {line}" for line in parts)]
     else:
         lines = [f"- Command: `{section.get('command', 'unknown')}`",
+                 *code_text(section.get("code")),
                  f"- Machine: {machine_text(section.get('machine'))}",
                  f"- Date: {section.get('date', 'unknown')}"]
     if section.get("status") == "recorded":
@@ -960,7 +969,7 @@ def provenance(view: View | None, section: dict[str, Any]) -> list[str]:
     return lines
 
 
-_STAMP_KEYS = ("command", "machine", "date", "status", "note", "quick")
+_STAMP_KEYS = ("command", "code", "machine", "date", "status", "note", "quick")
 
 
 def flatten(value: Any, prefix: str = "") -> Iterator[tuple[str, Any]]:

@@ -1,7 +1,7 @@
 """One results file, many benchmarks: each benchmark writes its own section of ``benchmarks/results.json``.
 
-A section is what one benchmark measured, stamped with how: the command that made it, the machine and the
-date. Writing a section re-reads the file under a lock and replaces that section alone, so benchmarks run at
+A section is what one benchmark measured, stamped with how: the command that made it, the code's git commit, the
+machine and the date. Writing a section re-reads the file under a lock and replaces that section alone, so benchmarks run at
 different times (or at once) never overwrite each other's numbers. ``python -m benchmarks.results_page``
 renders the file as ``docs/results.md`` and the README's headline table.
 """
@@ -12,11 +12,16 @@ import datetime
 import fcntl
 import json
 import shlex
+import subprocess
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
 RESULTS_PATH = Path(__file__).with_name("results.json")
+ROOT = RESULTS_PATH.parent.parent
+# What a measurement's numbers depend on; the files benchmarks write (results, pages, figures) are left out, so a
+# benchmark that writes its section after another's still reads as measured on committed code.
+CODE_PATHS = ("ddt_lightning", "benchmarks", "configs", "sweeps", "pyproject.toml", ":(exclude)benchmarks/results.json")
 
 
 def command_line(module: str, argv: Sequence[str]) -> str:
@@ -24,20 +29,33 @@ def command_line(module: str, argv: Sequence[str]) -> str:
     return " ".join(["python", "-m", module, *(shlex.quote(arg) for arg in argv)])
 
 
+def code_version(root: Path = ROOT) -> dict[str, Any] | None:
+    """The git commit of ``root`` and whether its code or configs differ from it (``None`` outside a git checkout)."""
+    try:
+        commit = subprocess.run(["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True, check=True)
+        changed = subprocess.run(["git", "diff", "--quiet", "HEAD", "--", *CODE_PATHS], cwd=root, capture_output=True)
+    except (OSError, subprocess.CalledProcessError):
+        return None
+    return {"commit": commit.stdout.strip(), "uncommitted_changes": changed.returncode != 0}
+
+
 def call_record(command: str) -> dict[str, Any]:
-    """How a measurement was made: ``command``, this machine's details and today's date."""
+    """How a measurement was made: ``command``, the code's commit, this machine's details and today's date."""
     from benchmarks.timing import machine_info  # imports torch, which only a measurement needs
 
-    return {"command": command, "machine": machine_info(), "date": datetime.date.today().isoformat()}
+    return {"command": command, "code": code_version(), "machine": machine_info(),
+            "date": datetime.date.today().isoformat()}
 
 
 def stamp(section: dict[str, Any], command: str) -> dict[str, Any]:
-    """``section`` with the command that made it, this machine's details, today's date and ``status: measured``."""
+    """``section`` with the command that made it, the code's commit, this machine's details, today's date and
+    ``status: measured``."""
     record = call_record(command)
     # A section's own "command" would silently replace the benchmark's call on the results page.
     clashing = sorted(record.keys() & section.keys())
     if clashing:
-        raise ValueError(f"section must hold none of the stamp's keys (command, machine, date) but got {clashing}.")
+        raise ValueError(f"section must hold none of the stamp's keys (command, code, machine, date) but got "
+                         f"{clashing}.")
     return {**record, "status": "measured", **section}
 
 

@@ -157,9 +157,35 @@ def test_cartpole_paper_counts_training_pairs_from_config_and_flags(tmp_path) ->
 def test_a_section_holding_a_stamp_key_is_refused():
     from benchmarks.results_store import stamp
 
-    with pytest.raises(ValueError, match=r"^section must hold none of the stamp's keys \(command, machine, date\) "
+    with pytest.raises(ValueError, match=r"^section must hold none of the stamp's keys \(command, code, machine, date\) "
                                          r"but got \['command'\]\.$"):
         stamp({"command": "python -m ddt_lightning online", "calls": {}}, "python -m benchmarks.online")
     stamped = stamp({"calls": {}}, "python -m benchmarks.online")
     assert (stamped["command"], stamped["status"], stamped["calls"]) == ("python -m benchmarks.online", "measured", {})
 
+
+
+def test_the_code_version_is_the_commit_and_says_whether_the_code_differs_from_it(tmp_path):
+    import subprocess
+
+    from benchmarks.results_store import code_version
+
+    def git(*args: str) -> str:
+        return subprocess.run(["git", "-c", "user.name=t", "-c", "user.email=t@t", *args], cwd=tmp_path, check=True,
+                              capture_output=True, text=True).stdout.strip()
+
+    assert code_version(tmp_path) is None  # not a git checkout
+    (tmp_path / "ddt_lightning").mkdir()
+    (tmp_path / "benchmarks").mkdir()
+    (tmp_path / "ddt_lightning" / "tree.py").write_text("depth = 2\n")
+    (tmp_path / "benchmarks" / "results.json").write_text("{}\n")
+    git("init", "-q")
+    git("add", ".")
+    git("commit", "-q", "-m", "first")
+    commit = git("rev-parse", "HEAD")
+    assert code_version(tmp_path) == {"commit": commit, "uncommitted_changes": False}
+    # A benchmark writing its results is not a change to the code measured.
+    (tmp_path / "benchmarks" / "results.json").write_text('{"kernel": {}}\n')
+    assert code_version(tmp_path) == {"commit": commit, "uncommitted_changes": False}
+    (tmp_path / "ddt_lightning" / "tree.py").write_text("depth = 3\n")
+    assert code_version(tmp_path) == {"commit": commit, "uncommitted_changes": True}

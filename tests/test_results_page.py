@@ -91,6 +91,15 @@ def test_the_sweep_budget_holds_the_best_trial_to_the_paper_config() -> None:
     assert "| best trial's minus the paper config's | -0.002 | ≥ 0 | **missed** |" in page(0.99)
 
 
+def test_a_section_names_the_commit_it_was_measured_on_and_whether_the_code_differed() -> None:
+    section = {"command": "c", "date": "d", "machine": MACHINE, "code": {"commit": "0123456789abcdef0123",
+                                                                          "uncommitted_changes": False}}
+    assert provenance(None, section)[:2] == ["- Command: `c`", "- Code: commit `0123456789ab`"]
+    section["code"]["uncommitted_changes"] = True
+    assert provenance(None, section)[1] == "- Code: commit `0123456789ab` with uncommitted changes to the code or configs"
+    assert provenance(None, {**section, "code": None})[1].startswith("- Machine: ")  # an older record: no line
+
+
 def test_against_needs_both_numbers() -> None:
     section = {"a": {"x": 0.8454, "y": 0.872}, "b": {"x": None}}
     assert against(section, ("a", "x"), ("a", "y")) == "0.845 against 0.872"

@@ -105,7 +105,7 @@ def label_efficiency(store: Path, per_round: int = 50, max_labels: int = MAX_LAB
     best = min((rule for rule in RULES if rule != "random"), key=lambda rule: (medians[rule], strict[rule]))
     ratio = medians[best] / medians["random"]
     return {"config": CARTPOLE_CONFIG, "labels_per_round": per_round, "max_labels": max_labels,
-            "target_pref_acc": TARGET_ACC, "seeds": list(SEEDS), "runs": runs,
+            "curve_labels": curve_labels, "target_pref_acc": TARGET_ACC, "seeds": list(SEEDS), "runs": runs,
             "median_labels_needed": medians, "best_rule": best, "best_over_random": ratio,
             "targets": {"best_over_random_le_0.8": ratio <= 0.8}}
 

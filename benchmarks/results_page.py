@@ -393,8 +393,11 @@ def _label_efficiency_rows(fine: bool) -> tuple[Row, ...]:
     rows = [Row(rule, _rule_label(rule), ("median_labels_needed", rule), "{:,.0f}",
                 detail=_labels_needed_detail(rule)) for rule in ONLINE_RULES]
     # A stricter level, from the same curves: where the rules part ways above 0.95 (reported, not a target).
+    # A run stops once it reaches 0.95 and has gone as far as the curve's labels (benchmarks/online.py: 500, and 100
+    # for the fine runs), so "not reached" is within those.
+    curve = 100 if fine else 500
     rows += [Row(f"{rule}_099", _rule_label(rule).replace("0.95", "0.99"), _labels_to(rule, 0.99), "{:,.0f}",
-                 when_null="not reached") for rule in ONLINE_RULES]
+                 when_null=f"not reached (a run stops at {curve} labels once at 0.95)") for rule in ONLINE_RULES]
     if not fine:
         rows.append(Row("best_over_random", "the best rule's median over `random`'s", ("best_over_random",), "{:.2f}",
                         Target("<=", 0.8), _best_rule_detail))

@@ -235,6 +235,8 @@ def main(argv: list[str] | None = None) -> int:
                 # The benchmark: 50 labels a round. The fine one, 10 a round to 200, shows the first 50.
                 section = label_efficiency(store) if part == "label_efficiency" else \
                     label_efficiency(store, per_round=10, max_labels=200, curve_labels=100)
+                if part != "label_efficiency":
+                    section.pop("targets")  # the fine runs show the first 50 labels: no target of their own
                 label_efficiency_figure(section, FIGURES[part])
                 section["figure"] = str(FIGURES[part].relative_to(ROOT))
             elif part == "mnist":

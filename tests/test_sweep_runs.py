@@ -131,6 +131,22 @@ def test_rerunning_resumes_the_study_with_one_parent(folder):
     assert len(parents) == 1 and len(children) == 5
 
 
+def test_a_tracking_server_that_is_down_stops_the_sweep_naming_how_a_sweep_file_sets_the_store(folder, capsys,
+                                                                                                monkeypatch):
+    import socket
+
+    with socket.socket() as closed:  # a port nothing listens on
+        closed.bind(("127.0.0.1", 0))
+        uri = f"http://127.0.0.1:{closed.getsockname()[1]}"
+    monkeypatch.setenv("MLFLOW_TRACKING_URI", uri)
+    assert main(["--config", str(write_sweep(folder, "down", 2))]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"error: tracking_uri must be a reachable MLflow tracking server but got '{uri}' (")
+    assert err.endswith("; start the server or name another store (the sweep file's overrides: "
+                        "trainer.logger.init_args.tracking_uri, or MLFLOW_TRACKING_URI).\n")
+    assert len(err.splitlines()) == 1 and not (folder / "mlruns" / "optuna").exists()
+
+
 def test_a_value_the_fit_refuses_at_a_corner_of_the_space_stops_the_sweep_before_any_trial(folder, capsys):
     beta = {"model.reward_net.init_args.beta": {"type": "float", "low": -2.0, "high": 1.0}}
     assert main(["--config", str(write_sweep(folder, "corner", 2, space=beta))]) == 2

@@ -133,8 +133,10 @@ def main(argv: list[str]) -> int:
     sweep = load_sweep_config(args.config, args.n_trials, args.timeout, args.storage, args.study_name)
     check_parallel_storage(storage_location(sweep.storage, sweep.study_name), args.workers)
     from ddt_lightning.sweep.runs import client
-    from ddt_lightning.tracking import ended_on_error
+    from ddt_lightning.tracking import check_tracking_server, ended_on_error
 
+    # Before the corner checks build any trial, and naming how a sweep file (not a fit's flag) sets the store.
+    check_tracking_server(sweep.tracking_uri, flag="the sweep file's overrides: trainer.logger.init_args.tracking_uri")
     try:
         with quiet.sweep_console(args.verbose):
             from ddt_lightning.sweep.objective import check_trial_settings

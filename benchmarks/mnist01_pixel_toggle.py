@@ -64,8 +64,11 @@ def main(argv: list[str] | None = None) -> int:
             fit_reward(FIT_CONFIG, workdir, [f"--data.init_args.root={mnist_root(FIT_CONFIG)}"])
         r = root_toggle_pearson(str(ckpt), args.data)
     met = abs(r) >= TARGET
-    result = {"root_toggle_vs_mean_difference_pearson": r, "abs_pearson": abs(r), "checkpoint": str(ckpt),
-              "fitted_here": not args.ckpt, "fit_config": FIT_CONFIG}
+    # A fit of its own in a temporary folder leaves no checkpoint to name afterwards.
+    kept = args.ckpt or args.workdir
+    result = {"root_toggle_vs_mean_difference_pearson": r, "abs_pearson": abs(r),
+              "checkpoint": str(ckpt) if kept else None, "fitted_here": not args.ckpt,
+              "fit_config": None if args.ckpt else FIT_CONFIG}
     print(json.dumps(result, indent=1))
     print(f"|r| {abs(r):.3f} (target >= {TARGET}): {'met' if met else 'MISSED'}")
     write_section("mnist_pixel_toggle", result, command_line("benchmarks.mnist01_pixel_toggle", argv), args.results)

@@ -1,9 +1,9 @@
 """One results file, many benchmarks: each benchmark writes its own section of ``benchmarks/results.json``.
 
 A section is what one benchmark measured, stamped with how: the command that made it, the code's git commit, the
-machine and the date. Writing a section re-reads the file under a lock and replaces that section alone, so benchmarks run at
-different times (or at once) never overwrite each other's numbers. ``python -m benchmarks.results_page``
-renders the file as ``docs/results.md`` and the README's headline table.
+machine and the date. Writing a section re-reads the file under a lock and replaces that section alone, so
+benchmarks run at different times (or at once) never overwrite each other's numbers.
+``python -m benchmarks.results_page`` renders the file as ``docs/results.md`` and the README's headline table.
 """
 
 from __future__ import annotations
@@ -21,7 +21,8 @@ RESULTS_PATH = Path(__file__).with_name("results.json")
 ROOT = RESULTS_PATH.parent.parent
 # What a measurement's numbers depend on; the files benchmarks write (results, pages, figures) are left out, so a
 # benchmark that writes its section after another's still reads as measured on committed code.
-CODE_PATHS = ("ddt_lightning", "benchmarks", "configs", "sweeps", "pyproject.toml", ":(exclude)benchmarks/results.json")
+CODE_PATHS = ("ddt_lightning", "benchmarks", "configs", "sweeps", "pyproject.toml",
+              ":(exclude)benchmarks/results.json")
 
 
 def command_line(module: str, argv: Sequence[str]) -> str:
@@ -30,13 +31,16 @@ def command_line(module: str, argv: Sequence[str]) -> str:
 
 
 def code_version(root: Path = ROOT) -> dict[str, Any] | None:
-    """The git commit of ``root`` and whether its code or configs differ from it (``None`` outside a git checkout)."""
+    """The git commit of ``root`` and whether its code or configs differ from it, new files included (``None``
+    outside a git checkout)."""
     try:
         commit = subprocess.run(["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True, check=True)
-        changed = subprocess.run(["git", "diff", "--quiet", "HEAD", "--", *CODE_PATHS], cwd=root, capture_output=True)
+        # Porcelain status lists changed, staged and untracked (not ignored) files alike.
+        status = subprocess.run(["git", "status", "--porcelain", "--untracked-files=all", "--", *CODE_PATHS],
+                                cwd=root, capture_output=True, text=True, check=True)
     except (OSError, subprocess.CalledProcessError):
         return None
-    return {"commit": commit.stdout.strip(), "uncommitted_changes": changed.returncode != 0}
+    return {"commit": commit.stdout.strip(), "uncommitted_changes": bool(status.stdout.strip())}
 
 
 def call_record(command: str) -> dict[str, Any]:
@@ -83,6 +87,6 @@ def merge_section(path: str | Path, name: str, section: dict[str, Any]) -> dict[
 
 
 def write_section(name: str, section: dict[str, Any], command: str, path: str | Path = RESULTS_PATH) -> Path:
-    """Stamp ``section`` (command, machine, date) and merge it into the results file as ``name``."""
+    """Stamp ``section`` (command, code, machine, date) and merge it into the results file as ``name``."""
     merge_section(path, name, stamp(section, command))
     return Path(path)

@@ -5,7 +5,7 @@
 Every comparison is measured side by side in this one process (interleaved where it can be) and quoted
 as a median over repeats and as a ratio, because the machines these run on are shared and noisy. Each part
 writes its own section (``kernel``, ``training``, ``scaling``, ``memory``) as soon as it finishes, with the
-command, machine and date; the file's other sections stay as they are.
+command, commit, machine and date; the file's other sections stay as they are.
 """
 
 from __future__ import annotations

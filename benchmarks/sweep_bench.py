@@ -69,9 +69,10 @@ def _trials_run(folder: Path, study: str) -> dict[str, float]:
 
     storage = JournalStorage(JournalFileBackend(str(folder / f"{study}.journal")))
     trials = optuna.load_study(study_name=study, storage=storage).get_trials(deepcopy=False)
-    finished = [t for t in trials if t.datetime_start is not None and t.datetime_complete is not None]
-    return {"complete": sum(t.state == optuna.trial.TrialState.COMPLETE for t in trials),
-            "pruned": sum(t.state == optuna.trial.TrialState.PRUNED for t in trials),
+    states = (optuna.trial.TrialState.COMPLETE, optuna.trial.TrialState.PRUNED)
+    finished = [t for t in trials if t.state in states and t.datetime_start and t.datetime_complete]
+    return {"complete": sum(t.state == states[0] for t in finished),
+            "pruned": sum(t.state == states[1] for t in finished),
             "trial_seconds": sum((t.datetime_complete - t.datetime_start).total_seconds() for t in finished)}
 
 

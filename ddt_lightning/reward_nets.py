@@ -171,7 +171,8 @@ def imported_subclass(class_path: Any, base: type, arg: str) -> type:
     if cls is None and missing is None and isinstance(class_path, str):
         missing = _unfindable_package(class_path)
     if cls is not None and not (isinstance(cls, type) and issubclass(cls, base)):
-        found = "a class that is not one" if isinstance(cls, type) else f"a {type(cls).__name__}, not a class"
+        found = f"a class, not a {base.__name__} subclass" if isinstance(cls, type) else \
+            f"an object of type {type(cls).__name__}, not a class"
         raise ConfigError(f"{arg} must be a {base.__name__} subclass but got {class_path!r} ({found}).")
     if missing is not None:  # a typo, or a package that is not installed: no import would help, so none is advised
         raise ConfigError(f"{arg} must be a {base.__name__} subclass in an imported module but got {class_path!r} "

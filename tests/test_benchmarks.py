@@ -157,12 +157,11 @@ def test_cartpole_paper_counts_training_pairs_from_config_and_flags(tmp_path) ->
 def test_a_section_holding_a_stamp_key_is_refused():
     from benchmarks.results_store import stamp
 
-    with pytest.raises(ValueError, match=r"^section must hold none of the stamp's keys \(command, code, machine, date\) "
-                                         r"but got \['command'\]\.$"):
+    with pytest.raises(ValueError, match=r"^section must hold none of the stamp's keys \(command, code, machine, "
+                                         r"date\) but got \['command'\]\.$"):
         stamp({"command": "python -m ddt_lightning online", "calls": {}}, "python -m benchmarks.online")
     stamped = stamp({"calls": {}}, "python -m benchmarks.online")
     assert (stamped["command"], stamped["status"], stamped["calls"]) == ("python -m benchmarks.online", "measured", {})
-
 
 
 def test_the_code_version_is_the_commit_and_says_whether_the_code_differs_from_it(tmp_path):
@@ -187,5 +186,8 @@ def test_the_code_version_is_the_commit_and_says_whether_the_code_differs_from_i
     # A benchmark writing its results is not a change to the code measured.
     (tmp_path / "benchmarks" / "results.json").write_text('{"kernel": {}}\n')
     assert code_version(tmp_path) == {"commit": commit, "uncommitted_changes": False}
+    (tmp_path / "ddt_lightning" / "new.py").write_text("")  # a new file of the code, not yet added
+    assert code_version(tmp_path) == {"commit": commit, "uncommitted_changes": True}
+    (tmp_path / "ddt_lightning" / "new.py").unlink()
     (tmp_path / "ddt_lightning" / "tree.py").write_text("depth = 3\n")
     assert code_version(tmp_path) == {"commit": commit, "uncommitted_changes": True}

@@ -253,6 +253,16 @@ def test_a_data_class_that_cannot_be_found_is_one_line_and_makes_no_store(tmp_pa
     assert not (tmp_path / "labels").exists()  # neither the store nor its folder
 
 
+def test_a_folder_given_as_a_new_store_is_refused_before_any_data_is_built(tmp_path, capsys, monkeypatch):
+    import ddt_lightning.label.command as label_command
+
+    monkeypatch.setattr(label_command, "pair_source", lambda config: pytest.fail("the data module was built"))
+    (tmp_path / "folder").mkdir()
+    assert main(["--config", str(tiny_fit_config(tmp_path)), "--store", str(tmp_path / "folder"), "--pairs", "3"]) == 2
+    assert capsys.readouterr().err.startswith(f"error: --store must be a label store (SQLite) but got "
+                                              f"{str(tmp_path / 'folder')!r} (")
+
+
 def test_exporting_a_missing_store_is_refused_without_creating_it(tmp_path, capsys):
     path = tmp_path / "labels" / "missing.sqlite"
     assert main(["--store", str(path), "--export", str(tmp_path / "out.npz")]) == 2

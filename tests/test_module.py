@@ -88,9 +88,9 @@ def test_a_network_built_from_non_plain_values_is_refused():
         DDTRewardModel(TensorArgument(2, offset=torch.zeros(2)))
 
 
-def test_only_imported_reward_net_classes_are_built():
+def test_a_class_that_is_not_a_reward_net_is_refused_as_one():
     with pytest.raises(ConfigError, match=r"^reward_net\.class_path must be a RewardNet subclass but got "
-                                          r"'torch\.nn\.Linear' \(a class that is not one\)\.$"):
+                                          r"'torch\.nn\.Linear' \(a class, not a RewardNet subclass\)\.$"):
         build_reward_net({"class_path": "torch.nn.Linear", "init_args": {"in_features": 2, "out_features": 1}})
 
 
@@ -188,7 +188,8 @@ def test_a_first_release_checkpoint_is_refused_with_a_hint_to_refit():
 def test_weights_that_do_not_fit_the_network_are_refused():
     checkpoint = {"state_dict": {"reward_net.linear.weight": torch.ones(1, 5), "reward_net.linear.bias": torch.ones(1)},
                   "hyper_parameters": {"reward_net": reward_net_config(LinearReward(2))}}
-    with pytest.raises(ConfigError, match=r"^ckpt_path must be a checkpoint whose weights fit its model\.reward_net but got "
+    with pytest.raises(ConfigError, match=r"^ckpt_path must be a checkpoint whose weights fit its "
+                                          r"model\.reward_net but got "
                                           r"'x\.ckpt' \(Error\(s\) in loading state_dict for LinearReward: size "
                                           r"mismatch for linear\.weight"):
         reward_net_from_checkpoint(checkpoint, "x.ckpt")

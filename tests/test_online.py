@@ -352,8 +352,8 @@ def test_an_equal_answer_costs_a_label_and_is_kept_as_half_and_a_skip_is_left_ou
                                   "'best'."),
     (["--resume", "0123abcd"], {}, "--resume must be the run id of an online parent run in sqlite:///"),
     ([], {"labeller": {"class_path": "ddt_lightning.data.CartPoleUprightReward"}},
-     "labeller.class_path must be a Labeller subclass but got 'ddt_lightning.data.CartPoleUprightReward' (a class "
-     "that is not one)."),
+     "labeller.class_path must be a Labeller subclass but got 'ddt_lightning.data.CartPoleUprightReward' (a class, "
+     "not a Labeller subclass)."),
 ])
 def test_a_bad_input_is_one_line_and_exit_2(flags, changes, message, tmp_path, capsys):
     config = tiny_online_config(tmp_path, **changes)

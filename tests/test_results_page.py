@@ -40,14 +40,16 @@ MACHINE = {"cpu_count": 2, "processor": "x86_64", "gpu": None, "torch_version": 
 
 def test_parts_measured_by_separate_calls_list_each_call_in_place_of_one_command() -> None:
     first = {"command": "python -m benchmarks.readable_trees", "date": "2026-12-17", "machine": MACHINE}
-    second = {"command": "python -m benchmarks.readable_trees --only b", "date": "2026-12-18", "machine": MACHINE}
+    second = {"command": "python -m benchmarks.readable_trees --only b", "date": "2026-12-18", "machine": MACHINE,
+              "code": {"commit": "abcdef0123456789", "uncommitted_changes": False}}
     section = {"command": "python -m benchmarks.readable_trees --only b", "date": "2026-12-18", "machine": MACHINE,
                "a": {"measured_by": first}, "c": {"measured_by": first}, "b": {"measured_by": second},
                "targets": {"x": True}}
     machine = "2 CPUs, x86_64, no GPU, torch 2.14.1, load average 1.0 at start"
     assert part_provenance(section) == [
         f"- `a, c`: measured on 2026-12-17 by `python -m benchmarks.readable_trees` ({machine})",
-        f"- `b`: measured on 2026-12-18 by `python -m benchmarks.readable_trees --only b` ({machine})"]
+        f"- `b`: measured on 2026-12-18 by `python -m benchmarks.readable_trees --only b` ({machine}, commit "
+        "`abcdef012345`)"]
     assert provenance(None, section)[0] == "- Commands, by part:"
     # One call for every part, or no parts at all: the section's own command, machine and date.
     for single in ({**section, "b": {"measured_by": first}}, {"command": "c", "date": "d", "machine": MACHINE}):
@@ -96,7 +98,8 @@ def test_a_section_names_the_commit_it_was_measured_on_and_whether_the_code_diff
                                                                           "uncommitted_changes": False}}
     assert provenance(None, section)[:2] == ["- Command: `c`", "- Code: commit `0123456789ab`"]
     section["code"]["uncommitted_changes"] = True
-    assert provenance(None, section)[1] == "- Code: commit `0123456789ab` with uncommitted changes to the code or configs"
+    assert provenance(None, section)[1] == ("- Code: commit `0123456789ab` with uncommitted changes to the code or "
+                                            "configs")
     assert provenance(None, {**section, "code": None})[1].startswith("- Machine: ")  # an older record: no line
 
 

@@ -107,9 +107,9 @@ def test_checkpoint_with_pickled_code_is_refused_without_running_it(tmp_path):
     path = tmp_path / "evil.ckpt"
     torch.save({"state_dict": {}, "payload": Payload()}, path)
     with pytest.raises(ConfigError, match=r"^ckpt_path must be a checkpoint of tensors and plain containers \(it is "
-                                          r"loaded with weights_only=True, so no code in it runs\) but got '.*evil\.ckpt' "
-                                          r"\(Trying to load unsupported GLOBAL posix\.system whose module posix is "
-                                          r"blocked\)\.$"):
+                                          r"loaded with weights_only=True, so no code in it runs\) but got "
+                                          r"'.*evil\.ckpt' \(Trying to load unsupported GLOBAL posix\.system whose "
+                                          r"module posix is blocked\)\.$"):
         load_checkpoint(path)
     assert not marker.exists()
 

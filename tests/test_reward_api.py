@@ -339,11 +339,11 @@ def test_a_checkpoint_that_is_not_a_reward_model_fails_in_one_line(tmp_path):
 
 @pytest.mark.parametrize(("settings", "message"), [
     ({"_class_path": "subprocess.Popen"},
-     r"the reward's data\.class_path must be a PreferenceDataModule subclass but got 'subprocess\.Popen' \(a class "
-     r"that is not one\)\."),
+     r"the reward's data\.class_path must be a PreferenceDataModule subclass but got 'subprocess\.Popen' \(a class, "
+     r"not a PreferenceDataModule subclass\)\."),
     ({"true_reward": {"class_path": "builtins.eval", "init_args": {}}},
      r"the reward's data\.init_args\.true_reward\.class_path must be a TrueReward subclass but got 'builtins\.eval' "
-     r"\(a builtin_function_or_method, not a class\)\."),
+     r"\(an object of type builtin_function_or_method, not a class\)\."),
 ])
 def test_data_settings_build_only_the_packages_classes(tmp_path, settings, message):
     path = save_reward_checkpoint(tmp_path / "bad.ckpt", sharp_tree(), data=cartpole_data_settings(**settings))

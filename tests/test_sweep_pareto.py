@@ -69,7 +69,6 @@ def test_bad_objectives_and_a_pruner_with_two_objectives_fail_in_one_line(tmp_pa
 
 
 @pytest.mark.usefixtures("in_tmp_path")
-@pytest.mark.usefixtures("in_tmp_path")
 def test_objectives_whose_directions_differ_from_the_stored_studys_fail_in_one_line(tmp_path, capsys):
     sweep = write_sweep(tmp_path, "front", 2, objectives=OBJECTIVES)
     storage = tmp_path / "mlruns" / "optuna" / "front.journal"
@@ -81,6 +80,7 @@ def test_objectives_whose_directions_differ_from_the_stored_studys_fail_in_one_l
                                        "'maximize'] but got ['maximize', 'minimize'].\n")
 
 
+@pytest.mark.usefixtures("in_tmp_path")
 def test_a_null_pruner_reads_as_absent_with_two_objectives(tmp_path):
     path = write_sweep(tmp_path, "nullpruner", 4, objectives=OBJECTIVES)
     path.write_text(yaml.safe_dump({**yaml.safe_load(path.read_text()), "pruner": None}))

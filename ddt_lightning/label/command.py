@@ -124,8 +124,9 @@ def prepare_store(args: argparse.Namespace) -> tuple[Any, str]:
 
     # Opening a store creates a missing one (and its folder); only --pairs fills a new one, so anything else would
     # leave an empty file behind. For the same reason a new store's data module is built before the store is opened:
-    # a data section it refuses must leave no empty store.
-    new_store_data = (pair_source(data_config) if args.pairs is not None and not Path(store_path).is_file()
+    # a data section it refuses must leave no empty store. A path that exists (a store, or a folder the opening
+    # refuses at once) is opened first.
+    new_store_data = (pair_source(data_config) if args.pairs is not None and not Path(store_path).exists()
                       else None)
     if args.export is not None and args.pairs is None:
         require(Path(store_path).is_file(), "--store", "an existing store to export", store_path)

@@ -939,6 +939,10 @@ def machine_text(machine: Any) -> str:
     parts.append(f"GPU {machine['gpu']}" if machine.get("gpu") else "no GPU")
     if machine.get("torch_version"):
         parts.append(f"torch {machine['torch_version']}")
+    threads = machine.get("torch_threads")
+    if is_number(threads):
+        # Training results, not only timings, can depend on it: the sums' order changes with the thread count.
+        parts.append(f"{threads} torch thread{'' if threads == 1 else 's'}")
     load = machine.get("load_average_at_start")
     if isinstance(load, list) and load and is_number(load[0]):
         parts.append(f"load average {load[0]:.1f} at start")

@@ -103,6 +103,14 @@ def test_a_section_names_the_commit_it_was_measured_on_and_whether_the_code_diff
     assert provenance(None, {**section, "code": None})[1].startswith("- Machine: ")  # an older record: no line
 
 
+def test_the_machine_line_names_the_torch_thread_count() -> None:
+    from benchmarks.results_page import machine_text
+
+    assert machine_text({**MACHINE, "torch_threads": 1}) == ("2 CPUs, x86_64, no GPU, torch 2.14.1, 1 torch thread, "
+                                                             "load average 1.0 at start")
+    assert "2 torch threads" in machine_text({**MACHINE, "torch_threads": 2})
+
+
 def test_against_needs_both_numbers() -> None:
     section = {"a": {"x": 0.8454, "y": 0.872}, "b": {"x": None}}
     assert against(section, ("a", "x"), ("a", "y")) == "0.845 against 0.872"

@@ -19,6 +19,7 @@ from ddt_lightning.entry import main
 # The parametrize table below is read at collection time, so it takes the tiny setup from conftest by name.
 TINY = [*tiny_cli_args(max_epochs=1), "--trainer.logger", "false"]
 DEPTH = "model.reward_net.init_args.depth"
+SWEEP = str(REPO / "sweeps" / "cartpole.yaml")
 GOOD_NPZ = dict(obs=np.zeros((4, 5, 2), np.float32), pairs=np.array([[0, 1], [2, 3]]),
                 labels=np.array([1.0, 0.0], np.float32), split=np.array([0, 0, 1, 2]))
 
@@ -101,6 +102,14 @@ CASES = [
     ("flag-flip-rate", fit("--data.init_args.flip_rate", "1.0"), "flip_rate must be in [0, 1) but got 1.0."),
     ("flag-temperature", fit("--data.init_args.temperature", "-1"), "temperature must be a number >= 0 but got -1.0."),
     ("flag-pairs-zero", fit("--data.init_args.num_val_pairs", "0"), "num_val_pairs must be an integer >= 1 but got 0."),
+    ("flag-two-trajectories", fit("--data.init_args.num_trajectories", "2"),
+     "error: num_trajectories must be an integer >= 3 but got 2."),
+    ("flag-val-fraction-one", fit("--data.init_args.val_fraction", "1.0"),
+     "error: val_fraction must be in [0, 1) but got 1.0."),
+    ("flag-no-features", fit("--data.init_args.features", "[]"),
+     "error: features must be a non-empty list of observation indices but got []."),
+    ("flag-eval-batch-zero", fit("--data.init_args.eval_batch_size", "0"),
+     "error: eval_batch_size must be an integer >= 1 but got 0."),
     ("flag-unknown", fit("--model.nonexistent", "3"), "unrecognized arguments: --model.nonexistent 3"),
     ("flag-old-tree-key", fit("--model.depth", "3"), "unrecognized arguments: --model.depth 3"),
     ("flag-data-key-typo", fit("--data.init_args.horizn", "5"),
@@ -220,6 +229,18 @@ CASES = [
     ("sweep-unknown-pruner", ["sweep", "--config", "sweep_pruner.yaml"], "sometimes"),
     ("sweep-empty-file", ["sweep", "--config", "sweep_empty.yaml"], "sweep_empty.yaml"),
     ("sweep-missing-file", ["sweep", "--config", "nope_sweep.yaml"], "nope_sweep.yaml"),
+    ("sweep-no-workers", ["sweep", "--config", SWEEP, "--workers", "0"],
+     "error: --workers must be an integer >= 1 but got 0."),
+    ("sweep-zero-timeout", ["sweep", "--config", SWEEP, "--timeout", "0"],
+     "error: --timeout must be a finite number > 0 but got 0.0."),
+    # The labelling page's flags.
+    ("label-no-store", ["label"], "error: --store must be given (or --online-run) but got None."),
+    ("label-port", ["label", "--store", "s.sqlite", "--port", "70000"],
+     "error: --port must be a port number in [0, 65535] (0: any free one) but got 70000."),
+    ("label-pairs-without-config", ["label", "--store", "s.sqlite", "--pairs", "5"],
+     "error: --config must be given with --pairs (the trajectories to draw them from) but got None."),
+    ("label-missing-store", ["label", "--store", "missing.sqlite"],
+     "error: --store must be an existing store, or give --config and --pairs to make one but got 'missing.sqlite'."),
 ]
 
 
@@ -239,7 +260,7 @@ def test_bad_input_gives_a_clear_error_and_non_zero_exit(bad_files, monkeypatch,
     with pytest.raises(SystemExit) as exit_info:
         main()
     captured = capsys.readouterr()
-    assert exit_info.value.code not in (0, None)
+    assert exit_info.value.code == 2
     assert "Traceback" not in captured.err
     assert "this must never run" not in captured.out + captured.err
     lines = [line for line in captured.err.splitlines() if line.strip()]

@@ -253,7 +253,7 @@ def bad_files(tmp_path_factory):
 
 
 @pytest.mark.parametrize(("argv", "expected"), [case[1:] for case in CASES], ids=[case[0] for case in CASES])
-def test_bad_input_gives_a_clear_error_and_non_zero_exit(bad_files, monkeypatch, capsys, argv, expected):
+def test_bad_input_gives_a_clear_error_and_exit_2(bad_files, monkeypatch, capsys, argv, expected):
     monkeypatch.chdir(bad_files)
     monkeypatch.delenv("MLFLOW_TRACKING_URI", raising=False)
     monkeypatch.setattr(sys, "argv", ["ddt-lightning", *argv])

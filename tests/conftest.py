@@ -11,6 +11,7 @@ from __future__ import annotations
 import copy
 import json
 import signal
+import socket
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -112,3 +113,10 @@ def restore_library_log_levels():
     yield
     for logger, level in zip(loggers, levels):
         logger.setLevel(level)
+
+
+def free_port() -> int:
+    """A localhost port nothing listens on (the OS's pick, released at once): for a server to bind, or to find down."""
+    with socket.socket() as probe:
+        probe.bind(("127.0.0.1", 0))
+        return probe.getsockname()[1]

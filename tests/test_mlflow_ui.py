@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import os
 import shutil
-import socket
 import subprocess
 import sys
 import time
@@ -23,7 +22,7 @@ import pytest
 import yaml
 from mlflow import MlflowClient
 
-from conftest import CARTPOLE, REPO, tiny_cli_args, tiny_config
+from conftest import CARTPOLE, REPO, free_port, tiny_cli_args, tiny_config
 from ddt_lightning.cli import cli_main
 from ddt_lightning.tracking import experiment_ui_url
 
@@ -43,12 +42,6 @@ def chromium_path() -> str:
             pytest.fail("Chromium is missing in CI: .ci/run must apt-get install chromium")
         pytest.skip("Chromium is not installed (apt-get install chromium) so the MLflow UI cannot be tested")
     return path
-
-
-def free_port() -> int:
-    with socket.socket() as sock:
-        sock.bind(("127.0.0.1", 0))
-        return sock.getsockname()[1]
 
 
 def fill_store(folder: Path) -> str:

@@ -16,7 +16,7 @@ import yaml
 from mlflow import MlflowClient
 from stable_baselines3.common.vec_env import DummyVecEnv
 
-from conftest import tiny_data_settings
+from conftest import free_port, tiny_data_settings
 from ddt_lightning import MLPReward, SoftDecisionTree
 from ddt_lightning.checks import ConfigError
 from ddt_lightning.data import CartPoleUprightReward, GymPreferenceDataModule
@@ -301,11 +301,7 @@ def test_a_run_id_in_a_store_that_is_not_there_fails_without_making_one(tmp_path
 
 
 def test_a_run_id_on_a_tracking_server_that_is_down_fails_at_once_naming_the_server():
-    import socket
-
-    with socket.socket() as closed:  # a port nothing listens on
-        closed.bind(("127.0.0.1", 0))
-        uri = f"http://127.0.0.1:{closed.getsockname()[1]}"
+    uri = f"http://127.0.0.1:{free_port()}"  # a port nothing listens on
     with pytest.raises(ConfigError, match=rf"^tracking_uri must be a reachable MLflow tracking server but got "
                                           rf"'{uri}' \(.*\); start the server or name another store \(tracking_uri, "
                                           r"or MLFLOW_TRACKING_URI\)\.$"):

@@ -14,6 +14,7 @@ import optuna
 import pytest
 from mlflow.tracking import MlflowClient
 from optuna.trial import TrialState
+from conftest import free_port
 from sweep_cartpole import write_sweep
 
 from ddt_lightning.sweep import command
@@ -133,11 +134,7 @@ def test_rerunning_resumes_the_study_with_one_parent(folder):
 
 def test_a_tracking_server_that_is_down_stops_the_sweep_naming_how_a_sweep_file_sets_the_store(folder, capsys,
                                                                                                 monkeypatch):
-    import socket
-
-    with socket.socket() as closed:  # a port nothing listens on
-        closed.bind(("127.0.0.1", 0))
-        uri = f"http://127.0.0.1:{closed.getsockname()[1]}"
+    uri = f"http://127.0.0.1:{free_port()}"  # a port nothing listens on
     monkeypatch.setenv("MLFLOW_TRACKING_URI", uri)
     assert main(["--config", str(write_sweep(folder, "down", 2))]) == 2
     err = capsys.readouterr().err

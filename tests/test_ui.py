@@ -9,7 +9,7 @@ import time
 import pytest
 from mlflow import MlflowClient
 
-from conftest import default_sigint
+from conftest import default_sigint, free_port
 from ddt_lightning.ui import main as ui_main
 
 
@@ -38,12 +38,6 @@ def test_a_port_out_of_range_is_one_line_and_exit_2(tmp_path):
                             capture_output=True, text=True, timeout=120)
     assert result.returncode == 2
     assert result.stderr == "error: --port must be an integer in [1, 65535] but got 70000.\n"
-
-
-def free_port() -> int:
-    with socket.socket() as probe:
-        probe.bind(("127.0.0.1", 0))
-        return probe.getsockname()[1]
 
 
 def answers(port: int) -> bool:

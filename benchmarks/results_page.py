@@ -949,18 +949,25 @@ def machine_text(machine: Any) -> str:
     return ", ".join(parts)
 
 
+def _commit(code: Any) -> str | None:
+    """``commit `…``` (and whether the code differed from it), or ``None`` for records made before commits were
+    kept."""
+    if not isinstance(code, dict) or not code.get("commit"):
+        return None
+    changes = " with uncommitted changes to the code or configs" if code.get("uncommitted_changes") else ""
+    return f"commit `{code['commit'][:12]}`{changes}"
+
+
 def code_text(code: Any) -> list[str]:
     """The line naming the commit a section was measured on (none for records made before commits were kept)."""
-    if not isinstance(code, dict) or not code.get("commit"):
-        return []
-    changes = " with uncommitted changes to the code or configs" if code.get("uncommitted_changes") else ""
-    return [f"- Code: commit `{code['commit'][:12]}`{changes}"]
+    commit = _commit(code)
+    return [f"- Code: {commit}"] if commit else []
 
 
 def _commit_note(code: Any) -> str:
-    """``code_text`` for a part's line: ``, commit `…``` (empty for records made before commits were kept)."""
-    line = code_text(code)
-    return f", {line[0][len('- Code: '):]}" if line else ""
+    """The commit for a part's line: ``, commit `…``` (empty for records made before commits were kept)."""
+    commit = _commit(code)
+    return f", {commit}" if commit else ""
 
 
 def provenance(view: View | None, section: dict[str, Any]) -> list[str]:

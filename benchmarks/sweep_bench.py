@@ -66,13 +66,15 @@ def _trials_run(folder: Path, study: str) -> dict[str, float]:
     import optuna
     from optuna.storages import JournalStorage
     from optuna.storages.journal import JournalFileBackend
+    from optuna.trial import TrialState
+
+    from ddt_lightning.sweep.trials import count_trials
 
     storage = JournalStorage(JournalFileBackend(str(folder / f"{study}.journal")))
     trials = optuna.load_study(study_name=study, storage=storage).get_trials(deepcopy=False)
-    states = (optuna.trial.TrialState.COMPLETE, optuna.trial.TrialState.PRUNED)
-    finished = [t for t in trials if t.state in states and t.datetime_start and t.datetime_complete]
-    return {"complete": sum(t.state == states[0] for t in finished),
-            "pruned": sum(t.state == states[1] for t in finished),
+    counts = count_trials(trials)
+    finished = [t for t in trials if t.state in (TrialState.COMPLETE, TrialState.PRUNED)]
+    return {"complete": counts[TrialState.COMPLETE], "pruned": counts[TrialState.PRUNED],
             "trial_seconds": sum((t.datetime_complete - t.datetime_start).total_seconds() for t in finished)}
 
 

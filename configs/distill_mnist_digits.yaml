@@ -41,7 +41,7 @@ data:                         # configs/mnist_digits.yaml's data (null: the data
     val_image_fraction: 0.2
     snippet_length: 8
     num_train_pairs: 40000
-    num_val_pairs: 500
+    num_val_pairs: 5000
     num_test_pairs: 500
     temperature: 0.0
     flip_rate: 0.0

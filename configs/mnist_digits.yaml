@@ -3,11 +3,11 @@
 # optimal true value in 100 test-split grids (ddt_lightning/policy/planning.py), which needs the tree to rank
 # 9s above 8s and 7s, not only to order whole returns: a depth-4 tree on 5,000 pairs orders returns well but
 # plans short of the target.  Depth 6 with 40,000 distinct training pairs over 1,000 trajectories, seen for 5
-# epochs, reaches it (docs/results.md); the same number of steps over 10,000 pairs (20 epochs) falls short, so the
-# number of distinct pairs matters more than the epochs over them.  The best epoch is picked on 5,000 validation
-# pairs: on 500 the standard error of val/pref_acc (~0.014) exceeds its change between epochs.  Trajectories are
-# epsilon-greedy rollouts in a 5x5 MNISTGridworld; pairs compare 8-step snippets.  Train/val images come from
-# MNIST's train split (disjoint), test images from its test split.
+# epochs, reaches it on most fits, not all (docs/results.md lists them); the same number of steps over 10,000
+# pairs (20 epochs) falls short, so the number of distinct pairs matters more than the epochs over them.  The
+# best epoch is picked on 5,000 validation pairs: on 500 the standard error of val/pref_acc (~0.014) exceeds its
+# change between epochs.  Trajectories are epsilon-greedy rollouts in a 5x5 MNISTGridworld; pairs compare 8-step
+# snippets.  Train/val images come from MNIST's train split (disjoint), test images from its test split.
 seed_everything: 0
 test_after_fit: true          # evaluate the best checkpoint on the test split after fit
 trainer:

@@ -129,6 +129,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("cli_args", nargs="*", help="extra `fit` arguments (after --)")
     args = parser.parse_args(argv)
     config = Path(args.config).resolve()
+    data = (yaml.safe_load(config.read_text()) or {}).get("data") if config.is_file() else None
+    data_class = data.get("class_path", "") if isinstance(data, dict) else ""
+    # The section is named after the config, so an MNIST config would overwrite benchmarks.mnist_paper's section
+    # with a record of another shape.
+    if not data_class.endswith("GymPreferenceDataModule"):
+        parser.error(f"--config must be a fit config whose data is ddt_lightning.data.GymPreferenceDataModule "
+                     f"(MNIST configs: benchmarks.mnist_paper) but got {args.config!r}.")
     with tempfile.TemporaryDirectory(prefix="cartpole-paper-") as temporary:
         workdir = Path(args.workdir or temporary).resolve()
         workdir.mkdir(parents=True, exist_ok=True)

@@ -7,6 +7,7 @@ import math
 
 import pytest
 import torch
+from conftest import REPO
 
 from benchmarks.kernel import (
     RecursiveReferenceTree, bench_kernel_case, check_match, kernel_inputs, kernel_targets, make_models, matched_mlp,
@@ -142,6 +143,20 @@ def test_cartpole_paper_reads_times_and_test_metrics_from_the_run(tmp_path) -> N
                                                 "test/reliance_pole_angle": 0.9, "test/reliance_cart_position": 0.1})
     assert summary["reliance_ratio"] == pytest.approx(9.0)
     assert summary["best_val_pref_acc"] == pytest.approx(0.97) and summary["epochs"] == 4
+
+
+@pytest.mark.parametrize("config", ["configs/mnist.yaml", "configs/no_such.yaml"])
+def test_cartpole_paper_refuses_a_config_without_gym_data(config, capsys) -> None:
+    from benchmarks.cartpole_paper import main as cartpole_paper
+
+    # Its section is named after the config: configs/mnist.yaml would overwrite mnist_paper's mnist_fit.
+    with pytest.raises(SystemExit) as exit_info:
+        cartpole_paper(["--config", str(REPO / config), "--results", "/nonexistent/results.json"])
+    assert exit_info.value.code == 2
+    assert capsys.readouterr().err.splitlines()[-1].partition(": ")[2] == (
+        "error: --config must be a fit config whose data is "
+        "ddt_lightning.data.GymPreferenceDataModule (MNIST configs: benchmarks.mnist_paper) but got "
+        f"{str(REPO / config)!r}.")
 
 
 def test_cartpole_paper_counts_training_pairs_from_config_and_flags(tmp_path) -> None:

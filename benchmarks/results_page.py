@@ -212,6 +212,13 @@ def _smallest_step(section: dict[str, Any], dim: int) -> float | None:
     return min(b / a for a, b in zip(series, series[1:])) if len(series) >= 2 else None
 
 
+def _overall_widening(section: dict[str, Any], dim: int) -> float | None:
+    """The deepest depth's speed-up over the reference against the shallowest's (the widening rule's second half:
+    above 1)."""
+    series = _kernel_series(section, dim, "speedup_vs_reference")
+    return series[-1] / series[0] if len(series) >= 2 else None
+
+
 def _largest_mlp_slowdown(section: dict[str, Any]) -> float | None:
     series = _kernel_series(section, 784, "slowdown_vs_mlp", max_depth=8)
     return max(series) if series else None
@@ -662,6 +669,10 @@ VIEWS: tuple[View, ...] = (
                 lambda s: _smallest_step(s, 784), "{:.2f}", Target(">=", 0.9)),
             Row("d2_widening", "D = 2: smallest speed-up of a depth over the one before (the gap widens)",
                 lambda s: _smallest_step(s, 2), "{:.2f}", Target(">=", 0.9)),
+            Row("d784_widening_overall", "D = 784: speed-up at the deepest depth over that at the shallowest",
+                lambda s: _overall_widening(s, 784), "{:.2f}", Target(">", 1.0)),
+            Row("d2_widening_overall", "D = 2: speed-up at the deepest depth over that at the shallowest",
+                lambda s: _overall_widening(s, 2), "{:.2f}", Target(">", 1.0)),
             Row("d784_mlp", "D = 784, depths ≤ 8: largest tree time over MLP time", _largest_mlp_slowdown, "{:.2f}",
                 Target("<=", 2.0)),
             Row("reference_match", "largest difference from the reference (reward, relative gradients)",

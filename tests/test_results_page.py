@@ -80,6 +80,11 @@ def test_the_kernel_page_shows_every_kernel_target_with_its_number() -> None:
     assert "| D = 784: smallest speed-up of a depth over the one before (the gap widens) | 0.75 | ≥ 0.9 | " \
            "**missed** |" in page
     assert "| D = 2: smallest speed-up of a depth over the one before (the gap widens) | 0.92 | ≥ 0.9 | met |" in page
+    # The rule's other half: D=2 ends below where it starts (4.6/5), which the benchmark's own check refuses too.
+    assert "| D = 784: speed-up at the deepest depth over that at the shallowest | 1.50 | > 1 | met |" in page
+    assert "| D = 2: speed-up at the deepest depth over that at the shallowest | 0.92 | > 1 | **missed** |" in page
+    from benchmarks.kernel import kernel_targets
+    assert kernel_targets(cases)["gap_widens_with_depth_D2"] is False
     assert "| D = 784, depths ≤ 8: largest tree time over MLP time | 2.50 | ≤ 2 | **missed** |" in page
     assert "| largest difference from the reference (reward, relative gradients) | 3.0e-06 | ≤ 1e-05 | met |" in page
 

@@ -70,6 +70,17 @@ def write_sweeps(folder: Path) -> None:
         "sweep_range.yaml": {**good, "search_space": {DEPTH: {"type": "int", "low": 4, "high": 2}}},
         "sweep_sampler.yaml": {**good, "sampler": {"name": "annealing", "seed": 0}},
         "sweep_pruner.yaml": {**good, "pruner": {"name": "sometimes"}},
+        "sweep_no_seed.yaml": {**good, "sampler": {"name": "random"}},
+        "sweep_pruner_list.yaml": {**good, "pruner": ["median"]},
+        "sweep_grace.yaml": {**good, "storage": {"heartbeat_interval": 60, "grace_period": 30}},
+        "sweep_storage_key.yaml": {**good, "storage": {"heartbeat": 60}},
+        "sweep_no_bases.yaml": {**good, "base_configs": []},
+        "sweep_overrides_list.yaml": {**good, "overrides": [1, 2]},
+        "sweep_overrides_searched.yaml": {**good, "overrides": {DEPTH: 2}},
+        "sweep_study_name.yaml": {**good, "study_name": "my study/1"},
+        "sweep_mlflow.yaml": {**good, "mlflow": {"experiment_name": "x", "uri": "y"}},
+        "sweep_top_key.yaml": {**good, "n_trails": 3},
+        "sweep_no_trials.yaml": {**good, "n_trials": 0},
     }
     for name, content in variants.items():
         (folder / name).write_text(yaml.safe_dump(content))
@@ -228,6 +239,30 @@ CASES = [
     ("sweep-unknown-sampler", ["sweep", "--config", "sweep_sampler.yaml"], "annealing"),
     ("sweep-unknown-pruner", ["sweep", "--config", "sweep_pruner.yaml"], "sometimes"),
     ("sweep-empty-file", ["sweep", "--config", "sweep_empty.yaml"], "sweep_empty.yaml"),
+    ("sweep-sampler-unseeded", ["sweep", "--config", "sweep_no_seed.yaml"],
+     "error: sampler.seed must be set (an integer, for a reproducible study) but got None."),
+    ("sweep-pruner-not-a-mapping", ["sweep", "--config", "sweep_pruner_list.yaml"],
+     "error: pruner must be a mapping with a 'name' but got ['median']."),
+    ("sweep-grace-period", ["sweep", "--config", "sweep_grace.yaml"],
+     "error: storage.grace_period must be an integer > heartbeat_interval (60) but got 30."),
+    ("sweep-storage-key", ["sweep", "--config", "sweep_storage_key.yaml"],
+     "error: storage must be a mapping of url, heartbeat_interval, grace_period, max_retry but got ['heartbeat']."),
+    ("sweep-no-base-configs", ["sweep", "--config", "sweep_no_bases.yaml"],
+     "error: base_configs must be a non-empty list of fit config paths (relative to the sweep file) but got []."),
+    ("sweep-overrides-not-a-mapping", ["sweep", "--config", "sweep_overrides_list.yaml"],
+     "error: overrides must be a mapping of dotted config keys to values but got [1, 2]."),
+    ("sweep-override-also-searched", ["sweep", "--config", "sweep_overrides_searched.yaml"],
+     f"error: overrides must be keys that are not also searched but got [{DEPTH!r}]."),
+    ("sweep-study-name", ["sweep", "--config", "sweep_study_name.yaml"],
+     "error: study_name must be a name of letters, digits, '_', '.' or '-' but got 'my study/1'."),
+    ("sweep-mlflow-key", ["sweep", "--config", "sweep_mlflow.yaml"],
+     "error: mlflow must be a mapping with only 'experiment_name' but got {'experiment_name': 'x', 'uri': 'y'}."),
+    ("sweep-top-key-typo", ["sweep", "--config", "sweep_top_key.yaml"],
+     "error: the sweep file must be a mapping of keys among ['base_configs', 'mlflow', 'n_trials', 'objective', "
+     "'objectives', 'overrides', 'pruner', 'sampler', 'search_space', 'storage', 'study_name', 'torch_threads'] but "
+     "got ['n_trails']."),
+    ("sweep-no-trials", ["sweep", "--config", "sweep_no_trials.yaml"],
+     "error: n_trials must be an integer >= 1 but got 0."),
     ("sweep-missing-file", ["sweep", "--config", "nope_sweep.yaml"], "nope_sweep.yaml"),
     ("sweep-no-workers", ["sweep", "--config", SWEEP, "--workers", "0"],
      "error: --workers must be an integer >= 1 but got 0."),
@@ -241,6 +276,13 @@ CASES = [
      "error: --config must be given with --pairs (the trajectories to draw them from) but got None."),
     ("label-missing-store", ["label", "--store", "missing.sqlite"],
      "error: --store must be an existing store, or give --config and --pairs to make one but got 'missing.sqlite'."),
+    ("label-missing-config", ["label", "--store", "new.sqlite", "--config", "nope.yaml", "--pairs", "5"],
+     "error: --config must be an existing fit config file (YAML) but got 'nope.yaml'."),
+    ("label-config-without-data", ["label", "--store", "new.sqlite", "--config", "missing_data.yaml", "--pairs", "5"],
+     "error: --config must be a fit config with a data section (class_path and init_args) but got "
+     "'missing_data.yaml'."),
+    ("label-config-with-online-run", ["label", "--online-run", "abc", "--config", CARTPOLE],
+     f"error: --config must be left out with --online-run (the run says what it labels) but got {CARTPOLE!r}."),
 ]
 
 

@@ -1,4 +1,4 @@
-"""Bad input, tried systematically: every public entry point answers with a clear message and a non-zero exit.
+"""Bad input, tried systematically: every public entry point answers with one clear line and exit status 2.
 
 Each case runs the real console entry point (``ddt_lightning.entry.main``) in-process and checks the exit
 status, that the message names the problem, and that no traceback reaches the user.
@@ -85,6 +85,24 @@ def write_sweeps(folder: Path) -> None:
     for name, content in variants.items():
         (folder / name).write_text(yaml.safe_dump(content))
     (folder / "sweep_empty.yaml").write_text("")
+
+
+def write_policy_configs(folder: Path) -> None:
+    """Policy configs that each break one rule of the policy config format."""
+    ppo = yaml.safe_load((REPO / "configs" / "policy_cartpole.yaml").read_text())
+    planning = yaml.safe_load((REPO / "configs" / "policy_mnist.yaml").read_text())
+    variants = {
+        "policy_lr_end.yaml": {**ppo, "ppo": {**ppo["ppo"], "learning_rate": {"schedule": "linear", "start": 1e-3,
+                                                                               "end": 0.01}}},
+        "policy_variants_text.yaml": {**ppo, "variants": "soft"},
+        "policy_repeats.yaml": {**ppo, "variants": ["soft", "soft"]},
+        "policy_eval_key.yaml": {**ppo, "eval": {"episodes": 20, "seeds": 3}},
+        "policy_top_key.yaml": {**ppo, "seed": 3},
+        "planning.yaml": planning,
+        "planning_no_soft.yaml": {**planning, "variants": ["hard"]},
+    }
+    for name, content in variants.items():
+        (folder / name).write_text(yaml.safe_dump(content))
 
 
 class Exploit:
@@ -232,6 +250,22 @@ CASES = [
                                 "good.ckpt", "--import", "no_such_module_xyz"],
      "error: --import must be an importable module but got 'no_such_module_xyz' (No module named "
      "'no_such_module_xyz')."),
+    # The policy config (checked before the reward is read).
+    ("policy-lr-end-above-start", ["policy", "--config", "policy_lr_end.yaml", "--reward-ckpt", "good.ckpt"],
+     "error: ppo.learning_rate.end must be a number in [0, start = 0.001] but got 0.01."),
+    ("policy-variants-text", ["policy", "--config", "policy_variants_text.yaml", "--reward-ckpt", "good.ckpt"],
+     "error: variants must be a list of variants but got 'soft'."),
+    ("policy-variants-repeated", ["policy", "--config", "policy_repeats.yaml", "--reward-ckpt", "good.ckpt"],
+     "error: variants must be a list without repeats but got ['soft', 'soft']."),
+    ("policy-eval-key", ["policy", "--config", "policy_eval_key.yaml", "--reward-ckpt", "good.ckpt"],
+     "error: eval must be a mapping with episodes and seed but got {'episodes': 20, 'seeds': 3}."),
+    ("policy-top-key", ["policy", "--config", "policy_top_key.yaml", "--reward-ckpt", "good.ckpt"],
+     "error: policy config key must be one of {'eval', 'horizon', 'method', 'ppo', 'seeds', 'start', 'timesteps', "
+     "'tracking', 'variants', 'workers'} but got 'seed'."),
+    ("planning-timesteps", ["policy", "--config", "planning.yaml", "--reward-ckpt", "good.ckpt", "--timesteps", "10"],
+     "error: --timesteps must be left out with a planning config (it trains no policy) but got 10."),
+    ("planning-without-soft", ["policy", "--config", "planning_no_soft.yaml", "--reward-ckpt", "good.ckpt"],
+     "error: variants must be a list with soft (the plan is made on the soft reward) but got ['hard']."),
     # The sweep file.
     ("sweep-key-not-in-config", ["sweep", "--config", "sweep_typo.yaml"],
      "search_space key 'model.dpeth' must be a key of the base config"),
@@ -291,6 +325,7 @@ def bad_files(tmp_path_factory):
     folder = tmp_path_factory.mktemp("bad_inputs")
     write_files(folder)
     write_sweeps(folder)
+    write_policy_configs(folder)
     return folder
 
 

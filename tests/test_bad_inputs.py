@@ -59,6 +59,12 @@ def write_files(folder: Path) -> None:
                folder / "first_release.ckpt")
 
 
+def write_yaml_files(folder: Path, contents: dict[str, object]) -> None:
+    """Write each of ``contents`` (file name -> content) into ``folder`` as YAML."""
+    for name, content in contents.items():
+        (folder / name).write_text(yaml.safe_dump(content))
+
+
 def write_sweeps(folder: Path) -> None:
     """Sweep files that each break one rule of the sweep format."""
     good = {"base_configs": [CARTPOLE], "study_name": "bad", "n_trials": 1,
@@ -82,8 +88,7 @@ def write_sweeps(folder: Path) -> None:
         "sweep_top_key.yaml": {**good, "n_trails": 3},
         "sweep_no_trials.yaml": {**good, "n_trials": 0},
     }
-    for name, content in variants.items():
-        (folder / name).write_text(yaml.safe_dump(content))
+    write_yaml_files(folder, variants)
     (folder / "sweep_empty.yaml").write_text("")
 
 
@@ -101,8 +106,19 @@ def write_policy_configs(folder: Path) -> None:
         "planning.yaml": planning,
         "planning_no_soft.yaml": {**planning, "variants": ["hard"]},
     }
-    for name, content in variants.items():
-        (folder / name).write_text(yaml.safe_dump(content))
+    write_yaml_files(folder, variants)
+
+
+def write_online_configs(folder: Path) -> None:
+    """Online configs that each break one rule of the online config format."""
+    online = yaml.safe_load((REPO / "configs" / "online_cartpole.yaml").read_text())
+    variants = {
+        "online_no_data.yaml": {key: value for key, value in online.items() if key != "data"},
+        "online_eval_key.yaml": {**online, "policy": {**online["policy"], "eval": {"episodes": 5, "seeds": 1}}},
+        "online_std_bonus.yaml": {**online, "policy": {**online["policy"], "std_bonus": 0.5}},
+        "online_top_key.yaml": {**online, "round": 3},
+    }
+    write_yaml_files(folder, variants)
 
 
 class Exploit:
@@ -266,6 +282,17 @@ CASES = [
      "error: --timesteps must be left out with a planning config (it trains no policy) but got 10."),
     ("planning-without-soft", ["policy", "--config", "planning_no_soft.yaml", "--reward-ckpt", "good.ckpt"],
      "error: variants must be a list with soft (the plan is made on the soft reward) but got ['hard']."),
+    # The online config.
+    ("online-without-data", ["online", "--config", "online_no_data.yaml"],
+     "error: data must be a {class_path, init_args} mapping of the data module (its training split is the first "
+     "pool, its val and test splits the held-out pairs) but got None."),
+    ("online-eval-key", ["online", "--config", "online_eval_key.yaml"],
+     "error: policy.eval must be a mapping with episodes and seed but got {'episodes': 5, 'seeds': 1}."),
+    ("online-std-bonus-without-ensemble", ["online", "--config", "online_std_bonus.yaml"],
+     "error: policy.std_bonus must be 0 unless policy.reward is ensemble_mean but got 0.5."),
+    ("online-top-key", ["online", "--config", "online_top_key.yaml"],
+     "error: online config key must be one of {'candidate_factor', 'data', 'fit', 'labeller', 'labels', 'out_dir', "
+     "'policy', 'reward_net', 'rounds', 'seed', 'selection', 'tracking'} but got 'round'."),
     # The sweep file.
     ("sweep-key-not-in-config", ["sweep", "--config", "sweep_typo.yaml"],
      "search_space key 'model.dpeth' must be a key of the base config"),
@@ -326,6 +353,7 @@ def bad_files(tmp_path_factory):
     write_files(folder)
     write_sweeps(folder)
     write_policy_configs(folder)
+    write_online_configs(folder)
     return folder
 
 

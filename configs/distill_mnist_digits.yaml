@@ -35,12 +35,12 @@ data:                         # configs/mnist_digits.yaml's data (null: the data
     epsilon: 0.5
     min_length: 10            # sequences mode only
     max_length: 30            # sequences mode only
-    num_train_trajectories: 1000
+    num_train_trajectories: 2000
     num_val_trajectories: 100
     num_test_trajectories: 200
     val_image_fraction: 0.2
     snippet_length: 8
-    num_train_pairs: 40000
+    num_train_pairs: 80000
     num_val_pairs: 5000
     num_test_pairs: 500
     temperature: 0.0

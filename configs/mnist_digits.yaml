@@ -2,12 +2,13 @@
 # R = (0, 1, ..., 9), Adam with lr 1e-2 and no weight decay.  Planning on its soft reward must reach 95% of the
 # optimal true value in 100 test-split grids (ddt_lightning/policy/planning.py), which needs the tree to rank
 # 9s above 8s and 7s, not only to order whole returns: a depth-4 tree on 5,000 pairs orders returns well but
-# plans short of the target.  Depth 6 with 40,000 distinct training pairs over 1,000 trajectories, seen for 5
-# epochs, reaches it on most fits, not all (docs/results.md lists them); the same number of steps over 10,000
-# pairs (20 epochs) falls short, so the number of distinct pairs matters more than the epochs over them.  The
-# best epoch is picked on 5,000 validation pairs: on 500 the standard error of val/pref_acc (~0.014) exceeds its
-# change between epochs.  Trajectories are epsilon-greedy rollouts in a 5x5 MNISTGridworld; pairs compare 8-step
-# snippets.  Train/val images come from MNIST's train split (disjoint), test images from its test split.
+# plans short of the target.  The number of distinct pairs matters more than the epochs over them: 10,000 pairs
+# for 20 epochs fall short; 40,000 pairs over 1,000 trajectories for 5 epochs reach it on most fits, but their
+# validation loss rises after the second epoch; 80,000 pairs over 2,000 trajectories (twice the images seen) plan
+# better on every fit checked (docs/results.md lists them).  The best epoch is picked on 5,000 validation pairs:
+# on 500 the standard error of val/pref_acc (~0.014) exceeds its change between epochs.  Trajectories are
+# epsilon-greedy rollouts in a 5x5 MNISTGridworld; pairs compare 8-step snippets.  Train/val images come from
+# MNIST's train split (disjoint), test images from its test split.
 seed_everything: 0
 test_after_fit: true          # evaluate the best checkpoint on the test split after fit
 trainer:
@@ -59,12 +60,12 @@ data:
     epsilon: 0.5
     min_length: 10            # sequences mode only
     max_length: 30            # sequences mode only
-    num_train_trajectories: 1000
+    num_train_trajectories: 2000
     num_val_trajectories: 100
     num_test_trajectories: 200
     val_image_fraction: 0.2
     snippet_length: 8
-    num_train_pairs: 40000
+    num_train_pairs: 80000
     num_val_pairs: 5000
     num_test_pairs: 500
     temperature: 0.0

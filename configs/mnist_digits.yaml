@@ -5,7 +5,7 @@
 # plans short of the target.  The number of distinct pairs matters more than the epochs over them: 10,000 pairs
 # for 20 epochs fall short; 40,000 pairs over 1,000 trajectories for 5 epochs reach it on most fits, but their
 # validation loss rises after the second epoch; 80,000 pairs over 2,000 trajectories (twice the images seen) plan
-# better on every fit checked (docs/results.md lists them).  The best epoch is picked on 5,000 validation pairs:
+# better on average over the fits checked (docs/results.md lists them).  The best epoch is picked on 5,000 validation pairs:
 # on 500 the standard error of val/pref_acc (~0.014) exceeds its change between epochs.  Trajectories are
 # epsilon-greedy rollouts in a 5x5 MNISTGridworld; pairs compare 8-step snippets.  Train/val images come from
 # MNIST's train split (disjoint), test images from its test split.

@@ -13,7 +13,9 @@ single MLflow run the fit wrote and reports:
   last epoch's ``val/pref_acc`` (validation included, since ``fit`` validates every epoch);
 - the run's ``test/*`` metrics: preference accuracy, EPIC distance and feature reliance among them, and the
   reliance ratio of pole angle to cart position;
-- with ``explain``: the seconds of ``python -m ddt_lightning explain`` on the best checkpoint, whole process.
+- with ``explain``: the seconds of ``python -m ddt_lightning explain`` on the best checkpoint, whole process, and
+  the ``tree.txt`` it wrote; for ``configs/cartpole.yaml`` its tree figure is copied to ``docs/cartpole-tree.png``
+  (the README's and docs/diagnostics.md's figure).
 
 The result is merged into ``benchmarks/results.json`` as the section ``<config stem>_fit``.
 """
@@ -22,6 +24,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -34,6 +37,8 @@ import yaml
 from benchmarks.results_store import RESULTS_PATH, command_line, write_section
 
 ROOT = Path(__file__).resolve().parent.parent
+PAPER_CONFIG = "configs/cartpole.yaml"
+DOCS_TREE_FIGURE = "docs/cartpole-tree.png"  # the recorded run's tree, shown by the README and docs/diagnostics.md
 TARGET_ACCURACY = 0.95
 
 
@@ -122,7 +127,7 @@ def main(argv: list[str] | None = None) -> int:
     """Fit, read the run, optionally explain, and merge the section into the results file."""
     argv = sys.argv[1:] if argv is None else argv
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--config", default="configs/cartpole.yaml")
+    parser.add_argument("--config", default=PAPER_CONFIG)
     parser.add_argument("--no-explain", action="store_true", help="skip timing `explain` on the best checkpoint")
     parser.add_argument("--workdir", default=None, help="working folder of the fit (default: a fresh temporary one)")
     parser.add_argument("--results", default=str(RESULTS_PATH), help="results file to merge the section into")
@@ -146,6 +151,9 @@ def main(argv: list[str] | None = None) -> int:
         if not args.no_explain:
             section["explain_seconds"] = run_explain(best_checkpoint(workdir, section["run_id"]), workdir,
                                                      workdir / "explain.log")
+            section["tree_txt"] = (workdir / "explain" / "tree.txt").read_text()
+            if config == ROOT / PAPER_CONFIG:
+                shutil.copy(workdir / "explain" / "figures" / "tree.png", ROOT / DOCS_TREE_FIGURE)
     name = f"{config.stem}_fit"
     path = write_section(name, section, command_line("benchmarks.cartpole_paper", argv), args.results)
     for key, value in section.items():

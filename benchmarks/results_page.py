@@ -101,6 +101,15 @@ def _readable_trees_tables(section: dict[str, Any]) -> list[str]:
             "(mnist-balanced-routing-table.png)"]
 
 
+def _cartpole_tree(section: dict[str, Any]) -> list[str]:
+    """The recorded run's ``tree.txt`` and tree figure (``benchmarks.cartpole_paper`` keeps both)."""
+    text = section.get("tree_txt")
+    if not isinstance(text, str):
+        return []
+    return ["The best checkpoint's rules, as `explain` wrote them to `tree.txt`:", "", "```", *text.rstrip().splitlines(),
+            "```", "", "![The recorded CartPole reward tree](cartpole-tree.png)"]
+
+
 def against(section: dict[str, Any], first: KeyPath, second: KeyPath) -> str | None:
     """``"<first> against <second>"`` (3 decimals) when ``section`` holds both numbers, else ``None``."""
     values = lookup(section, first), lookup(section, second)
@@ -547,6 +556,7 @@ VIEWS: tuple[View, ...] = (
             Row("explain_seconds", "`explain` on the best checkpoint, whole process", ("explain_seconds",),
                 "{:.1f} s", Target("<", 20.0, " s")),
         ),
+        tables=_cartpole_tree,
     ),
     View(
         "training", "Training throughput",

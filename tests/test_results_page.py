@@ -203,3 +203,13 @@ def test_a_measure_held_as_null_reads_differently_from_a_missing_one() -> None:
     # The benchmark ran and val/pref_acc never reached 0.95: that is not the same as never measuring it.
     assert "| process start to the first epoch with val/pref_acc ≥ 0.95 | not reached |  |  |" in page
     assert "| training pairs/s over the fit's epochs, validation included | not measured |  |  |" in page
+
+
+def test_the_cartpole_section_shows_the_recorded_runs_tree() -> None:
+    tree = "# Reward tree: depth 1\nnode 0: if 1.00·pole_angle > 0 go left (leaf 0), else right (leaf 1)\n"
+    page = render_page({"cartpole_fit": {"command": "c", "date": "d", "machine": MACHINE, "tree_txt": tree}})
+    assert "```\n# Reward tree: depth 1\nnode 0: if 1.00·pole_angle > 0 go left (leaf 0), else right (leaf 1)\n```" \
+        in page
+    assert "![The recorded CartPole reward tree](cartpole-tree.png)" in page
+    # A record made before the tree was kept shows no empty block.
+    assert "```" not in render_page({"cartpole_fit": {"command": "c", "date": "d", "machine": MACHINE}})

@@ -190,6 +190,10 @@ CASES = [
      "error: cache_dir must be a folder that can be created and written in but got 'notes.txt' (File exists)."),
     ("flag-reward-values", fit(TREE + "reward_values", "[1.0]"),
      "reward_values must be a list of at least 2 numbers but got [1.0]."),
+    ("flag-reward-range", fit(TREE + "reward_range", "[1.0]"),
+     "error: reward_range must be a pair [r_min, r_max] but got [1.0]."),
+    ("flag-feature-names", fit("--data.init_args.feature_names", "[a]"),
+     "error: feature_names must be 2 names, one per feature but got ['a']."),
     # Config files: empty, unknown keys, wrong types, malformed YAML, missing keys, missing file.
     ("config-empty", ["fit", "--config", "empty.yaml"], "Unexpected config"),
     ("config-unknown-key", ["fit", "--config", CARTPOLE, "--config", "unknown_key.yaml", *TINY],

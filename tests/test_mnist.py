@@ -214,6 +214,10 @@ def test_bad_settings_fail_with_one_line(mnist_root, tmp_path):
     with pytest.raises(ValueError, match=re.escape(
             "snippet_length must be <= the shortest train trajectory (4 steps) but got 5.")):
         data.setup("fit")
+    # 20 train images of 3s: a 1% validation share rounds to none.
+    with pytest.raises(ValueError, match=re.escape(
+            "the val image pool must be non-empty (MNIST train images of digits [3]) but got 0.")):
+        small_data(root, digits=[3], val_image_fraction=0.01).setup("fit")
     missing = re.escape(f"root must be a folder whose MNIST/raw holds the four raw MNIST files "
                         f"(train-images-idx3-ubyte, train-labels-idx1-ubyte, t10k-images-idx3-ubyte, "
                         f"t10k-labels-idx1-ubyte) as {tmp_path}/MNIST/raw/<name>, or set download: true but got '{tmp_path}'.")

@@ -18,14 +18,12 @@ import sys
 import tempfile
 from pathlib import Path
 
-import torch
-
 from benchmarks.policy_cartpole import fit_reward
 from benchmarks.policy_mnist import mnist_root
 from benchmarks.results_store import RESULTS_PATH, command_line, write_section
 from ddt_lightning.diagnostics import held_out_data
 from ddt_lightning.diagnostics.node_maps import pixel_toggle_maps
-from ddt_lightning.checkpoints import reward_net_from_checkpoint
+from ddt_lightning.checkpoints import load_checkpoint, reward_net_from_checkpoint
 from ddt_lightning.explain import datamodule_from
 from ddt_lightning.metrics import pearson
 
@@ -36,7 +34,7 @@ TARGET = 0.8
 
 def root_toggle_pearson(ckpt: str, data: str | None) -> float:
     """Pearson r of the checkpoint's root pixel-toggle map and the mean '1' minus mean '0' training image."""
-    checkpoint = torch.load(ckpt, map_location="cpu", weights_only=True)
+    checkpoint = load_checkpoint(ckpt, "--ckpt")
     tree = reward_net_from_checkpoint(checkpoint, ckpt)
     datamodule = datamodule_from(checkpoint, data)
     held_out = held_out_data(datamodule)

@@ -106,8 +106,8 @@ def _cartpole_tree(section: dict[str, Any]) -> list[str]:
     text = section.get("tree_txt")
     if not isinstance(text, str):
         return []
-    return ["The best checkpoint's rules, as `explain` wrote them to `tree.txt`:", "", "```", *text.rstrip().splitlines(),
-            "```", "", "![The recorded CartPole reward tree](cartpole-tree.png)"]
+    return ["The best checkpoint's rules, as `explain` wrote them to `tree.txt`:", "",
+            "```", *text.rstrip().splitlines(), "```", "", "![The recorded CartPole reward tree](cartpole-tree.png)"]
 
 
 def against(section: dict[str, Any], first: KeyPath, second: KeyPath) -> str | None:
@@ -531,9 +531,8 @@ VIEWS: tuple[View, ...] = (
     View(
         "cartpole_fit", "CartPole paper config, end to end",
         "`ddt-lightning fit --config configs/cartpole.yaml` (one run, the config's seed 0) in a fresh process and "
-        "working folder (data generation, "
-        "training, the test of the best checkpoint and the diagnostics included), then `ddt-lightning explain` on "
-        "its best checkpoint. Times count from process start.",
+        "working folder (data generation, training, the test of the best checkpoint and the diagnostics included), "
+        "then `ddt-lightning explain` on its best checkpoint. Times count from process start.",
         "python -m benchmarks.cartpole_paper",
         rows=(
             Row("test_pref_acc", "held-out preference accuracy `test/pref_acc`", ("metrics", "test/pref_acc"),
@@ -614,8 +613,8 @@ VIEWS: tuple[View, ...] = (
     View(
         "mnist_pixel_toggle", "MNIST {0, 1}: what the root node looks at",
         "The benchmark's own fresh fit of `configs/mnist.yaml` (one run, the config's seed 0) unless its command "
-        "names a checkpoint (`--ckpt`), then Pearson |r| between the root's "
-        "pixel-toggle map (as `figures/pixel_toggle.png` draws it) and the mean '1' image minus the mean '0' image.",
+        "names a checkpoint (`--ckpt`), then Pearson |r| between the root's pixel-toggle map (as "
+        "`figures/pixel_toggle.png` draws it) and the mean '1' image minus the mean '0' image.",
         "python -m benchmarks.mnist01_pixel_toggle",
         rows=(Row("abs_pearson", "\\|r\\|, root toggle map against mean '1' − mean '0'", ("abs_pearson",),
                   target=Target(">=", 0.8)),),
@@ -623,8 +622,7 @@ VIEWS: tuple[View, ...] = (
     View(
         "mnist_memory", "MNIST: memory of a 10,000-pair dataset",
         "The settings of `configs/mnist_digits.yaml` with 10,000 training pairs of 20-step snippets, built in a fresh "
-        "process per "
-        "trajectory mode; resident memory the build adds beyond the decoded image tensor.",
+        "process per trajectory mode; resident memory the build adds beyond the decoded image tensor.",
         "python -m benchmarks.mnist_memory",
         tables=_memory_modes_table,
     ),
@@ -800,8 +798,8 @@ VIEWS = (*VIEWS,
         "checkpoint: the effective tree (threshold 0.99) found on the training states, its agreement with the full "
         "tree's hard reward and its preference accuracy (hard output) on the test split; for MNIST, each node's "
         "largest pixel-toggle |Δp| (blank below 0.01). The MNIST config is fit three times: as it is, with the "
-        "balance penalty (`--model.balance_penalty "
-        "0.01`), and with the penalty and a learned beta (`--model.reward_net.init_args.learn_beta true`).",
+        "balance penalty (`--model.balance_penalty 0.01`), and with the penalty and a learned beta "
+        "(`--model.reward_net.init_args.learn_beta true`).",
         "python -m benchmarks.readable_trees",
         rows=(
             Row("cartpole_nodes", "CartPole depth 4: effective internal nodes (of 15)",

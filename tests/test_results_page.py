@@ -69,6 +69,8 @@ def test_the_workers_page_shows_each_repeats_times_and_what_each_study_ran() -> 
 
 
 def test_the_kernel_page_shows_every_kernel_target_with_its_number() -> None:
+    from benchmarks.kernel import kernel_targets  # imports torch, which the other page tests do not need
+
     def case(dim, depth, speedup, slowdown, diff=1e-7):
         return {"input_dim": dim, "depth": depth, "speedup_vs_reference": speedup, "slowdown_vs_mlp": slowdown,
                 "max_abs_reward_diff": diff, "max_rel_node_grad_diff": 0.0, "max_rel_leaf_grad_diff": 0.0}
@@ -83,7 +85,6 @@ def test_the_kernel_page_shows_every_kernel_target_with_its_number() -> None:
     # The rule's other half: D=2 ends below where it starts (4.6/5), which the benchmark's own check refuses too.
     assert "| D = 784: speed-up at the deepest depth over that at the shallowest | 1.50 | > 1 | met |" in page
     assert "| D = 2: speed-up at the deepest depth over that at the shallowest | 0.92 | > 1 | **missed** |" in page
-    from benchmarks.kernel import kernel_targets
     assert kernel_targets(cases)["gap_widens_with_depth_D2"] is False
     assert "| D = 784, depths ≤ 8: largest tree time over MLP time | 2.50 | ≤ 2 | **missed** |" in page
     assert "| largest difference from the reference (reward, relative gradients) | 3.0e-06 | ≤ 1e-05 | met |" in page

@@ -193,6 +193,34 @@ def test_another_programs_sqlite_database_is_refused_and_gets_no_tables(tmp_path
     assert sorted(p.name for p in tmp_path.iterdir()) == ["mlflow.db"]
 
 
+def test_programs_opening_a_new_store_at_once_each_find_all_its_tables_in_wal_mode(tmp_path):
+    import sqlite3
+
+    # The online loop creates the store while the page (or a poll) opens it: none may see half of its tables. Before
+    # creation was one transaction, about half of these rounds of four openers failed.
+    for attempt in range(25):
+        path = tmp_path / f"store{attempt}.sqlite"
+        start, errors = threading.Barrier(4), []
+
+        def open_store() -> None:
+            start.wait()
+            try:
+                LabelStore(path)
+            except sqlite3.Error as error:
+                errors.append(repr(error))
+
+        openers = [threading.Thread(target=open_store) for _ in range(4)]
+        for opener in openers:
+            opener.start()
+        for opener in openers:
+            opener.join()
+        assert errors == []
+        with sqlite3.connect(path) as connection:
+            assert connection.execute("PRAGMA journal_mode").fetchone()[0] == "wal"
+            assert {row[0] for row in connection.execute("SELECT name FROM sqlite_master")} >= {
+                "meta", "pairs", "answers"}
+
+
 def test_an_online_config_whose_store_is_not_sqlite_is_one_line_before_any_round(tmp_path, capsys):
     from test_online import tiny_online_config
 

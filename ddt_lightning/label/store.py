@@ -26,16 +26,16 @@ from ddt_lightning.data.trajectories import TrajectorySet
 ANSWERS = {"left": 1.0, "right": 0.0, "equal": 0.5, "skip": None}
 MAX_NAME_LENGTH = 64
 
-_SCHEMA = """
-CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value BLOB NOT NULL);
-CREATE TABLE IF NOT EXISTS pairs (
-    id INTEGER PRIMARY KEY, batch INTEGER NOT NULL,
-    trajectory0 INTEGER NOT NULL, start0 INTEGER NOT NULL, length0 INTEGER NOT NULL,
-    trajectory1 INTEGER NOT NULL, start1 INTEGER NOT NULL, length1 INTEGER NOT NULL);
-CREATE TABLE IF NOT EXISTS answers (
-    pair INTEGER NOT NULL REFERENCES pairs(id), labeller TEXT NOT NULL, answer TEXT NOT NULL,
-    label REAL, answered_at REAL NOT NULL, PRIMARY KEY (pair, labeller));
-"""
+_SCHEMA = (
+    "CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value BLOB NOT NULL)",
+    "CREATE TABLE IF NOT EXISTS pairs ("
+    " id INTEGER PRIMARY KEY, batch INTEGER NOT NULL,"
+    " trajectory0 INTEGER NOT NULL, start0 INTEGER NOT NULL, length0 INTEGER NOT NULL,"
+    " trajectory1 INTEGER NOT NULL, start1 INTEGER NOT NULL, length1 INTEGER NOT NULL)",
+    "CREATE TABLE IF NOT EXISTS answers ("
+    " pair INTEGER NOT NULL REFERENCES pairs(id), labeller TEXT NOT NULL, answer TEXT NOT NULL,"
+    " label REAL, answered_at REAL NOT NULL, PRIMARY KEY (pair, labeller))",
+)
 _TABLES = {"meta", "pairs", "answers"}
 
 
@@ -107,15 +107,35 @@ class LabelStore:
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         with self._connect() as connection:
+            # The check and the tables are one write transaction, so a program that opens the store while it is being
+            # created (the labelling page beside the online loop) sees all of its tables or none of them.
+            connection.execute("BEGIN IMMEDIATE")
             # Read before anything is written: another program's database (an mlflow.db, say) is left as it was,
             # without this store's tables or its journal mode.
             tables = sorted(row[0] for row in connection.execute("SELECT name FROM sqlite_master WHERE type = 'table'"))
             if tables and not _TABLES <= set(tables):
                 shown = ", ".join(tables[:5]) + (f" and {len(tables) - 5} more" if len(tables) > 5 else "")
                 raise sqlite3.DatabaseError(f"a database of other tables, {shown}")
-            connection.execute("PRAGMA journal_mode=WAL")
-            connection.executescript(_SCHEMA)
+            for statement in _SCHEMA:
+                connection.execute(statement)
+        self._use_wal()
         self._pool: TrajectorySet | None = None
+
+    def _use_wal(self) -> None:
+        # Outside any transaction, which may not change the journal mode. SQLite refuses the change at once, without
+        # waiting, while another program is creating the store (waiting could deadlock), so it is tried again.
+        deadline = time.monotonic() + 30
+        with self._connect() as connection:
+            if connection.execute("PRAGMA journal_mode").fetchone()[0] == "wal":
+                return
+            while True:
+                try:
+                    connection.execute("PRAGMA journal_mode=WAL")
+                    return
+                except sqlite3.OperationalError as error:
+                    if "locked" not in str(error) or time.monotonic() > deadline:
+                        raise
+                    time.sleep(0.01)
 
     @contextmanager
     def _connect(self) -> Iterator[sqlite3.Connection]:

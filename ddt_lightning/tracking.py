@@ -21,6 +21,7 @@ from lightning.pytorch.cli import SaveConfigCallback
 from lightning.pytorch.loggers import MLFlowLogger as _LightningMLFlowLogger
 
 from ddt_lightning.checks import ConfigError
+from ddt_lightning.file_lock import exclusive_file_lock
 
 DEFAULT_TRACKING_URI = "sqlite:///mlruns/mlflow.db"
 DEFAULT_ARTIFACT_ROOT = "mlruns"
@@ -90,6 +91,14 @@ def missing_sqlite_store(uri: str) -> Path | None:
     store): a command that only reads runs must not open it, since ``MlflowClient`` would create it empty."""
     database = sqlite_database(uri)
     return database if database is not None and not database.is_file() else None
+
+
+def store_creation_lock(uri: str) -> contextlib.AbstractContextManager[None]:
+    """For a local SQLite store, an exclusive lock on ``<database>.lock`` beside it; for any other store, none."""
+    database = sqlite_database(uri)
+    if database is None:
+        return contextlib.nullcontext()
+    return exclusive_file_lock(database.with_name(database.name + ".lock"))
 
 
 def resolve_tracking_uri(tracking_uri: str | None) -> str:
@@ -168,10 +177,11 @@ class MLFlowLogger(_LightningMLFlowLogger):
                 artifact_location = (database.parent.resolve() / experiment_name).as_uri()
         else:
             self._local_root = None
-        super().__init__(
-            experiment_name=experiment_name, run_name=run_name, tracking_uri=uri, tags=tags, log_model=log_model,
-            prefix=prefix, artifact_location=artifact_location, run_id=run_id,
-        )
+        with store_creation_lock(uri):  # MlflowClient opens the store, creating its tables: see `experiment`
+            super().__init__(
+                experiment_name=experiment_name, run_name=run_name, tracking_uri=uri, tags=tags, log_model=log_model,
+                prefix=prefix, artifact_location=artifact_location, run_id=run_id,
+            )
         self.experiment_name, self.tracking_uri = experiment_name, uri
 
     @property
@@ -182,16 +192,20 @@ class MLFlowLogger(_LightningMLFlowLogger):
         # mlflow.set_tracking_uri (called by Lightning here) exports MLFLOW_TRACKING_URI, which would then
         # override the configured URI of every later logger and subprocess; keep the user's value instead.
         user_value = os.environ.get("MLFLOW_TRACKING_URI")
-        try:
-            client = super().experiment
-        finally:
-            if user_value is None:
-                os.environ.pop("MLFLOW_TRACKING_URI", None)
-            else:
-                os.environ["MLFLOW_TRACKING_URI"] = user_value
-        # Off rank zero Lightning hands out a stand-in without an experiment.
-        if isinstance(client, MlflowClient) and self.experiment_id is not None:
-            ensure_experiment_kind(client, self.experiment_id)
+        # MLflow creates (and migrates) a new SQLite store's tables on first use, and Lightning creates the
+        # experiment when it finds none. Processes doing either at once (fits started together) fail, and racing
+        # migrations can break the store for good, so one process at a time opens the store and starts its run.
+        with store_creation_lock(self.tracking_uri):
+            try:
+                client = super().experiment
+            finally:
+                if user_value is None:
+                    os.environ.pop("MLFLOW_TRACKING_URI", None)
+                else:
+                    os.environ["MLFLOW_TRACKING_URI"] = user_value
+            # Off rank zero Lightning hands out a stand-in without an experiment.
+            if isinstance(client, MlflowClient) and self.experiment_id is not None:
+                ensure_experiment_kind(client, self.experiment_id)
         return client
 
     def log_hyperparams(self, params: dict[str, Any] | Any) -> None:

@@ -125,3 +125,39 @@ def test_lightning_clis_instantiator_entry_is_not_logged_as_a_param(store):
     logger.log_hyperparams({"lr": 0.01, "_instantiator": "lightning.pytorch.cli.instantiate_module"})
     logger.finalize("success")
     assert MlflowClient(store).get_run(logger.run_id).data.params == {"lr": "0.01"}
+
+
+START_A_RUN_ON_GO = """
+import pathlib, sys, time
+from ddt_lightning.tracking import MLFlowLogger
+folder = pathlib.Path(sys.argv[1])
+(folder / f"ready{sys.argv[2]}").touch()
+while not (folder / "go").exists():
+    time.sleep(0.01)
+logger = MLFlowLogger(experiment_name="together", tracking_uri=f"sqlite:///{folder}/mlruns/mlflow.db")
+print(logger.run_id)
+logger.finalize("success")
+"""
+
+
+def test_fits_that_start_together_on_a_new_store_each_get_their_run(tmp_path):
+    import subprocess
+    import sys
+    import time
+
+    from conftest import REPO
+
+    # MLflow migrates a new SQLite store on first use; processes that did so at once failed (12 of 15 in three-way
+    # races) and could leave the store broken for good. Four processes start their run at the same moment.
+    starts = [subprocess.Popen([sys.executable, "-c", START_A_RUN_ON_GO, str(tmp_path), str(k)], cwd=REPO,
+                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True) for k in range(4)]
+    deadline = time.monotonic() + 120
+    while len(list(tmp_path.glob("ready*"))) < 4 and time.monotonic() < deadline:
+        time.sleep(0.05)
+    (tmp_path / "go").touch()
+    outputs = [start.communicate(timeout=120) for start in starts]
+    assert [start.returncode for start in starts] == [0] * 4, [err[-300:] for _, err in outputs]
+    client = MlflowClient(f"sqlite:///{tmp_path}/mlruns/mlflow.db")
+    (experiment,) = [e for e in client.search_experiments() if e.name == "together"]
+    stored = {run.info.run_id: run.info.status for run in client.search_runs([experiment.experiment_id])}
+    assert stored == {out.strip(): "FINISHED" for out, _ in outputs}

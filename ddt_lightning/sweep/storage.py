@@ -13,7 +13,6 @@ sweep keeps the storage it opened beside the study and looks ids up by trial num
 from __future__ import annotations
 
 import contextlib
-import fcntl
 import hashlib
 import re
 import threading
@@ -27,6 +26,7 @@ from optuna.storages.journal import JournalFileBackend, JournalFileOpenLock, Jou
 from optuna.trial import FrozenTrial, TrialState
 
 from ddt_lightning.checks import ConfigError, first_line
+from ddt_lightning.file_lock import exclusive_file_lock
 from ddt_lightning.sweep.config import StorageSettings
 
 JOURNAL_HEARTBEAT_ATTR = "ddt_sweep:heartbeat"
@@ -116,13 +116,8 @@ def study_lock(settings: StorageSettings, study_name: str) -> Iterator[None]:
     url = absolute_location(storage_location(settings, study_name))
     if not is_database_url(url) or url.startswith("sqlite"):
         lock_path = Path(url[len("sqlite:///"):] if url.startswith("sqlite:///") else url).with_suffix(".lock")
-        lock_path.parent.mkdir(parents=True, exist_ok=True)
-        with open(lock_path, "a") as handle:
-            fcntl.flock(handle, fcntl.LOCK_EX)
-            try:
-                yield
-            finally:
-                fcntl.flock(handle, fcntl.LOCK_UN)
+        with exclusive_file_lock(lock_path):
+            yield
         return
     from sqlalchemy import create_engine, text
     from sqlalchemy.pool import NullPool

@@ -221,6 +221,22 @@ def test_programs_opening_a_new_store_at_once_each_find_all_its_tables_in_wal_mo
                 "meta", "pairs", "answers"}
 
 
+def test_opening_a_store_while_another_program_writes_to_it_does_not_wait(tmp_path):
+    import sqlite3
+
+    path = tmp_path / "store.sqlite"
+    LabelStore(path)
+    writer = sqlite3.connect(path, isolation_level=None)
+    writer.execute("BEGIN IMMEDIATE")  # the online loop adding a batch of pairs, say
+    try:
+        started = time.monotonic()
+        assert LabelStore(path).pairs() == []  # WAL: read beside the writer, with no write of its own
+        assert time.monotonic() - started < 5  # a write would wait out the 30 s busy timeout
+    finally:
+        writer.execute("ROLLBACK")
+        writer.close()
+
+
 def test_an_online_config_whose_store_is_not_sqlite_is_one_line_before_any_round(tmp_path, capsys):
     from test_online import tiny_online_config
 

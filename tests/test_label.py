@@ -237,6 +237,36 @@ def test_opening_a_store_while_another_program_writes_to_it_does_not_wait(tmp_pa
         writer.close()
 
 
+def test_another_programs_database_is_refused_at_once_while_that_program_writes(tmp_path, capsys):
+    import sqlite3
+
+    path = tmp_path / "mlflow.db"
+    writer = sqlite3.connect(path, isolation_level=None)
+    writer.execute("CREATE TABLE runs (id TEXT)")
+    writer.execute("BEGIN IMMEDIATE")  # MLflow logging a metric, say
+    try:
+        started = time.monotonic()
+        assert main(["--store", str(path)]) == 2
+        assert time.monotonic() - started < 5  # not after the 30 s busy timeout, as "database is locked"
+    finally:
+        writer.execute("ROLLBACK")
+        writer.close()
+    assert capsys.readouterr().err == (f"error: --store must be a label store (SQLite) but got {str(path)!r} (a "
+                                       "database of other tables, runs).\n")
+
+
+def test_a_store_whose_creation_was_cut_short_is_completed(tmp_path):
+    import sqlite3
+
+    path = tmp_path / "store.sqlite"
+    with sqlite3.connect(path) as connection:
+        connection.execute("CREATE TABLE meta (key TEXT PRIMARY KEY, value BLOB NOT NULL)")
+    LabelStore(path).set_meta("k", "v")
+    with sqlite3.connect(path) as connection:
+        assert {row[0] for row in connection.execute("SELECT name FROM sqlite_master WHERE type = 'table'")} == {
+            "meta", "pairs", "answers"}
+
+
 def test_an_online_config_whose_store_is_not_sqlite_is_one_line_before_any_round(tmp_path, capsys):
     from test_online import tiny_online_config
 

@@ -39,9 +39,14 @@ _SCHEMA = (
 _TABLES = {"meta", "pairs", "answers"}
 
 
-def _table_names(connection: sqlite3.Connection) -> list[str]:
-    """The database's tables, sorted."""
-    return sorted(row[0] for row in connection.execute("SELECT name FROM sqlite_master WHERE type = 'table'"))
+def _checked_tables(connection: sqlite3.Connection) -> list[str]:
+    """The database's tables, sorted; ``sqlite3.DatabaseError`` when it has others and not all of the store's."""
+    tables = sorted(row[0] for row in connection.execute("SELECT name FROM sqlite_master WHERE type = 'table'"))
+    # Only some of the store's tables and nothing else: a store whose creation was cut short, completed by the caller.
+    if not set(tables) <= _TABLES and not _TABLES <= set(tables):
+        shown = ", ".join(tables[:5]) + (f" and {len(tables) - 5} more" if len(tables) > 5 else "")
+        raise sqlite3.DatabaseError(f"a database of other tables, {shown}")
+    return tables
 
 
 def open_label_store(path: str | Path, arg: str) -> LabelStore:
@@ -112,18 +117,15 @@ class LabelStore:
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         with self._connect() as connection:
-            if not _TABLES <= set(_table_names(connection)):  # a store that has its tables is only read
-                # The check and the tables are one write transaction, so a program that opens the store while it
-                # is being created (the labelling page beside the online loop) sees all of its tables or none.
+            # Read before anything is written: another program's database (an mlflow.db, say) is refused at once and
+            # left as it was, without this store's tables or its journal mode; a store with its tables is only read.
+            if not _TABLES <= set(_checked_tables(connection)):
+                # The tables are one write transaction, so a program that opens the store while it is being created
+                # (the labelling page beside the online loop) sees all of them or none. Checked again under the lock.
                 connection.execute("BEGIN IMMEDIATE")
-                # Read before anything is written: another program's database (an mlflow.db, say) is left as it
-                # was, without this store's tables or its journal mode.
-                tables = _table_names(connection)
-                if tables and not _TABLES <= set(tables):
-                    shown = ", ".join(tables[:5]) + (f" and {len(tables) - 5} more" if len(tables) > 5 else "")
-                    raise sqlite3.DatabaseError(f"a database of other tables, {shown}")
-                for statement in _SCHEMA:
-                    connection.execute(statement)
+                if not _TABLES <= set(_checked_tables(connection)):
+                    for statement in _SCHEMA:
+                        connection.execute(statement)
         self._use_wal()
         self._pool: TrajectorySet | None = None
 

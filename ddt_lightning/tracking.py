@@ -94,11 +94,23 @@ def missing_sqlite_store(uri: str) -> Path | None:
 
 
 def store_creation_lock(uri: str) -> contextlib.AbstractContextManager[None]:
-    """For a local SQLite store, an exclusive lock on ``<database>.lock`` beside it; for any other store, none."""
+    """For a local SQLite store, an exclusive lock on ``<database>.store-lock`` beside it; for any other, none.
+
+    A store that exists in a folder this user cannot write (a shared ``mlruns/``) is only read, and gets none.
+    """
     database = sqlite_database(uri)
-    if database is None:
+    if database is None or (database.is_file() and not os.access(database.parent, os.W_OK)):
         return contextlib.nullcontext()
-    return exclusive_file_lock(database.with_name(database.name + ".lock"))
+    # Not ".lock": a sweep's study lock is its storage path with that suffix, and the sweep takes both locks at once
+    # (flock does not nest in one process), so the two must never be one file.
+    return exclusive_file_lock(database.with_name(database.name + ".store-lock"))
+
+
+def tracking_client(uri: str) -> MlflowClient:
+    """An ``MlflowClient`` of ``uri``, built under :func:`store_creation_lock`: building one opens (or creates) the
+    store, so processes building the first clients of a new store at once would race in its migrations."""
+    with store_creation_lock(uri):
+        return MlflowClient(tracking_uri=uri)
 
 
 def resolve_tracking_uri(tracking_uri: str | None) -> str:
@@ -177,7 +189,7 @@ class MLFlowLogger(_LightningMLFlowLogger):
                 artifact_location = (database.parent.resolve() / experiment_name).as_uri()
         else:
             self._local_root = None
-        with store_creation_lock(uri):  # MlflowClient opens the store, creating its tables: see `experiment`
+        with store_creation_lock(uri):  # builds an MlflowClient (see tracking_client and `experiment`)
             super().__init__(
                 experiment_name=experiment_name, run_name=run_name, tracking_uri=uri, tags=tags, log_model=log_model,
                 prefix=prefix, artifact_location=artifact_location, run_id=run_id,

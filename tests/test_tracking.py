@@ -161,3 +161,39 @@ def test_fits_that_start_together_on_a_new_store_each_get_their_run(tmp_path):
     (experiment,) = [e for e in client.search_experiments() if e.name == "together"]
     stored = {run.info.run_id: run.info.status for run in client.search_runs([experiment.experiment_id])}
     assert stored == {out.strip(): "FINISHED" for out, _ in outputs}
+
+
+def test_a_sweep_whose_journal_sits_beside_the_store_starts_its_parent_run_without_waiting_on_itself(tmp_path):
+    import threading
+
+    from ddt_lightning.sweep.config import StorageSettings
+    from ddt_lightning.sweep.storage import study_lock
+
+    # The study lock of mlruns/mlflow.db.journal is mlruns/mlflow.db.lock; the sweep holds it while its logger takes
+    # the store's lock, and flock does not nest in one process, so the two must be different files.
+    uri, started = f"sqlite:///{tmp_path}/mlruns/mlflow.db", []
+
+    def start_parent() -> None:
+        with study_lock(StorageSettings(url=str(tmp_path / "mlruns" / "mlflow.db.journal")), "beside"):
+            started.append(MLFlowLogger(experiment_name="beside", tracking_uri=uri).run_id)
+
+    sweep = threading.Thread(target=start_parent, daemon=True)
+    sweep.start()
+    sweep.join(timeout=60)
+    assert not sweep.is_alive() and len(started) == 1
+    assert sorted(p.name for p in (tmp_path / "mlruns").glob("mlflow.db.*lock")) == ["mlflow.db.lock",
+                                                                                       "mlflow.db.store-lock"]
+
+
+def test_a_store_in_a_folder_this_user_cannot_write_is_read_without_a_lock_file(store, monkeypatch):
+    import os
+    from pathlib import Path
+
+    log_once(store, "shared")
+    (run,) = MlflowClient(store).search_runs([MlflowClient(store).get_experiment_by_name("shared").experiment_id])
+    folder = Path(store[len("sqlite:///"):]).parent
+    (folder / "mlflow.db.store-lock").unlink()
+    monkeypatch.setattr(os, "access", lambda path, mode: Path(path) != folder)  # a shared mlruns/, read-only
+    logger = MLFlowLogger(experiment_name="shared", tracking_uri=store, run_id=run.info.run_id)
+    assert logger.experiment.get_run(run.info.run_id).info.status == "FINISHED"
+    assert not (folder / "mlflow.db.store-lock").exists()  # opening the lock file would have failed there

@@ -75,13 +75,12 @@ def main(argv: list[str]) -> int:
 
 def experiment_name(configured: str | None, tracking_uri: str, teacher: LearnedReward) -> str:
     """The configured experiment, else ``<teacher's experiment>-distill``, else ``distill``."""
-    from mlflow.tracking import MlflowClient
-
     from ddt_lightning.policy.runs import reward_experiment
+    from ddt_lightning.tracking import tracking_client
 
     if configured:
         return configured
-    found = reward_experiment(MlflowClient(tracking_uri=tracking_uri), teacher.run_id)
+    found = reward_experiment(tracking_client(tracking_uri), teacher.run_id)
     return f"{found}-{DEFAULT_EXPERIMENT}" if found else DEFAULT_EXPERIMENT
 
 

@@ -12,13 +12,12 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from mlflow.tracking import MlflowClient
 
 from ddt_lightning.checks import require
 from ddt_lightning.policy.config import PlanningConfig
 from ddt_lightning.policy.results import format_table
 from ddt_lightning.policy.runs import create_parent, experiment_name, log_results, reward_tags
-from ddt_lightning.tracking import close_run
+from ddt_lightning.tracking import close_run, tracking_client
 from ddt_lightning.reward import LearnedReward
 
 
@@ -61,7 +60,7 @@ def run_planning(config: PlanningConfig, reward: LearnedReward, tracking_uri: st
         values["hard"] = result.hard
     percent = {name: result.percent(value) for name, value in values.items() if name != "optimal"}
 
-    client = MlflowClient(tracking_uri=tracking_uri)
+    client = tracking_client(tracking_uri)
     settings = planning_settings(config, horizon)
     parent = create_parent(tracking_uri, experiment_name(config.tracking.experiment, client, reward.run_id),
                            settings, reward_tags(reward.run_id, reward.source, None),

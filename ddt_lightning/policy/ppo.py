@@ -46,14 +46,14 @@ def child_params(config: PPOConfig) -> dict[str, Any]:
 def open_parent(config: PPOConfig, reward: LearnedReward, mlp: LearnedReward | None, tracking_uri: str,
                 resume: str | None) -> Parent:
     """A new parent run, or the one to resume once it is checked to match this call."""
-    from mlflow.tracking import MlflowClient
+    from ddt_lightning.tracking import tracking_client
 
     tags = reward_tags(reward.run_id, reward.source, None if mlp is None else mlp.source)
     settings = call_settings(config, reward)
     if resume is not None:
         planned = {(variant, seed) for variant in config.variants for seed in config.training_seeds}
         return resume_parent(tracking_uri, resume, settings, tags, planned, config.tracking.experiment)
-    experiment = experiment_name(config.tracking.experiment, MlflowClient(tracking_uri=tracking_uri), reward.run_id)
+    experiment = experiment_name(config.tracking.experiment, tracking_client(tracking_uri), reward.run_id)
     return create_parent(tracking_uri, experiment, settings, tags, parent_params(config, reward),
                          Path(config.path).read_text())
 

@@ -123,6 +123,11 @@ def run_explain(checkpoint: Path, workdir: Path, log: Path) -> float:
     return time.perf_counter() - started
 
 
+def draws_docs_figure(config: Path, cli_args: list[str], results: str) -> bool:
+    """Whether this run's tree figure is the README's: the paper config as it is, recorded into the results file."""
+    return config == ROOT / PAPER_CONFIG and not cli_args and Path(results).resolve() == RESULTS_PATH.resolve()
+
+
 def main(argv: list[str] | None = None) -> int:
     """Fit, read the run, optionally explain, and merge the section into the results file."""
     argv = sys.argv[1:] if argv is None else argv
@@ -152,7 +157,7 @@ def main(argv: list[str] | None = None) -> int:
             section["explain_seconds"] = run_explain(best_checkpoint(workdir, section["run_id"]), workdir,
                                                      workdir / "explain.log")
             section["tree_txt"] = (workdir / "explain" / "tree.txt").read_text()
-            if config == ROOT / PAPER_CONFIG:
+            if draws_docs_figure(config, args.cli_args, args.results):
                 shutil.copy(workdir / "explain" / "figures" / "tree.png", ROOT / DOCS_TREE_FIGURE)
     name = f"{config.stem}_fit"
     path = write_section(name, section, command_line("benchmarks.cartpole_paper", argv), args.results)

@@ -24,6 +24,7 @@ from benchmarks.results_store import RESULTS_PATH, command_line, write_section
 from ddt_lightning.diagnostics import held_out_data
 from ddt_lightning.diagnostics.node_maps import pixel_toggle_maps
 from ddt_lightning.checkpoints import load_checkpoint, reward_net_from_checkpoint
+from ddt_lightning.checks import ConfigError
 from ddt_lightning.explain import datamodule_from
 from ddt_lightning.metrics import pearson
 
@@ -60,7 +61,11 @@ def main(argv: list[str] | None = None) -> int:
         workdir.mkdir(parents=True, exist_ok=True)
         ckpt = Path(args.ckpt).resolve() if args.ckpt else \
             fit_reward(FIT_CONFIG, workdir, [f"--data.init_args.root={mnist_root(FIT_CONFIG)}"])
-        r = root_toggle_pearson(str(ckpt), args.data)
+        try:
+            r = root_toggle_pearson(str(ckpt), args.data)
+        except ConfigError as error:  # a --ckpt that is not a reward checkpoint, say: one line, as the commands do
+            print(f"error: {error}", file=sys.stderr)
+            return 2
     met = abs(r) >= TARGET
     # A fit of its own in a temporary folder leaves no checkpoint to name afterwards.
     kept = args.ckpt or args.workdir

@@ -19,7 +19,7 @@ fit:
   steps: 3000                 # Adam steps
   lr: 0.01
   weight_decay: 0.0
-  batch_size: 256             # training pairs per step (a full batch would score ~50,000 images a step)
+  batch_size: 256             # training pairs per step (a full batch would score ~100,000 images a step)
   threads: null               # torch's default: image batches use every core
 data:                         # configs/mnist_digits.yaml's data (null: the data the teacher was fit on)
   class_path: ddt_lightning.data.MNISTPreferenceDataModule

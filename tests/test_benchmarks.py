@@ -206,3 +206,25 @@ def test_the_code_version_is_the_commit_and_says_whether_the_code_differs_from_i
     (tmp_path / "ddt_lightning" / "new.py").unlink()
     (tmp_path / "ddt_lightning" / "tree.py").write_text("depth = 3\n")
     assert code_version(tmp_path) == {"commit": commit, "uncommitted_changes": True}
+
+
+def test_only_the_recorded_paper_config_replaces_the_readme_tree_figure() -> None:
+    from benchmarks.cartpole_paper import PAPER_CONFIG, draws_docs_figure
+    from benchmarks.results_store import RESULTS_PATH
+
+    paper = REPO / PAPER_CONFIG
+    assert draws_docs_figure(paper, [], str(RESULTS_PATH))
+    assert not draws_docs_figure(paper, ["--trainer.max_epochs", "1"], str(RESULTS_PATH))  # a variant
+    assert not draws_docs_figure(paper, [], "/tmp/scratch.json")  # a scratch record
+    assert not draws_docs_figure(REPO / "configs" / "cartpole_mlp.yaml", [], str(RESULTS_PATH))
+
+
+def test_pixel_toggle_benchmark_refuses_a_checkpoint_that_is_not_one_in_one_line(tmp_path, capsys) -> None:
+    from benchmarks.mnist01_pixel_toggle import main as pixel_toggle
+
+    ckpt = tmp_path / "notes.ckpt"
+    ckpt.write_text("not a checkpoint\n")
+    assert pixel_toggle(["--ckpt", str(ckpt), "--results", str(tmp_path / "results.json")]) == 2
+    (line,) = capsys.readouterr().err.splitlines()
+    assert line.startswith("error: --ckpt must be ") and str(ckpt) in line
+    assert not (tmp_path / "results.json").exists()

@@ -94,9 +94,9 @@ def run_to_log_to(run_id_flag: str | None, checkpoint_path: Path) -> tuple[Any, 
     Looked up before any work: an unreachable server or an unknown ``--run-id`` fails in one line at once. A run id
     read off the checkpoint path that the store does not hold is only a note (the checkpoint may have been copied).
     """
-    from mlflow.tracking import MlflowClient
 
-    from ddt_lightning.tracking import check_tracking_server, missing_sqlite_store, resolve_tracking_uri
+    from ddt_lightning.tracking import (check_tracking_server, missing_sqlite_store, resolve_tracking_uri,
+                                        tracking_client)
 
     run_id = run_id_flag or run_id_of(checkpoint_path)
     if run_id is None:
@@ -106,7 +106,7 @@ def run_to_log_to(run_id_flag: str | None, checkpoint_path: Path) -> tuple[Any, 
     if (missing := missing_sqlite_store(uri)) is not None:  # explain run from another folder than the fit's, say
         require(run_id_flag is None, "--run-id", f"a run in the MLflow store {uri} (no such database)", run_id_flag)
         return f"not logged to MLflow: no store at {missing} (pass --tracking-uri)"
-    client = MlflowClient(tracking_uri=uri)
+    client = tracking_client(uri)
     try:
         run = client.get_run(run_id)
     except Exception as error:  # noqa: BLE001 - any store error means we cannot log here

@@ -35,11 +35,9 @@ def build_parser() -> argparse.ArgumentParser:
 def experiment_links(tracking_uri: str, ui_url: str) -> list[str]:
     """One line per experiment of the store (MLflow's empty Default left out): its name and the link to its runs table
     in model-training mode."""
-    from mlflow import MlflowClient
+    from ddt_lightning.tracking import experiment_ui_url, tracking_client
 
-    from ddt_lightning.tracking import experiment_ui_url
-
-    client = MlflowClient(tracking_uri=tracking_uri)
+    client = tracking_client(tracking_uri)
     experiments = client.search_experiments(order_by=["name ASC"])
     # MLflow makes its "Default" experiment (id 0) in every store; the project never logs there, so it is listed
     # only once it holds a run (one logged from a user's own script, say).

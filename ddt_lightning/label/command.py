@@ -58,15 +58,15 @@ def online_store(run_id: str, tracking_uri: str | None) -> tuple[str, dict[str, 
     """``(store path, data config)`` of an online parent run whose labeller is the page's."""
     import mlflow.artifacts
     from mlflow.exceptions import MlflowException
-    from mlflow.tracking import MlflowClient
 
     from ddt_lightning.online.runs import SETTINGS_ARTIFACT
-    from ddt_lightning.tracking import check_tracking_server, no_artifact_download_bars, resolve_tracking_uri
+    from ddt_lightning.tracking import (check_tracking_server, no_artifact_download_bars, resolve_tracking_uri,
+                                        tracking_client)
 
     uri = resolve_tracking_uri(tracking_uri)
     check_tracking_server(uri)
     try:
-        run = MlflowClient(tracking_uri=uri).get_run(run_id)
+        run = tracking_client(uri).get_run(run_id)
         with no_artifact_download_bars():
             settings = mlflow.artifacts.load_dict(f"{run.info.artifact_uri}/{SETTINGS_ARTIFACT}")
     except MlflowException:

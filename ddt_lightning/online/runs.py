@@ -12,13 +12,12 @@ from pathlib import Path
 from typing import Any
 
 from mlflow.entities import Metric
-from mlflow.tracking import MlflowClient
 
 from ddt_lightning.checks import require
 from ddt_lightning.policy.runs import (
     PARENT_TAG, Parent, close_run, log_metrics, log_params, new_run, parent_to_resume,
 )
-from ddt_lightning.tracking import retry_locked
+from ddt_lightning.tracking import retry_locked, tracking_client
 
 ROLE_TAG = "ddt_online.role"  # "parent" or "round"
 ROUND_TAG = "ddt_online.round"
@@ -31,7 +30,7 @@ def create_parent(tracking_uri: str, experiment: str, settings: dict[str, Any], 
                   config_text: str) -> Parent:
     """Start the call's parent run with its settings (``online/settings.json``), config and params."""
     run_id = new_run(tracking_uri, experiment, None, {ROLE_TAG: "parent"})
-    client = MlflowClient(tracking_uri=tracking_uri)
+    client = tracking_client(tracking_uri)
     retry_locked(lambda: client.log_dict(run_id, settings, SETTINGS_ARTIFACT))
     retry_locked(lambda: client.log_text(run_id, config_text, "online/config.yaml"))
     log_params(client, run_id, params)
@@ -48,7 +47,7 @@ def resume_parent(tracking_uri: str, run_id: str, settings: dict[str, Any]) -> t
     run = parent_to_resume(tracking_uri, run_id, ROLE_TAG, "online", SETTINGS_ARTIFACT, settings)
     folder = Path(run.data.tags.get(FOLDER_TAG, ""))
     require(folder.is_dir(), "--resume", f"a parent run whose round folder is still there ({folder})", run_id)
-    client = MlflowClient(tracking_uri=tracking_uri)
+    client = tracking_client(tracking_uri)
     retry_locked(lambda: client.update_run(run_id, status="RUNNING"))
     return Parent(run_id, client.get_experiment(run.info.experiment_id).name, tracking_uri), folder
 

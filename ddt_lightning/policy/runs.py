@@ -24,7 +24,7 @@ from mlflow.tracking import MlflowClient
 from ddt_lightning.checks import ConfigError, require
 from ddt_lightning.entry import INTERRUPTED
 from ddt_lightning.interrupt import DeferredInterrupt
-from ddt_lightning.tracking import close_run, ended_on_error, retry_locked
+from ddt_lightning.tracking import close_run, ended_on_error, retry_locked, tracking_client
 from ddt_lightning.policy.results import RunResult
 
 ROLE_TAG = "ddt_policy.role"  # "parent" or "run"
@@ -51,7 +51,7 @@ class Parent:
     @property
     def client(self) -> MlflowClient:
         """A client of the store."""
-        return MlflowClient(tracking_uri=self.tracking_uri)
+        return tracking_client(self.tracking_uri)
 
 
 def new_run(tracking_uri: str, experiment: str, run_name: str | None, tags: dict[str, str]) -> str:
@@ -92,7 +92,7 @@ def create_parent(tracking_uri: str, experiment: str, settings: dict[str, Any], 
                   params: dict[str, Any], config_text: str) -> Parent:
     """Start the call's parent run with its settings (``policy/settings.json``), config and params."""
     run_id = new_run(tracking_uri, experiment, None, {ROLE_TAG: "parent", **tags})
-    client = MlflowClient(tracking_uri=tracking_uri)
+    client = tracking_client(tracking_uri)
     client.log_dict(run_id, settings, SETTINGS_ARTIFACT)
     client.log_text(run_id, config_text, "policy/config.yaml")
     log_params(client, run_id, params)
@@ -123,7 +123,7 @@ def parent_to_resume(tracking_uri: str, run_id: str, role_tag: str, command: str
     Raises:
         ConfigError: for a run the store does not hold, another command's run, or other settings.
     """
-    client = MlflowClient(tracking_uri=tracking_uri)
+    client = tracking_client(tracking_uri)
     article = "an" if command[0] in "aeiou" else "a"
     try:
         run = client.get_run(run_id)
@@ -155,7 +155,7 @@ def resume_parent(tracking_uri: str, run_id: str, settings: dict[str, Any], tags
     """The parent run ``run_id`` to resume, once its reward and settings are checked to be this call's, its
     finished runs are all among the ``(variant, seed)`` runs this call plans, and its experiment is ``experiment``
     (when one is configured)."""
-    client = MlflowClient(tracking_uri=tracking_uri)
+    client = tracking_client(tracking_uri)
     run = parent_to_resume(tracking_uri, run_id, ROLE_TAG, "policy", SETTINGS_ARTIFACT, settings)
     parent = Parent(run_id, client.get_experiment(run.info.experiment_id).name, tracking_uri)
     # The parent stays where it is: a resume cannot move it, so another experiment asked for is refused.

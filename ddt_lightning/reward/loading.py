@@ -178,18 +178,17 @@ def run_checkpoint(run_id: str, tracking_uri: str | None = None, which: str = "b
     Raises:
         ConfigError: for a run the store does not hold, or a run without that checkpoint.
     """
-    from mlflow import MlflowClient
     from mlflow.exceptions import MlflowException
 
     from ddt_lightning.tracking import (MLFlowLogger, check_tracking_server, missing_sqlite_store,
-                                        no_artifact_download_bars, resolve_tracking_uri)
+                                        no_artifact_download_bars, resolve_tracking_uri, tracking_client)
 
     uri = resolve_tracking_uri(tracking_uri)
     # At once: MLflow's client retries an HTTP server that is down for minutes, then reports the run missing.
     check_tracking_server(uri, flag="--tracking-uri" if arg.startswith("--") else "tracking_uri")
     require(missing_sqlite_store(uri) is None, arg, f"a .ckpt file or the id of a run in the MLflow store {uri} (no "
             "such database)", run_id)
-    client = MlflowClient(tracking_uri=uri)
+    client = tracking_client(uri)
     try:
         run = client.get_run(run_id)
     except MlflowException:

@@ -19,7 +19,7 @@ from optuna.trial import FrozenTrial, TrialState
 from ddt_lightning.sweep.config import SweepConfig
 from ddt_lightning.sweep.figures import pareto_front_figure, study_figures
 from ddt_lightning.sweep.trials import EPIC_ATTR, count_trials, rank_front_first, rank_trials
-from ddt_lightning.tracking import MLFlowLogger
+from ddt_lightning.tracking import MLFlowLogger, tracking_client
 
 PARENT_RUN_ATTR = "mlflow_parent_run_id"
 CHILD_RUN_ATTR = "mlflow_run_id"
@@ -34,7 +34,7 @@ def _new_run(sweep: SweepConfig, run_name: str, tags: dict[str, str]) -> str:
 
 def client(sweep: SweepConfig) -> MlflowClient:
     """A client of the sweep's tracking store."""
-    return MlflowClient(tracking_uri=sweep.tracking_uri)
+    return tracking_client(sweep.tracking_uri)
 
 
 def create_parent_run(sweep: SweepConfig, storage_url: str) -> str:

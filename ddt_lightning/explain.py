@@ -94,7 +94,6 @@ def run_to_log_to(run_id_flag: str | None, checkpoint_path: Path) -> tuple[Any, 
     Looked up before any work: an unreachable server or an unknown ``--run-id`` fails in one line at once. A run id
     read off the checkpoint path that the store does not hold is only a note (the checkpoint may have been copied).
     """
-
     from ddt_lightning.tracking import (check_tracking_server, missing_sqlite_store, resolve_tracking_uri,
                                         tracking_client)
 

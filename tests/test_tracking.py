@@ -189,9 +189,11 @@ def test_a_store_in_a_folder_this_user_cannot_write_is_read_without_a_lock_file(
     import os
     from pathlib import Path
 
+    from ddt_lightning.tracking import sqlite_database
+
     log_once(store, "shared")
     (run,) = MlflowClient(store).search_runs([MlflowClient(store).get_experiment_by_name("shared").experiment_id])
-    folder = Path(store[len("sqlite:///"):]).parent
+    folder = sqlite_database(store).parent
     (folder / "mlflow.db.store-lock").unlink()
     monkeypatch.setattr(os, "access", lambda path, mode: Path(path) != folder)  # a shared mlruns/, read-only
     logger = MLFlowLogger(experiment_name="shared", tracking_uri=store, run_id=run.info.run_id)

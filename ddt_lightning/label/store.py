@@ -39,12 +39,13 @@ _SCHEMA = (
 _TABLES = {"meta", "pairs", "answers"}
 
 
-def _checked_tables(connection: sqlite3.Connection) -> list[str]:
-    """The database's tables, sorted; ``sqlite3.DatabaseError`` when it has others and not all of the store's."""
-    tables = sorted(row[0] for row in connection.execute("SELECT name FROM sqlite_master WHERE type = 'table'"))
+def _checked_tables(connection: sqlite3.Connection) -> set[str]:
+    """The database's tables; ``sqlite3.DatabaseError`` when it has others and not all of the store's."""
+    tables = {row[0] for row in connection.execute("SELECT name FROM sqlite_master WHERE type = 'table'")}
     # Only some of the store's tables and nothing else: a store whose creation was cut short, completed by the caller.
-    if not set(tables) <= _TABLES and not _TABLES <= set(tables):
-        shown = ", ".join(tables[:5]) + (f" and {len(tables) - 5} more" if len(tables) > 5 else "")
+    if not tables <= _TABLES and not _TABLES <= tables:
+        names = sorted(tables)
+        shown = ", ".join(names[:5]) + (f" and {len(names) - 5} more" if len(names) > 5 else "")
         raise sqlite3.DatabaseError(f"a database of other tables, {shown}")
     return tables
 
@@ -119,11 +120,11 @@ class LabelStore:
         with self._connect() as connection:
             # Read before anything is written: another program's database (an mlflow.db, say) is refused at once and
             # left as it was, without this store's tables or its journal mode; a store with its tables is only read.
-            if not _TABLES <= set(_checked_tables(connection)):
+            if not _TABLES <= _checked_tables(connection):
                 # The tables are one write transaction, so a program that opens the store while it is being created
                 # (the labelling page beside the online loop) sees all of them or none. Checked again under the lock.
                 connection.execute("BEGIN IMMEDIATE")
-                if not _TABLES <= set(_checked_tables(connection)):
+                if not _TABLES <= _checked_tables(connection):
                     for statement in _SCHEMA:
                         connection.execute(statement)
         self._use_wal()

@@ -86,6 +86,18 @@ def sqlite_database(uri: str) -> Path | None:
     return Path(uri[len("sqlite:///"):]) if uri.startswith("sqlite:///") else None
 
 
+def store_uri(uri: str) -> str:
+    """The URI handed to MLflow: a relative ``sqlite:///`` path made absolute, any other URI as it is.
+
+    MLflow keeps one store per URI string in a process, so a process that changed folder (a notebook's
+    ``os.chdir``) would otherwise keep reading the first folder's database under the same relative URI.
+    """
+    database = sqlite_database(uri)
+    if database is None or database.is_absolute() or str(database) == ":memory:":
+        return uri
+    return f"sqlite:///{database.resolve()}"
+
+
 def missing_sqlite_store(uri: str) -> Path | None:
     """The database file of a ``sqlite:///`` URI when there is none yet (``None`` when it exists, or for another
     store): a command that only reads runs must not open it, since ``MlflowClient`` would create it empty."""
@@ -110,7 +122,7 @@ def tracking_client(uri: str) -> MlflowClient:
     """An ``MlflowClient`` of ``uri``, built under :func:`store_creation_lock`: building one opens (or creates) the
     store, so processes building the first clients of a new store at once would race in its migrations."""
     with store_creation_lock(uri):
-        return MlflowClient(tracking_uri=uri)
+        return MlflowClient(tracking_uri=store_uri(uri))
 
 
 def resolve_tracking_uri(tracking_uri: str | None) -> str:
@@ -191,8 +203,8 @@ class MLFlowLogger(_LightningMLFlowLogger):
             self._local_root = None
         with store_creation_lock(uri):  # builds an MlflowClient (see tracking_client and `experiment`)
             super().__init__(
-                experiment_name=experiment_name, run_name=run_name, tracking_uri=uri, tags=tags, log_model=log_model,
-                prefix=prefix, artifact_location=artifact_location, run_id=run_id,
+                experiment_name=experiment_name, run_name=run_name, tracking_uri=store_uri(uri), tags=tags,
+                log_model=log_model, prefix=prefix, artifact_location=artifact_location, run_id=run_id,
             )
         self.experiment_name, self.tracking_uri = experiment_name, uri
 

@@ -199,3 +199,18 @@ def test_a_store_in_a_folder_this_user_cannot_write_is_read_without_a_lock_file(
     logger = MLFlowLogger(experiment_name="shared", tracking_uri=store, run_id=run.info.run_id)
     assert logger.experiment.get_run(run.info.run_id).info.status == "FINISHED"
     assert not (folder / "mlflow.db.store-lock").exists()  # opening the lock file would have failed there
+
+
+def test_the_default_store_follows_the_working_folder_within_one_process(tmp_path, monkeypatch):
+    # MLflow keeps one store per URI string in a process; handed the relative default, a process that changed folder
+    # (a notebook's os.chdir) logged into, and read from, the first folder's database.
+    from ddt_lightning.tracking import DEFAULT_TRACKING_URI, tracking_client
+
+    for name in ("first", "second"):
+        (tmp_path / name).mkdir()
+        monkeypatch.chdir(tmp_path / name)
+        log_once(DEFAULT_TRACKING_URI, name)
+        assert [e.name for e in tracking_client(DEFAULT_TRACKING_URI).search_experiments()] == [name, "Default"]
+    for name in ("first", "second"):
+        client = MlflowClient(f"sqlite:///{tmp_path / name}/mlruns/mlflow.db")
+        assert [e.name for e in client.search_experiments()] == [name, "Default"]

@@ -32,6 +32,7 @@ from ddt_lightning.policy.evaluation import Evaluation, RandomPolicy, StateBox, 
 from ddt_lightning.policy.results import RunResult
 from ddt_lightning.policy.sb3_outputs import MLflowOutputFormat, ReturnCurve
 from ddt_lightning.reward import LearnedReward, LearnedRewardVecEnvWrapper, load_reward
+from ddt_lightning.tracking import store_uri
 
 # Which learned reward (and reading) each variant trains on; "true" trains on the env's reward.
 VARIANT_REWARDS = {"true": None, "soft": ("tree", False), "hard": ("tree", True), "mlp": ("mlp", False)}
@@ -125,7 +126,7 @@ def train_and_evaluate(job: RunJob, check_interrupt: Callable[[], None] | None =
     torch.set_num_threads(1)
     venv = training_env(job)
     curve = ReturnCurve()
-    logger = sb3_logger(MlflowClient(job.tracking_uri), job.run_id, curve, job.verbose)
+    logger = sb3_logger(MlflowClient(store_uri(job.tracking_uri)), job.run_id, curve, job.verbose)
     try:
         model = PPO(env=venv, seed=job.seed, verbose=1 if job.verbose else 0, **job.config.ppo_arguments())
         model.set_logger(logger)

@@ -14,13 +14,17 @@ from ddt_lightning.cli import cli_main, main
 from ddt_lightning.reward import load_reward
 
 
-def tiny_fit(tmp_path: Path, *extra: str) -> str:
-    """Run a tiny fit in-process and return its MLflow run id."""
-    cli = cli_main([
+def tiny_fit_cli(tmp_path: Path, *extra: str):
+    """Run a tiny fit in-process and return its CLI object."""
+    return cli_main([
         "fit", "--config", CARTPOLE, *tiny_cli_args(cache_dir=tmp_path / "cache"),
         "--trainer.logger.init_args.tracking_uri", f"sqlite:///{tmp_path}/mlruns/mlflow.db", *extra,
     ])
-    return cli.trainer.logger.run_id
+
+
+def tiny_fit(tmp_path: Path, *extra: str) -> str:
+    """Run a tiny fit in-process and return its MLflow run id."""
+    return tiny_fit_cli(tmp_path, *extra).trainer.logger.run_id
 
 
 @pytest.mark.slow
@@ -54,9 +58,11 @@ def test_fit_logs_params_metrics_config_and_checkpoint(in_tmp_path):
 
 @pytest.mark.slow
 def test_fit_runs_with_gradient_clipping_and_gradient_accumulation(in_tmp_path):
-    run_id = tiny_fit(in_tmp_path, "--trainer.gradient_clip_val", "0.5", "--trainer.accumulate_grad_batches", "2",
-                      "--test_after_fit", "false")
-    run = MlflowClient(f"sqlite:///{in_tmp_path}/mlruns/mlflow.db").get_run(run_id)
+    cli = tiny_fit_cli(in_tmp_path, "--trainer.gradient_clip_val", "0.5", "--trainer.accumulate_grad_batches", "2",
+                       "--test_after_fit", "false")
+    # 60 pairs in batches of 32 are 2 batches an epoch: one optimizer step an epoch when accumulating 2, over 2 epochs.
+    assert cli.trainer.global_step == 2 and cli.trainer.gradient_clip_val == 0.5
+    run = MlflowClient(f"sqlite:///{in_tmp_path}/mlruns/mlflow.db").get_run(cli.trainer.logger.run_id)
     assert run.info.status == "FINISHED" and "val/pref_acc" in run.data.metrics
 
 
@@ -99,11 +105,17 @@ def test_validate_test_and_predict_from_a_checkpoint(in_tmp_path, tiny_cartpole)
         validated = cli_main(["validate", *common]).trainer.callback_metrics
     # The checkpoint's ModelCheckpoint state lands in the validate run's own folder; the command says nothing of it.
     assert not [w for w in caught if "dirpath has changed" in str(w.message)]
-    tested = cli_main(["test", *common]).trainer.callback_metrics
+    testing = cli_main(["test", *common])
+    tested = testing.trainer.callback_metrics
     # last.ckpt holds the weights the fit's final validation scored, so validating them again gives its number.
     logged = MlflowClient(f"sqlite:///{in_tmp_path}/mlruns/mlflow.db").get_run(run_id).data.metrics
     assert float(validated["val/pref_acc"]) == pytest.approx(logged["val/pref_acc"], abs=1e-6)
-    assert 0.0 <= float(tested["test/pref_acc"]) <= 1.0 and "test/pref_acc" not in logged
+    # Testing scores the checkpoint's tree on the test pairs, as a pair-by-pair count does.
+    from test_diagnostics_reward_nets import hand_pref_acc
+
+    with torch.no_grad():
+        by_hand = hand_pref_acc(load_reward(checkpoint).net, testing.datamodule)
+    assert float(tested["test/pref_acc"]) == pytest.approx(by_hand, abs=1e-6) and "test/pref_acc" not in logged
     predicting = cli_main(["predict", *common, "--return_predictions", "true"])
     batch = predicting.trainer.predict_loop.predictions[0]
     # The predicted rewards are the checkpoint's tree on the first batch's states, zero on padding.

@@ -243,8 +243,13 @@ def test_the_data_module_builds_named_preference_data(tiny_cartpole):
     data = tiny_cartpole.data()
     built = data.data
     assert isinstance(built, PreferenceData)
-    assert built.trajectories is data.trajectories and built.pairs is data.pairs
-    assert torch.equal(built.split, data.trajectory_split)
+    # The tiny settings: 12 trajectories split 6/3/3, with 60/20/20 pairs, each pair inside one split.
+    assert built.trajectories.num_trajectories == 12 and built.trajectories.states.shape[-1] == 2
+    assert data.feature_names == ("cart_position", "pole_angle")
+    assert torch.bincount(built.split).tolist() == [6, 3, 3]
+    pair_split = built.split[built.pairs.trajectory]
+    assert torch.equal(pair_split[:, 0], pair_split[:, 1])
+    assert torch.bincount(pair_split[:, 0]).tolist() == [60, 20, 20]
 
 
 def pair_ids(batch):

@@ -117,12 +117,13 @@ def test_pixel_toggle_maps_match_a_hand_computation():
     baseline = torch.full((2, 3, 4), 0.3)
     maps = pixel_toggle_maps(tree, baseline)
     assert maps.shape == (1, 3, 4)
-    # Pixel (1, 2) spans flat features 6 (channel 0) and 18 (channel 1).
-    on, off = baseline.clone(), baseline.clone()
-    on[:, 1, 2], off[:, 1, 2] = 1.0, 0.0
-    expected = (tree.routing_probs(on.flatten()) - tree.routing_probs(off.flatten())).detach()
-    assert float(maps[0, 1, 2]) == pytest.approx(float(expected[0]), abs=1e-6)
-    assert torch.allclose(weight_maps(tree, (2, 3, 4))[0], tree.nodes.weight.detach().reshape(2, 3, 4).sum(0))
+    # Pixel (1, 2) spans flat features 6 (channel 0) and 18 (channel 1), whose weights sum to w6 + w18 = 2/23; all
+    # 24 weights sum to 0, so the baseline's logit is the bias alone. Toggled on (1.0), the logit moves by
+    # 0.7 * 2/23; off (0.0), by -0.3 * 2/23.
+    expected = torch.sigmoid(torch.tensor(0.2 + 0.7 * 2 / 23)) - torch.sigmoid(torch.tensor(0.2 - 0.3 * 2 / 23))
+    assert float(maps[0, 1, 2]) == pytest.approx(float(expected), abs=1e-6)
+    assert float(weight_maps(tree, (2, 3, 4))[0, 1, 2]) == pytest.approx(2 / 23, abs=1e-6)
+    assert float(weight_maps(tree, (2, 3, 4))[0, 0, 0]) == pytest.approx(-1 + (-1 + 24 / 23), abs=1e-6)  # w0 + w12
 
 
 def test_boundary_toggles_average_over_the_images_nearest_each_nodes_boundary_and_prototypes_go_each_way():

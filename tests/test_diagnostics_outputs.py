@@ -103,7 +103,7 @@ def test_image_inputs_get_pixel_maps_and_class_rewards(tmp_path):
                                       "figures/returns_scatter.png", "alignment/report.json", "alignment/report.md"}
     assert "feature_reliance" not in diagnostics.report  # pixels are summarised by the heatmaps
     full = (tmp_path / "tree_full.txt").read_text()
-    assert "x19" in full or "smaller terms" in full
+    assert full.count("·x") == 8 and "(12 smaller terms)" in full  # the 8 largest of 20 terms are written out
     # The two leaves have one most probable class: the effective tree is one merged leaf.
     assert (tmp_path / "tree.txt").read_text().endswith("leaves 0+1 (merged: each one's most probable reward is 1): "
                                                          "hard reward 1\n")

@@ -239,16 +239,18 @@ def test_accumulate_grad_batches_steps_once_per_two_batches(tmp_path, tiny_cartp
     assert counts == {1: 6, 2: 3}
 
 
-def test_the_training_loss_is_the_bradley_terry_loss_plus_the_balance_penalty(tiny_cartpole):
+def test_the_training_loss_is_the_bradley_terry_loss_plus_the_balance_penalty():
+    from test_preference import hand_batch
+
     torch.manual_seed(0)
-    data = tiny_cartpole.data()
-    data.setup("fit")
-    batch = next(iter(data.train_dataloader()))
-    model = DDTRewardModel(SoftDecisionTree(data.input_dim, depth=2), balance_penalty=0.5)
-    returns = model.pair_returns(batch)
-    states = batch["states"].flatten(3)[batch["mask"]]
-    by_hand = (torch.nn.functional.binary_cross_entropy_with_logits(returns[:, 0] - returns[:, 1], batch["labels"])
-               + 0.5 * model.reward_net.balance_penalty(states))
+    model = DDTRewardModel(SoftDecisionTree(1, depth=1), balance_penalty=0.5)
+    batch = hand_batch()  # its one padded step holds 99, which the penalty must leave out
+    tree = model.reward_net
+    returns = torch.stack([tree(torch.tensor([[1.0], [2.0]])).sum() - tree(torch.tensor([[0.5], [0.5]])).sum(),
+                           tree(torch.tensor([[0.0], [1.0]])).sum() - tree(torch.tensor([[3.0]])).sum()])
+    real_states = torch.tensor([[1.0], [2.0], [0.5], [0.5], [0.0], [1.0], [3.0]])
+    by_hand = (torch.nn.functional.binary_cross_entropy_with_logits(returns, batch["labels"])
+               + 0.5 * tree.balance_penalty(real_states))
     assert float(model.training_step(batch, 0).detach()) == pytest.approx(float(by_hand.detach()), rel=1e-6)
 
 

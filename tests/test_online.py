@@ -388,11 +388,18 @@ def test_a_folder_store_fails_before_the_out_dir_is_made(tmp_path, capsys, monke
 def test_the_ensemble_mean_reward_is_the_bootstrap_members_mean_plus_alpha_std():
     from ddt_lightning.online.policy import EnsembleMeanReward
 
-    ensemble = TreeEnsemble(SoftDecisionTree(2, depth=2), 4, seed=0)
+    trees = []
+    for logits in ([0.0, 0.0], [0.0, -100.0], [0.0, 0.0], [-100.0, 0.0]):  # rewards 0.5 (left out), 0, 0.5 and 1
+        tree = SoftDecisionTree(2, depth=1)  # classes worth 0 and 1
+        with torch.no_grad():
+            tree.leaf_logits.copy_(torch.tensor([logits, logits]))
+        trees.append(tree)
     states = torch.randn(7, 2)
-    members = torch.stack([ensemble.member(k)(states) for k in range(1, 4)]).detach()
-    expected = members.mean(0) + 0.5 * members.std(0, unbiased=False)
-    torch.testing.assert_close(EnsembleMeanReward(ensemble, 0.5)(states).detach(), expected)
+    # Members 1-3 give 0, 0.5 and 1 everywhere: mean 0.5, population std sqrt(1/6).
+    expected = torch.full((7,), 0.5 + 0.5 * (1 / 6) ** 0.5)
+    torch.testing.assert_close(EnsembleMeanReward(TreeEnsemble.from_trees(trees), 0.5)(states).detach(), expected)
+    torch.testing.assert_close(EnsembleMeanReward(TreeEnsemble.from_trees(trees))(states).detach(),
+                               torch.full((7,), 0.5))
 
 
 def test_selection_flag_keeps_the_configs_settings_of_the_same_rule_and_defaults_another(tmp_path):

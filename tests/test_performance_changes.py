@@ -72,6 +72,7 @@ def test_fused_adam_follows_the_plain_adam_trajectory() -> None:
     plain.load_state_dict(fused.state_dict())
     initial = fused.reward_net.nodes.weight.detach().clone()
     optimizers = fused.configure_optimizers(), torch.optim.Adam(plain.parameters(), lr=1e-2, weight_decay=1e-3)
+    assert optimizers[0].defaults["fused"] is True and not optimizers[1].defaults["fused"]
     x = torch.randn(64, 3)
     for _ in range(20):
         for model, optimizer in zip((fused, plain), optimizers):
@@ -98,12 +99,17 @@ def test_move_batch_matches_lightnings_generic_transfer(device: str) -> None:
         assert all(moved[key] is batch[key] for key in batch)
 
 
-def test_datamodule_moves_its_batches_itself(tiny_cartpole) -> None:
+def test_datamodule_moves_its_batches_itself(tiny_cartpole, monkeypatch) -> None:
+    import ddt_lightning.data.base as base
+
+    calls = []
+    monkeypatch.setattr(base, "move_batch", lambda batch, device: calls.append(device) or move_batch(batch, device))
     data = tiny_cartpole.data()
     data.setup("fit")
     batch = next(iter(data.train_dataloader()))
     moved = data.transfer_batch_to_device(batch, torch.device("meta"), 0)
     assert {key: value.device.type for key, value in moved.items()} == {key: "meta" for key in batch}
+    assert calls == [torch.device("meta")]  # by move_batch, not Lightning's generic walk
 
 
 def test_null_profiler_hands_out_one_reusable_no_op_context() -> None:

@@ -11,7 +11,7 @@ import pytest
 import torch
 from gymnasium.envs.classic_control import CartPoleEnv
 
-from ddt_lightning.data.rewards import TrueReward
+from ddt_lightning.data.rewards import CartPoleUprightReward, TrueReward
 from ddt_lightning.policy.envs import TrueRewardWrapper, make_true_env
 from ddt_lightning.policy.evaluation import (
     Episodes, RandomPolicy, StateBox, evaluate, out_of_range_share, rollout, score_episodes,
@@ -81,9 +81,15 @@ def test_another_env_pays_its_labeller_of_the_state_acted_in_and_keeps_its_own_r
         observation = following
 
 
-def test_the_fixed_horizon_cartpole_pays_the_labeller_itself():
-    env = make_true_env("CartPole-v1", 10, "standard", None)
-    assert not isinstance(env, TrueRewardWrapper)
+def test_the_fixed_horizon_cartpole_pays_the_default_labeller_itself_and_wraps_any_other():
+    assert not isinstance(make_true_env("CartPole-v1", 10, "standard", None), TrueRewardWrapper)
+    assert not isinstance(make_true_env("CartPole-v1", 10, "standard", CartPoleUprightReward()), TrueRewardWrapper)
+    env = make_true_env("CartPole-v1", 10, "side", CartPoleUprightReward(x_limit=2.0))
+    assert isinstance(env, TrueRewardWrapper)
+    observation, _ = next((o, i) for o, i in (env.reset(seed=seed) for seed in range(20)) if o[0] <= 2.4)
+    assert 2.0 < observation[0] <= 2.4  # the side start: past the labeller's limit, inside the env's
+    _, reward, _, _, info = env.step(0)
+    assert reward == 0.0 and info["env_reward"] == 1.0  # outside the labeller's 2.0, inside the env's 2.4
 
 
 def independent_random_returns(seeds: list[int], policy_seed: int, horizon: int) -> list[float]:

@@ -28,7 +28,7 @@ trainer:
         refresh_rate: 20      # redrawing every step costs a measurable share of the tiny model's step time
     - class_path: ddt_lightning.threads.TorchThreads
       init_args:
-        num_threads: 1        # tiny batches: more threads only add barrier waits (README, Performance)
+        num_threads: 1        # tiny batches: more threads only add barrier waits (docs/performance.md, Threads)
     - class_path: ddt_lightning.diagnostics.callback.WriteDiagnostics   # figures/, alignment/, tree.txt/json
 model:
   reward_net:

@@ -19,7 +19,7 @@ fit:
   lr: 0.01
   weight_decay: 0.0
   batch_size: null            # null: full batches (2,000 training pairs, ~12,000 training states)
-  threads: 1                  # tiny batches: more threads only add barrier waits (README, Performance)
+  threads: 1                  # tiny batches: more threads only add barrier waits (docs/performance.md, Threads)
 data:                         # the paper config's data (null: the data the teacher was fit on)
   class_path: ddt_lightning.data.GymPreferenceDataModule
   init_args:

@@ -41,6 +41,14 @@ def write_files(folder: Path) -> None:
     np.savez(folder / "float_pairs.npz", **{**GOOD_NPZ, "pairs": np.array([[0.0, 1.0], [2.0, 3.0]])})
     np.savez(folder / "nolabels.npz", **{k: v for k, v in GOOD_NPZ.items() if k != "labels"})
     np.savez(folder / "pickled.npz", **{**GOOD_NPZ, "labels": np.array([1.0, 0.0], dtype=object)})
+    np.savez(folder / "pairs_shape.npz", **{**GOOD_NPZ, "pairs": np.array([[0, 1, 2], [1, 2, 3]])})
+    np.savez(folder / "split_shape.npz", **{**GOOD_NPZ, "split": np.array([0, 1, 2])})
+    np.savez(folder / "split_codes.npz", **{**GOOD_NPZ, "split": np.array([0, 0, 3, 3])})
+    np.savez(folder / "no_obs.npz", **{k: v for k, v in GOOD_NPZ.items() if k != "obs"})
+    np.savez(folder / "bool_labels.npz", **{**GOOD_NPZ, "labels": np.array([True, False])})
+    np.savez(folder / "past_end.npz", **{**GOOD_NPZ, "starts": np.array([[0, 4], [0, 0]]),
+                                         "snippet_lengths": np.array([[2, 3], [2, 2]])})  # 4 + 3 > 5 steps
+    (folder / "list.yaml").write_text("- soft\n- hard\n")
     torch.save({"state_dict": {"w": torch.ones(1)}}, folder / "good.ckpt")
     (folder / "corrupt.ckpt").write_bytes((folder / "good.ckpt").read_bytes()[:80])
     torch.save({"state_dict": {}, "code": Exploit()}, folder / "pickled.ckpt")
@@ -87,8 +95,15 @@ def write_sweeps(folder: Path) -> None:
         "sweep_mlflow.yaml": {**good, "mlflow": {"experiment_name": "x", "uri": "y"}},
         "sweep_top_key.yaml": {**good, "n_trails": 3},
         "sweep_no_trials.yaml": {**good, "n_trials": 0},
+        "sweep_param_type.yaml": {**good, "search_space": {DEPTH: {"type": "integer", "low": 1, "high": 3}}},
+        "sweep_direction.yaml": {**good, "objective": {"direction": "max"}},
+        "sweep_sampler_option.yaml": {**good, "sampler": {**good["sampler"], "n_startup": 3}},
+        "sweep_no_logger.yaml": {**good, "base_configs": ["no_logger.yaml"]},
     }
     write_yaml_files(folder, variants)
+    fit_config = yaml.safe_load(Path(CARTPOLE).read_text())
+    write_yaml_files(folder, {"no_logger.yaml": {**fit_config, "trainer": {
+        key: value for key, value in fit_config["trainer"].items() if key != "logger"}}})
     (folder / "sweep_empty.yaml").write_text("")
 
 
@@ -105,6 +120,7 @@ def write_policy_configs(folder: Path) -> None:
         "policy_top_key.yaml": {**ppo, "seed": 3},
         "planning.yaml": planning,
         "planning_no_soft.yaml": {**planning, "variants": ["hard"]},
+        "policy_no_variants.yaml": {**ppo, "variants": []},
     }
     write_yaml_files(folder, variants)
 
@@ -117,6 +133,9 @@ def write_online_configs(folder: Path) -> None:
         "online_eval_key.yaml": {**online, "policy": {**online["policy"], "eval": {"episodes": 5, "seeds": 1}}},
         "online_std_bonus.yaml": {**online, "policy": {**online["policy"], "std_bonus": 0.5}},
         "online_top_key.yaml": {**online, "round": 3},
+        "online_schedule.yaml": {**online, "labels": {**online["labels"], "schedule": "linear"}},
+        "online_labels_key.yaml": {**online, "labels": {**online["labels"], "totl": 5}},
+        "online_per_round.yaml": {**online, "labels": {"per_round": [10, 10]}},
     }
     write_yaml_files(folder, variants)
 
@@ -188,6 +207,13 @@ CASES = [
      "start the server or name another store (--trainer.logger.init_args.tracking_uri, or MLFLOW_TRACKING_URI)."),
     ("flag-cache-dir-a-file", fit("--data.init_args.cache_dir", "notes.txt"),
      "error: cache_dir must be a folder that can be created and written in but got 'notes.txt' (File exists)."),
+    ("flag-horizon-zero", fit("--data.init_args.horizon", "0"), "error: horizon must be an integer >= 1 but got 0."),
+    ("flag-snippet-length-zero", fit("--data.init_args.snippet_length", "0"),
+     "error: snippet_length must be an integer >= 1 but got 0."),
+    ("flag-test-fraction-one", fit("--data.init_args.test_fraction", "1.0"),
+     "error: test_fraction must be in [0, 1) but got 1.0."),
+    ("flag-env-without-box-observations", fit("--data.init_args.env_id", "FrozenLake-v1"),
+     "error: env_id must be an env with a Box observation space but got 'FrozenLake-v1'."),
     ("flag-reward-values", fit(TREE + "reward_values", "[1.0]"),
      "reward_values must be a list of at least 2 numbers but got [1.0]."),
     ("flag-reward-range", fit(TREE + "reward_range", "[1.0]"),
@@ -219,6 +245,16 @@ CASES = [
      "is)."),
     ("npz-missing-key", fit(*NPZ, "nolabels.npz"), "nolabels.npz must be an .npz file with a 'labels' array"),
     ("npz-pickled", fit(*NPZ, "pickled.npz"), "path must be a readable .npz preference file but got 'pickled.npz'"),
+    ("npz-pairs-shape", fit(*NPZ, "pairs_shape.npz"), "error: pairs must be an array [M, 2] but got (2, 3)."),
+    ("npz-split-shape", fit(*NPZ, "split_shape.npz"), "error: split must be an array [N] with N=4 but got (3,)."),
+    ("npz-split-codes", fit(*NPZ, "split_codes.npz"),
+     "error: split must be 0 (train), 1 (val) or 2 (test) but got [0, 3]."),
+    ("npz-no-obs", fit(*NPZ, "no_obs.npz"),
+     "error: no_obs.npz must be an .npz file with 'obs' (or 'states' and 'state_index') but got ['labels', 'pairs', "
+     "'split']."),
+    ("npz-bool-labels", fit(*NPZ, "bool_labels.npz"), "error: labels must be a numeric array but got 'bool'."),
+    ("npz-snippet-past-the-end", fit(*NPZ, "past_end.npz"),
+     "error: snippets must be inside their trajectory's length but got 'snippets running past the end'."),
     ("npz-missing-file", fit(*NPZ, "missing.npz"), "path must be an existing .npz file (a relative path is read "
                                                    "from the current folder, "),
     ("npz-missing-file-absolute", fit(*NPZ, "/nonexistent/missing.npz"),
@@ -286,7 +322,22 @@ CASES = [
      "error: --timesteps must be left out with a planning config (it trains no policy) but got 10."),
     ("planning-without-soft", ["policy", "--config", "planning_no_soft.yaml", "--reward-ckpt", "good.ckpt"],
      "error: variants must be a list with soft (the plan is made on the soft reward) but got ['hard']."),
+    ("policy-malformed-config", ["policy", "--config", "malformed.yaml", "--reward-ckpt", "good.ckpt"],
+     "error: --config must be a readable YAML file but got 'malformed.yaml' (while parsing a flow sequence)."),
+    ("policy-no-variants", ["policy", "--config", "policy_no_variants.yaml", "--reward-ckpt", "good.ckpt"],
+     "error: variants must be a non-empty list but got []."),
+    ("policy-mlp-ckpt-without-mlp-variant", ["policy", "--config", str(REPO / "configs/policy_cartpole.yaml"),
+                                             "--reward-ckpt", "good.ckpt", "--mlp-ckpt", "good.ckpt"],
+     "error: variants must be a list with mlp when --mlp-ckpt is given but got ['true', 'soft', 'hard']."),
     # The online config.
+    ("online-config-not-a-mapping", ["online", "--config", "list.yaml"],
+     "error: --config must be a YAML mapping of settings but got 'list.yaml'."),
+    ("online-labels-schedule", ["online", "--config", "online_schedule.yaml"],
+     "error: labels.schedule must be one of {'constant', 'hyperbolic', 'inverse_quadratic'} but got 'linear'."),
+    ("online-labels-key", ["online", "--config", "online_labels_key.yaml"],
+     "error: labels key must be one of {'initial_share', 'per_round', 'schedule', 'total'} but got 'totl'."),
+    ("online-per-round-length", ["online", "--config", "online_per_round.yaml"],
+     "error: labels.per_round must be one number or a list of 4 (one per round) but got [10, 10]."),
     ("online-without-data", ["online", "--config", "online_no_data.yaml"],
      "error: data must be a {class_path, init_args} mapping of the data module (its training split is the first "
      "pool, its val and test splits the held-out pairs) but got None."),
@@ -329,6 +380,18 @@ CASES = [
     ("sweep-no-trials", ["sweep", "--config", "sweep_no_trials.yaml"],
      "error: n_trials must be an integer >= 1 but got 0."),
     ("sweep-missing-file", ["sweep", "--config", "nope_sweep.yaml"], "nope_sweep.yaml"),
+    ("sweep-malformed", ["sweep", "--config", "malformed.yaml"],
+     "error: --config must be valid YAML but got 'malformed.yaml' (ParserError)."),
+    ("sweep-param-type", ["sweep", "--config", "sweep_param_type.yaml"],
+     f"error: search_space[{DEPTH!r}].type must be one of {{'int', 'float', 'categorical'}} but got 'integer'."),
+    ("sweep-direction", ["sweep", "--config", "sweep_direction.yaml"],
+     "error: objective.direction must be one of {'maximize', 'minimize'} but got 'max'."),
+    ("sweep-sampler-option", ["sweep", "--config", "sweep_sampler_option.yaml"],
+     "error: sampler must be valid options of TPESampler but got {'constant_liar': True, 'multivariate': True, "
+     "'n_startup': 3, 'n_startup_trials': 2, 'name': 'tpe', 'seed': 0} ("),  # then Python's TypeError, worded by it
+    ("sweep-base-config-without-mlflow-logger", ["sweep", "--config", "sweep_no_logger.yaml"],
+     "error: trainer.logger must be ddt_lightning.tracking.MLFlowLogger in the base config (trials log to MLflow) but "
+     "got None."),
     ("sweep-no-workers", ["sweep", "--config", SWEEP, "--workers", "0"],
      "error: --workers must be an integer >= 1 but got 0."),
     ("sweep-zero-timeout", ["sweep", "--config", SWEEP, "--timeout", "0"],
@@ -339,6 +402,8 @@ CASES = [
      "error: --port must be a port number in [0, 65535] (0: any free one) but got 70000."),
     ("label-pairs-without-config", ["label", "--store", "s.sqlite", "--pairs", "5"],
      "error: --config must be given with --pairs (the trajectories to draw them from) but got None."),
+    ("label-zero-pairs", ["label", "--store", "zero.sqlite", "--config", CARTPOLE, "--pairs", "0"],
+     "error: --pairs must be an integer >= 1 but got 0."),
     ("label-missing-store", ["label", "--store", "missing.sqlite"],
      "error: --store must be an existing store, or give --config and --pairs to make one but got 'missing.sqlite'."),
     ("label-missing-config", ["label", "--store", "new.sqlite", "--config", "nope.yaml", "--pairs", "5"],

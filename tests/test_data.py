@@ -14,6 +14,7 @@ from ddt_lightning.data import (
     NpzPreferenceDataModule,
     PreferenceData,
     TrajectorySet,
+    TrueReward,
     label_preferences,
     load_preferences_npz,
     sample_preference_pairs,
@@ -124,6 +125,27 @@ def test_generated_data_is_cached_and_reused(tmp_path, tiny_cartpole):
     torch.testing.assert_close(second.trajectories.states, first.trajectories.states)
     assert torch.equal(second.pairs.trajectory, first.pairs.trajectory)
     assert list(tmp_path.glob("*.npz")) == files
+
+
+class AngleWithin(TrueReward):
+    """1 while |pole angle| <= a limit kept in a private attribute (its repr shows no setting)."""
+
+    def __init__(self, limit: float = 0.1) -> None:
+        self._limit = limit
+
+    def __call__(self, obs, env_reward):
+        return (obs[..., 2].abs() <= self._limit).float()
+
+
+def test_labellers_that_print_alike_do_not_share_a_cache_file(tmp_path, tiny_cartpole):
+    narrow, wide = (tiny_cartpole.data(cache_dir=str(tmp_path), true_reward=AngleWithin(limit)) for limit in (0.02, 0.2))
+    assert repr(narrow.true_reward) == repr(wide.true_reward) and narrow.cache_key() != wide.cache_key()
+    narrow.setup("fit")
+    wide.setup("fit")  # before, this loaded the narrow labeller's file
+    trajectories = wide.trajectories
+    angles = trajectories.padded_obs()[..., 1]  # the tiny data keep features 0 and 2
+    torch.testing.assert_close(trajectories.true_rewards, (angles.abs() <= 0.2).float())  # 30 steps each, no padding
+    assert len(list(tmp_path.glob("*.npz"))) == 2
 
 
 def test_npz_round_trip(tmp_path, tiny_cartpole):

@@ -129,3 +129,23 @@ def test_an_episode_set_keeps_only_its_valid_steps_in_the_out_of_range_share():
     # Valid states 0.5, 2.0 and 0.5: one of three is out of range (the invalid 9.0 is not counted).
     assert scored.out_of_range_share == pytest.approx(1 / 3)
     assert scored.true_returns == (1.0, 2.0)
+
+
+
+class StricterUpright(CartPoleUprightReward):
+    """The default labeller's settings and name, but a stricter rule: it prints exactly as the default does."""
+
+    def __call__(self, obs, env_reward):
+        return super().__call__(obs, env_reward) * (obs[..., 0].abs() <= 1.0).float()
+
+
+StricterUpright.__name__ = "CartPoleUprightReward"  # a user's class of the same name, in another module
+
+
+def test_a_labeller_that_prints_as_the_default_but_is_another_class_is_scored_by_its_own_rule():
+    assert repr(StricterUpright()) == repr(CartPoleUprightReward())
+    env = make_true_env("CartPole-v1", 10, "side", StricterUpright())
+    assert isinstance(env, TrueRewardWrapper)
+    observation, _ = next((o, i) for o, i in (env.reset(seed=seed) for seed in range(20)) if o[0] <= 2.4)
+    _, reward, _, _, info = env.step(0)
+    assert reward == 0.0 and info["env_reward"] == 1.0  # the side start is past its 1.0, inside the env's 2.4

@@ -10,12 +10,14 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from ddt_lightning.checks import require, require_fraction, require_int_at_least, require_writable_folder
+from ddt_lightning.checks import require, require_int_at_least, require_writable_folder
 from ddt_lightning.data.base import PreferenceDataModule
 from ddt_lightning.data.npz import load_preferences_npz, save_preferences_npz
 from ddt_lightning.data.pairs import check_preference_settings, count_distinct_pairs
 from ddt_lightning.data.rewards import CartPoleUprightReward, TrueReward
-from ddt_lightning.data.splits import SPLIT_CODES, PreferenceData, sample_pairs_per_split, split_trajectories
+from ddt_lightning.data.splits import (
+    SPLIT_CODES, PreferenceData, check_split_fractions, sample_pairs_per_split, split_trajectories,
+)
 from ddt_lightning.data.trajectories import TrajectorySet
 from ddt_lightning.envs.gym_envs import observation_names, observation_shape
 from ddt_lightning.envs.policies import random_rollouts
@@ -90,8 +92,7 @@ class GymPreferenceDataModule(PreferenceDataModule):
         require_int_at_least(horizon, "horizon", 1)
         require_int_at_least(snippet_length, "snippet_length", 1)
         require(snippet_length <= horizon, "snippet_length", f"<= horizon ({horizon})", snippet_length)
-        require_fraction(val_fraction, "val_fraction", open_right=True)
-        require_fraction(test_fraction, "test_fraction", open_right=True)
+        check_split_fractions(val_fraction, test_fraction)
         check_preference_settings(temperature, flip_rate, ties)
         self.env_observation_shape = observation_shape(env_id)
         obs_size = math.prod(self.env_observation_shape)
@@ -164,12 +165,15 @@ class GymPreferenceDataModule(PreferenceDataModule):
         """A hash of every setting that changes the generated data."""
         settings = {
             "version": _CACHE_VERSION, "env_id": self.env_id, "features": self.features, "names": self.names,
-            "true_reward": repr(self.true_reward), "num_trajectories": self.num_trajectories,
+            # The class path and constructor arguments, not only the repr: that shows the class's bare name and its
+            # public attributes, so labellers of the same name, or with private settings, would share a cache file.
+            "true_reward": [self.true_reward.class_config(), repr(self.true_reward)],
+            "num_trajectories": self.num_trajectories,
             "horizon": self.horizon, "val_fraction": self.val_fraction, "test_fraction": self.test_fraction,
             "snippet_length": self.snippet_length, "num_pairs": self.num_pairs, "temperature": self.temperature,
             "flip_rate": self.flip_rate, "ties": self.ties, "seed": self.seed,
         }
-        return hashlib.sha256(json.dumps(settings, sort_keys=True).encode()).hexdigest()[:16]
+        return hashlib.sha256(json.dumps(settings, sort_keys=True, default=repr).encode()).hexdigest()[:16]
 
     def build(self) -> PreferenceData:
         """Load the generated set from the cache, or roll out, label, and cache it."""

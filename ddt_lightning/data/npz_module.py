@@ -4,10 +4,9 @@ from __future__ import annotations
 
 from lightning.pytorch.utilities import rank_zero_info
 
-from ddt_lightning.checks import require_fraction
 from ddt_lightning.data.base import PreferenceDataModule
 from ddt_lightning.data.npz import load_preferences_npz
-from ddt_lightning.data.splits import SPLIT_CODES, PreferenceData, split_trajectories
+from ddt_lightning.data.splits import SPLIT_CODES, PreferenceData, check_split_fractions, split_trajectories
 
 
 class NpzPreferenceDataModule(PreferenceDataModule):
@@ -31,8 +30,7 @@ class NpzPreferenceDataModule(PreferenceDataModule):
     ) -> None:
         super().__init__(batch_size=batch_size, eval_batch_size=eval_batch_size)
         self.save_hyperparameters()
-        require_fraction(val_fraction, "val_fraction", open_right=True)
-        require_fraction(test_fraction, "test_fraction", open_right=True)
+        check_split_fractions(val_fraction, test_fraction)
         self.path, self.val_fraction, self.test_fraction, self.seed = path, val_fraction, test_fraction, seed
         self._data()  # read and check the file now, so a bad file fails before any training
 

@@ -6,7 +6,7 @@ from dataclasses import dataclass
 
 import torch
 
-from ddt_lightning.checks import require
+from ddt_lightning.checks import require, require_fraction
 from ddt_lightning.data.pairs import sample_preference_pairs
 from ddt_lightning.data.trajectories import PreferencePairs, TrajectorySet
 
@@ -49,6 +49,14 @@ class PreferenceData:
     def split_trajectory_ids(self, name: str) -> torch.Tensor:
         """Indices ``[N_split]`` of the trajectories of one split."""
         return torch.nonzero(self.split == SPLIT_CODES[name]).flatten()
+
+
+def check_split_fractions(val_fraction: float, test_fraction: float) -> None:
+    """Require each fraction in [0, 1) and their sum below 1, so that some trajectories are left to train on."""
+    require_fraction(val_fraction, "val_fraction", open_right=True)
+    require_fraction(test_fraction, "test_fraction", open_right=True)
+    require(val_fraction + test_fraction < 1, "test_fraction", f"< 1 - val_fraction ({1 - val_fraction:g}), so that "
+            "the train split keeps trajectories,", test_fraction)
 
 
 def split_trajectories(num_trajectories: int, val_fraction: float, test_fraction: float, seed: int) -> torch.Tensor:

@@ -47,8 +47,10 @@ class TrueRewardWrapper(gym.Wrapper):
 def env_pays_true_reward(env_id: str, true_reward: TrueReward) -> bool:
     """Whether the policy env of ``env_id`` already pays ``true_reward`` (the fixed-horizon CartPole and the
     default labeller), so no wrapper (and no per-step cost) is needed."""
-    # CARTPOLE_IDS: the ids whose policy env is the fixed-horizon CartPole, which pays the default labeller.
-    return env_id in CARTPOLE_IDS and repr(true_reward) == repr(CartPoleUprightReward())
+    # CARTPOLE_IDS: the ids whose policy env is the fixed-horizon CartPole, which pays the default labeller. The
+    # class itself, not its name: a subclass (or a user's class of that name) may score states another way.
+    return (env_id in CARTPOLE_IDS and type(true_reward) is CartPoleUprightReward
+            and true_reward.class_config() == CartPoleUprightReward().class_config())
 
 
 def make_true_env(env_id: str, horizon: int, start: str, true_reward: TrueReward | None) -> gym.Env:

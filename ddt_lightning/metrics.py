@@ -2,7 +2,14 @@
 
 from __future__ import annotations
 
+import math
+
 import torch
+
+
+def finite_or_none(value: float) -> float | None:
+    """``value``, or ``None`` when it is NaN or infinite (JSON has no NaN); -0.0 reads as 0.0."""
+    return value + 0.0 if math.isfinite(value) else None
 
 
 def rankdata(values: torch.Tensor) -> torch.Tensor:

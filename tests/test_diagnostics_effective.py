@@ -140,3 +140,15 @@ def test_the_effective_tree_figure_keeps_its_layout_with_a_colour_bar_and_axis_l
     # A colour bar taking its room from the root's panel made constrained layout give up (it warns, and the leaf
     # panels then overlap).
     assert [str(warning.message) for warning in caught] == []
+
+
+def test_a_tree_that_reads_as_one_leaf_gives_exactly_that_leafs_soft_reward():
+    # The root and node 1 send every state left; node 2 still splits, on states that never reach it.
+    tree = hand_set([1.0, 0.0, 1.0], [5.0, 20.0, 0.0], [1, 0, 1, 0], beta=10.0)
+    effective = effective_tree(tree, STATES)
+    assert effective.forced == {0: True, 1: True} and effective.root == EffectiveLeaf((0,), 1)
+    soft = effective_soft_reward(tree, effective, STATES)
+    assert torch.equal(soft, torch.full_like(soft, float(tree.leaf_rewards()[0])))
+    summary = effective_summary(tree, effective, STATES)
+    # A constant has no correlation to report; the mix of the full tree's values left noise of ~1e-7 here.
+    assert summary["hard_agreement"] == 1.0 and summary["soft_pearson"] is None

@@ -7,7 +7,6 @@
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable
 from typing import Any
 
@@ -20,7 +19,7 @@ from ddt_lightning.diagnostics.effective import (
 from ddt_lightning.diagnostics.epic import StateReward, epic_distance
 from ddt_lightning.diagnostics.held_out import HeldOutData
 from ddt_lightning.diagnostics.reliance import feature_reliance, reliance_findings
-from ddt_lightning.metrics import kendall_tau, pearson, spearman
+from ddt_lightning.metrics import finite_or_none, kendall_tau, pearson, spearman
 from ddt_lightning.preference import preference_scores, snippet_returns
 from ddt_lightning.reward_nets import RewardNet
 from ddt_lightning.tree import SoftDecisionTree
@@ -39,15 +38,10 @@ def _subsample(ids: torch.Tensor, count: int, seed: int) -> torch.Tensor:
     return ids[torch.randperm(ids.numel(), generator=torch.Generator().manual_seed(seed))[:count]]
 
 
-def _finite_or_none(value: float) -> float | None:
-    # JSON has no NaN: an undefined number (constant rewards) is written as null.
-    return value if math.isfinite(value) else None
-
-
 def _correlations(predicted: torch.Tensor, true: torch.Tensor) -> dict[str, float | None]:
-    return {"pearson": _finite_or_none(pearson(predicted, true)),
-            "spearman": _finite_or_none(spearman(predicted, true)),
-            "kendall": _finite_or_none(kendall_tau(predicted, true))}
+    return {"pearson": finite_or_none(pearson(predicted, true)),
+            "spearman": finite_or_none(spearman(predicted, true)),
+            "kendall": finite_or_none(kendall_tau(predicted, true))}
 
 
 def _rewards(net: RewardNet) -> dict[str, Callable[[torch.Tensor], torch.Tensor]]:
@@ -171,7 +165,7 @@ def held_out_epic(reward: Callable[[torch.Tensor], torch.Tensor], data: HeldOutD
     # Both rewards are functions of the state, looked up by state id.
     true_of_ids = StateReward(lambda ids: data.state_true_reward[ids])
     learned_of_ids = StateReward(lambda ids: reward(flat[ids]))
-    return _finite_or_none(epic_distance(learned_of_ids, true_of_ids, data.transitions[:, 0], data.transitions[:, 1],
+    return finite_or_none(epic_distance(learned_of_ids, true_of_ids, data.transitions[:, 0], data.transitions[:, 1],
                                          _epic_coverage(data, seed), gamma))
 
 

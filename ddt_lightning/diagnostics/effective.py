@@ -16,8 +16,8 @@ from typing import Any
 import torch
 
 from ddt_lightning.checks import require
-from ddt_lightning.metrics import pearson
-from ddt_lightning.tree import SoftDecisionTree, leaf_log_probs, mix_bottom_up
+from ddt_lightning.metrics import finite_or_none, pearson
+from ddt_lightning.tree import SoftDecisionTree, leaf_log_probs
 
 DEFAULT_THRESHOLD = 0.99
 _FORCED_LOGIT = 1e6
@@ -145,6 +145,15 @@ def effective_tree(tree: SoftDecisionTree, states: torch.Tensor, threshold: floa
     return EffectiveTree(build(0), threshold, forced, share, mass)
 
 
+def _forced_leaf_log_probs(tree: SoftDecisionTree, effective: EffectiveTree, flat: torch.Tensor) -> torch.Tensor:
+    """Log-probability of each leaf ``[N, L]`` with each removed node routing all the way it sends the states."""
+    logits = tree.node_logits(flat)
+    for node, goes_left in effective.forced.items():
+        # A large finite logit: log-sigmoid gives exactly 0 one way and a huge negative number the other, never NaN.
+        logits[:, node] = _FORCED_LOGIT if goes_left else -_FORCED_LOGIT
+    return leaf_log_probs(logits, tree.level_sizes)
+
+
 @torch.no_grad()
 def effective_hard_reward(tree: SoftDecisionTree, effective: EffectiveTree, states: torch.Tensor) -> torch.Tensor:
     """The effective tree's hard reward: the class of its most probable leaf, as the full tree's hard reward is.
@@ -152,12 +161,7 @@ def effective_hard_reward(tree: SoftDecisionTree, effective: EffectiveTree, stat
     Path probabilities are the full tree's with each removed node routing all one way; a merged leaf scores as its
     most probable member, so that without removed nodes this is exactly the full tree's hard reward.
     """
-    flat = states.reshape(-1, tree.input_dim)
-    logits = tree.node_logits(flat)
-    for node, goes_left in effective.forced.items():
-        # A large finite logit: log-sigmoid gives 0 one way and a huge negative number the other, never NaN.
-        logits[:, node] = _FORCED_LOGIT if goes_left else -_FORCED_LOGIT
-    path = leaf_log_probs(logits, tree.level_sizes)  # [N, L]
+    path = _forced_leaf_log_probs(tree, effective, states.reshape(-1, tree.input_dim))  # [N, L]
     leaves = effective.leaves()
     scores = torch.stack([path[:, list(leaf.leaves)].max(1).values for leaf in leaves], dim=1)
     classes = torch.tensor([leaf.hard_class for leaf in leaves])[scores.argmax(1)]
@@ -167,11 +171,11 @@ def effective_hard_reward(tree: SoftDecisionTree, effective: EffectiveTree, stat
 @torch.no_grad()
 def effective_soft_reward(tree: SoftDecisionTree, effective: EffectiveTree, states: torch.Tensor) -> torch.Tensor:
     """The full tree's soft reward with every removed node routing all the way it sends the states."""
-    flat = states.reshape(-1, tree.input_dim)
-    left = tree.routing_probs(flat)
-    for node, goes_left in effective.forced.items():
-        left[:, node] = 1.0 if goes_left else 0.0
-    return mix_bottom_up(tree.leaf_rewards(), left, tree.level_sizes).reshape(states.shape[:-1])
+    # Leaf by leaf, as path probabilities: a leaf behind a removed node gets exactly 0, so a tree that reads as one
+    # leaf gives exactly that leaf's reward (the tree's bottom-up mix left rounding noise of ~1e-7 there, and its
+    # Pearson with the full tree was a number made of that noise).
+    path = _forced_leaf_log_probs(tree, effective, states.reshape(-1, tree.input_dim)).exp()
+    return (path @ tree.leaf_rewards()).reshape(states.shape[:-1])
 
 
 def effective_summary(tree: SoftDecisionTree, effective: EffectiveTree, states: torch.Tensor) -> dict[str, Any]:
@@ -184,7 +188,8 @@ def effective_summary(tree: SoftDecisionTree, effective: EffectiveTree, states: 
             "leaves": tree.num_leaves, "effective_internal_nodes": len(effective.nodes()),
             "effective_leaves": len(effective.leaves()),
             "hard_agreement": float((hard == full_hard).double().mean()),
-            "soft_pearson": pearson(soft.detach(), full_soft.detach())}
+            # None when undefined (an effective tree of one leaf is constant): JSON has no NaN.
+            "soft_pearson": finite_or_none(pearson(soft.detach(), full_soft.detach()))}
 
 
 def effective_sentence(summary: dict[str, Any]) -> str:

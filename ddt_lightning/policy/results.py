@@ -6,13 +6,13 @@ policy, normalised by the random policy: ``100 * (R - R_rand) / (R_true - R_rand
 
 from __future__ import annotations
 
-import math
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
+from ddt_lightning.metrics import finite_or_none
 from ddt_lightning.policy.evaluation import Evaluation
 from ddt_lightning.policy.stats import bootstrap_ci, iqm, percent_of_true, probability_of_improvement
 
@@ -67,11 +67,6 @@ class Aggregate:
                 "learned_iqm": self.learned_iqm, "out_of_range_share": self.out_of_range_share, "seeds": self.seeds}
 
 
-def _finite_or_none(value: float) -> float | None:
-    # JSON has no NaN; and -0.0 (the random row's own score) reads as 0.0.
-    return value + 0.0 if math.isfinite(value) else None
-
-
 def _over_seeds(evaluations: Sequence[Evaluation]) -> tuple[float, float, float, float, float]:
     returns = [e.true_return_mean for e in evaluations]
     low, high = bootstrap_ci(returns)
@@ -94,7 +89,7 @@ def aggregate(by_variant: dict[str, Sequence[Evaluation]], random: Sequence[Eval
     for name, (point, low, high, learned, outside) in rows.items():
         pct = None
         if reference is not None and floor is not None:
-            pct = _finite_or_none(percent_of_true(point, reference[0], floor[0]))
+            pct = finite_or_none(percent_of_true(point, reference[0], floor[0]))
         count = len(random) if name == RANDOM else len(by_variant[name])
         result[name] = Aggregate(point, low, high, pct, learned, outside, count)
     return result

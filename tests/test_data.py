@@ -353,3 +353,12 @@ def test_each_process_of_a_trainer_gets_its_own_share_of_every_loader(tiny_cartp
         assert len(seen[name]) == len(set(seen[name])) == expected
     assert len(seen["predict"]) == len(set(seen["predict"])) == len(data.split_trajectory_ids("test"))
     assert len(seen["train"]) == len(set(seen["train"])) == tiny_cartpole.settings["num_train_pairs"]
+
+
+def test_a_labeller_without_a_constructor_is_saved_with_no_settings_and_builds_again_the_same():
+    saved = {"class_path": "ddt_lightning.data.rewards.EnvReward", "init_args": {}}
+    assert EnvReward().class_config() == saved
+    # Configs written before held object's (*args, **kwargs) as two settings; they build the same labeller.
+    assert EnvReward(args=(), kwargs={}).class_config() == saved
+    assert CartPoleUprightReward(x_limit=2.0).class_config()["init_args"] == {
+        "x_limit": 2.0, "angle_limit_deg": 12.0, "position_index": 0, "angle_index": 2}

@@ -26,6 +26,11 @@ class TrueReward(ABC):
         # The constructor's arguments are kept, so that a labeller built in Python is saved as the same plain
         # {class_path, init_args} a config holds (a checkpoint must not pickle objects); no subclass repeats them.
         instance = super().__new__(cls)
+        if cls.__init__ is object.__init__:
+            # No constructor of its own: no settings (object's (*args, **kwargs) would be recorded as two, and nest
+            # one level deeper each time the config is built again).
+            instance._init_args = {}
+            return instance
         try:
             bound = inspect.signature(cls.__init__).bind(instance, *args, **kwargs)
         except TypeError:

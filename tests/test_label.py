@@ -90,6 +90,35 @@ def test_each_labeller_goes_on_at_their_own_first_unanswered_pair_and_skips_are_
     assert store.answers("ann") == [(1, "ann", "right", 0.0)]
 
 
+def test_two_answers_to_one_pair_at_once_are_one_answer_and_one_409(tmp_path, monkeypatch):
+    import ddt_lightning.label.store as store_module
+    from ddt_lightning.label.store import AnswerError
+
+    store = filled_store(tmp_path, pairs=2)
+    real_time = store_module.time.time
+
+    def slow_time():  # widens the gap between the check for an earlier answer and the write
+        time.sleep(0.3)
+        return real_time()
+
+    monkeypatch.setattr(store_module.time, "time", slow_time)
+    statuses = []
+
+    def answer(side):
+        try:
+            store.answer(1, "ann", side)
+            statuses.append(200)
+        except AnswerError as error:
+            statuses.append(error.status)
+
+    threads = [threading.Thread(target=answer, args=(side,)) for side in ("left", "right")]
+    for thread in threads:
+        thread.start()
+    for thread in threads:
+        thread.join()
+    assert sorted(statuses) == [200, 409] and len(store.answers("ann")) == 1
+
+
 def test_two_labellers_answers_average_into_soft_labels_and_their_agreement_is_reported(tmp_path):
     store = filled_store(tmp_path)
     client = client_of(store)
@@ -426,6 +455,30 @@ def test_a_finished_page_shows_its_text_and_a_new_round_s_pairs_once_added(tmp_p
     added = store.add_pairs(store.pool, torch.tensor([[0, 1]]), torch.tensor([[0, 0]]), torch.tensor([[length] * 2]))
     state = client.get("/api/state?labeller=ann").get_json()
     assert (state["pair"]["id"], state["answered"], state["total"]) == (added[0], 3, 4)
+
+
+def test_a_store_refuses_another_runs_trajectories_and_takes_its_own_grown_pool(tmp_path):
+    from ddt_lightning.data.trajectories import TrajectorySet
+    from ddt_lightning.label import StoreLabeller
+
+    def pool(first_value: float, count: int) -> TrajectorySet:
+        return TrajectorySet.from_padded(first_value + torch.arange(count * 10 * 2.0).reshape(count, 10, 2))
+
+    store = LabelStore(tmp_path / "shared.sqlite")
+    sides = torch.tensor([[0, 1]]), torch.tensor([[0, 0]]), torch.tensor([[3, 3]])
+    (first,) = store.add_pairs(pool(0.0, 4), *sides)
+    store.answer(first, "ann", "left")
+    assert store.add_pairs(pool(0.0, 6), *sides) == [first + 1]  # the same run's pool, grown
+    message = (f"store must be a store of this run's trajectories (it holds another run's pairs: give each run its own "
+               f"store) but got '{tmp_path / 'shared.sqlite'}'.")
+    with pytest.raises(ConfigError) as refused:
+        store.add_pairs(pool(1000.0, 4), *sides)  # another run's: answers would be read against these states
+    assert str(refused.value) == message
+    labeller = StoreLabeller(str(tmp_path / "shared.sqlite"))
+    with pytest.raises(ConfigError) as refused:  # before it matches the first pair's (0, 0) against the old answer
+        labeller.label(pool(1000.0, 4), Queries(*sides))
+    assert str(refused.value) == message
+    assert LabelStore(tmp_path / "shared.sqlite").pool.states[0].tolist() == [0.0, 1.0]
 
 
 def test_a_paused_online_round_waits_for_the_page_and_goes_on_once_answered(tmp_path, capsys, monkeypatch):

@@ -44,6 +44,7 @@ class StoreLabeller(Labeller):
     def label(self, trajectories: TrajectorySet, queries: Queries) -> torch.Tensor:
         """Put the pairs in the store (once), then wait until each has an answer; returns their labels."""
         store = open_label_store(self.store, "store")
+        store.require_pool(trajectories)  # before matching pairs: another run's could share their indices
         stored = {(pair.sides[0][:2], pair.sides[1][:2]): pair.id for pair in store.pairs()}
         keys = [((t0, s0), (t1, s1)) for (t0, t1), (s0, s1) in zip(queries.trajectory.tolist(),
                                                                    queries.start.tolist())]

@@ -107,6 +107,17 @@ def _pool_of(blob: bytes) -> TrajectorySet:
                              torch.from_numpy(arrays["lengths"]), rewards, names)
 
 
+def _starts_with(pool: TrajectorySet, stored: TrajectorySet) -> bool:
+    # Whether the first trajectories of ``pool`` are the stored ones, step for step (padding aside).
+    count = stored.num_trajectories
+    if pool.num_trajectories < count or not torch.equal(pool.lengths[:count], stored.lengths):
+        return False
+    steps = min(pool.horizon, stored.horizon)  # the lengths agree, so neither pads inside the other's steps
+    valid = torch.arange(steps) < stored.lengths[:, None]
+    ours = pool.states[pool.state_index[:count, :steps][valid]]
+    return torch.equal(ours, stored.states[stored.state_index[:, :steps][valid]])
+
+
 class LabelStore:
     """The store at ``path`` (created when missing); ``settings`` strings (the data config, the fit line) persist.
 
@@ -182,7 +193,12 @@ class LabelStore:
     def add_pairs(self, pool: TrajectorySet, trajectory: torch.Tensor, start: torch.Tensor,
                   length: torch.Tensor) -> list[int]:
         """Add a batch of pairs ``[M, 2]`` over ``pool`` (which replaces the stored pool: it must keep every
-        trajectory the stored pairs index, as the online loop's growing pool does); returns their ids."""
+        trajectory the stored pairs index, as the online loop's growing pool does); returns their ids.
+
+        Raises:
+            ConfigError: for a pool that does not start with the stored one (another run's store).
+        """
+        self.require_pool(pool)
         with self._connect() as connection:
             connection.execute("INSERT OR REPLACE INTO meta VALUES ('pool', ?)", (_pool_bytes(pool),))
             batch = connection.execute("SELECT COALESCE(MAX(batch), -1) + 1 FROM pairs").fetchone()[0]
@@ -194,6 +210,17 @@ class LabelStore:
                 ids.append(int(cursor.lastrowid))
         self._pool = pool
         return ids
+
+    def require_pool(self, pool: TrajectorySet) -> None:
+        """Refuse ``pool`` unless it starts with the stored pool (a store holds the pairs of one growing pool: the
+        pairs of another run's store index other trajectories, and answers would be read against the wrong ones).
+
+        Raises:
+            ConfigError: for a store of another pool.
+        """
+        if self.meta("pool") is not None:
+            require(_starts_with(pool, self.pool), "store", "a store of this run's trajectories (it holds another "
+                    "run's pairs: give each run its own store)", str(self.path))
 
     def pairs(self) -> list[StoredPair]:
         """Every pair, in order."""
@@ -238,6 +265,9 @@ class LabelStore:
             raise AnswerError(400, f"answer must be one of {sorted(ANSWERS)} but got {answer!r}.")
         pair = self.pair(pair_id)
         with self._connect() as connection:
+            # The check and the write are one transaction: two answers at once (a double click, two tabs) would
+            # otherwise both pass the check, and the later one overwrite the earlier without a 409.
+            connection.execute("BEGIN IMMEDIATE")
             given = connection.execute("SELECT answer FROM answers WHERE pair = ? AND labeller = ?",
                                        (pair.id, name)).fetchone()
             if given is not None and not replace:
@@ -252,6 +282,7 @@ class LabelStore:
         """Take back the labeller's latest answer; returns its pair (``None`` when there is none)."""
         name = check_labeller(labeller)
         with self._connect() as connection:
+            connection.execute("BEGIN IMMEDIATE")  # two undos at once take back two answers, not one twice
             row = connection.execute("SELECT pair FROM answers WHERE labeller = ? ORDER BY answered_at DESC, "
                                      "rowid DESC LIMIT 1", (name,)).fetchone()
             if row is None:

@@ -152,6 +152,13 @@ def test_corner_values_give_each_key_its_ends_and_every_choice():
     # Three settings for three choices; the int's highest value on its grid is 5, not 6.
     assert corner_values(space) == [{"i": 1, "f": 0.1, "c": "a"}, {"i": 5, "f": 0.5, "c": "b"},
                                     {"i": 1, "f": 0.1, "c": "c"}]
+    # A stepped float's too: 0.1 to 0.5 by 0.15 is 0.1, 0.25, 0.4, and 0.4 is what a trial can sample.
+    stepped = SearchParam("s", "float", low=0.1, high=0.5, step=0.15)
+    assert [corner["s"] for corner in corner_values([stepped])] == [0.1, 0.4]
+    study = optuna.create_study(sampler=optuna.samplers.RandomSampler(seed=0))
+    with pytest.warns(UserWarning):  # Optuna moves the range's top onto the grid, and says so
+        study.optimize(lambda trial: stepped.suggest(trial), n_trials=30)
+    assert max(trial.params["s"] for trial in study.trials) == pytest.approx(0.4)
 
 
 def test_search_params_sample_inside_their_ranges():

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import decimal
 import json
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -135,9 +136,18 @@ def corner_values(space: Sequence[SearchParam]) -> list[dict[str, Any]]:
                 top = int(param.low) + (int(param.high) - int(param.low)) // step * step  # the highest on the grid
                 corner[param.key] = int(param.low) if index % 2 == 0 else top
             else:
-                corner[param.key] = param.low if index % 2 == 0 else param.high
+                corner[param.key] = param.low if index % 2 == 0 else _float_top(param)
         corners.append(corner)
     return corners
+
+
+def _float_top(param: SearchParam) -> float:
+    # The highest value on a stepped float range's grid, in decimal as Optuna computes it (0.1 to 0.5 by 0.15 tops
+    # out at 0.4, which is what trials sample); an unstepped range's top is its high.
+    if param.step is None:
+        return param.high
+    low, high, step = (decimal.Decimal(str(value)) for value in (param.low, param.high, param.step))
+    return float((high - low) // step * step + low)
 
 
 def override_args(values: dict[str, Any]) -> list[str]:

@@ -143,10 +143,13 @@ def test_the_ensemble_loss_is_the_sum_of_each_members_weighted_loss(tiny_cartpol
 def test_budgets_follow_the_schedule_and_sum_to_the_total():
     assert round_budgets(4, per_round=50) == [50, 50, 50, 50]
     assert round_budgets(3, total=100, initial_share=0.2, schedule="constant") == [20, 40, 40]
-    # Hyperbolic: the 80 after round 0 in proportion 1 : 1/2 = 53.3 : 26.7.
+    # Hyperbolic, t = 0 and 1: the 80 after round 0 in proportion 1 : 1/2 = 53.3 : 26.7.
     assert round_budgets(3, total=100, initial_share=0.2, schedule="hyperbolic") == [20, 53, 27]
-    # Inverse quadratic: 1 : 1/4 : 1/9 of 90 is 66.1 : 16.5 : 7.3, rounded to sum 90.
-    assert round_budgets(4, total=100, initial_share=0.1, schedule="inverse_quadratic") == [10, 66, 17, 7]
+    # t = 0, 1/2 and 1. Hyperbolic: 1 : 2/3 : 1/2 of 90 is 41.5 : 27.7 : 20.8, rounded to sum 90.
+    assert round_budgets(4, total=100, initial_share=0.1, schedule="hyperbolic") == [10, 41, 28, 21]
+    # Inverse quadratic 1 / (1 + t^2): 1 : 0.8 : 0.5 of 90 is 39.1 : 31.3 : 19.6.
+    assert round_budgets(4, total=100, initial_share=0.1, schedule="inverse_quadratic") == [10, 39, 31, 20]
+    assert round_budgets(2, total=10, initial_share=0.5, schedule="inverse_quadratic") == [5, 5]  # one round left
 
 
 def _trajectories() -> TrajectorySet:

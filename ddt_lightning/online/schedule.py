@@ -1,8 +1,9 @@
 """How many labels each round asks for: an explicit list, or a total split over the rounds by a schedule.
 
 The schedules are imitation's ``query_schedule``: after round 0's initial share, the rest is split over rounds
-``1..N-1`` in proportion to ``1`` (constant), ``1 / (1 + t)`` (hyperbolic) or ``1 / (1 + t)^2``
-(inverse_quadratic), rounded so that the budgets sum to the total exactly.
+``1..N-1`` in proportion to ``f(t)`` at ``t`` evenly spaced from 0 (round 1) to 1 (round N-1): ``1`` (constant),
+``1 / (1 + t)`` (hyperbolic) or ``1 / (1 + t^2)`` (inverse_quadratic), rounded so that the budgets sum to the total
+exactly.
 """
 
 from __future__ import annotations
@@ -15,10 +16,9 @@ from ddt_lightning.checks import require, require_choice, require_int_at_least
 SCHEDULES = ("constant", "hyperbolic", "inverse_quadratic")
 
 
-def schedule_weight(schedule: str, t: int) -> float:
-    """The schedule's weight of round ``t >= 1`` (counted from the first round after round 0)."""
-    step = t - 1
-    return {"constant": 1.0, "hyperbolic": 1.0 / (1 + step), "inverse_quadratic": 1.0 / (1 + step) ** 2}[schedule]
+def schedule_weight(schedule: str, t: float) -> float:
+    """The schedule's weight ``f(t)`` at ``t`` in [0, 1] (0: the first round after round 0, 1: the last)."""
+    return {"constant": 1.0, "hyperbolic": 1.0 / (1 + t), "inverse_quadratic": 1.0 / (1 + t * t)}[schedule]
 
 
 def round_budgets(rounds: int, total: int | None = None, initial_share: float | None = None,
@@ -52,7 +52,8 @@ def round_budgets(rounds: int, total: int | None = None, initial_share: float | 
     if rounds == 1:
         return [total]
     first = round(share * total)
-    weights = [schedule_weight(schedule, t) for t in range(1, rounds)]
+    rest = rounds - 1
+    weights = [schedule_weight(schedule, index / (rest - 1) if rest > 1 else 0.0) for index in range(rest)]
     exact = [(total - first) * weight / sum(weights) for weight in weights]
     budgets = [math.floor(value) for value in exact]
     # Largest remainders get the labels that rounding down left over, earlier rounds first on equal remainders.

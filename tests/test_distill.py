@@ -135,6 +135,12 @@ def test_batches_are_every_item_for_a_full_batch_and_each_item_once_per_pass_oth
     first_pass = [next(drawn) for _ in range(3)]
     assert [batch.numel() for batch in first_pass] == [2, 2, 1]
     assert sorted(torch.cat(first_pass).tolist()) == [0, 1, 2, 3, 4]
+    # Regression standardises the student's rewards over a batch, so a last batch of one would teach nothing.
+    drawn = batches(5, 2, generator, min_size=2)
+    first_pass = [next(drawn) for _ in range(2)]
+    assert [batch.numel() for batch in first_pass] == [2, 3]
+    assert sorted(torch.cat(first_pass).tolist()) == [0, 1, 2, 3, 4]
+    assert next(drawn).numel() == 2  # the next pass
 
 
 # --- end to end ---------------------------------------------------------------------------------------------------
@@ -208,6 +214,8 @@ def test_a_tree_teacher_is_distilled_into_its_own_shape_with_fidelity_at_least_0
      "distill config key must be one of {'data', 'fit', 'objective', 'seed', 'student', 'tracking'} but got "
      "'studnet'."),
     ([], {"fit": {"batch_size": 0}}, "fit.batch_size must be an integer >= 1 but got 0."),
+    (["--objective", "regression"], {"fit": {"batch_size": 1}},
+     "fit.batch_size must be an integer >= 2 for RewardRegression but got 1."),
     ([], {"student": {"depth": 0}}, "student.depth must be an integer >= 1 but got 0."),
     ([], {"objective": {"class_path": "ddt_lightning.distill.TeacherPreferences", "init_args": {"temperature": -1}}},
      "objective.temperature must be a finite number > 0 but got -1."),

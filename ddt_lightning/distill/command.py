@@ -110,6 +110,9 @@ def run(config: DistillConfig, teacher_source: str) -> int:
     except ConfigError as error:  # the tree names its own argument; the config's key is under student
         raise ConfigError(f"student.{error}") from None
     objective = build_object(config.objective, DistillObjective, "objective")
+    if config.fit.batch_size is not None:
+        require(config.fit.batch_size >= objective.min_batch_items, "fit.batch_size",
+                f"an integer >= {objective.min_batch_items} for {type(objective).__name__}", config.fit.batch_size)
     held_out = held_out_data(datamodule)
     training = TrainingData.of(held_out.trajectories, held_out.train_states, datamodule.split_pairs("train"))
     num_items = objective.prepare(teacher.net, student, training)

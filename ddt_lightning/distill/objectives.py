@@ -55,8 +55,10 @@ class DistillObjective:
     """A rule for what the student matches of the teacher over the training data.
 
     :meth:`prepare` reads the teacher once and returns how many items (states, pairs) batches draw from;
-    :meth:`loss` is the student's differentiable loss on some of them.
+    :meth:`loss` is the student's differentiable loss on some of them, which needs ``min_batch_items`` of them.
     """
+
+    min_batch_items: int = 1
 
     def prepare(self, teacher: RewardNet, student: SoftDecisionTree, data: TrainingData) -> int:
         """Read the teacher's targets over ``data`` (no gradients); returns the number of items."""
@@ -79,6 +81,8 @@ class RewardRegression(DistillObjective):
     state in a full batch). Standardising both makes the loss blind to the scale and offset that a tree's bounded
     rewards cannot copy: for a full batch it is ``2 (1 - rho)``, with ``rho`` their Pearson correlation.
     """
+
+    min_batch_items = 2  # one state standardises to 0 whatever the student says: no gradient
 
     def prepare(self, teacher: RewardNet, student: SoftDecisionTree, data: TrainingData) -> int:
         """Standardise the teacher's rewards of the training states."""
@@ -149,14 +153,19 @@ class TeacherPreferences(DistillObjective):
         return bradley_terry_loss(returns[:, 0], returns[:, 1], labels)
 
 
-def batches(num_items: int, batch_size: int | None, generator: torch.Generator) -> Iterator[torch.Tensor | None]:
+def batches(num_items: int, batch_size: int | None, generator: torch.Generator,
+            min_size: int = 1) -> Iterator[torch.Tensor | None]:
     """Endless batches of item ids: ``None`` (every item) when ``batch_size`` is ``None`` or covers them all,
-    else the items in a fresh random order each pass, ``batch_size`` at a time (the last of a pass may be short)."""
+    else the items in a fresh random order each pass, ``batch_size`` at a time (the last of a pass may be short; one
+    shorter than ``min_size`` joins the batch before it)."""
     while True:
         if batch_size is None or batch_size >= num_items:
             yield None
             continue
-        yield from torch.randperm(num_items, generator=generator).split(batch_size)
+        drawn = list(torch.randperm(num_items, generator=generator).split(batch_size))
+        if len(drawn) > 1 and drawn[-1].numel() < min_size:
+            drawn[-2:] = [torch.cat(drawn[-2:])]
+        yield from drawn
 
 
 def fit_student(student: SoftDecisionTree, objective: DistillObjective, num_items: int, settings: FitSettings,
@@ -171,7 +180,7 @@ def fit_student(student: SoftDecisionTree, objective: DistillObjective, num_item
         started = time.perf_counter()
         optimizer = torch.optim.Adam(student.parameters(), lr=settings.lr, weight_decay=settings.weight_decay)
         student.train()
-        drawn = batches(num_items, settings.batch_size, generator)
+        drawn = batches(num_items, settings.batch_size, generator, objective.min_batch_items)
         for _ in range(settings.steps):
             between_steps()
             optimizer.zero_grad(set_to_none=True)

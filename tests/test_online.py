@@ -220,6 +220,32 @@ def tiny_online_config(folder: Path, **changes) -> Path:
     return path
 
 
+class SkipRoundZero(Labeller):
+    """Skips every pair of round 0 (a person who skipped them all on the page), then answers as the synthetic one."""
+
+    def __init__(self) -> None:
+        self.round, self.inner = 0, SyntheticLabeller()
+
+    def start_round(self, round_index: int) -> None:
+        self.round = round_index
+
+    def label(self, trajectories, queries):
+        if self.round == 0:
+            return torch.full((len(queries),), math.nan)
+        return self.inner.label(trajectories, queries)
+
+
+def test_a_round_whose_every_pair_was_skipped_finishes_without_held_out_numbers(tmp_path, capsys):
+    config = tiny_online_config(tmp_path, labeller={"class_path": f"{__name__}.SkipRoundZero", "init_args": {}},
+                                policy={"timesteps": 0})
+    assert main(["--config", str(config)]) == 0  # it stopped with "the train split must be non-empty"
+    lines = capsys.readouterr().out.splitlines()
+    assert "round 0: 0 labels (+0, 0% ties)  pref_acc -" in lines[0]
+    table = lines[lines.index("round  labels   ties  pref_acc    hard    EPIC   return  seconds") + 1:]
+    assert table[0].split()[:7] == ["0", "0", "0%", "-", "-", "-", "-"]
+    assert table[1].split()[:2] == ["1", "10"] and 0.0 <= float(table[1].split()[3]) <= 1.0
+
+
 def test_a_failure_once_the_parent_run_exists_ends_it_failed(tmp_path, monkeypatch):
     from mlflow import MlflowClient
 

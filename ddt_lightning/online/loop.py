@@ -81,8 +81,8 @@ class RoundRow:
     labels: int
     new_labels: int
     ties_share: float
-    pref_acc: float
-    pref_acc_hard: float
+    pref_acc: float | None  # None: no answer kept yet, nothing to evaluate
+    pref_acc_hard: float | None
     epic_distance: float | None
     true_return: float | None
     seconds: float
@@ -211,11 +211,9 @@ class OnlineLoop:
         with ended_on_error(self.parent.client, run_id):
             metrics, held_out, true_return, files = self.refit_and_evaluate(round_index, new, interrupt)
         finish_round(self.parent, run_id, metrics, files)
-        curves = {"pref_acc": held_out["pref_acc"]}
-        if held_out.get("epic_distance") is not None:
-            curves["epic_distance"] = held_out["epic_distance"]
-        if true_return is not None:
-            curves["true_return"] = true_return
+        curves = {key: value for key, value in (("pref_acc", held_out["pref_acc"]),
+                                                ("epic_distance", held_out.get("epic_distance")),
+                                                ("true_return", true_return)) if value is not None}
         log_curves(self.parent, len(self.labelled), curves)
         return RoundRow(round_index, len(self.labelled), len(new), metrics["labels/ties_share"],
                         held_out["pref_acc"], held_out["pref_acc_hard"], held_out.get("epic_distance"), true_return,
@@ -257,7 +255,10 @@ class OnlineLoop:
         tree = self.ensemble.member(0).eval()
         checkpoint = round_path(self.folder, round_index, ".ckpt")
         write_reward_checkpoint(checkpoint, tree, self.data_config, self.fit.lr, self.fit.weight_decay)
-        held_out = self.evaluate(tree, data_file)
+        # With no answer kept yet (every pair so far skipped) the round file has no training pairs, which a data
+        # module refuses; the tree is the starting one, and the round has no held-out numbers.
+        held_out = self.evaluate(tree, data_file) if len(self.labelled) else dict.fromkeys(
+            ("pref_acc", "pref_acc_hard", "epic_distance"))
         metrics = {"train/loss": fit["loss"], "time/fit_seconds": fit["seconds"],
                    "labels/total": len(self.labelled), "labels/round": len(new),
                    "labels/ties_share": float((new.labels == 0.5).float().mean()) if len(new) else 0.0,
@@ -364,17 +365,20 @@ def summary_table(rows: list[RoundRow]) -> str:
     lines = [f"{'round':>5}  {'labels':>6}  {'ties':>5}  {'pref_acc':>8}  {'hard':>6}  {'EPIC':>6}  {'return':>7}  "
              f"{'seconds':>7}"]
     for row in rows:
-        epic = "-" if row.epic_distance is None else f"{row.epic_distance:.3f}"
-        true_return = "-" if row.true_return is None else f"{row.true_return:.1f}"
-        lines.append(f"{row.round:>5}  {row.labels:>6}  {row.ties_share:>5.0%}  {row.pref_acc:>8.3f}  "
-                     f"{row.pref_acc_hard:>6.3f}  {epic:>6}  {true_return:>7}  {row.seconds:>7.1f}")
+        lines.append(f"{row.round:>5}  {row.labels:>6}  {row.ties_share:>5.0%}  {_number(row.pref_acc, '.3f'):>8}  "
+                     f"{_number(row.pref_acc_hard, '.3f'):>6}  {_number(row.epic_distance, '.3f'):>6}  "
+                     f"{_number(row.true_return, '.1f'):>7}  {row.seconds:>7.1f}")
     return "\n".join(lines)
+
+
+def _number(value: float | None, spec: str) -> str:
+    return "-" if value is None else format(value, spec)
 
 
 def round_line(row: RoundRow) -> str:
     """One line per finished round, for the progress bar."""
     parts = [f"round {row.round}: {row.labels} labels (+{row.new_labels}, {row.ties_share:.0%} ties)",
-             f"pref_acc {row.pref_acc:.3f}"]
+             f"pref_acc {_number(row.pref_acc, '.3f')}"]
     if row.epic_distance is not None:
         parts.append(f"EPIC {row.epic_distance:.3f}")
     if row.true_return is not None:

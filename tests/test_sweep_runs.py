@@ -302,3 +302,24 @@ def test_a_killed_workers_trial_is_failed_and_retried_on_journal(folder):
 
 def test_a_killed_workers_trial_is_failed_and_retried_on_postgresql(folder):
     _check_killed_worker(folder, f"pgkill-{uuid.uuid4().hex[:8]}", postgres_url())
+
+
+def test_a_failing_trial_stops_the_other_workers_trial_as_ctrl_c_would_not_left_running(folder, monkeypatch):
+    from ddt_lightning.sweep import worker
+
+    monkeypatch.setattr(command, "START_METHOD", "fork")  # the forked worker keeps the stand-in below
+    launcher = os.getpid()
+
+    def run_trial(trial, sweep, parent_run_id):
+        if os.getpid() == launcher:
+            time.sleep(4)  # the worker has its own trial by then
+            raise RuntimeError("the launcher's trial broke")
+        time.sleep(120)  # still running when the launcher's trial fails
+
+    monkeypatch.setattr(worker, "run_trial", run_trial)
+    started = time.monotonic()
+    with pytest.raises(RuntimeError, match="the launcher's trial broke"):
+        main(["--config", str(write_sweep(folder, "broken", 4)), "--workers", "2"])
+    assert time.monotonic() - started < 60  # the worker was stopped, not waited for
+    # SIGTERM used to kill the worker mid-trial: its trial stayed RUNNING, blocking a rerun until its grace period.
+    assert sorted(t.state.name for t in load_study(folder, "broken").get_trials()) == ["FAIL", "FAIL"]

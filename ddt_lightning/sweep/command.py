@@ -9,6 +9,8 @@ from __future__ import annotations
 import argparse
 import contextlib
 import multiprocessing
+import os
+import signal
 import sys
 from multiprocessing.connection import Connection
 from typing import TYPE_CHECKING
@@ -48,21 +50,25 @@ def build_parser() -> argparse.ArgumentParser:
 # Forked workers inherit this process's imports, about 10 s of start-up each on a 2-core machine. Where fork is
 # not the platform's safe default (macOS, Windows) they start as fresh interpreters instead.
 START_METHOD = "fork" if sys.platform == "linux" else "spawn"
+# How long a stopped worker gets to end its trial and run before it is terminated.
+CHILD_STOP_SECONDS = 30.0
 
 
 def _worker_process(sweep: SweepConfig, start: Connection, verbose: bool) -> None:
     """A launched worker: wait until the launcher has joined the study, then run trials."""
-    if not start.recv():
-        return
     from ddt_lightning.checks import ConfigError
     from ddt_lightning.sweep.worker import run_worker
 
     try:
+        if not start.recv():
+            return
         with quiet.sweep_console(verbose):
             run_worker(sweep)
     except ConfigError as error:
         print(f"error: {error}", file=sys.stderr)
         sys.exit(2)
+    except KeyboardInterrupt:  # its trial and run are ended already; the launcher says what happened
+        sys.exit(INTERRUPTED)
 
 
 def run(sweep: SweepConfig, workers: int, verbose: bool = False) -> Session:
@@ -87,18 +93,27 @@ def run(sweep: SweepConfig, workers: int, verbose: bool = False) -> Session:
         gates.append(send)
         processes.append(process)
 
-    def stop_children() -> None:
-        for gate, process in zip(gates, processes):
+    def stop_children(interrupted: bool) -> None:
+        for gate in gates:
             with contextlib.suppress(OSError):  # the child may be gone already
-                gate.send(False)  # a child still waiting leaves quietly; one already running is stopped
-            process.terminate()
-            process.join()
+                gate.send(False)  # a child still waiting leaves quietly
+        for process in processes:
+            if not interrupted and process.is_alive():
+                # A running trial is stopped as Ctrl-C stops it, so its trial ends FAIL and its run KILLED (SIGTERM
+                # left both RUNNING). After a Ctrl-C the children had it too, and a second would cut their cleanup.
+                with contextlib.suppress(ProcessLookupError):
+                    os.kill(process.pid, signal.SIGINT)
+        for process in processes:
+            process.join(CHILD_STOP_SECONDS)
+            if process.is_alive():  # one that ignores SIGINT (started in the background by a shell)
+                process.terminate()
+                process.join()
 
     try:
         # Join first, so the study and the parent run exist (and the storage is known reachable) before any child.
         session = join_study(sweep)
-    except BaseException:
-        stop_children()
+    except BaseException as error:
+        stop_children(isinstance(error, KeyboardInterrupt))
         raise
     # A sweep stopped by an error or Ctrl-C ends its parent run FAILED or KILLED; rerunning the command reopens it.
     with ended_on_error(client(sweep), session.parent_run_id):
@@ -110,8 +125,8 @@ def run(sweep: SweepConfig, workers: int, verbose: bool = False) -> Session:
             for process in processes:
                 process.join()
             progress(session)  # the children's last trials
-        except BaseException:
-            stop_children()
+        except BaseException as error:
+            stop_children(isinstance(error, KeyboardInterrupt))
             raise
         finally:
             progress.close()

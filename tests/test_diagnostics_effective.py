@@ -148,7 +148,7 @@ def test_a_tree_that_reads_as_one_leaf_gives_exactly_that_leafs_soft_reward():
     effective = effective_tree(tree, STATES)
     assert effective.forced == {0: True, 1: True} and effective.root == EffectiveLeaf((0,), 1)
     soft = effective_soft_reward(tree, effective, STATES)
-    assert torch.equal(soft, torch.full_like(soft, float(tree.leaf_rewards()[0])))
+    assert torch.equal(soft, torch.full_like(soft, float(tree.leaf_rewards()[0].detach())))
     summary = effective_summary(tree, effective, STATES)
     # A constant has no correlation to report; the mix of the full tree's values left noise of ~1e-7 here.
     assert summary["hard_agreement"] == 1.0 and summary["soft_pearson"] is None

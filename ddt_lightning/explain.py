@@ -80,11 +80,11 @@ def _innermost_cause(error: BaseException) -> BaseException:
 
 def run_id_of(checkpoint_path: Path) -> str | None:
     """The MLflow run id in a checkpoint path ``.../<run_id>/checkpoints/x.ckpt`` (or ``.../<run_id>/artifacts/``)."""
+    # The marker nearest the file: a folder named "checkpoints" higher up (/srv/checkpoints/...) is not the run's.
     parts = checkpoint_path.resolve().parts
-    for marker in ("checkpoints", "artifacts"):
-        if marker in parts:
-            index = len(parts) - 1 - parts[::-1].index(marker)
-            return parts[index - 1] if index >= 1 else None
+    for index in range(len(parts) - 2, 0, -1):
+        if parts[index] in ("checkpoints", "artifacts"):
+            return parts[index - 1]
     return None
 
 

@@ -357,6 +357,8 @@ def test_run_id_of_a_checkpoint_path(tmp_path):
     assert run_id_of(tmp_path / "mlruns/exp/abc123/checkpoints/best-epoch=3.ckpt") == "abc123"
     assert run_id_of(tmp_path / "mlruns/exp/abc123/artifacts/last/last.ckpt") == "abc123"
     assert run_id_of(tmp_path / "model.ckpt") is None
+    # A folder named like a marker higher up is not the run's (it read "srv" here).
+    assert run_id_of(Path("/srv/checkpoints/project/mlruns/exp/abc123/artifacts/last/last.ckpt")) == "abc123"
 
 
 @pytest.mark.slow

@@ -26,7 +26,7 @@ trainer:
       tracking_uri: sqlite:///mlruns/mlflow.db   # MLFLOW_TRACKING_URI overrides this
       log_model: true                            # upload the checkpoints as run artifacts
   callbacks:
-    - class_path: lightning.pytorch.callbacks.ModelCheckpoint
+    - class_path: ddt_lightning.model_checkpoint.ModelCheckpoint   # Lightning's, with last.ckpt after every epoch
       init_args:
         monitor: val/pref_acc
         mode: max

@@ -9,7 +9,7 @@ overrides:                                 # fixed dotted-key values for every t
   # The config's callbacks less WriteDiagnostics, whose pixel maps cost more than a short fit; the sweep measures
   # the effective size and EPIC itself, and `ddt-lightning explain` draws a chosen trial's figures.
   trainer.callbacks:
-    - class_path: lightning.pytorch.callbacks.ModelCheckpoint
+    - class_path: ddt_lightning.model_checkpoint.ModelCheckpoint   # Lightning's, with last.ckpt after every epoch
       init_args: {monitor: val/pref_acc, mode: max, save_last: true, filename: "best-{epoch}"}
 study_name: mnist-digits-pareto
 n_trials: 24                               # COMPLETE trials the study holds in the end

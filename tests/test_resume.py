@@ -147,3 +147,24 @@ def test_a_legacy_torch_save_file_still_loads(tmp_path):
     path = tmp_path / "legacy.ckpt"
     torch.save({"state_dict": {"w": torch.ones(2)}}, path, _use_new_zipfile_serialization=False)
     assert torch.equal(load_checkpoint(path)["state_dict"]["w"], torch.ones(2))
+
+
+@pytest.mark.slow
+def test_last_checkpoint_is_each_epochs_end_when_the_monitored_metric_stops_improving(tmp_path, monkeypatch):
+    monkeypatch.delenv("MLFLOW_TRACKING_URI", raising=False)
+    monkeypatch.chdir(tmp_path)
+    uri = f"sqlite:///{tmp_path}/mlruns/mlflow.db"
+    args = ["fit", "--config", CARTPOLE, *tiny_cli_args(max_epochs=4, cache_dir=tmp_path / "cache"),
+            "--trainer.logger.init_args.tracking_uri", uri, "--model.lr", "1e-12", "--test_after_fit", "false"]
+    # A learning rate of 1e-12 keeps val/pref_acc where it starts: the best checkpoint is epoch 0's.
+    run_id = cli_main(args).trainer.logger.run_id
+    folder = next((tmp_path / "mlruns").glob(f"*/{run_id}/checkpoints"))
+    assert [path.name for path in folder.glob("best-*.ckpt")] == ["best-epoch=0.ckpt"]
+    last = load_checkpoint(folder / "last.ckpt")
+    assert (last["epoch"], last["global_step"]) == (3, 8)  # 4 epochs of 2 batches; it stayed at (0, 2)
+    # So a resume of the (as if killed) run has nothing left to train, and logs no epoch twice.
+    client = MlflowClient(uri)
+    client.set_terminated(run_id, "KILLED")
+    resumed = cli_main([*args, "--ckpt_path", "last"])
+    assert resumed.trainer.logger.run_id == run_id
+    assert sorted(m.step for m in client.get_metric_history(run_id, "val/pref_acc")) == [1, 3, 5, 7]  # one an epoch

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+from weakref import proxy
 
 from lightning.pytorch import LightningModule, Trainer
 from lightning.pytorch.callbacks import ModelCheckpoint as _LightningModelCheckpoint
@@ -26,5 +27,9 @@ class ModelCheckpoint(_LightningModelCheckpoint):
                 trainer.state.fn != TrainerFn.FITTING or self.dirpath is None:
             return
         path = os.path.join(self.dirpath, self.CHECKPOINT_NAME_LAST + self.FILE_EXTENSION)
+        self.last_model_path = path  # before the save, so the checkpoint's own state names it
         trainer.save_checkpoint(path, self.save_weights_only)  # every rank calls it; rank zero writes
-        self.last_model_path = path
+        if trainer.is_global_zero:
+            # As Lightning's own saves do: a logger with log_model "all" uploads each checkpoint when told of it.
+            for logger in trainer.loggers:
+                logger.after_save_checkpoint(proxy(self))

@@ -155,15 +155,18 @@ def test_last_checkpoint_is_each_epochs_end_when_the_monitored_metric_stops_impr
     monkeypatch.chdir(tmp_path)
     uri = f"sqlite:///{tmp_path}/mlruns/mlflow.db"
     args = ["fit", "--config", CARTPOLE, *tiny_cli_args(max_epochs=4, cache_dir=tmp_path / "cache"),
-            "--trainer.logger.init_args.tracking_uri", uri, "--model.lr", "1e-12", "--test_after_fit", "false"]
+            "--trainer.logger.init_args.tracking_uri", uri, "--model.lr", "1e-12", "--test_after_fit", "false",
+            "--trainer.logger.init_args.log_model", "all"]  # "all" uploads each checkpoint as it is written
     # A learning rate of 1e-12 keeps val/pref_acc where it starts: the best checkpoint is epoch 0's.
     run_id = cli_main(args).trainer.logger.run_id
     folder = next((tmp_path / "mlruns").glob(f"*/{run_id}/checkpoints"))
     assert [path.name for path in folder.glob("best-*.ckpt")] == ["best-epoch=0.ckpt"]
     last = load_checkpoint(folder / "last.ckpt")
     assert (last["epoch"], last["global_step"]) == (3, 8)  # 4 epochs of 2 batches; it stayed at (0, 2)
-    # So a resume of the (as if killed) run has nothing left to train, and logs no epoch twice.
     client = MlflowClient(uri)
+    uploaded = load_checkpoint(client.download_artifacts(run_id, "last/last.ckpt", str(tmp_path)))
+    assert uploaded["epoch"] == 3  # the logger was told of it, as of Lightning's own saves
+    # So a resume of the (as if killed) run has nothing left to train, and logs no epoch twice.
     client.set_terminated(run_id, "KILLED")
     resumed = cli_main([*args, "--ckpt_path", "last"])
     assert resumed.trainer.logger.run_id == run_id

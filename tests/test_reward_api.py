@@ -277,6 +277,18 @@ def test_a_run_id_reads_the_local_checkpoint_first(sqlite_store, store, tmp_path
     assert Path(reward.source) == local / "best-epoch=2.ckpt" and reward.run_id == run_id
 
 
+
+def test_a_store_given_to_load_reward_wins_over_mlflow_tracking_uri(sqlite_store, store, tmp_path, monkeypatch):
+    uri, client, run_id = store
+    local = sqlite_store[0] / "mlruns" / "cartpole" / run_id / "checkpoints"
+    local.mkdir(parents=True)
+    save_reward_checkpoint(local / "best-epoch=2.ckpt", sharp_tree())
+    monkeypatch.setenv("MLFLOW_TRACKING_URI", f"sqlite:///{tmp_path}/elsewhere/mlflow.db")  # holds no such run
+    reward = load_reward(run_id, uri)  # it looked in the variable's store, and refused the run as unknown
+    assert Path(reward.source) == local / "best-epoch=2.ckpt"
+    assert os.environ["MLFLOW_TRACKING_URI"] == f"sqlite:///{tmp_path}/elsewhere/mlflow.db"  # put back
+
+
 def test_an_unknown_run_id_fails_in_one_line(store):
     uri, _, _ = store
     with pytest.raises(ConfigError, match=rf"^--reward-run must be a \.ckpt file or the id of a run in the MLflow "

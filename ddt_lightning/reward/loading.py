@@ -178,12 +178,21 @@ def run_checkpoint(run_id: str, tracking_uri: str | None = None, which: str = "b
     Raises:
         ConfigError: for a run the store does not hold, or a run without that checkpoint.
     """
+    from ddt_lightning.config_files import use_tracking_flag
+    from ddt_lightning.tracking import resolve_tracking_uri
+
+    # A store given here wins over MLFLOW_TRACKING_URI, as a command's --tracking-uri does, for every lookup below
+    # (the logger that finds the local checkpoint folder reads the variable first).
+    with use_tracking_flag(tracking_uri):
+        return _run_checkpoint(run_id, resolve_tracking_uri(None), which, arg)
+
+
+def _run_checkpoint(run_id: str, uri: str, which: str, arg: str) -> Path:
     from mlflow.exceptions import MlflowException
 
     from ddt_lightning.tracking import (MLFlowLogger, check_tracking_server, missing_sqlite_store,
-                                        no_artifact_download_bars, resolve_tracking_uri, tracking_client)
+                                        no_artifact_download_bars, tracking_client)
 
-    uri = resolve_tracking_uri(tracking_uri)
     # At once: MLflow's client retries an HTTP server that is down for minutes, then reports the run missing.
     check_tracking_server(uri, flag="--tracking-uri" if arg.startswith("--") else "tracking_uri")
     require(missing_sqlite_store(uri) is None, arg, f"a .ckpt file or the id of a run in the MLflow store {uri} (no "

@@ -32,6 +32,29 @@ def test_links_name_every_experiment_with_the_model_training_mode(tmp_path, caps
         "Default", "cartpole", "cartpole-sweep"]
 
 
+
+def test_an_ipv6_host_is_bracketed_in_the_links(tmp_path, capsys):
+    uri = f"sqlite:///{tmp_path}/mlflow.db"
+    experiment = MlflowClient(tracking_uri=uri).create_experiment("cartpole", artifact_location=tmp_path.as_uri())
+    assert ui_main(["--tracking-uri", uri, "--host", "::1", "--port", "5123", "--links-only"]) == 0
+    assert capsys.readouterr().out.splitlines()[1].split()[1] == (
+        f"http://[::1]:5123/#/experiments/{experiment}/runs?workflowType=machine_learning")
+
+
+def test_a_tracking_server_gets_links_to_its_own_ui_and_no_second_server(monkeypatch, capsys):
+    import ddt_lightning.tracking as tracking
+    import ddt_lightning.ui as ui
+
+    server = "http://127.0.0.1:5392"
+    monkeypatch.setattr(tracking, "check_tracking_server", lambda uri, *args, **kwargs: None)  # as if it answered
+    monkeypatch.setattr(ui, "experiment_links", lambda uri, ui_url: [f"cartpole  {ui_url}/#/experiments/1/runs"])
+    monkeypatch.setattr(ui, "serve", lambda command: pytest.fail(f"started {command}"))  # mlflow ui refuses http
+    assert ui_main(["--tracking-uri", server]) == 0
+    assert capsys.readouterr().out.splitlines() == [
+        f"MLflow UI of the tracking server {server}; each experiment's runs (model-training mode):",
+        f"cartpole  {server}/#/experiments/1/runs"]
+
+
 def test_a_port_out_of_range_is_one_line_and_exit_2(tmp_path):
     result = subprocess.run([sys.executable, "-m", "ddt_lightning", "ui", "--port", "70000", "--links-only",
                              "--tracking-uri", f"sqlite:///{tmp_path}/mlflow.db"],

@@ -56,6 +56,9 @@ CHILD_STOP_SECONDS = 30.0
 
 def _worker_process(sweep: SweepConfig, start: Connection, verbose: bool) -> None:
     """A launched worker: wait until the launcher has joined the study, then run trials."""
+    # The launcher stops a worker with SIGINT (see run); a sweep started in the background by a shell inherits SIGINT
+    # ignored, and then that would do nothing. No terminal's Ctrl-C reaches a background job, so nothing else changes.
+    signal.signal(signal.SIGINT, signal.default_int_handler)
     from ddt_lightning.checks import ConfigError
     from ddt_lightning.sweep.worker import run_worker
 

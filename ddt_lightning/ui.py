@@ -65,16 +65,17 @@ def main(argv: list[str]) -> int:
         # The UI only reads: a store that is not there is a typo (or no fit yet), not one to create empty.
         require(missing_sqlite_store(tracking_uri) is None, "--tracking-uri" if args.tracking_uri else "tracking_uri",
                 "an existing MLflow database (ddt-lightning fit writes one)", tracking_uri)
-        if urllib.parse.urlparse(tracking_uri).scheme in ("http", "https"):
-            # A tracking server serves its own UI (`mlflow ui` serves only database and file stores): link to it.
-            print(f"MLflow UI of the tracking server {tracking_uri}; each experiment's runs (model-training mode):")
-            print("\n".join(experiment_links(tracking_uri, tracking_uri)) or "(no experiments yet)", flush=True)
-            return 0
-        host = f"[{args.host}]" if ":" in args.host else args.host  # an IPv6 address goes in brackets in a URL
-        ui_url = f"http://{host}:{args.port}"
-        print(f"MLflow UI on {tracking_uri} at {ui_url}; each experiment's runs (model-training mode):")
+        # A tracking server serves its own UI (`mlflow ui` serves only database and file stores): link to it.
+        server = urllib.parse.urlparse(tracking_uri).scheme in ("http", "https")
+        if server:
+            ui_url, where = tracking_uri, f"of the tracking server {tracking_uri}"
+        else:
+            host = f"[{args.host}]" if ":" in args.host else args.host  # an IPv6 address goes in brackets in a URL
+            ui_url = f"http://{host}:{args.port}"
+            where = f"on {tracking_uri} at {ui_url}"
+        print(f"MLflow UI {where}; each experiment's runs (model-training mode):")
         print("\n".join(experiment_links(tracking_uri, ui_url)) or "(no experiments yet)", flush=True)
-        if args.links_only:
+        if server or args.links_only:
             return 0
         return serve([sys.executable, "-m", "mlflow", "ui", "--backend-store-uri", tracking_uri,
                       "--host", args.host, "--port", str(args.port)])

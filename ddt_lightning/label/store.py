@@ -183,11 +183,16 @@ class LabelStore:
     @property
     def pool(self) -> TrajectorySet:
         """The trajectories the pairs index (read once)."""
+        pool = self._stored_pool()
+        require(pool is not None, "--store", "a store that holds pairs (give --pairs with --config, or --online-run)",
+                str(self.path))
+        return pool
+
+    def _stored_pool(self) -> TrajectorySet | None:
+        # The stored pool, read from the database the first time only; None while the store holds none.
         if self._pool is None:
             blob = self.meta("pool")
-            require(blob is not None, "--store", "a store that holds pairs (give --pairs with --config, or "
-                    "--online-run)", str(self.path))
-            self._pool = _pool_of(blob)
+            self._pool = None if blob is None else _pool_of(blob)
         return self._pool
 
     def add_pairs(self, pool: TrajectorySet, trajectory: torch.Tensor, start: torch.Tensor,
@@ -218,8 +223,9 @@ class LabelStore:
         Raises:
             ConfigError: for a store of another pool.
         """
-        if self.meta("pool") is not None:
-            require(_starts_with(pool, self.pool), "store", "a store of this run's trajectories (it holds another "
+        stored = self._stored_pool()
+        if stored is not None:
+            require(_starts_with(pool, stored), "store", "a store of this run's trajectories (it holds another "
                     "run's pairs: give each run its own store)", str(self.path))
 
     def pairs(self) -> list[StoredPair]:

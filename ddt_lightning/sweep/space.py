@@ -131,19 +131,19 @@ def corner_values(space: Sequence[SearchParam]) -> list[dict[str, Any]]:
         for param in space:
             if param.type == "categorical":
                 corner[param.key] = param.choices[index % len(param.choices)]
-            elif param.type == "int":
-                step = int(param.step or 1)
-                top = int(param.low) + (int(param.high) - int(param.low)) // step * step  # the highest on the grid
-                corner[param.key] = int(param.low) if index % 2 == 0 else top
             else:
-                corner[param.key] = param.low if index % 2 == 0 else _float_top(param)
+                low = int(param.low) if param.type == "int" else param.low
+                corner[param.key] = low if index % 2 == 0 else _grid_top(param)
         corners.append(corner)
     return corners
 
 
-def _float_top(param: SearchParam) -> float:
-    # The highest value on a stepped float range's grid, in decimal as Optuna computes it (0.1 to 0.5 by 0.15 tops
-    # out at 0.4, which is what trials sample); an unstepped range's top is its high.
+def _grid_top(param: SearchParam) -> int | float:
+    # The highest value a numeric range's trials can sample: the top of its step grid (1 to 6 by 2 is 5; 0.1 to 0.5
+    # by 0.15 is 0.4, in decimal as Optuna computes it); an unstepped float range's top is its high.
+    if param.type == "int":
+        step = int(param.step or 1)
+        return int(param.low) + (int(param.high) - int(param.low)) // step * step
     if param.step is None:
         return param.high
     low, high, step = (decimal.Decimal(str(value)) for value in (param.low, param.high, param.step))

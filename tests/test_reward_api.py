@@ -278,6 +278,20 @@ def test_a_run_id_reads_the_local_checkpoint_first(sqlite_store, store, tmp_path
 
 
 
+def test_a_run_id_with_several_local_best_checkpoints_gives_the_one_its_callback_ranked_best(sqlite_store, store):
+    uri, _, run_id = store  # nothing logged as artifacts: log_model false, save_top_k 3
+    local = sqlite_store[0] / "mlruns" / "cartpole" / run_id / "checkpoints"
+    local.mkdir(parents=True)
+    # As Lightning saves them: each top-k checkpoint holds the callback's state as of its save. The newest (epoch 2)
+    # ranks epoch 1 best, which is neither the first file by name nor the newest.
+    for epoch, best in ((0, 0), (1, 1), (2, 1)):
+        state = {"monitor": "val/pref_acc", "best_model_path": str(local / f"best-epoch={best}.ckpt"),
+                 "current_score": torch.tensor(0.5 + 0.1 * epoch - 0.3 * (epoch == 2))}
+        save_reward_checkpoint(local / f"best-epoch={epoch}.ckpt", SoftDecisionTree(2, depth=1), epoch=epoch,
+                               global_step=10 * (epoch + 1), callbacks={"ModelCheckpoint{'monitor': 'val/pref_acc', "
+                                                                        "'mode': 'max'}": state})
+    assert Path(load_reward(run_id, uri).source) == local / "best-epoch=1.ckpt"
+
 def test_a_store_given_to_load_reward_wins_over_mlflow_tracking_uri(sqlite_store, store, tmp_path, monkeypatch):
     uri, client, run_id = store
     local = sqlite_store[0] / "mlruns" / "cartpole" / run_id / "checkpoints"

@@ -209,6 +209,9 @@ def _run_checkpoint(run_id: str, uri: str, which: str, arg: str) -> Path:
     local = sorted(folder.glob("best-*.ckpt")) if which == "best" else [folder / "last.ckpt"]
     if len(local) == 1 and local[0].is_file():
         return local[0]
+    best = best_local_checkpoint(local, arg) if len(local) > 1 else None
+    if best is not None:
+        return best
     artifact = _checkpoint_artifact(client, run_id, which)
     require(artifact is not None, arg, f"a run with a {'best-*' if which == 'best' else 'last'}.ckpt checkpoint "
             f"(in {folder} or among its artifacts)", run_id)
@@ -218,6 +221,27 @@ def _run_checkpoint(run_id: str, uri: str, which: str, arg: str) -> Path:
     downloads.mkdir(exist_ok=True)
     with no_artifact_download_bars():
         return Path(client.download_artifacts(run_id, artifact, str(downloads)))
+
+
+def best_local_checkpoint(paths: list[Path], arg: str = "source") -> Path | None:
+    """The best of several ``best-*.ckpt`` of one run (``save_top_k`` > 1), as its ModelCheckpoint ranked them.
+
+    The newest of them (latest epoch and step) was saved after every change to the top k, so its callback state's
+    ``best_model_path`` names the best of those still on disk. ``None`` when their states do not say (a
+    ``save_weights_only`` checkpoint keeps no callback state).
+    """
+    newest: tuple[tuple[int, int], str] | None = None
+    for path in paths:
+        checkpoint = load_checkpoint(path, arg)
+        for state in (checkpoint.get("callbacks") or {}).values():
+            if isinstance(state, dict) and isinstance(state.get("best_model_path"), str) and state["best_model_path"]:
+                saved_at = (int(checkpoint.get("epoch", -1)), int(checkpoint.get("global_step", -1)))
+                if newest is None or saved_at > newest[0]:
+                    newest = (saved_at, state["best_model_path"])
+    if newest is None:
+        return None
+    # By name: the folder may have moved since (a copied mlruns), and best_model_path is where it was written.
+    return next((path for path in paths if path.name == Path(newest[1]).name), None)
 
 
 def _checkpoint_artifact(client: Any, run_id: str, which: str) -> str | None:

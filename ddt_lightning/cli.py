@@ -113,7 +113,9 @@ class DDTLightningCLI(LightningCLI):
             unknown = sorted(set(checkpoint["hyper_parameters"]) - accepted)
             require(not unknown, "ckpt_path", f"a checkpoint of a DDTRewardModel (unknown hyperparameters {unknown})",
                     ckpt_path)
-            reward_net_class(reward_net, arg="ckpt_path's model.reward_net")
+            # LightningCLI has no --import: a flag that names the class is what imports its module here.
+            reward_net_class(reward_net, arg="ckpt_path's model.reward_net",
+                             how_to_import=f"name it with --model.reward_net {reward_net.get('class_path')}")
         super()._parse_ckpt_path()
 
     def _before_run(self) -> None:

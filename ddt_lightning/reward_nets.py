@@ -158,7 +158,8 @@ def _unfindable_package(class_path: str) -> str | None:
         return f"no module named {top!r}"
 
 
-def imported_subclass(class_path: Any, base: type, arg: str) -> type:
+def imported_subclass(class_path: Any, base: type, arg: str,
+                      how_to_import: str = "import it first, or name it with --import") -> type:
     """The class ``class_path`` names, if it is a subclass of ``base``.
 
     Only modules already imported (and this package's own) are searched: a config read from a file then cannot
@@ -178,18 +179,19 @@ def imported_subclass(class_path: Any, base: type, arg: str) -> type:
         raise ConfigError(f"{arg} must be a {base.__name__} subclass in an imported module but got {class_path!r} "
                           f"({missing}).")
     require(isinstance(cls, type) and issubclass(cls, base), arg,
-            f"a {base.__name__} subclass whose module is imported (import it first, or name it with --import)",
+            f"a {base.__name__} subclass whose module is imported ({how_to_import})",
             class_path)
     return cls
 
 
-def reward_net_class(config: dict[str, Any], arg: str = "reward_net") -> type[RewardNet]:
+def reward_net_class(config: dict[str, Any], arg: str = "reward_net",
+                     how_to_import: str = "import it first, or name it with --import") -> type[RewardNet]:
     """The class a :func:`reward_net_config` names, if it is a :class:`RewardNet` subclass (:func:`imported_subclass`).
 
     Raises:
         ConfigError: for a class path that names no imported RewardNet subclass.
     """
-    return imported_subclass(config.get("class_path"), RewardNet, f"{arg}.class_path")
+    return imported_subclass(config.get("class_path"), RewardNet, f"{arg}.class_path", how_to_import)
 
 
 def build_reward_net(config: dict[str, Any], arg: str = "reward_net") -> RewardNet:

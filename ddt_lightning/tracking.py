@@ -149,6 +149,24 @@ def check_tracking_server(uri: str, timeout_s: float = 5.0, flag: str = "--track
             f"tracking_uri must be a reachable MLflow tracking server but got {uri!r} ({reason}); "
             f"start the server or name another store ({flag}, or MLFLOW_TRACKING_URI)."
         ) from None
+    check_host_allowed(uri, timeout_s)
+
+
+def check_host_allowed(uri: str, timeout_s: float = 5.0) -> None:
+    """Fail in one line when a tracking server refuses the Host this URI sends (``mlflow server --allowed-hosts``)."""
+    # /health answers any Host, but the API refuses one the server does not list (it allows only localhost and
+    # private addresses by default), and MLflow's client then fails deep inside, with a traceback.
+    try:
+        with urllib.request.urlopen(f"{uri.rstrip('/')}/api/2.0/mlflow/experiments/search?max_results=1",
+                                    timeout=timeout_s) as response:
+            response.read()
+    except urllib.error.HTTPError as error:
+        if error.code == 403 and b"Invalid Host header" in error.read():
+            host = urllib.parse.urlparse(uri).netloc
+            raise ConfigError(f"tracking_uri must be a server that accepts the host {host!r} but got {uri!r} "
+                              f"(it refused it: start it with --allowed-hosts listing {host!r}).") from None
+    except (urllib.error.URLError, OSError):
+        pass  # anything else (a login the server asks for, say) is MLflow's to report, with its own advice
 
 
 def ensure_experiment_kind(client: MlflowClient, experiment_id: str) -> None:

@@ -197,3 +197,13 @@ def test_the_console_script_fits_and_explains_the_docs_reward_net_from_the_worki
                                cwd=tmp_path)
     assert explained.returncode == 0, explained.stderr[-2000:]
     assert (tmp_path / "explain" / "alignment" / "report.md").is_file()
+    # LightningCLI's commands have no --import: the flag that names the class imports its module.
+    test = [script, "test", "--config", CARTPOLE, *tiny_cli_args(max_epochs=1), "--ckpt_path", str(checkpoint)]
+    refused = subprocess.run(test, capture_output=True, text=True, timeout=300, cwd=tmp_path)
+    assert refused.returncode == 2
+    assert refused.stderr.strip().splitlines()[-1] == (
+        "error: ckpt_path's model.reward_net.class_path must be a RewardNet subclass whose module is imported (name "
+        "it with --model.reward_net my_rewards.OneHiddenLayerReward) but got 'my_rewards.OneHiddenLayerReward'.")
+    tested = subprocess.run([*test, "--model.reward_net", "my_rewards.OneHiddenLayerReward"], capture_output=True,
+                            text=True, timeout=300, cwd=tmp_path)
+    assert tested.returncode == 0 and "test/pref_acc" in tested.stdout, tested.stderr[-2000:]

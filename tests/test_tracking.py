@@ -102,6 +102,41 @@ def test_a_folder_as_the_store_is_one_line(uri, monkeypatch):
     check_tracking_server(uri)
 
 
+@pytest.mark.parametrize(("api_status", "api_body", "refused"), [
+    (403, b"Invalid Host header - possible DNS rebinding attack detected", True),  # mlflow server's own answer
+    (200, b'{"experiments": []}', False),
+    (401, b"You are not authenticated.", False),  # a login: MLflow's client says what it needs
+])
+def test_a_tracking_server_that_refuses_this_host_is_one_line(api_status, api_body, refused):
+    import http.server
+    import threading
+
+    class Server(http.server.BaseHTTPRequestHandler):
+        def do_GET(self):  # noqa: N802 - http.server's name
+            # As mlflow server does: /health answers whatever the Host header, the API only listed hosts.
+            status, body = (200, b"OK") if self.path == "/health" else (api_status, api_body)
+            self.send_response(status)
+            self.end_headers()
+            self.wfile.write(body)
+
+        def log_message(self, *args):
+            pass
+
+    server = http.server.ThreadingHTTPServer(("127.0.0.1", 0), Server)
+    threading.Thread(target=server.serve_forever, daemon=True).start()
+    uri = f"http://127.0.0.1:{server.server_address[1]}"
+    try:
+        if refused:
+            host = uri.removeprefix("http://")
+            with pytest.raises(ConfigError, match=rf"^tracking_uri must be a server that accepts the host '{host}' "
+                                                  rf"but got '{uri}' \(it refused it: start it with --allowed-hosts "
+                                                  rf"listing '{host}'\)\.$"):
+                check_tracking_server(uri)
+        else:
+            check_tracking_server(uri)
+    finally:
+        server.shutdown()
+        server.server_close()
 def test_data_that_refuse_their_settings_fail_before_fit_makes_a_run(in_tmp_path, capsys, monkeypatch):
     from conftest import CARTPOLE, tiny_cli_args
     from ddt_lightning.entry import main

@@ -71,6 +71,26 @@ def test_the_command_draws_pairs_of_the_snippet_length_and_a_restart_keeps_them(
     assert captured.err == "error: the labelled pairs must be at least 3 (one each for train, val and test) but got 0.\n"
 
 
+def test_an_export_splits_with_the_stores_seed_unless_one_is_given(tmp_path, capsys):
+    from ddt_lightning.data.splits import split_trajectories
+
+    config = str(tiny_fit_config(tmp_path))
+    store_path = str(tmp_path / "labels.sqlite")
+    assert main(["--config", config, "--store", store_path, "--pairs", "20", "--seed", "3",
+                 "--export", str(tmp_path / "none.npz")]) == 2  # made, and nothing answered yet
+    store = LabelStore(store_path)
+    fractions = float(store.meta("val_fraction")), float(store.meta("test_fraction"))  # the config's
+    client = client_of(store)
+    for pair in range(1, 21):
+        client.post("/api/answer", json={"pair": pair, "labeller": "ann", "answer": "left"})
+    # Served again with its config and no --seed: the store keeps the seed it was made with.
+    assert main(["--config", config, "--store", store_path, "--pairs", "20", "--export",
+                 str(tmp_path / "made.npz")]) == 0
+    assert main(["--store", store_path, "--export", str(tmp_path / "given.npz"), "--seed", "5"]) == 0
+    for name, seed in (("made", 3), ("given", 5)):
+        split = load_preferences_npz(tmp_path / f"{name}.npz")[2]
+        assert torch.equal(split, split_trajectories(20, *fractions, seed).repeat_interleave(2)), name
+    assert not torch.equal(split_trajectories(20, *fractions, 3), split_trajectories(20, *fractions, 5))
 def test_each_labeller_goes_on_at_their_own_first_unanswered_pair_and_skips_are_not_shown_again(tmp_path):
     store = filled_store(tmp_path)
     client = client_of(store)

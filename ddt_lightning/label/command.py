@@ -29,7 +29,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--store", help="the answers' SQLite store (made by --config with --pairs)")
     parser.add_argument("--config", help="a fit config (configs/cartpole.yaml): its data module's trajectories")
     parser.add_argument("--pairs", type=int, help="pairs to draw from those trajectories (a new store only)")
-    parser.add_argument("--seed", type=int, default=0, help="seed of the drawn pairs and of the export's split")
+    parser.add_argument("--seed", type=int, help="seed of the drawn pairs and of the export's split (default: the one "
+                        "the store was made with, else 0)")
     parser.add_argument("--online-run", metavar="PARENT_RUN_ID",
                         help="serve the pairs an `online` call with the StoreLabeller is waiting on")
     parser.add_argument("--tracking-uri", help="MLflow store of --online-run (default: MLFLOW_TRACKING_URI, else "
@@ -93,7 +94,7 @@ def run(args: argparse.Namespace) -> int:
     if args.export is not None:
         from ddt_lightning.label.export import export_store
 
-        written, agreement = export_store(store, args.export)
+        written, agreement = export_store(store, args.export, args.seed)
         print(f"wrote {written} labelled pairs to {args.export}")
         print(agreement.line())
         return 0
@@ -144,14 +145,16 @@ def prepare_store(args: argparse.Namespace) -> tuple[Any, str]:
         init_args = data_config["init_args"]
         store.set_meta("val_fraction", str(init_args.get("val_fraction", 0.2)))
         store.set_meta("test_fraction", str(init_args.get("test_fraction", 0.2)))
-        store.set_meta("seed", str(args.seed))
+        # The split's seed stays the store's own unless one is given: serving it again must not reshuffle it.
+        if args.seed is not None or store.meta("seed") is None:
+            store.set_meta("seed", str(args.seed or 0))
     if args.pairs is not None:
         held = len(store.pairs())
         if held:
             print(f"the store holds {held} pairs already: serving those (--pairs is used for a new store only)")
         else:
             fill(store, new_store_data if new_store_data is not None else pair_source(data_config), args.pairs,
-                 args.seed)
+                 args.seed or 0)
     return store, store_path
 
 

@@ -89,11 +89,12 @@ def mean_labels(store: LabelStore, pairs: list[StoredPair]) -> tuple[list[float]
     return labels, Agreement(len(several), unanimous, agree / total)
 
 
-def export_store(store: LabelStore, path: str | Path) -> tuple[int, Agreement]:
-    """Write the store's answers to ``path``; returns the pairs written and the labellers' agreement."""
+def export_store(store: LabelStore, path: str | Path, seed: int | None = None) -> tuple[int, Agreement]:
+    """Write the store's answers to ``path``, split with ``seed`` (default: the store's own); returns the pairs
+    written and the labellers' agreement."""
     pairs = store.pairs()
     labels, agreement = mean_labels(store, pairs)
     val_fraction = float(store.meta("val_fraction") or 0.2)
     test_fraction = float(store.meta("test_fraction") or 0.2)
-    seed = int(store.meta("seed") or 0)
+    seed = int(store.meta("seed") or 0) if seed is None else seed
     return write_labels(path, store.pool, pairs, labels, val_fraction, test_fraction, seed), agreement

@@ -955,6 +955,9 @@ def machine_text(machine: Any) -> str:
         parts.append(f"{machine['cpu_count']} CPUs")
     if machine.get("processor"):
         parts.append(str(machine["processor"]))
+    if machine.get("cpu_model"):
+        capability = machine.get("cpu_capability")
+        parts.append(f"{machine['cpu_model']} ({capability})" if capability else str(machine["cpu_model"]))
     parts.append(f"GPU {machine['gpu']}" if machine.get("gpu") else "no GPU")
     if machine.get("torch_version"):
         parts.append(f"torch {machine['torch_version']}")

@@ -23,6 +23,15 @@ def median_seconds(run: Callable[[], object], repeats: int, warmup: int = 1) -> 
     return statistics.median(times)
 
 
+def cpu_model() -> str | None:
+    """The CPU's model name (``/proc/cpuinfo``), where the system says."""
+    try:
+        with open("/proc/cpuinfo") as handle:
+            return next((line.split(":", 1)[1].strip() for line in handle if line.startswith("model name")), None)
+    except OSError:
+        return None
+
+
 def machine_info() -> dict[str, object]:
     """The details a timing depends on: CPU count, threads, torch version, platform, GPU."""
     try:
@@ -37,6 +46,10 @@ def machine_info() -> dict[str, object]:
         "python_version": platform.python_version(),
         "platform": platform.platform(),
         "processor": platform.processor() or platform.machine(),
+        # Which vector kernels torch picked: fits differ in the last bits between AVX2 and AVX-512 hosts, and the
+        # training that follows them can differ in its results.
+        "cpu_model": cpu_model(),
+        "cpu_capability": torch.backends.cpu.get_cpu_capability(),
         "load_average_at_start": load,
         "gpu": torch.cuda.get_device_name(0) if torch.cuda.is_available() else None,
     }

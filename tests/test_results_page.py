@@ -115,6 +115,9 @@ def test_the_machine_line_names_the_torch_thread_count() -> None:
     assert machine_text({**MACHINE, "torch_threads": 1}) == ("2 CPUs, x86_64, no GPU, torch 2.14.1, 1 torch thread, "
                                                              "load average 1.0 at start")
     assert "2 torch threads" in machine_text({**MACHINE, "torch_threads": 2})
+    # The CPU's model and torch's vector kernels, where recorded: fits differ between AVX2 and AVX-512 hosts.
+    assert machine_text({**MACHINE, "cpu_model": "AMD EPYC", "cpu_capability": "AVX2"}).startswith(
+        "2 CPUs, x86_64, AMD EPYC (AVX2), no GPU")
 
 
 def test_against_needs_both_numbers() -> None:

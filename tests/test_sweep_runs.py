@@ -254,6 +254,46 @@ def test_two_workers_on_postgresql_share_the_study(folder):
     _check_two_workers(folder, f"pg2-{uuid.uuid4().hex[:8]}", postgres_url(), 30)
 
 
+def _open_storage_at(url: str, start, results) -> None:
+    start.wait()
+    try:
+        open_storage(StorageSettings(url=url), "race")
+        results.put("ok")
+    except Exception as error:  # noqa: BLE001 - the test reports what each process met
+        results.put(f"{type(error).__name__}: {error}")
+
+
+def test_workers_opening_a_new_postgresql_database_together_all_get_the_storage():
+    import multiprocessing
+
+    from sqlalchemy import create_engine, inspect, text
+
+    base = postgres_url()
+    context = multiprocessing.get_context("spawn")  # no forked copy of this process's connections
+    for _ in range(2):
+        # A new, empty schema first on the search path stands in for a new database (the test role owns the
+        # test database, so it may make schemas; it need not be able to make databases).
+        schema = f"race_{uuid.uuid4().hex[:8]}"
+        engine = create_engine(base)
+        with engine.begin() as connection:
+            connection.execute(text(f"CREATE SCHEMA {schema}"))
+        url = f"{base}?options=-csearch_path%3D{schema}"
+        start, results = context.Event(), context.Queue()
+        workers = [context.Process(target=_open_storage_at, args=(url, start, results)) for _ in range(3)]
+        for worker in workers:
+            worker.start()
+        time.sleep(3)  # the children import Optuna and SQLAlchemy before waiting on the start
+        start.set()
+        outcomes = sorted(results.get(timeout=120) for _ in workers)
+        for worker in workers:
+            worker.join(timeout=60)
+        try:
+            assert outcomes == ["ok"] * 3
+            assert "trials" in inspect(engine).get_table_names(schema=schema)
+        finally:
+            with engine.begin() as connection:
+                connection.execute(text(f"DROP SCHEMA {schema} CASCADE"))
+            engine.dispose()
 def _worker(sweep: Path, url: str | None) -> subprocess.Popen:
     storage = ["--storage", url] if url else []
     return subprocess.Popen([sys.executable, "-m", "ddt_lightning", "sweep", "--config", str(sweep), "--no-summary",

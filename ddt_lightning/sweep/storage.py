@@ -30,6 +30,7 @@ from ddt_lightning.file_lock import exclusive_file_lock
 from ddt_lightning.sweep.config import StorageSettings
 
 JOURNAL_HEARTBEAT_ATTR = "ddt_sweep:heartbeat"
+SCHEMA_LOCK_NAME = "ddt_sweep:optuna-schema"  # a database-wide lock's name, apart from any study's
 DEFAULT_JOURNAL_FOLDER = "mlruns/optuna"
 
 
@@ -90,10 +91,15 @@ def open_storage(settings: StorageSettings, study_name: str) -> BaseStorage:
         Path(url).parent.mkdir(parents=True, exist_ok=True)
         return JournalStorage(JournalFileBackend(url, lock_obj=JournalFileOpenLock(url)))
     try:
-        return RDBStorage(
-            url, engine_kwargs=_engine_kwargs(url), heartbeat_interval=settings.heartbeat_interval,
-            grace_period=settings.grace_period, heartbeat_stale_trial_callback=retry,
-        )
+        # Optuna creates its tables in a new database as it opens it, unguarded: workers started together on one
+        # would each create them, and all but one fail (optuna#1092). One at a time, the later ones find them.
+        with storage_lock(url, SCHEMA_LOCK_NAME):
+            return RDBStorage(
+                url, engine_kwargs=_engine_kwargs(url), heartbeat_interval=settings.heartbeat_interval,
+                grace_period=settings.grace_period, heartbeat_stale_trial_callback=retry,
+            )
+    except ConfigError:
+        raise
     except Exception as error:  # noqa: BLE001 - any driver's connection error becomes one line
         reason = first_line(error)
         raise ConfigError(
@@ -113,8 +119,15 @@ def study_lock(settings: StorageSettings, study_name: str) -> Iterator[None]:
     Workers take it to create the study and its MLflow parent run exactly once and to start a trial
     only while the budget allows.  Both kinds are released by the OS or the server when a worker dies.
     """
-    url = absolute_location(storage_location(settings, study_name))
+    with storage_lock(absolute_location(storage_location(settings, study_name)), study_name):
+        yield
+
+
+@contextlib.contextmanager
+def storage_lock(url: str, name: str) -> Iterator[None]:
+    """Hold the lock ``name`` of the storage at ``url`` (see :func:`study_lock`); a file lock for files."""
     if not is_database_url(url) or url.startswith("sqlite"):
+        # One lock file per storage file: a file storage's writers are on one host, and few.
         lock_path = Path(url[len("sqlite:///"):] if url.startswith("sqlite:///") else url).with_suffix(".lock")
         with exclusive_file_lock(lock_path):
             yield
@@ -122,7 +135,7 @@ def study_lock(settings: StorageSettings, study_name: str) -> Iterator[None]:
     from sqlalchemy import create_engine, text
     from sqlalchemy.pool import NullPool
 
-    key = int.from_bytes(hashlib.sha256(study_name.encode()).digest()[:8], "big", signed=True)
+    key = int.from_bytes(hashlib.sha256(name.encode()).digest()[:8], "big", signed=True)
     # A connection of our own, opened for this lock only, so the lock never holds one of Optuna's pooled ones.
     engine = create_engine(url, poolclass=NullPool, **(_engine_kwargs(url) or {}))
     dialect = engine.dialect.name

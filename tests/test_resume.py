@@ -30,7 +30,9 @@ def fit_args(folder: Path, *extra: str) -> list[str]:
 
 def start_fit_and_wait_for_checkpoint(folder: Path) -> tuple[subprocess.Popen, Path]:
     """Start a fit in a subprocess and return once its first last.ckpt exists."""
-    process = subprocess.Popen([sys.executable, "-m", "ddt_lightning", *fit_args(folder)], cwd=folder,
+    # Without MLFLOW_TRACKING_URI, which beats the flag: the fit would log, and checkpoint, elsewhere.
+    env = {key: value for key, value in os.environ.items() if key != "MLFLOW_TRACKING_URI"}
+    process = subprocess.Popen([sys.executable, "-m", "ddt_lightning", *fit_args(folder)], cwd=folder, env=env,
                                stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
                                preexec_fn=default_sigint)
     deadline = time.monotonic() + 240
@@ -83,8 +85,6 @@ def test_killed_fit_resumes_into_the_same_run_with_the_same_metrics(tmp_path, mo
 
 @pytest.mark.slow
 def test_ctrl_c_marks_the_run_killed_and_keeps_the_last_checkpoint(tmp_path):
-    env = {k: v for k, v in os.environ.items() if k != "MLFLOW_TRACKING_URI"}
-    os.environ.update(env)
     process, checkpoint = start_fit_and_wait_for_checkpoint(tmp_path)
     process.send_signal(signal.SIGINT)
     _, stderr = process.communicate(timeout=120)

@@ -18,7 +18,7 @@ from ddt_lightning.sweep.config import Objective, StorageSettings, load_sweep_co
 from ddt_lightning.sweep.objective import EpochMetrics
 from ddt_lightning.sweep.space import config_has_key, override_args, parse_search_param, short_names
 from ddt_lightning.sweep.storage import (
-    absolute_location, fail_stale_trials, open_storage, record_heartbeat, trial_id,
+    JOURNAL_HEARTBEAT_ATTR, absolute_location, fail_stale_trials, open_storage, record_heartbeat, trial_id,
 )
 from ddt_lightning.sweep.trials import TIE_BREAK_ATTR, count_trials, rank_trials
 from ddt_lightning.sweep.worker import Session, _next_trial
@@ -267,14 +267,15 @@ def test_a_finished_trial_is_one_line_with_its_short_params_and_seconds(tmp_path
 
 
 def test_journal_trial_with_a_stale_heartbeat_is_failed_and_retried_with_its_params(tmp_path):
-    settings = StorageSettings(url=str(tmp_path / "study.journal"), heartbeat_interval=1, grace_period=1)
+    settings = StorageSettings(url=str(tmp_path / "study.journal"), heartbeat_interval=1, grace_period=30)
     storage = open_storage(settings, "stale")
     study = optuna.create_study(storage=storage, study_name="stale")
     alive, dead = study.ask(), study.ask()
     for trial in (alive, dead):
         trial.suggest_int("model.depth", 1, 3)
-    record_heartbeat(storage, trial_id(storage, "stale", dead.number))
-    time.sleep(1.2)  # past the grace period since the dead trial's last beat
+    # The dead trial's last beat 100 s ago, well past the grace period; the live one's now. No sleep: a loaded
+    # machine that stalls the test for a while must not make the live beat stale too.
+    storage.set_trial_system_attr(trial_id(storage, "stale", dead.number), JOURNAL_HEARTBEAT_ATTR, time.time() - 100)
     record_heartbeat(storage, trial_id(storage, "stale", alive.number))
     seen = []
     assert fail_stale_trials(study, storage, settings, on_failed=lambda t: seen.append(t.number)) == [dead.number]

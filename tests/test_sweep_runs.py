@@ -226,9 +226,26 @@ def test_resuming_with_another_range_for_a_searched_key_is_one_line(folder, caps
     assert len(load_study(folder, "changed").get_trials()) == 1
 
 
-def _check_two_workers(folder: Path, study_name: str, url: str | None, max_epochs: int) -> None:
+def _check_two_workers(folder: Path, study_name: str, url: str | None, max_epochs: int, monkeypatch) -> None:
+    from ddt_lightning.sweep import worker
+
     storage = ["--storage", url] if url else []
     sweep = write_sweep(folder, study_name, 4, max_epochs=max_epochs)
+    launcher, real_run_trial, waited = os.getpid(), worker.run_trial, []
+
+    def run_trial(trial, sweep, parent_run_id):
+        # The launcher's first trial starts once the other worker runs one too, however slowly it started (a
+        # spawned worker imports everything first): then both have run trials whatever the machine's speed.
+        if os.getpid() == launcher and not waited:
+            waited.append(True)
+            deadline = time.monotonic() + 180
+            while time.monotonic() < deadline and not any(
+                    not t.user_attrs.get("worker", "").endswith(f":{launcher}")
+                    for t in load_study(folder, study_name, url).get_trials(states=(TrialState.RUNNING,))):
+                time.sleep(0.5)
+        return real_run_trial(trial, sweep, parent_run_id)
+
+    monkeypatch.setattr(worker, "run_trial", run_trial)
     assert main(["--config", str(sweep), "--workers", "2", *storage]) == 0
     trials = load_study(folder, study_name, url).get_trials()
     assert len(trials) == 4
@@ -242,16 +259,14 @@ def _check_two_workers(folder: Path, study_name: str, url: str | None, max_epoch
     assert sorted(int(r.data.tags["optuna.trial_number"]) for r in children) == [0, 1, 2, 3]
 
 
-# The launcher starts trials at once. A forked worker joins within a second, so 2 s trials (30 short epochs)
-# leave it some; a spawned one first imports everything (~10 s here), so it needs trials of ~7 s (150 epochs).
-@pytest.mark.parametrize(("start_method", "max_epochs"), [("fork", 30), ("spawn", 150)])
-def test_two_workers_on_one_journal_file_share_the_study(folder, monkeypatch, start_method, max_epochs):
+@pytest.mark.parametrize("start_method", ["fork", "spawn"])
+def test_two_workers_on_one_journal_file_share_the_study(folder, monkeypatch, start_method):
     monkeypatch.setattr(command, "START_METHOD", start_method)
-    _check_two_workers(folder, f"journal2-{start_method}", None, max_epochs)
+    _check_two_workers(folder, f"journal2-{start_method}", None, 30, monkeypatch)
 
 
-def test_two_workers_on_postgresql_share_the_study(folder):
-    _check_two_workers(folder, f"pg2-{uuid.uuid4().hex[:8]}", postgres_url(), 30)
+def test_two_workers_on_postgresql_share_the_study(folder, monkeypatch):
+    _check_two_workers(folder, f"pg2-{uuid.uuid4().hex[:8]}", postgres_url(), 30, monkeypatch)
 
 
 def _open_storage_at(url: str, start, results) -> None:
@@ -294,6 +309,8 @@ def test_workers_opening_a_new_postgresql_database_together_all_get_the_storage(
             with engine.begin() as connection:
                 connection.execute(text(f"DROP SCHEMA {schema} CASCADE"))
             engine.dispose()
+
+
 def _worker(sweep: Path, url: str | None) -> subprocess.Popen:
     storage = ["--storage", url] if url else []
     return subprocess.Popen([sys.executable, "-m", "ddt_lightning", "sweep", "--config", str(sweep), "--no-summary",
@@ -302,8 +319,9 @@ def _worker(sweep: Path, url: str | None) -> subprocess.Popen:
 
 def _check_killed_worker(folder: Path, study_name: str, url: str | None) -> None:
     n_trials = 3
-    # Trials long enough (25 short epochs) that the victim is still inside its trial when it is killed.
-    sweep = write_sweep(folder, study_name, n_trials, max_epochs=25, grace_period=3)
+    # Trials long enough (25 short epochs) that the victim is still inside its trial when it is killed. A grace
+    # period of 10 s (beats every second) so that a live worker starved of CPU a while is not taken for dead.
+    sweep = write_sweep(folder, study_name, n_trials, max_epochs=25, grace_period=10)
     victim, survivor = _worker(sweep, url), _worker(sweep, url)
     deadline = time.monotonic() + 120
     killed = None
@@ -352,7 +370,13 @@ def test_a_failing_trial_stops_the_other_workers_trial_as_ctrl_c_would_not_left_
 
     def run_trial(trial, sweep, parent_run_id):
         if os.getpid() == launcher:
-            time.sleep(4)  # the worker has its own trial by then
+            # Fail only once the other worker runs a trial of its own (its worker attr names another pid).
+            deadline = time.monotonic() + 120
+            while time.monotonic() < deadline and not any(
+                    not t.user_attrs.get("worker", "").endswith(f":{launcher}")
+                    for t in load_study(folder, "broken").get_trials(states=(TrialState.RUNNING,))):
+                time.sleep(0.2)
+            time.sleep(0.5)  # from taking its trial into the trial's body
             raise RuntimeError("the launcher's trial broke")
         time.sleep(120)  # still running when the launcher's trial fails
 

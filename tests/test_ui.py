@@ -108,12 +108,14 @@ SERVE_STUBBORN = """
 import sys
 from ddt_lightning import ui
 ui.STOP_GRACE_SECONDS = 1.0
-# A server whose leader exits on SIGTERM but whose worker ignores it; the leader prints the worker's pid.
+# A server whose leader exits on SIGTERM but whose worker ignores it; the leader prints the worker's pid once the
+# worker says it ignores SIGTERM (before that, a SIGTERM would kill it as any other).
 leader = (
     "import subprocess, sys, time; "
     "worker = subprocess.Popen([sys.executable, '-c', 'import signal, time; "
-    "signal.signal(signal.SIGTERM, signal.SIG_IGN); time.sleep(600)']); "
-    "time.sleep(0.5); print(worker.pid, flush=True); time.sleep(600)"
+    "signal.signal(signal.SIGTERM, signal.SIG_IGN); print(1, flush=True); time.sleep(600)'], "
+    "stdout=subprocess.PIPE); "
+    "worker.stdout.readline(); print(worker.pid, flush=True); time.sleep(600)"
 )
 sys.exit(ui.serve([sys.executable, "-c", leader]))
 """

@@ -33,7 +33,8 @@ def cpu_model() -> str | None:
 
 
 def machine_info() -> dict[str, object]:
-    """The details a timing depends on: CPU count, threads, torch version, platform, GPU."""
+    """The details a timing (or a fit's last bits) depends on: CPU count and model, torch's vector kernels,
+    threads, torch version, platform, GPU."""
     try:
         load = os.getloadavg()
     except OSError:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import http.client
 import os
 import secrets
 import sys
@@ -162,11 +163,20 @@ def check_host_allowed(uri: str, timeout_s: float = 5.0) -> None:
             response.read()
     except urllib.error.HTTPError as error:
         if error.code == 403 and b"Invalid Host header" in error.read():
-            host = urllib.parse.urlparse(uri).netloc
+            host = host_header(uri)
             raise ConfigError(f"tracking_uri must be a server that accepts the host {host!r} but got {uri!r} "
-                              f"(it refused it: start it with --allowed-hosts listing {host!r}).") from None
-    except (urllib.error.URLError, OSError):
+                              f"(it refused it: start it with --allowed-hosts listing {host!r}, or the Host a proxy "
+                              "in front of it sends).") from None
+    except (urllib.error.URLError, OSError, http.client.HTTPException):
         pass  # anything else (a login the server asks for, say) is MLflow's to report, with its own advice
+
+
+def host_header(uri: str) -> str:
+    """The Host header a request to ``uri`` sends: its host name, and its port unless the scheme's default."""
+    parsed = urllib.parse.urlparse(uri)
+    host = f"[{parsed.hostname}]" if ":" in (parsed.hostname or "") else parsed.hostname or ""
+    default = {"http": 80, "https": 443}.get(parsed.scheme)
+    return host if parsed.port in (None, default) else f"{host}:{parsed.port}"
 
 
 def ensure_experiment_kind(client: MlflowClient, experiment_id: str) -> None:

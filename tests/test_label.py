@@ -83,14 +83,20 @@ def test_an_export_splits_with_the_stores_seed_unless_one_is_given(tmp_path, cap
     client = client_of(store)
     for pair in range(1, 21):
         client.post("/api/answer", json={"pair": pair, "labeller": "ann", "answer": "left"})
-    # Served again with its config and no --seed: the store keeps the seed it was made with.
+    # Served again with its config, without --seed and then with another: the store keeps the seed it was made with.
     assert main(["--config", config, "--store", store_path, "--pairs", "20", "--export",
                  str(tmp_path / "made.npz")]) == 0
+    assert main(["--config", config, "--store", store_path, "--pairs", "20", "--seed", "7", "--export",
+                 str(tmp_path / "seven.npz")]) == 0
     assert main(["--store", store_path, "--export", str(tmp_path / "given.npz"), "--seed", "5"]) == 0
-    for name, seed in (("made", 3), ("given", 5)):
+    assert main(["--store", store_path, "--export", str(tmp_path / "again.npz")]) == 0
+    for name, seed in (("made", 3), ("seven", 7), ("given", 5), ("again", 3)):
         split = load_preferences_npz(tmp_path / f"{name}.npz")[2]
         assert torch.equal(split, split_trajectories(20, *fractions, seed).repeat_interleave(2)), name
-    assert not torch.equal(split_trajectories(20, *fractions, 3), split_trajectories(20, *fractions, 5))
+    splits = [split_trajectories(20, *fractions, seed) for seed in (0, 3, 5, 7)]
+    assert all(not torch.equal(a, b) for i, a in enumerate(splits) for b in splits[i + 1:])  # each seed tells
+
+
 def test_each_labeller_goes_on_at_their_own_first_unanswered_pair_and_skips_are_not_shown_again(tmp_path):
     store = filled_store(tmp_path)
     client = client_of(store)

@@ -287,9 +287,13 @@ def test_a_run_id_with_several_local_best_checkpoints_gives_the_one_its_callback
     for epoch, best in ((0, 0), (1, 1), (2, 1)):
         state = {"monitor": "val/pref_acc", "best_model_path": str(local / f"best-epoch={best}.ckpt"),
                  "current_score": torch.tensor(0.5 + 0.1 * epoch - 0.3 * (epoch == 2))}
+        # A second ModelCheckpoint (every n steps, no monitor) names its own newest file as its "best".
+        steps = {"monitor": None, "best_model_path": str(local / f"step-{10 * (epoch + 1)}.ckpt")}
         save_reward_checkpoint(local / f"best-epoch={epoch}.ckpt", SoftDecisionTree(2, depth=1), epoch=epoch,
-                               global_step=10 * (epoch + 1), callbacks={"ModelCheckpoint{'monitor': 'val/pref_acc', "
-                                                                        "'mode': 'max'}": state})
+                               global_step=10 * (epoch + 1),
+                               callbacks={"ModelCheckpoint{'every_n_train_steps': 10}": steps,
+                                          "ModelCheckpoint{'monitor': 'val/pref_acc', 'mode': 'max'}": state})
+    (local / "best-epoch=3.ckpt").write_bytes((local / "best-epoch=2.ckpt").read_bytes()[:100])  # being written
     assert Path(load_reward(run_id, uri).source) == local / "best-epoch=1.ckpt"
 
 def test_a_store_given_to_load_reward_wins_over_mlflow_tracking_uri(sqlite_store, store, tmp_path, monkeypatch):

@@ -238,10 +238,11 @@ def _check_two_workers(folder: Path, study_name: str, url: str | None, max_epoch
         # spawned worker imports everything first): then both have run trials whatever the machine's speed.
         if os.getpid() == launcher and not waited:
             waited.append(True)
+            study = load_study(folder, study_name, url)
             deadline = time.monotonic() + 180
             while time.monotonic() < deadline and not any(
                     not t.user_attrs.get("worker", "").endswith(f":{launcher}")
-                    for t in load_study(folder, study_name, url).get_trials(states=(TrialState.RUNNING,))):
+                    for t in study.get_trials(states=(TrialState.RUNNING,))):
                 time.sleep(0.5)
         return real_run_trial(trial, sweep, parent_run_id)
 
@@ -269,7 +270,8 @@ def test_two_workers_on_postgresql_share_the_study(folder, monkeypatch):
     _check_two_workers(folder, f"pg2-{uuid.uuid4().hex[:8]}", postgres_url(), 30, monkeypatch)
 
 
-def _open_storage_at(url: str, start, results) -> None:
+def _open_storage_at(url: str, ready, start, results) -> None:
+    ready.put(True)  # imports done: only opening the storage is left
     start.wait()
     try:
         open_storage(StorageSettings(url=url), "race")
@@ -281,7 +283,7 @@ def _open_storage_at(url: str, start, results) -> None:
 def test_workers_opening_a_new_postgresql_database_together_all_get_the_storage():
     import multiprocessing
 
-    from sqlalchemy import create_engine, inspect, text
+    from sqlalchemy import create_engine, inspect, make_url, text
 
     base = postgres_url()
     context = multiprocessing.get_context("spawn")  # no forked copy of this process's connections
@@ -292,20 +294,24 @@ def test_workers_opening_a_new_postgresql_database_together_all_get_the_storage(
         engine = create_engine(base)
         with engine.begin() as connection:
             connection.execute(text(f"CREATE SCHEMA {schema}"))
-        url = f"{base}?options=-csearch_path%3D{schema}"
-        start, results = context.Event(), context.Queue()
-        workers = [context.Process(target=_open_storage_at, args=(url, start, results)) for _ in range(3)]
-        for worker in workers:
-            worker.start()
-        time.sleep(3)  # the children import Optuna and SQLAlchemy before waiting on the start
-        start.set()
-        outcomes = sorted(results.get(timeout=120) for _ in workers)
-        for worker in workers:
-            worker.join(timeout=60)
+        url = make_url(base).update_query_dict({"options": f"-csearch_path={schema}"}).render_as_string(
+            hide_password=False)
+        ready, start, results = context.Queue(), context.Event(), context.Queue()
+        workers = [context.Process(target=_open_storage_at, args=(url, ready, start, results)) for _ in range(3)]
         try:
+            for worker in workers:
+                worker.start()
+            for _ in workers:
+                ready.get(timeout=120)
+            start.set()  # all at once
+            outcomes = sorted(results.get(timeout=120) for _ in workers)
             assert outcomes == ["ok"] * 3
             assert "trials" in inspect(engine).get_table_names(schema=schema)
         finally:
+            for worker in workers:
+                worker.join(timeout=60)
+                if worker.is_alive():
+                    worker.terminate()
             with engine.begin() as connection:
                 connection.execute(text(f"DROP SCHEMA {schema} CASCADE"))
             engine.dispose()
@@ -370,14 +376,14 @@ def test_a_failing_trial_stops_the_other_workers_trial_as_ctrl_c_would_not_left_
 
     def run_trial(trial, sweep, parent_run_id):
         if os.getpid() == launcher:
-            # Fail only once the other worker runs a trial of its own (its worker attr names another pid).
+            # Fail only once the other worker is inside a trial of its own (it marks the trial on entering it).
+            study = load_study(folder, "broken")
             deadline = time.monotonic() + 120
             while time.monotonic() < deadline and not any(
-                    not t.user_attrs.get("worker", "").endswith(f":{launcher}")
-                    for t in load_study(folder, "broken").get_trials(states=(TrialState.RUNNING,))):
+                    t.user_attrs.get("entered") for t in study.get_trials(states=(TrialState.RUNNING,))):
                 time.sleep(0.2)
-            time.sleep(0.5)  # from taking its trial into the trial's body
             raise RuntimeError("the launcher's trial broke")
+        trial.set_user_attr("entered", True)
         time.sleep(120)  # still running when the launcher's trial fails
 
     monkeypatch.setattr(worker, "run_trial", run_trial)

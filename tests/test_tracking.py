@@ -130,13 +130,25 @@ def test_a_tracking_server_that_refuses_this_host_is_one_line(api_status, api_bo
             host = uri.removeprefix("http://")
             with pytest.raises(ConfigError, match=rf"^tracking_uri must be a server that accepts the host '{host}' "
                                                   rf"but got '{uri}' \(it refused it: start it with --allowed-hosts "
-                                                  rf"listing '{host}'\)\.$"):
+                                                  rf"listing '{host}', or the Host a proxy in front of it sends\)\.$"):
                 check_tracking_server(uri)
         else:
             check_tracking_server(uri)
     finally:
         server.shutdown()
         server.server_close()
+
+
+@pytest.mark.parametrize(("uri", "host"), [
+    ("http://dbhost:5000", "dbhost:5000"), ("https://user:secret@mlflow.example.org:443/", "mlflow.example.org"),
+    ("http://mlflow.example.org", "mlflow.example.org"), ("http://[::1]:5000", "[::1]:5000"),
+])
+def test_the_host_a_tracking_server_is_told_to_allow_is_the_host_header_sent(uri, host):
+    from ddt_lightning.tracking import host_header
+
+    assert host_header(uri) == host  # no credentials, no default port
+
+
 def test_data_that_refuse_their_settings_fail_before_fit_makes_a_run(in_tmp_path, capsys, monkeypatch):
     from conftest import CARTPOLE, tiny_cli_args
     from ddt_lightning.entry import main

@@ -145,8 +145,9 @@ def prepare_store(args: argparse.Namespace) -> tuple[Any, str]:
         init_args = data_config["init_args"]
         store.set_meta("val_fraction", str(init_args.get("val_fraction", 0.2)))
         store.set_meta("test_fraction", str(init_args.get("test_fraction", 0.2)))
-        # The split's seed stays the store's own unless one is given: serving it again must not reshuffle it.
-        if args.seed is not None or store.meta("seed") is None:
+        # A store keeps the seed it was made with: serving it again, with or without --seed, must not reshuffle
+        # its later exports (a --seed given with --export splits that one export only).
+        if store.meta("seed") is None:
             store.set_meta("seed", str(args.seed or 0))
     if args.pairs is not None:
         held = len(store.pairs())

@@ -228,20 +228,24 @@ def best_local_checkpoint(paths: list[Path], arg: str = "source") -> Path | None
 
     The newest of them (latest epoch and step) was saved after every change to the top k, so its callback state's
     ``best_model_path`` names the best of those still on disk. ``None`` when their states do not say (a
-    ``save_weights_only`` checkpoint keeps no callback state).
+    ``save_weights_only`` checkpoint keeps no callback state, a file being written cannot be read yet): the run's
+    artifacts decide then.
     """
-    newest: tuple[tuple[int, int], str] | None = None
+    by_name = {path.name: path for path in paths}
+    newest: tuple[tuple[int, int], Path] | None = None
     for path in paths:
-        checkpoint = load_checkpoint(path, arg)
+        try:
+            checkpoint = load_checkpoint(path, arg)
+        except ConfigError:
+            continue
+        saved_at = (int(checkpoint.get("epoch", -1)), int(checkpoint.get("global_step", -1)))
         for state in (checkpoint.get("callbacks") or {}).values():
-            if isinstance(state, dict) and isinstance(state.get("best_model_path"), str) and state["best_model_path"]:
-                saved_at = (int(checkpoint.get("epoch", -1)), int(checkpoint.get("global_step", -1)))
-                if newest is None or saved_at > newest[0]:
-                    newest = (saved_at, state["best_model_path"])
-    if newest is None:
-        return None
-    # By name: the folder may have moved since (a copied mlruns), and best_model_path is where it was written.
-    return next((path for path in paths if path.name == Path(newest[1]).name), None)
+            best = state.get("best_model_path") if isinstance(state, dict) else None
+            # By name: the folder may have moved since (a copied mlruns). Only a callback whose best is one of
+            # these files counts (another ModelCheckpoint, of every n steps say, names files of its own).
+            if isinstance(best, str) and Path(best).name in by_name and (newest is None or saved_at > newest[0]):
+                newest = (saved_at, by_name[Path(best).name])
+    return None if newest is None else newest[1]
 
 
 def _checkpoint_artifact(client: Any, run_id: str, which: str) -> str | None:

@@ -93,7 +93,8 @@ def open_storage(settings: StorageSettings, study_name: str) -> BaseStorage:
     try:
         # Optuna creates its tables in a new database as it opens it, unguarded: workers started together on one
         # would each create them, and all but one fail (optuna#1092). One at a time, the later ones find them.
-        with storage_lock(url, SCHEMA_LOCK_NAME):
+        # SQLite takes one worker only (check_parallel_storage), so it needs no lock.
+        with contextlib.nullcontext() if url.startswith("sqlite") else storage_lock(url, SCHEMA_LOCK_NAME):
             return RDBStorage(
                 url, engine_kwargs=_engine_kwargs(url), heartbeat_interval=settings.heartbeat_interval,
                 grace_period=settings.grace_period, heartbeat_stale_trial_callback=retry,

@@ -887,7 +887,7 @@ HEADLINES: tuple[tuple[str, str, str], ...] = (
     ("mnist_digits_fit", "return_spearman", "MNIST ten digits: return Spearman"),
     ("sweep_workers", "median_ratio", "Sweep: wall time of 2 workers over 1"),
     ("policy_cartpole", "standard_soft", "CartPole PPO on the soft tree reward: IQM true return (of 200)"),
-    ("policy_cartpole", "side_soft_over_true", "CartPole side start: soft-reward policy over the true-reward one"),
+    ("policy_cartpole", "standard_hard", "CartPole PPO on the hard tree reward: IQM true return (of 200)"),
     ("policy_cartpole", "side_hard_over_true", "CartPole side start: hard-reward policy over the true-reward one"),
     ("policy_mnist", "soft", "MNIST: plans on the learned reward, % of optimal value"),
     ("online_label_efficiency", "best_over_random", "Online CartPole: labels to 0.95, best rule over random"),
@@ -955,9 +955,9 @@ def machine_text(machine: Any) -> str:
         parts.append(f"{machine['cpu_count']} CPUs")
     if machine.get("processor"):
         parts.append(str(machine["processor"]))
-    if machine.get("cpu_model"):
-        capability = machine.get("cpu_capability")
-        parts.append(f"{machine['cpu_model']} ({capability})" if capability else str(machine["cpu_model"]))
+    model, capability = machine.get("cpu_model"), machine.get("cpu_capability")
+    if model or capability:
+        parts.append(f"{model} ({capability})" if model and capability else str(model or capability))
     parts.append(f"GPU {machine['gpu']}" if machine.get("gpu") else "no GPU")
     if machine.get("torch_version"):
         parts.append(f"torch {machine['torch_version']}")

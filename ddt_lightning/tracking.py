@@ -82,6 +82,17 @@ def ended_on_error(client: MlflowClient, run_id: str) -> Iterator[None]:
         raise
 
 
+@contextlib.contextmanager
+def run_being_started(client: MlflowClient, run_id: str) -> Iterator[None]:
+    """While a new run's first settings are logged: a Ctrl-C waits for the write under way, then ends the run
+    KILLED; an error ends it FAILED. Either way it is not left RUNNING before the command's own handling begins."""
+    from ddt_lightning.interrupt import DeferredInterrupt
+
+    with DeferredInterrupt() as interrupt, ended_on_error(client, run_id):
+        yield
+        interrupt.check()
+
+
 def sqlite_database(uri: str) -> Path | None:
     """The database file of a ``sqlite:///`` tracking URI (``None`` for any other store)."""
     return Path(uri[len("sqlite:///"):]) if uri.startswith("sqlite:///") else None

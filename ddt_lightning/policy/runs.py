@@ -24,7 +24,7 @@ from mlflow.tracking import MlflowClient
 from ddt_lightning.checks import ConfigError, require
 from ddt_lightning.entry import INTERRUPTED
 from ddt_lightning.interrupt import DeferredInterrupt
-from ddt_lightning.tracking import close_run, ended_on_error, retry_locked, tracking_client
+from ddt_lightning.tracking import close_run, ended_on_error, retry_locked, run_being_started, tracking_client
 from ddt_lightning.policy.results import RunResult
 
 ROLE_TAG = "ddt_policy.role"  # "parent" or "run"
@@ -93,9 +93,10 @@ def create_parent(tracking_uri: str, experiment: str, settings: dict[str, Any], 
     """Start the call's parent run with its settings (``policy/settings.json``), config and params."""
     run_id = new_run(tracking_uri, experiment, None, {ROLE_TAG: "parent", **tags})
     client = tracking_client(tracking_uri)
-    client.log_dict(run_id, settings, SETTINGS_ARTIFACT)
-    client.log_text(run_id, config_text, "policy/config.yaml")
-    log_params(client, run_id, params)
+    with run_being_started(client, run_id):
+        client.log_dict(run_id, settings, SETTINGS_ARTIFACT)
+        client.log_text(run_id, config_text, "policy/config.yaml")
+        log_params(client, run_id, params)
     return Parent(run_id, experiment, tracking_uri)
 
 

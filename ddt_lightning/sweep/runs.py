@@ -19,7 +19,7 @@ from optuna.trial import FrozenTrial, TrialState
 from ddt_lightning.sweep.config import SweepConfig
 from ddt_lightning.sweep.figures import pareto_front_figure, study_figures
 from ddt_lightning.sweep.trials import EPIC_ATTR, count_trials, rank_front_first, rank_trials
-from ddt_lightning.tracking import MLFlowLogger, tracking_client
+from ddt_lightning.tracking import MLFlowLogger, run_being_started, tracking_client
 
 PARENT_RUN_ATTR = "mlflow_parent_run_id"
 CHILD_RUN_ATTR = "mlflow_run_id"
@@ -43,10 +43,11 @@ def create_parent_run(sweep: SweepConfig, storage_url: str) -> str:
         "optuna.study_name": sweep.study_name, "optuna.storage": storage_url, "ddt_sweep.role": "parent",
     })
     tracking = client(sweep)
-    tracking.log_text(run_id, sweep.text, "sweep.yaml")
-    tracking.log_param(run_id, "study_name", sweep.study_name)
-    objectives = sweep.objectives or (sweep.objective,)
-    tracking.log_param(run_id, "objective", "; ".join(f"{o.direction} {o.metric}" for o in objectives))
+    with run_being_started(tracking, run_id):
+        tracking.log_text(run_id, sweep.text, "sweep.yaml")
+        tracking.log_param(run_id, "study_name", sweep.study_name)
+        objectives = sweep.objectives or (sweep.objective,)
+        tracking.log_param(run_id, "objective", "; ".join(f"{o.direction} {o.metric}" for o in objectives))
     return run_id
 
 

@@ -205,6 +205,8 @@ def cli_main(args: list[str] | None = None, trainer_defaults: dict | None = None
             PreferenceDataModule,
             subclass_mode_data=True,
             parser_class=OneLineErrorParser,
+            # A flag in full only (jsonargparse 5 makes this its default): --trainer.max_epoch is a typo, not max_epochs.
+            parser_kwargs={"allow_abbrev": False},
             save_config_callback=LogConfigToRun,
             save_config_kwargs={"overwrite": True},
             args=args,

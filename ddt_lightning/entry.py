@@ -12,7 +12,7 @@ import os
 import sys
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, NoReturn
+from typing import TYPE_CHECKING, Any, NoReturn
 
 if TYPE_CHECKING:
     from ddt_lightning.checks import ConfigError
@@ -30,7 +30,13 @@ def help_description(docstring: str) -> str:
 
 
 class CommandParser(argparse.ArgumentParser):
-    """An ``argparse`` parser whose refusals are one ``error:`` line and exit status 2, without the usage block."""
+    """An ``argparse`` parser whose refusals are one ``error:`` line and exit status 2, without the usage block.
+
+    A flag must be given in full: a prefix (``--ckp`` for ``--ckpt``) is refused, not taken for the flag it begins.
+    """
+
+    def __init__(self, *args: Any, allow_abbrev: bool = False, **kwargs: Any) -> None:
+        super().__init__(*args, allow_abbrev=allow_abbrev, **kwargs)
 
     def error(self, message: str) -> NoReturn:
         """Print ``error: <message>`` on one line and exit 2."""

@@ -73,7 +73,8 @@ def main(argv: list[str]) -> int:
             host = f"[{args.host}]" if ":" in args.host else args.host  # an IPv6 address goes in brackets in a URL
             ui_url = f"http://{host}:{args.port}"
             where = f"on {tracking_uri} at {ui_url}"
-        print(f"MLflow UI {where}; each experiment's runs (model-training mode):")
+        # The URL ends its line: a terminal that makes it a link takes no punctuation after it into the link.
+        print(f"MLflow UI {where}\neach experiment's runs (model-training mode):")
         print("\n".join(experiment_links(tracking_uri, ui_url)) or "(no experiments yet)", flush=True)
         if server or args.links_only:
             return 0

@@ -114,3 +114,17 @@ def test_every_study_figure_holds_its_labels_inside_and_names_the_metric(study):
     assert axes["optimization_history"][0].get_ylabel() == METRIC
     assert axes["slice"][0].get_ylabel() == METRIC  # the panels share it
     assert axes["parallel_coordinate"][0].get_xticklabels()[0].get_text() == METRIC
+
+
+def test_a_study_of_one_complete_trial_draws_its_history_and_says_in_one_line_what_it_skips(study, recwarn):
+    one = optuna.create_study(direction="maximize")
+    one.add_trial(study.trials[0])
+    one.add_trial(study.trials[3])  # pruned: no value to compare
+    figures = study_figures(one, METRIC)
+    assert list(figures) == ["optimization_history"]
+    # Optuna's note that its matplotlib plots are experimental aside (the sweep's console filters it by name).
+    assert [str(warning.message) for warning in recwarn
+            if not issubclass(warning.category, optuna.exceptions.ExperimentalWarning)] == [
+        "study figures param_importances, parallel_coordinate, slice skipped: they compare at least 2 complete "
+        "trials, and the study has 1"]
+    matplotlib.pyplot.close(figures["optimization_history"])

@@ -20,15 +20,16 @@ def test_links_name_every_experiment_with_the_model_training_mode(tmp_path, caps
     sweep = client.create_experiment("cartpole-sweep", artifact_location=(tmp_path / "b").as_uri())
     assert ui_main(["--tracking-uri", uri, "--port", "5123", "--links-only"]) == 0
     lines = capsys.readouterr().out.splitlines()
-    assert lines[0] == f"MLflow UI on {uri} at http://127.0.0.1:5123; each experiment's runs (model-training mode):"
+    # The URL ends its line, so a terminal's link takes no punctuation with it.
+    assert lines[:2] == [f"MLflow UI on {uri} at http://127.0.0.1:5123", "each experiment's runs (model-training mode):"]
     # Sorted by name; MLflow's own "Default" experiment is left out while it has no run.
-    assert [line.split()[0] for line in lines[1:]] == ["cartpole", "cartpole-sweep"]
-    assert lines[1].split()[1] == f"http://127.0.0.1:5123/#/experiments/{cartpole}/runs?workflowType=machine_learning"
-    assert lines[2].split()[1] == f"http://127.0.0.1:5123/#/experiments/{sweep}/runs?workflowType=machine_learning"
+    assert [line.split()[0] for line in lines[2:]] == ["cartpole", "cartpole-sweep"]
+    assert lines[2].split()[1] == f"http://127.0.0.1:5123/#/experiments/{cartpole}/runs?workflowType=machine_learning"
+    assert lines[3].split()[1] == f"http://127.0.0.1:5123/#/experiments/{sweep}/runs?workflowType=machine_learning"
     # Once a run is logged there (from a script of the user's own), it is listed too.
     client.create_run("0")
     assert ui_main(["--tracking-uri", uri, "--port", "5123", "--links-only"]) == 0
-    assert [line.split()[0] for line in capsys.readouterr().out.splitlines()[1:]] == [
+    assert [line.split()[0] for line in capsys.readouterr().out.splitlines()[2:]] == [
         "Default", "cartpole", "cartpole-sweep"]
 
 
@@ -37,7 +38,8 @@ def test_an_ipv6_host_is_bracketed_in_the_links(tmp_path, capsys):
     uri = f"sqlite:///{tmp_path}/mlflow.db"
     experiment = MlflowClient(tracking_uri=uri).create_experiment("cartpole", artifact_location=tmp_path.as_uri())
     assert ui_main(["--tracking-uri", uri, "--host", "::1", "--port", "5123", "--links-only"]) == 0
-    assert capsys.readouterr().out.splitlines()[1].split()[1] == (
+    lines = capsys.readouterr().out.splitlines()
+    assert lines[0].endswith(" at http://[::1]:5123") and lines[2].split()[1] == (
         f"http://[::1]:5123/#/experiments/{experiment}/runs?workflowType=machine_learning")
 
 
@@ -51,7 +53,7 @@ def test_a_tracking_server_gets_links_to_its_own_ui_and_no_second_server(monkeyp
     monkeypatch.setattr(ui, "serve", lambda command: pytest.fail(f"started {command}"))  # mlflow ui refuses http
     assert ui_main(["--tracking-uri", server]) == 0
     assert capsys.readouterr().out.splitlines() == [
-        f"MLflow UI of the tracking server {server}; each experiment's runs (model-training mode):",
+        f"MLflow UI of the tracking server {server}", "each experiment's runs (model-training mode):",
         f"cartpole  {server}/#/experiments/1/runs"]
 
 

@@ -63,7 +63,15 @@ def study_figures(study: optuna.Study, metric: str, target: Callable[[FrozenTria
     """
     copy = labelled_copy(study)
     figures = {}
-    for name, plot in STUDY_FIGURES.items():
+    plots = STUDY_FIGURES
+    complete = len(copy.get_trials(deepcopy=False, states=(TrialState.COMPLETE,)))
+    if complete < 2:
+        # Over fewer than two finished trials the others have nothing to compare: importances are undefined and
+        # matplotlib warns at each panel's zero-width axis range. One line says so instead.
+        plots = {name: plot for name, plot in STUDY_FIGURES.items() if name == "optimization_history"}
+        warnings.warn(f"study figures {', '.join(name for name in STUDY_FIGURES if name not in plots)} skipped: they "
+                      f"compare at least 2 complete trials, and the study has {complete}", stacklevel=2)
+    for name, plot in plots.items():
         options: dict = {"target_name": metric}
         if target is not None:
             options["target"] = target

@@ -165,6 +165,15 @@ class DDTLightningCLI(LightningCLI):
             has_best = checkpoint is not None and getattr(checkpoint, "best_model_path", "")
             self.trainer.test(self.model, datamodule=self.datamodule, ckpt_path="best" if has_best else None,
                               weights_only=True, verbose=quiet.lightning_info_shown())
+        self._say_which_run()
+
+    def after_validate(self) -> None:
+        """Say which MLflow run holds the metrics (validate and test log into a run of their own)."""
+        self._say_which_run()
+
+    after_test = after_validate  # predict logs nothing, so it makes no run to name
+
+    def _say_which_run(self) -> None:
         logger = self.trainer.logger
         # A sweep's trials (Lightning's info off) report their runs in the sweep's own lines instead.
         if isinstance(logger, MLFlowLogger) and self.trainer.is_global_zero and logger.run_id \

@@ -86,6 +86,22 @@ def test_test_after_fit_can_be_switched_off_and_fit_says_which_run_it_wrote(in_t
         "`ddt-lightning ui` shows it")
 
 
+def test_validate_and_test_say_which_run_holds_their_metrics(in_tmp_path, tiny_cartpole, capsys):
+    run_id = tiny_fit(in_tmp_path, "--test_after_fit", "false", "--trainer.max_epochs", "1")
+    checkpoint = next((in_tmp_path / "mlruns").glob(f"*/{run_id}/checkpoints/last.ckpt"))
+    client = MlflowClient(f"sqlite:///{in_tmp_path}/mlruns/mlflow.db")
+    for command in ("validate", "test"):
+        capsys.readouterr()
+        cli = cli_main([command, "--config", CARTPOLE, *tiny_cartpole.cli_args(cache_dir=in_tmp_path / "cache"),
+                        "--ckpt_path", str(checkpoint)])
+        own = cli.trainer.logger.run_id
+        assert own != run_id and f"{'val' if command == 'validate' else 'test'}/pref_acc" in \
+            client.get_run(own).data.metrics
+        assert capsys.readouterr().out.splitlines()[-1] == (
+            f"MLflow run {own} (experiment 'cartpole' in sqlite:///mlruns/mlflow.db); "  # the config's store
+            "`ddt-lightning ui` shows it"), command
+
+
 @pytest.mark.slow
 def test_tracking_uri_environment_variable_wins(in_tmp_path, monkeypatch):
     monkeypatch.setenv("MLFLOW_TRACKING_URI", f"sqlite:///{in_tmp_path}/elsewhere/mlflow.db")

@@ -158,8 +158,11 @@ def _unfindable_package(class_path: str) -> str | None:
         return f"no module named {top!r}"
 
 
-def imported_subclass(class_path: Any, base: type, arg: str,
-                      how_to_import: str = "import it first, or name it with --import") -> type:
+#: How a command with ``--import`` says to make a class findable (LightningCLI's commands say it another way).
+IMPORT_HINT = "import it first, or name it with --import"
+
+
+def imported_subclass(class_path: Any, base: type, arg: str, how_to_import: str = IMPORT_HINT) -> type:
     """The class ``class_path`` names, if it is a subclass of ``base``.
 
     Only modules already imported (and this package's own) are searched: a config read from a file then cannot
@@ -185,7 +188,7 @@ def imported_subclass(class_path: Any, base: type, arg: str,
 
 
 def reward_net_class(config: dict[str, Any], arg: str = "reward_net",
-                     how_to_import: str = "import it first, or name it with --import") -> type[RewardNet]:
+                     how_to_import: str = IMPORT_HINT) -> type[RewardNet]:
     """The class a :func:`reward_net_config` names, if it is a :class:`RewardNet` subclass (:func:`imported_subclass`).
 
     Raises:

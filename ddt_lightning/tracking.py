@@ -182,10 +182,15 @@ def check_host_allowed(uri: str, timeout_s: float = 5.0) -> None:
         pass  # anything else (a login the server asks for, say) is MLflow's to report, with its own advice
 
 
+def url_host(host: str) -> str:
+    """``host`` as a URL writes it: an IPv6 address in brackets."""
+    return f"[{host}]" if ":" in host else host
+
+
 def host_header(uri: str) -> str:
     """The Host header a request to ``uri`` sends: its host name, and its port unless the scheme's default."""
     parsed = urllib.parse.urlparse(uri)
-    host = f"[{parsed.hostname}]" if ":" in (parsed.hostname or "") else parsed.hostname or ""
+    host = url_host(parsed.hostname or "")
     default = {"http": 80, "https": 443}.get(parsed.scheme)
     return host if parsed.port in (None, default) else f"{host}:{parsed.port}"
 

@@ -57,7 +57,7 @@ def main(argv: list[str]) -> int:
     require(1 <= args.port <= 65535, "--port", "an integer in [1, 65535]", args.port)
     # tracking imports Lightning (seconds): only once the arguments are known to be good.
     from ddt_lightning.config_files import use_tracking_flag
-    from ddt_lightning.tracking import check_tracking_server, missing_sqlite_store, resolve_tracking_uri
+    from ddt_lightning.tracking import check_tracking_server, missing_sqlite_store, resolve_tracking_uri, url_host
 
     with use_tracking_flag(args.tracking_uri):
         tracking_uri = resolve_tracking_uri(None)
@@ -70,8 +70,7 @@ def main(argv: list[str]) -> int:
         if server:
             ui_url, where = tracking_uri, f"of the tracking server {tracking_uri}"
         else:
-            host = f"[{args.host}]" if ":" in args.host else args.host  # an IPv6 address goes in brackets in a URL
-            ui_url = f"http://{host}:{args.port}"
+            ui_url = f"http://{url_host(args.host)}:{args.port}"
             where = f"on {tracking_uri} at {ui_url}"
         # The URL ends its line: a terminal that makes it a link takes no punctuation after it into the link.
         print(f"MLflow UI {where}\neach experiment's runs (model-training mode):")

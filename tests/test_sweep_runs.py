@@ -39,6 +39,13 @@ def load_study(folder: Path, study: str, url: str | None = None) -> optuna.Study
     return optuna.load_study(study_name=study, storage=storage)
 
 
+def wait_for_running_trial(study: optuna.Study, matches, seconds: float, poll: float) -> None:
+    """Return once a RUNNING trial of ``study`` satisfies ``matches`` (or ``seconds`` have passed)."""
+    deadline = time.monotonic() + seconds
+    while time.monotonic() < deadline and not any(matches(t) for t in study.get_trials(states=(TrialState.RUNNING,))):
+        time.sleep(poll)
+
+
 def sweep_runs(folder: Path, study: str) -> tuple[MlflowClient, list, list]:
     """The MLflow client, the parent runs and the child runs of a study's experiment."""
     client = MlflowClient(f"sqlite:///{folder}/mlruns/mlflow.db")
@@ -238,12 +245,8 @@ def _check_two_workers(folder: Path, study_name: str, url: str | None, max_epoch
         # spawned worker imports everything first): then both have run trials whatever the machine's speed.
         if os.getpid() == launcher and not waited:
             waited.append(True)
-            study = load_study(folder, study_name, url)
-            deadline = time.monotonic() + 180
-            while time.monotonic() < deadline and not any(
-                    not t.user_attrs.get("worker", "").endswith(f":{launcher}")
-                    for t in study.get_trials(states=(TrialState.RUNNING,))):
-                time.sleep(0.5)
+            wait_for_running_trial(load_study(folder, study_name, url),
+                                   lambda t: not t.user_attrs.get("worker", "").endswith(f":{launcher}"), 180, 0.5)
         return real_run_trial(trial, sweep, parent_run_id)
 
     monkeypatch.setattr(worker, "run_trial", run_trial)
@@ -377,11 +380,7 @@ def test_a_failing_trial_stops_the_other_workers_trial_as_ctrl_c_would_not_left_
     def run_trial(trial, sweep, parent_run_id):
         if os.getpid() == launcher:
             # Fail only once the other worker is inside a trial of its own (it marks the trial on entering it).
-            study = load_study(folder, "broken")
-            deadline = time.monotonic() + 120
-            while time.monotonic() < deadline and not any(
-                    t.user_attrs.get("entered") for t in study.get_trials(states=(TrialState.RUNNING,))):
-                time.sleep(0.2)
+            wait_for_running_trial(load_study(folder, "broken"), lambda t: t.user_attrs.get("entered"), 120, 0.2)
             raise RuntimeError("the launcher's trial broke")
         trial.set_user_attr("entered", True)
         time.sleep(120)  # still running when the launcher's trial fails

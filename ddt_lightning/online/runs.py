@@ -15,9 +15,9 @@ from mlflow.entities import Metric
 
 from ddt_lightning.checks import require
 from ddt_lightning.policy.runs import (
-    PARENT_TAG, Parent, close_run, log_metrics, log_params, new_run, parent_to_resume,
+    PARENT_TAG, Parent, close_run, log_metrics, log_params, new_run, parent_to_resume, start_parent,
 )
-from ddt_lightning.tracking import retry_locked, run_being_started, tracking_client
+from ddt_lightning.tracking import retry_locked, tracking_client
 
 ROLE_TAG = "ddt_online.role"  # "parent" or "round"
 ROUND_TAG = "ddt_online.round"
@@ -28,14 +28,8 @@ DEFAULT_EXPERIMENT = "online"
 
 def create_parent(tracking_uri: str, experiment: str, settings: dict[str, Any], params: dict[str, Any],
                   config_text: str) -> Parent:
-    """Start the call's parent run with its settings (``online/settings.json``), config and params."""
-    run_id = new_run(tracking_uri, experiment, None, {ROLE_TAG: "parent"})
-    client = tracking_client(tracking_uri)
-    with run_being_started(client, run_id):
-        retry_locked(lambda: client.log_dict(run_id, settings, SETTINGS_ARTIFACT))
-        retry_locked(lambda: client.log_text(run_id, config_text, "online/config.yaml"))
-        log_params(client, run_id, params)
-    return Parent(run_id, experiment, tracking_uri)
+    """Start the online call's parent run with its settings (``online/settings.json``), config and params."""
+    return start_parent(tracking_uri, experiment, "online", ROLE_TAG, {}, settings, params, config_text)
 
 
 def set_folder(parent: Parent, folder: Path) -> None:

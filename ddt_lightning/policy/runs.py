@@ -88,16 +88,22 @@ def reward_tags(reward_run_id: str | None, checkpoint: str, mlp_checkpoint: str 
     return tags
 
 
-def create_parent(tracking_uri: str, experiment: str, settings: dict[str, Any], tags: dict[str, str],
-                  params: dict[str, Any], config_text: str) -> Parent:
-    """Start the call's parent run with its settings (``policy/settings.json``), config and params."""
-    run_id = new_run(tracking_uri, experiment, None, {ROLE_TAG: "parent", **tags})
+def start_parent(tracking_uri: str, experiment: str, command: str, role_tag: str, tags: dict[str, str],
+                 settings: dict[str, Any], params: dict[str, Any], config_text: str) -> Parent:
+    """Start a ``command`` call's parent run with its settings (``<command>/settings.json``), config and params."""
+    run_id = new_run(tracking_uri, experiment, None, {role_tag: "parent", **tags})
     client = tracking_client(tracking_uri)
     with run_being_started(client, run_id):
-        client.log_dict(run_id, settings, SETTINGS_ARTIFACT)
-        client.log_text(run_id, config_text, "policy/config.yaml")
+        retry_locked(lambda: client.log_dict(run_id, settings, f"{command}/settings.json"))
+        retry_locked(lambda: client.log_text(run_id, config_text, f"{command}/config.yaml"))
         log_params(client, run_id, params)
     return Parent(run_id, experiment, tracking_uri)
+
+
+def create_parent(tracking_uri: str, experiment: str, settings: dict[str, Any], tags: dict[str, str],
+                  params: dict[str, Any], config_text: str) -> Parent:
+    """Start the policy call's parent run, tagged with the reward it judges."""
+    return start_parent(tracking_uri, experiment, "policy", ROLE_TAG, tags, settings, params, config_text)
 
 
 def log_params(client: MlflowClient, run_id: str, params: dict[str, Any]) -> None:

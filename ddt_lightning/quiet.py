@@ -71,6 +71,10 @@ LIGHTNING_WARNINGS = (
                  r"lightning\.pytorch\.trainer\.connectors\.data_connector",
                  "Lightning's advice for loaders that read files; ours hand over whole batches already in memory, "
                  "where worker processes only add overhead."),
+    KnownWarning(r"The number of training batches \(\d+\) is smaller than the logging interval",
+                 "lightning.fabric.utilities.warnings.PossibleUserWarning", r"lightning\.pytorch\.loops\.fit_loop",
+                 "Lightning's advice for a short epoch (a small .npz file); log_every_n_steps paces only metrics "
+                 "logged every step, and the project's module logs its training metrics once per epoch."),
 )
 # Warnings of validate, test and predict from a checkpoint: each such call logs to a run (and a checkpoint folder) of
 # its own, and the ModelCheckpoint state the warning says is not reloaded matters only to a resumed fit.

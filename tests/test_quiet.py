@@ -23,6 +23,9 @@ EXAMPLES = {
     quiet.LIGHTNING_WARNINGS[2]: "\n    By default only one JsonargparseDeprecationWarning per type is shown.\n",
     quiet.LIGHTNING_WARNINGS[3]: "The ``noload`` loader strategy is deprecated and will be removed in a future release.",
     quiet.LIGHTNING_WARNINGS[4]: "The 'train_dataloader' does not have many workers which may be a bottleneck.",
+    quiet.LIGHTNING_WARNINGS[5]: "The number of training batches (7) is smaller than the logging interval "
+                                 "Trainer(log_every_n_steps=50). Set a lower value for log_every_n_steps if you want "
+                                 "to see logs for the training epoch.",
     quiet.EVAL_WARNINGS[0]: "The dirpath has changed from 'mlruns/cartpole/a/checkpoints' to "
                             "'mlruns/cartpole/b/checkpoints', therefore `best_model_score`, `kth_best_model_path`, "
                             "`kth_value`, `last_model_path` and `best_k_models` won't be reloaded. Only "

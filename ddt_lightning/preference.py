@@ -10,6 +10,7 @@ import torch
 import torch.nn.functional as F
 
 from ddt_lightning.checks import require
+from ddt_lightning.data.trajectories import order_free_sum
 from ddt_lightning.reward_nets import RewardNet
 from ddt_lightning.tree import SoftDecisionTree
 
@@ -53,8 +54,10 @@ def pair_returns(reward_net: RewardNet, batch: dict[str, torch.Tensor], hard: bo
     ``hard`` sums the network's hard reward instead of the soft one (only where ``reward_net.has_hard_reward``).
     """
     states = batch["states"].flatten(start_dim=3)
-    rewards = reward_net.hard_reward(states) if hard else reward_net(states)
-    return snippet_returns(rewards, batch["mask"])
+    if hard:
+        # Order-free: two snippets of the same hard classes in another order are a predicted tie, not a rounding.
+        return order_free_sum(reward_net.hard_reward(states) * batch["mask"])
+    return snippet_returns(reward_net(states), batch["mask"])
 
 
 def preference_loss(

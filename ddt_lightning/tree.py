@@ -124,7 +124,8 @@ class SoftDecisionTree(RewardNet):
         else:
             self.register_buffer("log_beta", log_beta)
         # Depth of each internal node, for the balance penalty's 2^-depth weights.
-        node_depth = torch.floor(torch.log2(torch.arange(1, self.num_internal + 1, dtype=torch.float32)))
+        # Counted, not floor(log2(i + 1)): float32 rounds log2(2^k - 1) up to k from depth 22 on.
+        node_depth = torch.arange(depth).repeat_interleave(torch.tensor(self.level_sizes)).float()
         self.register_buffer("node_depth", node_depth)
 
     has_hard_reward = True
@@ -135,7 +136,7 @@ class SoftDecisionTree(RewardNet):
         internal, leaves = 2**depth - 1, 2**depth
         parameters = internal * (input_dim + 1) + leaves * num_classes + 1
         buffers = internal + num_classes + 1  # node_depth, class_values, log_beta
-        temporaries = 3 * internal + leaves * num_classes  # node_depth's arange/log2/floor; leaf_logits' randn
+        temporaries = 3 * internal + leaves * num_classes  # node_depth: int64 levels, a float copy; leaf randn
         return _FLOAT_BYTES * (parameters + buffers + temporaries)
 
     def activation_bytes(self, num_states: int, training: bool) -> int:

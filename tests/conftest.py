@@ -120,3 +120,24 @@ def free_port() -> int:
     with socket.socket() as probe:
         probe.bind(("127.0.0.1", 0))
         return probe.getsockname()[1]
+
+
+# States -10, 1 and 10 reach leaves 0, 2 and 3 of this depth-2 tree, whose hard classes there are worth 1/3, 2/3, 1.
+# Snippets of these states in the step orders below earn the same hard classes, yet a float32 sum in step order (and
+# the online ensemble's sparse product, 3.3333330 against 3.3333333) puts them a rounding apart: a predicted tie
+# turned into a preference.
+THIRDS_STATES = ((1.0, 10.0, 10.0, -10.0, -10.0), (-10.0, 10.0, 1.0, 10.0, -10.0))
+
+
+def thirds_tree() -> "SoftDecisionTree":
+    """A depth-2 tree over one feature with 4 reward classes over [0, 1], routing :data:`THIRDS_STATES` surely."""
+    import torch
+
+    from ddt_lightning.tree import SoftDecisionTree
+
+    tree = SoftDecisionTree(input_dim=1, depth=2, num_classes=4, beta=1.0)
+    with torch.no_grad():
+        tree.nodes.weight.fill_(-1.0)  # left when x < b: the root splits at 0, node 1 at -5, node 2 at 5
+        tree.nodes.bias.copy_(torch.tensor([0.0, -5.0, 5.0]))
+        tree.leaf_logits.copy_(10.0 * torch.eye(4)[[1, 0, 2, 3]])  # leaf 0: class 1; leaves 2, 3: classes 2, 3
+    return tree

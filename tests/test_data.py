@@ -51,6 +51,36 @@ def toy_trajectories() -> TrajectorySet:
     return TrajectorySet.from_padded(obs, lengths, true_rewards=obs[..., 0])
 
 
+def reordered_reward_trajectories() -> TrajectorySet:
+    # Trajectory 0 earns 0.3, 0.7, 1.1; trajectory 1 the same rewards in another order; trajectory 2 earns 0, 0, 0.
+    # Summed in step order in float32 the first two come out 2.0999999 and 2.1000001: a rounding, not a preference.
+    rewards = torch.tensor([[0.3, 0.7, 1.1], [0.3, 1.1, 0.7], [0.0, 0.0, 0.0]])
+    return TrajectorySet.from_padded(torch.arange(9.0).reshape(3, 3, 1), true_rewards=rewards)
+
+
+def oriented_labels(pairs) -> dict[tuple[int, int], float]:
+    """Each pair's label as P(lower trajectory id preferred), keyed by its two trajectory ids."""
+    return {tuple(sorted(map(int, ids))): float(label) if ids[0] < ids[1] else 1 - float(label)
+            for ids, label in zip(pairs.trajectory, pairs.labels)}
+
+
+def test_snippets_of_the_same_rewards_in_another_order_tie():
+    trajectories = reordered_reward_trajectories()
+    returns = trajectories.snippet_true_returns(torch.tensor([0, 1]), torch.tensor([0, 0]), torch.tensor([3, 3]))
+    assert returns[0].item() == returns[1].item()
+    # Whole trajectories: 3 distinct pairs, of which (0, 1) ties and (0, 2), (1, 2) prefer the rewarded one.
+    half = sample_preference_pairs(trajectories, torch.arange(3), 3, snippet_length=None, ties="half",
+                                   generator=torch.Generator().manual_seed(0))
+    assert oriented_labels(half) == {(0, 1): 0.5, (0, 2): 1.0, (1, 2): 1.0}
+    # With ties dropped only the two untied pairs exist: asking for both keeps exactly those, asking for 3 fails.
+    dropped = sample_preference_pairs(trajectories, torch.arange(3), 2, snippet_length=None, ties="drop",
+                                      generator=torch.Generator().manual_seed(0))
+    assert oriented_labels(dropped) == {(0, 2): 1.0, (1, 2): 1.0}
+    with pytest.raises(ValueError):
+        sample_preference_pairs(trajectories, torch.arange(3), 3, snippet_length=None, ties="drop",
+                                generator=torch.Generator().manual_seed(0))
+
+
 def test_snippets_never_cross_episodes():
     trajectories = toy_trajectories()
     pairs = sample_preference_pairs(trajectories, torch.arange(3), 30, snippet_length=3, ties="half",

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import warnings
 
+import pytest
 import torch
 
 from ddt_lightning.diagnostics.effective import (
@@ -92,6 +93,23 @@ def test_the_left_share_weighs_each_state_by_the_path_mass_reaching_the_node():
     reach = torch.sigmoid(STATES[:, 0])
     torch.testing.assert_close(effective.left_share[1], (reach * reach).sum() / reach.sum())
     torch.testing.assert_close(effective.mass[0], torch.tensor(601.0))
+
+
+def test_a_node_reached_with_a_tiny_mass_keeps_its_share():
+    from ddt_lightning.diagnostics.effective import node_path_mass
+    from ddt_lightning.diagnostics.routing_table import routing_table
+
+    # The root sends every state left with probability sigmoid(80): node 2 (right) is reached with mass ~4 * 1.8e-35
+    # and, with zero weights, splits it evenly.
+    tree = SoftDecisionTree(1, depth=2)
+    with torch.no_grad():
+        tree.nodes.weight.fill_(0.0)
+        tree.nodes.bias.copy_(torch.tensor([80.0, 0.0, 0.0]))
+    states = torch.ones(4, 1)
+    mass, share = node_path_mass(tree, states)
+    assert 0 < mass[2].item() < 1e-33 and share.tolist() == pytest.approx([1.0, 0.5, 0.5])
+    table = routing_table(tree, states, torch.zeros(4, dtype=torch.long))
+    assert table.left_share[:, 0].tolist() == pytest.approx([1.0, 0.5, 0.5])
 
 
 def test_the_routing_table_of_a_depth_one_tree_over_two_classes_is_the_hand_computed_shares():

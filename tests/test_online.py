@@ -12,8 +12,8 @@ import torch
 import yaml
 from mlflow.tracking import MlflowClient
 
-from conftest import REPO, tiny_data_settings
-from ddt_lightning.data.trajectories import TrajectorySet
+from conftest import REPO, THIRDS_STATES, thirds_tree, tiny_data_settings
+from ddt_lightning.data.trajectories import PreferencePairs, TrajectorySet
 from ddt_lightning.online.command import main
 from ddt_lightning.online.ensemble import TreeEnsemble
 from ddt_lightning.online.fitting import bootstrap_weights, ensemble_loss, member_returns, pair_batch
@@ -21,7 +21,7 @@ from ddt_lightning.online.labellers import Labeller, SyntheticLabeller
 from ddt_lightning.online.queries import Queries, propose_pairs, unlabelled
 from ddt_lightning.online.schedule import round_budgets
 from ddt_lightning.online.selection import (
-    DisagreementSelection, Predictions, RandomSelection, UncertaintySelection, top_scores,
+    DisagreementSelection, Predictions, RandomSelection, UncertaintySelection, decided_share, top_scores,
 )
 from ddt_lightning.preference import bradley_terry_loss, snippet_returns
 from ddt_lightning.tree import SoftDecisionTree
@@ -139,6 +139,29 @@ def test_the_ensemble_loss_is_the_sum_of_each_members_weighted_loss(tiny_cartpol
 
 
 # --- schedules, candidates and labels ---------------------------------------------------------------------------
+
+def test_the_members_hard_returns_are_their_hard_rewards_summed_and_the_same_for_any_step_order(tiny_cartpole):
+    data = tiny_cartpole.data()
+    data.setup("fit")
+    pairs = data.split_pairs("train")
+    batch = pair_batch(data.trajectories, pairs)
+    from ddt_lightning.data.batches import PairBatches
+
+    direct = PairBatches(data.trajectories, pairs)[torch.arange(len(pairs))]
+    ensemble = TreeEnsemble(SoftDecisionTree(2, depth=2, num_classes=3), 3, seed=0)
+    for k in range(3):
+        expected = snippet_returns(ensemble.member(k).hard_reward(direct["states"].flatten(3)), direct["mask"])
+        torch.testing.assert_close(member_returns(ensemble, batch, hard=True)[k], expected, rtol=1e-6, atol=1e-6)
+    # Two snippets of the same hard classes in another order (2/3, 1, 1, 1/3, 1/3 and 1/3, 1, 2/3, 1, 1/3):
+    # equal returns, a predicted tie.
+    thirds = TreeEnsemble.from_trees([thirds_tree()])
+    trajectories = TrajectorySet.from_padded(torch.tensor(THIRDS_STATES)[..., None])
+    pair = PreferencePairs(trajectory=torch.tensor([[0, 1]]), start=torch.zeros(1, 2, dtype=torch.long),
+                           length=torch.full((1, 2), 5), labels=torch.tensor([1.0]))
+    returns = member_returns(thirds, pair_batch(trajectories, pair), hard=True)
+    assert returns[0, 0, 0].item() == returns[0, 0, 1].item() == pytest.approx(10 / 3)
+    assert decided_share(returns).tolist() == [0.0]
+
 
 def test_budgets_follow_the_schedule_and_sum_to_the_total():
     assert round_budgets(4, per_round=50) == [50, 50, 50, 50]

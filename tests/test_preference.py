@@ -5,12 +5,14 @@ import math
 import pytest
 import torch
 
+from conftest import THIRDS_STATES, thirds_tree
 from ddt_lightning.checks import ConfigError
 from ddt_lightning.preference import (
     bradley_terry_loss,
     pair_returns,
     preference_accuracy,
     preference_loss,
+    preference_scores,
     snippet_returns,
 )
 from ddt_lightning.reward_nets import RewardNet
@@ -94,6 +96,17 @@ def hand_batch(weights=None):
 
 def test_pair_returns_sum_each_snippets_rewards_over_its_real_steps():
     assert pair_returns(StateSum(1), hand_batch()).tolist() == [[3.0, 1.0], [1.0, 3.0]]
+
+
+def test_hard_returns_of_the_same_classes_in_another_order_are_a_predicted_tie():
+    tree = thirds_tree()
+    batch = {"states": torch.tensor([THIRDS_STATES])[..., None], "mask": torch.ones(1, 2, 5, dtype=torch.bool),
+             "labels": torch.tensor([1.0])}
+    returns = pair_returns(tree, batch, hard=True)
+    # Both snippets earn 2/3 + 1 + 1 + 1/3 + 1/3 = 10/3, in another order.
+    assert returns[0, 0].item() == returns[0, 1].item() == pytest.approx(10 / 3)
+    # So the hard reading predicts a tie: half right, not a coin flip of float rounding.
+    assert preference_scores(returns[:, 0], returns[:, 1], batch["labels"])[0].item() == 0.5
 
 
 def test_preference_loss_is_bradley_terry_on_the_returns_weighted_when_the_batch_says():

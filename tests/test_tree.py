@@ -126,6 +126,13 @@ def test_balance_penalty_matches_hand_computation():
     assert tree.balance_penalty(x).item() == pytest.approx(expected, rel=1e-6)
 
 
+def test_node_depths_are_the_levels_also_past_depth_21():
+    # floor(log2(i + 1)) in float32 puts nodes 2^k - 2 (breadth first) one level down from depth 22 on.
+    tree = SoftDecisionTree(input_dim=1, depth=22, num_classes=2)
+    levels = torch.tensor([math.floor(math.log2(i + 1)) for i in range(tree.num_internal)], dtype=torch.float32)
+    assert torch.equal(tree.node_depth, levels)
+
+
 def test_balance_penalty_weights_each_node_by_its_reach_and_depth():
     # Depth 2, every node routes left with sigmoid(x); states x = 0 and x = 2 (s = sigmoid(2)).
     tree = SoftDecisionTree(input_dim=1, depth=2)

@@ -10,6 +10,16 @@ import torch
 from ddt_lightning.checks import require, require_all, require_finite
 
 
+
+def order_free_sum(values: torch.Tensor) -> torch.Tensor:
+    """Sum over the last dim that is bit-equal for any order of the same values: ``[..., T] -> [...]``.
+
+    Float addition is not associative, so snippets that earn the same rewards in another order can sum a rounding
+    apart (0.3 + 0.7 + 1.1 against 0.3 + 1.1 + 0.7), and a tie would be labelled a preference. Sorted first, equal
+    multisets add in one order (padding zeros add exactly, wherever they sort).
+    """
+    return values.sort(dim=-1).values.sum(dim=-1)
+
 @dataclass(frozen=True)
 class TrajectorySet:
     """Trajectories as indices into one table of states, so states are stored exactly once.
@@ -119,9 +129,9 @@ class TrajectorySet:
         return self.true_rewards[trajectory[..., None], steps] * mask
 
     def snippet_true_returns(self, trajectory: torch.Tensor, start: torch.Tensor, length: torch.Tensor) -> torch.Tensor:
-        """Sum of true rewards over each snippet (same shape as the index tensors)."""
+        """Sum of true rewards over each snippet (same shape as the index tensors), the same for any step order."""
         max_length = int(length.max()) if length.numel() else 0
-        return self.snippet_true_rewards(trajectory, start, length, max_length).sum(-1)
+        return order_free_sum(self.snippet_true_rewards(trajectory, start, length, max_length))
 
     def _snippet_positions(
         self, start: torch.Tensor, length: torch.Tensor, max_length: int

@@ -115,7 +115,8 @@ def node_path_mass(tree: SoftDecisionTree, states: torch.Tensor) -> tuple[torch.
     reach = tree.node_reach(tree.path_probs(flat))  # [N, I]
     left = tree.routing_probs(flat)
     mass = reach.sum(0)
-    share = (reach * left).sum(0) / mass.clamp_min(1e-30)
+    # A node reached with a tiny mass (saturated routing upstream) still has its share: only 0 mass has none (0).
+    share = torch.where(mass > 0, (reach * left).sum(0) / mass, 0.0)
     return mass, share
 
 

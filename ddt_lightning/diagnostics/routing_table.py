@@ -40,9 +40,11 @@ def routing_table(tree: SoftDecisionTree, states: torch.Tensor, labels: torch.Te
     reach = tree.node_reach(path)  # [N, I]
     left = tree.routing_probs(flat).double()
     mass = reach.T @ one_hot  # [I, C]
-    left_share = (reach * left).T @ one_hot / mass.clamp_min(1e-30)
+    # A tiny mass (saturated routing upstream) still has its shares; only 0 mass has none (0).
+    left_share = torch.where(mass > 0, (reach * left).T @ one_hot / mass, 0.0)
     leaf_mass = path.T @ one_hot  # [L, C]
-    leaf_mix = leaf_mass / leaf_mass.sum(1, keepdim=True).clamp_min(1e-30)
+    leaf_total = leaf_mass.sum(1, keepdim=True)
+    leaf_mix = torch.where(leaf_total > 0, leaf_mass / leaf_total, 0.0)
     return RoutingTable([int(c) for c in classes], left_share.float(), mass.float(), leaf_mix.float())
 
 

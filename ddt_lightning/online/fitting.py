@@ -89,9 +89,24 @@ def bootstrap_weights(num_pairs: int, members: int, generator: torch.Generator) 
 
 def member_returns(ensemble: TreeEnsemble, batch: dict[str, torch.Tensor], hard: bool = False) -> torch.Tensor:
     """Every member's predicted snippet returns of a :func:`pair_batch`: ``[K, M, 2]``."""
-    rewards = ensemble.hard_reward(batch["states"]) if hard else ensemble(batch["states"])  # [K, S]
+    if hard:
+        return member_hard_returns(ensemble, batch)
+    rewards = ensemble(batch["states"])  # [K, S]
     returns = ConstantSparseProduct.apply(rewards.T.contiguous(), batch["step_counts"], batch["step_counts_t"])
     return returns.T.reshape(rewards.shape[0], -1, 2)
+
+
+def member_hard_returns(ensemble: TreeEnsemble, batch: dict[str, torch.Tensor]) -> torch.Tensor:
+    """Every member's hard snippet returns of a :func:`pair_batch`, the same for any step order: ``[K, M, 2]``."""
+    values = ensemble.class_values  # [C]
+    rewards = ensemble.hard_reward(batch["states"])  # [K, S], each a class value
+    members, states = rewards.shape
+    # Steps counted per class (exact: integers), then weighted by the class values in one fixed order, so two snippets
+    # that visit the same classes as often tie exactly; a sum of the values in their steps' order could round apart.
+    one_hot = (rewards[..., None] == values).to(values.dtype)  # [K, S, C]
+    counts = batch["step_counts"] @ one_hot.transpose(0, 1).reshape(states, -1)  # [2M, K*C]
+    returns = (counts.reshape(-1, members, values.numel()) * values).sum(-1)  # [2M, K]
+    return returns.T.reshape(members, -1, 2)
 
 
 def ensemble_loss(ensemble: TreeEnsemble, batch: dict[str, torch.Tensor], weights: torch.Tensor) -> torch.Tensor:

@@ -28,7 +28,7 @@ DEFAULT_TRUE_REWARDS: dict[str, type[TrueReward]] = {
     "CartPole-v1": CartPoleUprightReward,
 }
 # Bump when the generated data would change for the same settings.
-_CACHE_VERSION = 1
+_CACHE_VERSION = 2  # 2: true returns summed order-free (ties of non-integer rewards)
 
 
 def default_true_reward(env_id: str) -> TrueReward:

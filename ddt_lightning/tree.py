@@ -25,7 +25,8 @@ from ddt_lightning.reward_nets import RewardNet
 # Peak intermediate tensors of one pass, in units of one [states, internal nodes] float32 tensor: forward and
 # backward of the soft reward; a no-grad pass of the soft and then the hard reward (the hard one's top-down path
 # tensors dominate); the balance penalty's extra. Measured on the CPU at depths 11 to 17 over 1,280 states
-# (4.3 to 6.5, 5.5 to 7.3 and about 10), rounded up: an estimate that errs on the side of refusing.
+# (4.3 to 6.5, 5.5 to 7.3, and for the penalty's log-space shares 11.2 to 11.6 by peak RSS at depths 14 and 16),
+# rounded up: an estimate that errs on the side of refusing.
 _TRAINING_ACTIVATIONS = 7
 _EVAL_ACTIVATIONS = 8
 _BALANCE_PENALTY_ACTIVATIONS = 12
@@ -212,21 +213,22 @@ class SoftDecisionTree(RewardNet):
         """
         x = x.reshape(-1, self.input_dim)
         logits = self.node_logits(x)
-        path = self.path_log_probs(x).exp()  # [N, L]
-        # Probability of reaching node i is the sum of its leaves' path probabilities.
-        reach = self.node_reach(path)  # [N, num_internal]
-        left = torch.sigmoid(logits)
-        alpha = (reach * left).sum(0) / reach.sum(0).clamp_min(1e-12)
+        # Each state's share of the batch's mass reaching node i, as a softmax of log reaches: exact also where the
+        # batch reaches a node with almost no mass (a floor on a plain sum of reaches would scale its a_i down).
+        shares = torch.softmax(self.node_reach(leaf_log_probs(logits, self.level_sizes), log=True), dim=0)
+        alpha = (shares * torch.sigmoid(logits)).sum(0)
         alpha = alpha.clamp(1e-6, 1 - 1e-6)
         weights = torch.pow(2.0, -self.node_depth)
         return -(weights * 0.5 * (alpha.log() + (1 - alpha).log())).sum()
 
-    def node_reach(self, leaf_probs: torch.Tensor) -> torch.Tensor:
-        """Probability of reaching each internal node from the leaf path probabilities ``[N, L]``."""
+    def node_reach(self, leaf_probs: torch.Tensor, log: bool = False) -> torch.Tensor:
+        """Probability of reaching each internal node from the leaf path probabilities ``[N, L]`` (with ``log``, both
+        are log-probabilities)."""
         reaches = []
         level_probs = leaf_probs
         for _ in range(self.depth):
-            level_probs = level_probs.unflatten(-1, (-1, 2)).sum(-1)
+            pairs = level_probs.unflatten(-1, (-1, 2))
+            level_probs = pairs.logsumexp(-1) if log else pairs.sum(-1)
             reaches.append(level_probs)
         # reaches[k] holds level depth-1-k; concatenate root first for breadth-first order.
         return torch.cat(reaches[::-1], dim=-1)

@@ -133,6 +133,18 @@ def test_node_depths_are_the_levels_also_past_depth_21():
     assert torch.equal(tree.node_depth, levels)
 
 
+def test_balance_penalty_of_a_node_the_batch_barely_reaches_is_its_even_split():
+    # The root sends every state left with probability sigmoid(30): node 2 gets a batch mass of 4e-13 and, with zero
+    # weights, splits it evenly (a_2 = 0.5), as node 1 does; a_0 = sigmoid(30) is clamped to 1 - 1e-6.
+    tree = SoftDecisionTree(input_dim=1, depth=2)
+    with torch.no_grad():
+        tree.nodes.weight.fill_(0.0)
+        tree.nodes.bias.copy_(torch.tensor([30.0, 0.0, 0.0]))
+    alpha_root = float(torch.tensor(1 - 1e-6))  # the clamp, in float32
+    expected = -0.5 * (math.log(alpha_root) + math.log(1 - alpha_root)) - 2 * 0.5 * 0.5 * 2 * math.log(0.5)
+    assert tree.balance_penalty(torch.ones(4, 1)).item() == pytest.approx(expected, rel=1e-5)
+
+
 def test_balance_penalty_weights_each_node_by_its_reach_and_depth():
     # Depth 2, every node routes left with sigmoid(x); states x = 0 and x = 2 (s = sigmoid(2)).
     tree = SoftDecisionTree(input_dim=1, depth=2)

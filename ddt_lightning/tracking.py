@@ -142,14 +142,27 @@ def resolve_tracking_uri(tracking_uri: str | None) -> str:
     return os.environ.get("MLFLOW_TRACKING_URI") or tracking_uri or DEFAULT_TRACKING_URI
 
 
+# The schemes of MLflow's own stores (a database scheme may name its driver: postgresql+psycopg); any other must be a
+# plugin's, and is checked by building a client.
+KNOWN_STORE_SCHEMES = ("sqlite", "postgresql", "mysql", "mssql", "http", "https", "databricks", "databricks-uc", "uc")
+
+
 def check_tracking_server(uri: str, timeout_s: float = 5.0, flag: str = "--tracking-uri") -> None:
-    """Fail at start-up, in one line naming the URI, on a file store or an HTTP tracking server that does not answer;
-    ``flag`` is how the caller names another store."""
+    """Fail at start-up, in one line naming the URI, on a file store, a scheme no MLflow store has, or an HTTP tracking
+    server that does not answer; ``flag`` is how the caller names another store."""
     scheme = urllib.parse.urlparse(uri).scheme
     # MLflow 3.13+ refuses a folder as its store, deep inside its client and with a traceback, unless told otherwise.
     if scheme in ("", "file") and os.environ.get("MLFLOW_ALLOW_FILE_STORE", "").lower() != "true":
         raise ConfigError(f"tracking_uri must be a database or server store such as {DEFAULT_TRACKING_URI} "
                           f"(MLflow refuses a folder) but got {uri!r}.")
+    if scheme.split("+")[0] not in KNOWN_STORE_SCHEMES:
+        # A plugin's scheme builds a client; one that no store answers is refused there, deep in a command, with a
+        # traceback (MLflow's registry says so first).
+        try:
+            MlflowClient(tracking_uri=uri)
+        except MlflowException:
+            raise ConfigError(f"tracking_uri must be a store URI that MLflow knows, such as {DEFAULT_TRACKING_URI}, "
+                              f"postgresql://... or http://host:port, but got {uri!r}.") from None
     if scheme not in ("http", "https"):
         return
     try:

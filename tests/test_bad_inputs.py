@@ -210,6 +210,10 @@ CASES = [
     ("flag-tracking-server-down", ["fit", "--config", CARTPOLE, *tiny_cli_args(max_epochs=1),
                                    "--trainer.logger.init_args.tracking_uri", "http://127.0.0.1:9"],
      "start the server or name another store (--trainer.logger.init_args.tracking_uri, or MLFLOW_TRACKING_URI)."),
+    ("flag-tracking-scheme-unknown", ["fit", "--config", CARTPOLE, *tiny_cli_args(max_epochs=1),
+                                      "--trainer.logger.init_args.tracking_uri", "foo://bar"],
+     "error: tracking_uri must be a store URI that MLflow knows, such as sqlite:///mlruns/mlflow.db, postgresql://... "
+     "or http://host:port, but got 'foo://bar'."),
     ("flag-cache-dir-a-file", fit("--data.init_args.cache_dir", "notes.txt"),
      "error: cache_dir must be a folder that can be created and written in but got 'notes.txt' (File exists)."),
     ("flag-horizon-zero", fit("--data.init_args.horizon", "0"), "error: horizon must be an integer >= 1 but got 0."),
@@ -306,6 +310,10 @@ CASES = [
                                  "notes.txt"],
      "error: --reward-ckpt must be a checkpoint file written by torch.save but got 'notes.txt' (it is neither a zip "
      "archive nor a legacy torch pickle)."),
+    ("policy-tracking-scheme-unknown", ["policy", "--config", str(REPO / "configs/policy_cartpole.yaml"),
+                                        "--reward-ckpt", "good.ckpt", "--tracking-uri", "foo://bar"],
+     "error: tracking_uri must be a store URI that MLflow knows, such as sqlite:///mlruns/mlflow.db, postgresql://... "
+     "or http://host:port, but got 'foo://bar'."),
     ("policy-import-missing", ["policy", "--config", str(REPO / "configs/policy_cartpole.yaml"), "--reward-ckpt",
                                "good.ckpt", "--import", "no_such_module_xyz"],
      "error: --import must be an importable module but got 'no_such_module_xyz' (No module named "

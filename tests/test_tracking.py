@@ -102,6 +102,14 @@ def test_a_folder_as_the_store_is_one_line(uri, monkeypatch):
     check_tracking_server(uri)
 
 
+def test_a_scheme_that_no_mlflow_store_has_is_one_line():
+    with pytest.raises(ConfigError, match=r"^tracking_uri must be a store URI that MLflow knows, such as "
+                                          r"sqlite:///mlruns/mlflow.db, postgresql://\.\.\. or http://host:port, "
+                                          r"but got 'foo://bar'\.$"):
+        check_tracking_server("foo://bar")
+    check_tracking_server("postgresql+psycopg://user:secret@localhost:5432/mlflow")  # a driver: no connection made
+
+
 @pytest.mark.parametrize(("api_status", "api_body", "refused"), [
     (403, b"Invalid Host header - possible DNS rebinding attack detected", True),  # mlflow server's own answer
     (200, b'{"experiments": []}', False),

@@ -127,6 +127,28 @@ def require_writable_folder(path: str | Path, arg: str) -> Path:
     return folder
 
 
+def port_in_use(host: str, port: int, arg: str, error: OSError, any_port: bool = False) -> ConfigError:
+    """The one-line error of an address a server cannot bind (``any_port``: the flag takes 0 for any free port)."""
+    hint = " (0: any free one)" if any_port else ""
+    return ConfigError(f"{arg} must be a free port on {host}{hint} but got {port} ({error.strerror}).")
+
+
+def require_free_port(host: str, port: int, arg: str, any_port: bool = False) -> None:
+    """Bind ``host:port`` once and let it go, as a server will (with ``SO_REUSEADDR``: a port left in TIME_WAIT by a
+    server just stopped is free); ``ConfigError`` when another program holds it. Port 0 is any free one."""
+    import socket
+
+    if port == 0:
+        return
+    family = socket.getaddrinfo(host, port, type=socket.SOCK_STREAM)[0][0]
+    with socket.socket(family, socket.SOCK_STREAM) as probe:
+        probe.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        try:
+            probe.bind((host, port))
+        except OSError as error:
+            raise port_in_use(host, port, arg, error, any_port) from None
+
+
 def require_finite(tensor: torch.Tensor, arg: str) -> None:
     """Require every entry of a tensor to be finite (no NaN or inf)."""
     import torch

@@ -52,7 +52,7 @@ def experiment_links(tracking_uri: str, ui_url: str) -> list[str]:
 def main(argv: list[str]) -> int:
     """Entry point of ``ddt-lightning ui``."""
     args = build_parser().parse_args(argv)
-    from ddt_lightning.checks import require
+    from ddt_lightning.checks import require, require_free_port
 
     require(1 <= args.port <= 65535, "--port", "an integer in [1, 65535]", args.port)
     # tracking imports Lightning (seconds): only once the arguments are known to be good.
@@ -67,6 +67,9 @@ def main(argv: list[str]) -> int:
                 "an existing MLflow database (ddt-lightning fit writes one)", tracking_uri)
         # A tracking server serves its own UI (`mlflow ui` serves only database and file stores): link to it.
         server = urllib.parse.urlparse(tracking_uri).scheme in ("http", "https")
+        if not (server or args.links_only):
+            # mlflow ui would say it in a dozen lines of its workers' and exit 1: try the address first.
+            require_free_port(args.host, args.port, "--port")
         if server:
             ui_url, where = tracking_uri, f"of the tracking server {tracking_uri}"
         else:

@@ -221,6 +221,19 @@ def test_binding_elsewhere_than_localhost_needs_a_token(tmp_path, capsys):
         "error: --token must be given when --host is not 127.0.0.1 (every request must then carry it) but got None.")
 
 
+def test_a_port_another_program_holds_is_one_line(tmp_path, capsys):
+    import socket
+
+    store = filled_store(tmp_path)
+    with socket.socket() as other:
+        other.bind(("127.0.0.1", 0))
+        other.listen()
+        port = other.getsockname()[1]
+        assert main(["--store", str(store.path), "--port", str(port)]) == 2
+    assert capsys.readouterr().err == (
+        f"error: --port must be a free port on 127.0.0.1 (0: any free one) but got {port} (Address already in use).\n")
+
+
 @pytest.mark.parametrize("export", [True, False])
 def test_a_store_that_is_not_sqlite_is_one_line_and_left_as_it_was(tmp_path, capsys, export):
     path = tmp_path / "notes.txt"

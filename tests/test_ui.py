@@ -65,6 +65,19 @@ def test_a_port_out_of_range_is_one_line_and_exit_2(tmp_path):
     assert result.stderr == "error: --port must be an integer in [1, 65535] but got 70000.\n"
 
 
+def test_a_port_another_program_holds_is_one_line_before_any_server_starts(tmp_path):
+    uri = f"sqlite:///{tmp_path}/mlflow.db"
+    MlflowClient(tracking_uri=uri).create_experiment("cartpole", artifact_location=tmp_path.as_uri())
+    with socket.socket() as other:
+        other.bind(("127.0.0.1", 0))
+        other.listen()
+        port = other.getsockname()[1]
+        result = subprocess.run([sys.executable, "-m", "ddt_lightning", "ui", "--port", str(port), "--tracking-uri",
+                                 uri], capture_output=True, text=True, timeout=120)
+    assert (result.returncode, result.stdout) == (2, "")
+    assert result.stderr == f"error: --port must be a free port on 127.0.0.1 but got {port} (Address already in use).\n"
+
+
 def answers(port: int) -> bool:
     with socket.socket() as probe:
         return probe.connect_ex(("127.0.0.1", port)) == 0

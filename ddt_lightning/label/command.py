@@ -11,7 +11,9 @@ import json
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from ddt_lightning.checks import ConfigError, exit_2_on_config_error, require
+from ddt_lightning.checks import (
+    ConfigError, exit_2_on_config_error, port_in_use, require, require_free_port,
+)
 from ddt_lightning.config_files import class_config, use_tracking_flag
 from ddt_lightning.entry import CommandParser, help_description
 
@@ -212,11 +214,12 @@ def serve(store: Any, store_path: str, args: argparse.Namespace) -> int:
     data_config = json.loads(store.meta("data_config") or "{}")
     domain = domain_of(data_config, store.pool.state_shape)
     app = create_app(store, domain, finished_page(store_path, store.meta("config"), args.online_run), args.token)
+    # werkzeug answers a port in use with two lines of its own and exit 1: try the address first.
+    require_free_port(args.host, args.port, "--port", any_port=True)
     try:
         server = make_server(args.host, args.port, app, threaded=True)
     except OSError as error:
-        raise ConfigError(f"--port must be a free port on {args.host} but got {args.port} ({error.strerror}).") \
-            from None
+        raise port_in_use(args.host, args.port, "--port", error, any_port=True) from None
     query = f"?token={args.token}" if args.token else ""
     print(f"labelling page: http://{args.host}:{server.server_port}/{query}  (Ctrl-C to stop)", flush=True)
     try:

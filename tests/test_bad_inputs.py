@@ -354,6 +354,9 @@ CASES = [
      "error: labels key must be one of {'initial_share', 'per_round', 'schedule', 'total'} but got 'totl'."),
     ("online-per-round-length", ["online", "--config", "online_per_round.yaml"],
      "error: labels.per_round must be one number or a list of 4 (one per round) but got [10, 10]."),
+    ("online-labels-per-round-zero", ["online", "--config", str(REPO / "configs/online_cartpole.yaml"),
+                                      "--labels-per-round", "0"],
+     "error: --labels-per-round must be an integer >= 1 but got 0."),
     ("online-without-data", ["online", "--config", "online_no_data.yaml"],
      "error: data must be a {class_path, init_args} mapping of the data module (its training split is the first "
      "pool, its val and test splits the held-out pairs) but got None."),

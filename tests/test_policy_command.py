@@ -360,6 +360,9 @@ def bad_reward_cases(tiny: TinyReward) -> list[tuple[list[str], str]]:
         (["--reward-ckpt", str(mlp), "--variants", "true,soft"],
          f"--reward-ckpt must be a tree reward, which has a hard reading (an MLP reward goes in --mlp-ckpt, for the "
          f"mlp variant) but got {str(mlp)!r}, a MLPReward."),
+        (["--reward-ckpt", str(tiny.checkpoint), "--variants", "true,mlp", "--mlp-ckpt", str(tiny.checkpoint)],
+         f"--mlp-ckpt must be a neural reward, which has no hard reading (an MLP, fit with configs/cartpole_mlp.yaml; "
+         f"a tree goes in --reward-ckpt) but got {str(tiny.checkpoint)!r}, a SoftDecisionTree."),
         (["--reward-ckpt", str(wider)],
          "the reward's input size must be the 3 features its data take from an env observation but got 2."),
         (["--reward-ckpt", str(pendulum), "--start", "side"],

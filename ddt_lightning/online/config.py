@@ -104,6 +104,8 @@ def load_online_config(path: str | Path, **overrides: Any) -> OnlineConfig:
     tracking = tracking_settings(loaded.get("tracking"), given.pop("tracking_uri", None), given.pop("experiment", None))
     labels = LabelSettings(**config_section(loaded, "labels", LABEL_KEYS))
     if "labels_per_round" in given:
+        # The flag sets every round's budget, round 0's too, whose first tree needs labels to fit on.
+        require_int_at_least(given["labels_per_round"], "--labels-per-round", 1)
         labels = LabelSettings(per_round=given.pop("labels_per_round"))
     policy_section = config_section(loaded, "policy", POLICY_KEYS)
     eval_section = policy_section.pop("eval", None) or {}

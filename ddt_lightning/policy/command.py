@@ -73,6 +73,11 @@ def check_ppo_reward(config: PPOConfig, reward: LearnedReward, mlp: LearnedRewar
         raise ConfigError(f"{flag} must be a tree reward, which has a hard reading (an MLP reward goes in --mlp-ckpt, "
                           f"for the mlp variant) but got {given_source(reward, flag)!r}, a "
                           f"{type(reward.net).__name__}.")
+    # And the other way round: a tree given as the neural baseline would train a second soft-tree policy as "mlp".
+    if mlp is not None and mlp.net.has_hard_reward:
+        raise ConfigError(f"--mlp-ckpt must be a neural reward, which has no hard reading (an MLP, fit with "
+                          f"configs/cartpole_mlp.yaml; a tree goes in {flag}) but got {mlp.source!r}, a "
+                          f"{type(mlp.net).__name__}.")
     # Making the env refuses a side start on an env that has none.
     env = make_true_env(reward.env_id, config.horizon, config.start, reward.true_reward())
     try:

@@ -16,7 +16,7 @@ from mlflow.tracking import MlflowClient
 
 from conftest import CARTPOLE, REPO, tiny_cli_args
 from ddt_lightning.policy.command import main
-from ddt_lightning.policy.runs import Parent, create_child
+from ddt_lightning.policy.runs import Parent, create_child, setting_differences
 
 POLICY_CARTPOLE = REPO / "configs" / "policy_cartpole.yaml"
 # Short episodes, so that a few rollouts of 8 envs x 32 steps end episodes (and log the learning curve).
@@ -328,6 +328,18 @@ def test_a_bad_setting_is_one_line_and_exit_2_before_the_reward_is_read(flags, m
                    "--tracking-uri", f"sqlite:///{tmp_path}/mlflow.db", *flags])
     assert (status, capsys.readouterr().err) == (2, f"error: {message}\n")
     assert not (tmp_path / "mlflow.db").exists()
+
+
+def test_a_resume_names_each_setting_that_differs_and_of_another_class_only_the_class():
+    stored = {"rounds": 2, "selection": {"class_path": "a.Disagreement", "init_args": {"ensemble_size": 5}},
+              "fit": {"lr": 0.01, "epochs": 3}}
+    current = {"rounds": 3, "selection": {"class_path": "a.Random", "init_args": {}}, "fit": {"lr": 0.01}}
+    assert setting_differences(stored, current) == [
+        "fit.epochs (3 there, None here)", "rounds (2 there, 3 here)",
+        "selection.class_path ('a.Disagreement' there, 'a.Random' here)"]
+    # The same class with other arguments: those arguments.
+    same_class = {**stored, "selection": {"class_path": "a.Disagreement", "init_args": {"ensemble_size": 3}}}
+    assert setting_differences(stored, same_class) == ["selection.init_args.ensemble_size (5 there, 3 here)"]
 
 
 def bad_reward_cases(tiny: TinyReward) -> list[tuple[list[str], str]]:

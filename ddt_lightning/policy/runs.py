@@ -116,6 +116,9 @@ def log_params(client: MlflowClient, run_id: str, params: dict[str, Any]) -> Non
 def setting_differences(stored: Any, current: Any, prefix: str = "") -> list[str]:
     """Each setting that differs between a stored and a current settings dict, as ``key (stored there, here)``."""
     if isinstance(stored, dict) and isinstance(current, dict):
+        if "class_path" in stored and stored.get("class_path") != current.get("class_path"):
+            # Another class: its own init_args differ as a matter of course, so the class alone is the difference.
+            return setting_differences(stored.get("class_path"), current.get("class_path"), f"{prefix}class_path.")
         found = []
         for key in sorted(set(stored) | set(current)):
             found += setting_differences(stored.get(key), current.get(key), f"{prefix}{key}.")

@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import os
+import re
 import sys
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
@@ -39,9 +40,37 @@ class CommandParser(argparse.ArgumentParser):
         super().__init__(*args, allow_abbrev=allow_abbrev, **kwargs)
 
     def error(self, message: str) -> NoReturn:
-        """Print ``error: <message>`` on one line and exit 2."""
-        print(f"error: {' '.join(message.split())}", file=sys.stderr)
+        """Print ``error: <message>`` on one line, in the project's ``<arg> must be <rule> but got <value>.`` form
+        where argparse's wording is one it knows, and exit 2."""
+        print(f"error: {project_wording(' '.join(message.split()))}", file=sys.stderr)
         sys.exit(2)
+
+
+TYPE_RULES = {"int": "an integer", "float": "a number"}
+# argparse's refusals (Python 3.11 to 3.13 word them alike), each as a pattern and its project wording.
+ARGPARSE_WORDINGS: tuple[tuple[re.Pattern[str], Callable[[re.Match[str]], str]], ...] = (
+    (re.compile(r"argument (?P<flag>\S+): invalid (?P<type>\w+) value: (?P<value>.+)"),
+     lambda m: f"{m['flag']} must be {TYPE_RULES.get(m['type'], 'a ' + m['type'])} but got {m['value']}."),
+    (re.compile(r"argument (?P<flag>\S+): not allowed with argument (?P<other>\S+)"),
+     lambda m: f"{m['flag']} must be left out with {m['other']} (one or the other) but got both."),
+    (re.compile(r"argument (?P<flag>\S+): expected one argument"),
+     lambda m: f"{m['flag']} must be followed by a value but got none."),
+    (re.compile(r"one of the arguments (?P<flags>.+) is required"),
+     lambda m: f"one of {', '.join(m['flags'].split())} must be given but got none."),
+    (re.compile(r"the following arguments are required: (?P<flags>.+)"),
+     lambda m: f"{m['flags']} must be given but got none."),
+    (re.compile(r"unrecognized arguments: (?P<rest>.+)"),
+     lambda m: f"every argument must be one this command takes (--help lists them) but got {m['rest']}."),
+)
+
+
+def project_wording(message: str) -> str:
+    """argparse's one-line refusal in the ``<arg> must be <rule> but got <value>.`` form, or as it is."""
+    for pattern, reword in ARGPARSE_WORDINGS:
+        match = pattern.fullmatch(message)
+        if match:
+            return reword(match)
+    return message
 
 
 @dataclass(frozen=True)

@@ -179,8 +179,9 @@ CASES = [
     # A prefix of a flag is a typo, not that flag (argparse and jsonargparse 4 would expand it).
     ("flag-abbreviated", fit("--trainer.max_epoch=1"), "error: unrecognized arguments: --trainer.max_epoch=1"),
     ("explain-abbreviated", ["explain", "--ckp", "good.ckpt", "--no-log"],
-     "error: the following arguments are required: --ckpt"),
-    ("sweep-abbreviated", ["sweep", "--config", SWEEP, "--n-trial", "2"], "error: unrecognized arguments: --n-trial 2"),
+     "error: --ckpt must be given but got none."),
+    ("sweep-abbreviated", ["sweep", "--config", SWEEP, "--n-trial", "2"],
+     "error: every argument must be one this command takes (--help lists them) but got --n-trial 2."),
     ("flag-data-key-typo", fit("--data.init_args.horizn", "5"),
      "error: Parser key \"data\": Problem with given class_path 'ddt_lightning.data.GymPreferenceDataModule': Option "
      "'horizn' is not accepted"),

@@ -68,11 +68,17 @@ def test_an_unknown_command_fails_in_one_line_with_status_2(monkeypatch, capsys)
 
 
 @pytest.mark.parametrize(("argv", "expected"), [
-    (["explain"], "error: the following arguments are required: --ckpt"),
+    (["explain"], "error: --ckpt must be given but got none."),
     (["policy", "--config", "x.yaml", "--reward-ckpt", "y.ckpt", "--seeds", "two"],
-     "error: argument --seeds: invalid int value: 'two'"),
-    (["sweep", "--config", "x.yaml", "--top", "ten"], "error: argument --top: invalid int value: 'ten'"),
-    (["label", "--store", "x.sqlite", "--port", "http"], "error: argument --port: invalid int value: 'http'"),
+     "error: --seeds must be an integer but got 'two'."),
+    (["sweep", "--config", "x.yaml", "--top", "ten"], "error: --top must be an integer but got 'ten'."),
+    (["label", "--store", "x.sqlite", "--port", "http"], "error: --port must be an integer but got 'http'."),
+    (["label", "--store", "x.sqlite", "--port"], "error: --port must be followed by a value but got none."),
+    (["policy", "--config", "x.yaml"], "error: one of --reward-ckpt, --reward-run must be given but got none."),
+    (["policy", "--config", "x.yaml", "--reward-ckpt", "y.ckpt", "--reward-run", "abc"],
+     "error: --reward-run must be left out with --reward-ckpt (one or the other) but got both."),
+    (["explain", "--ckpt", "y.ckpt", "--colour"],
+     "error: every argument must be one this command takes (--help lists them) but got --colour."),
 ])
 def test_a_refused_flag_is_one_error_line_without_the_usage_block(argv, expected, monkeypatch, capsys):
     monkeypatch.setattr(sys, "argv", ["ddt-lightning", *argv])

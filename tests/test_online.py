@@ -393,7 +393,8 @@ def test_an_equal_answer_costs_a_label_and_is_kept_as_half_and_a_skip_is_left_ou
 
 @pytest.mark.parametrize(("flags", "changes", "message"), [
     (["--rounds", "0"], {}, "rounds must be an integer >= 1 but got 0."),
-    (["--labels-per-round", "0"], {}, "the first round's label budget (labels) must be at least 1 but got 0."),
+    (["--labels-per-round", "0"], {}, "--labels-per-round must be an integer >= 1 but got 0."),
+    ([], {"labels": {"per_round": [0, 10]}}, "the first round's label budget (labels) must be at least 1 but got 0."),
     ([], {"labels": {"per_round": [10, -1]}}, "labels.per_round must be whole numbers >= 0 but got [10, -1]."),
     (["--selection", "disagreement"], {"selection": {"class_path": "ddt_lightning.online.DisagreementSelection",
                                                      "init_args": {"ensemble_size": 1}}},

@@ -107,14 +107,19 @@ def test_the_ensemble_computes_what_k_separate_trees_with_the_same_weights_compu
         torch.testing.assert_close(ensemble.member(k)(states), tree(states), rtol=0, atol=0)
 
 
-def test_the_ensemble_loss_is_the_sum_of_each_members_weighted_loss(tiny_cartpole):
+def tiny_pair_batches(tiny_cartpole) -> tuple:
+    """The tiny CartPole's training pairs as one :func:`pair_batch` and as the Lightning fit's padded batch."""
+    from ddt_lightning.data.batches import PairBatches
+
     data = tiny_cartpole.data()
     data.setup("fit")
     pairs = data.split_pairs("train")
-    batch = pair_batch(data.trajectories, pairs)
-    from ddt_lightning.data.batches import PairBatches
+    return data, pairs, pair_batch(data.trajectories, pairs), PairBatches(data.trajectories, pairs)[
+        torch.arange(len(pairs))]
 
-    direct = PairBatches(data.trajectories, pairs)[torch.arange(len(pairs))]
+
+def test_the_ensemble_loss_is_the_sum_of_each_members_weighted_loss(tiny_cartpole):
+    data, pairs, batch, direct = tiny_pair_batches(tiny_cartpole)
     # Each distinct state once, fewer than the steps, and each snippet's step count is its length.
     assert batch["states"].shape[0] == torch.unique(batch["states"], dim=0).shape[0] < int(direct["mask"].sum())
     assert batch["step_counts"].to_dense().sum(1).tolist() == direct["mask"].sum(-1).flatten().tolist()
@@ -138,16 +143,8 @@ def test_the_ensemble_loss_is_the_sum_of_each_members_weighted_loss(tiny_cartpol
         torch.testing.assert_close(ensemble.leaf_logits.grad[k], member.leaf_logits.grad, rtol=1e-4, atol=1e-6)
 
 
-# --- schedules, candidates and labels ---------------------------------------------------------------------------
-
 def test_the_members_hard_returns_are_their_hard_rewards_summed_and_the_same_for_any_step_order(tiny_cartpole):
-    data = tiny_cartpole.data()
-    data.setup("fit")
-    pairs = data.split_pairs("train")
-    batch = pair_batch(data.trajectories, pairs)
-    from ddt_lightning.data.batches import PairBatches
-
-    direct = PairBatches(data.trajectories, pairs)[torch.arange(len(pairs))]
+    _, _, batch, direct = tiny_pair_batches(tiny_cartpole)
     ensemble = TreeEnsemble(SoftDecisionTree(2, depth=2, num_classes=3), 3, seed=0)
     for k in range(3):
         expected = snippet_returns(ensemble.member(k).hard_reward(direct["states"].flatten(3)), direct["mask"])
@@ -162,6 +159,8 @@ def test_the_members_hard_returns_are_their_hard_rewards_summed_and_the_same_for
     assert returns[0, 0, 0].item() == returns[0, 0, 1].item() == pytest.approx(10 / 3)
     assert decided_share(returns).tolist() == [0.0]
 
+
+# --- schedules, candidates and labels ---------------------------------------------------------------------------
 
 def test_budgets_follow_the_schedule_and_sum_to_the_total():
     assert round_budgets(4, per_round=50) == [50, 50, 50, 50]

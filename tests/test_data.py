@@ -342,6 +342,15 @@ def test_eval_loader_shards_pairs_then_trajectories_without_repeats(num_processe
     assert sorted(seen_trajectories) == [0.0, 6.0, 12.0]
 
 
+def test_a_process_whose_share_of_pairs_is_empty_gets_no_batch():
+    from ddt_lightning.data.batches import ShuffledIndexBatches
+
+    # 1 pair over 2 processes: 1 // 2 = 0 each; an empty batch would be a training step with a NaN mean loss.
+    for rank in (0, 1):
+        sampler = ShuffledIndexBatches(num_items=1, batch_size=4, seed=0, num_replicas=2, rank=rank)
+        assert (len(sampler), list(sampler)) == (0, [])
+
+
 @pytest.mark.parametrize("num_processes", [1, 2, 3])
 def test_train_loader_gives_each_process_as_many_distinct_pairs(num_processes):
     trajectories, pairs, expected_pairs = toy_pairs(11, snippet_length=1)

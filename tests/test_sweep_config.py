@@ -57,6 +57,8 @@ def write_sweep(folder: Path, **changes: object) -> Path:
          r"error: search_space['model.depth'] must be a non-empty range (low <= high) but got [3, 1]."),
         ({"search_space": {"model.lr": {"type": "float", "low": 0.0, "high": 0.1, "log": True}}},
          "error: search_space['model.lr'].low must be > 0 for a log range but got 0.0."),
+        ({"search_space": {"model.depth": {"type": "int", "low": 1, "high": 5, "step": 0.5}}},
+         "error: search_space['model.depth'].step must be an integer for an int range but got 0.5."),
         ({"search_space": {"model.learn_beta": {"type": "categorical", "choices": []}}},
          "error: search_space['model.learn_beta'].choices must be a non-empty list but got []."),
         ({"search_space": {"model.lr": {"type": "categorical", "choices": [[0.001], [0.01, 0.1]]}}},
@@ -198,6 +200,20 @@ def test_best_epoch_breaks_ties_on_the_tie_break_metric(tmp_path):
     # An epoch without the tie-break loses the tie to one that has it, whichever comes first.
     epochs.history = [(0.9, None), (0.9, 0.6)]
     assert epochs.best() == (0.9, 0.6)
+
+
+def test_a_nan_epoch_ranks_last_wherever_it_falls(tmp_path):
+    # val/pref_acc is NaN when every pair ties: it must neither win by coming first nor hide a NaN best.
+    import math
+
+    sweep = load_sweep_config(write_sweep(tmp_path))
+    epochs = EpochMetrics(sweep.objective)
+    for history in ([(math.nan, 0.3), (0.8, 0.2)], [(0.8, 0.2), (math.nan, 0.3)]):
+        epochs.history = history
+        assert epochs.best() == (0.8, 0.2)
+    # A NaN tie-break is a missing one: the epoch with a real tie-break wins the tie.
+    epochs.history = [(0.7, math.nan), (0.7, 0.1)]
+    assert epochs.best() == (0.7, 0.1)
 
 
 def _add_trials(study: optuna.Study, rows: list[tuple[TrialState, float | None, float | None]]) -> None:

@@ -105,7 +105,8 @@ class ShuffledIndexBatches(DistributedSampler):
         generator = torch.Generator().manual_seed((self.seed * 1_000_003 + self.epoch) % 2**63)
         order = torch.randperm(self.num_items, generator=generator)
         share = order[self.rank: self._per_rank() * self.num_replicas: self.num_replicas]
-        yield from share.split(self.batch_size)
+        # An empty share splits into one empty tensor: no batch at all, as __len__ says.
+        yield from share.split(self.batch_size) if share.numel() else ()
 
     def __len__(self) -> int:
         return math.ceil(self._per_rank() / self.batch_size)

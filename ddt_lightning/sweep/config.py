@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import re
 from dataclasses import dataclass
 from pathlib import Path
@@ -51,11 +52,14 @@ class Objective:
         """Sort key of a ``(value, tie-break)`` pair, best first: the better value, then the better tie-break.
 
         A missing tie-break ranks after any present one: an epoch or trial that lacks the metric
-        cannot show that it is better.
+        cannot show that it is better. A NaN (``val/pref_acc`` when every pair ties, a Spearman of constant
+        returns) ranks last as a value and as missing as a tie-break: NaN compares false with everything, so a
+        sort would otherwise keep or skip it by where it falls.
         """
         sign = -1.0 if self.direction == "maximize" else 1.0
         tie_sign = -1.0 if self.tie_break_direction == "maximize" else 1.0
-        return sign * value, tie is None, 0.0 if tie is None else tie_sign * tie
+        missing_tie = tie is None or math.isnan(tie)
+        return math.inf if math.isnan(value) else sign * value, missing_tie, 0.0 if missing_tie else tie_sign * tie
 
 
 @dataclass(frozen=True)

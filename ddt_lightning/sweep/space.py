@@ -72,6 +72,9 @@ def parse_search_param(key: str, spec: Any) -> SearchParam:
         require(step is None, f"{arg}.step", "unset for a log range", step)
     if step is not None:
         require(is_number(step) and step > 0, f"{arg}.step", "a finite number > 0", step)
+        if spec["type"] == "int":
+            # Optuna's int step is an int: 2.5 would be cut to 2 and 0.5 to 0 (which it refuses mid-sweep).
+            require(float(step).is_integer(), f"{arg}.step", "an integer for an int range", step)
     return SearchParam(key, spec["type"], float(low), float(high), log, step)
 
 

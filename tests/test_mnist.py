@@ -127,8 +127,10 @@ def test_episode_return_is_sum_of_digit_rewards_and_step_limit_truncates(mnist_r
     _, info = env.reset(seed=0)
     expected, total = 0.0, 0.0
     for action in (0, 3, 1, 1, 2, 2):  # up and left hit the wall; 6 steps reach (2, 2), not the terminal
-        expected += {0: 2.0, 1: -1.0, 3: 0.5}[int(labels[info["image_id"]])]
+        acted_in = {0: 2.0, 1: -1.0, 3: 0.5}[int(labels[info["image_id"]])]
+        expected += acted_in
         _, reward, terminated, truncated, info = env.step(action)
+        assert reward == acted_in  # the cell acted in, not the one moved into
         total += reward
     assert info["position"] == (2, 2) and not terminated and truncated
     assert total == pytest.approx(expected)
@@ -139,6 +141,10 @@ def test_episode_return_is_sum_of_digit_rewards_and_step_limit_truncates(mnist_r
     env = MNISTGridworldEnv(root=root, download=False, grid_size=3)
     env.reset(seed=0)
     assert [env.step(action)[2] for action in (1, 1, 2, 2)] == [False, False, False, True]
+    # Reaching the terminal on the last allowed step ends the episode as terminated, not truncated.
+    env = MNISTGridworldEnv(root=root, download=False, grid_size=3, max_steps=4)
+    env.reset(seed=0)
+    assert [env.step(action)[2:4] for action in (1, 1, 2, 2)] == [(False, False)] * 3 + [(True, False)]
 
 
 def test_trajectory_reward_is_sum_of_digit_labels(mnist_root):

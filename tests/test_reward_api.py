@@ -129,6 +129,19 @@ def test_the_gymnasium_wrapper_gives_the_vecenv_wrappers_rewards(tree_reward, ha
         np.testing.assert_allclose(rewards, vector_rewards[:, i], rtol=0, atol=0)
 
 
+def test_each_env_of_the_vecenv_keeps_its_own_env_reward_in_info(tree_reward):
+    reward, _ = tree_reward
+
+    def paying(amount: float):
+        # An env whose own reward is `amount` every step, so that each env's info can be told apart.
+        return lambda: gym.wrappers.TransformReward(fixed_horizon_env(), lambda _: amount)
+
+    wrapped = LearnedRewardVecEnvWrapper(DummyVecEnv([paying(0.5), paying(2.0), paying(-1.0)]), reward)
+    wrapped.reset()
+    _, _, _, infos = wrapped.step(np.array([0, 1, 0]))
+    assert [info["env_reward"] for info in infos] == [0.5, 2.0, -1.0]
+
+
 def test_the_gymnasium_wrapper_keeps_the_env_reward_in_info(tree_reward):
     reward, tree = tree_reward
     env = LearnedRewardWrapper(fixed_horizon_env(), reward)

@@ -129,6 +129,8 @@ def test_an_episode_set_keeps_only_its_valid_steps_in_the_out_of_range_share():
     # Valid states 0.5, 2.0 and 0.5: one of three is out of range (the invalid 9.0 is not counted).
     assert scored.out_of_range_share == pytest.approx(1 / 3)
     assert scored.true_returns == (1.0, 2.0)
+    # The learned reward (the state itself) is summed over the valid steps alone: 0.5, and 2.0 + 0.5.
+    assert scored.learned_returns == (0.5, 2.5)
 
 
 

@@ -3,6 +3,7 @@ distilled into a tree of its own shape end to end on a tiny CartPole, and the on
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import sys
 from pathlib import Path
@@ -63,6 +64,9 @@ def test_fidelity_of_a_squared_student_to_a_linear_teacher_matches_the_hand_work
     # States 0..5 against their squares: cov = sum x^3 - 6 * 2.5 * 55/6 = 87.5, var x = 17.5,
     # var x^2 = sum x^4 - 6 (55/6)^2 = 979 - 3025/6.
     assert close.pearson == pytest.approx(87.5 / math.sqrt(17.5 * (979 - 3025 / 6)))
+    # Fidelity is the held-out states': training states of their own (two of them, a Pearson of 1) change nothing.
+    other_train = dataclasses.replace(hand_held_out(), train_states=torch.tensor([0, 1]))
+    assert fidelity(PowerReward(power=2), PowerReward(power=1), other_train).pearson == pytest.approx(close.pearson)
     # Returns: teacher (5, 4, 6), student (25, 10, 20); ranks (2, 1, 3) and (3, 1, 2): 1 - 6 * 2 / (3 * 8).
     assert close.spearman == pytest.approx(0.5)
     # EPIC of state rewards compares r(s') over the transitions: next states 5, 3, 4 give (5, 3, 4) and
@@ -91,9 +95,12 @@ def test_held_out_pref_acc_counts_the_decided_pairs_a_reward_orders_as_labelled(
 # --- objectives -------------------------------------------------------------------------------------------------
 
 def line_data() -> TrainingData:
-    """States 0..3 (1-D), all training states, one pair: steps (0, 1) against (2, 3)."""
-    return TrainingData(torch.arange(4.0)[:, None], torch.arange(4), torch.tensor([[[0, 1], [2, 3]]]),
-                        torch.ones(1, 2, 2, dtype=torch.bool))
+    """States 0..3 (1-D), the training states, and 10 and -7 of another split; one pair: steps (0, 1) against (2, 3).
+
+    The other split's states are far off, so a target or a span taken over every state, not the training ones, shows.
+    """
+    return TrainingData(torch.tensor([0.0, 1.0, 2.0, 3.0, 10.0, -7.0])[:, None], torch.arange(4),
+                        torch.tensor([[[0, 1], [2, 3]]]), torch.ones(1, 2, 2, dtype=torch.bool))
 
 
 def test_regression_loss_is_zero_for_an_affine_copy_and_two_times_one_minus_rho_otherwise():

@@ -10,7 +10,6 @@ import torch
 from ddt_lightning.checks import require, require_all, require_finite
 
 
-
 def order_free_sum(values: torch.Tensor) -> torch.Tensor:
     """Sum over the last dim that is bit-equal for any order of the same values: ``[..., T] -> [...]``.
 
@@ -19,6 +18,7 @@ def order_free_sum(values: torch.Tensor) -> torch.Tensor:
     multisets add in one order (padding zeros add exactly, wherever they sort).
     """
     return values.sort(dim=-1).values.sum(dim=-1)
+
 
 @dataclass(frozen=True)
 class TrajectorySet:

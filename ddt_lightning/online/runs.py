@@ -15,14 +15,14 @@ from mlflow.entities import Metric
 
 from ddt_lightning.checks import require
 from ddt_lightning.policy.runs import (
-    PARENT_TAG, Parent, close_run, log_metrics, log_params, new_run, parent_to_resume, start_parent,
+    PARENT_TAG, Parent, close_run, log_metrics, log_params, new_run, parent_to_resume, settings_artifact, start_parent,
 )
 from ddt_lightning.tracking import retry_locked, tracking_client
 
 ROLE_TAG = "ddt_online.role"  # "parent" or "round"
 ROUND_TAG = "ddt_online.round"
 FOLDER_TAG = "ddt_online.folder"
-SETTINGS_ARTIFACT = "online/settings.json"
+SETTINGS_ARTIFACT = settings_artifact("online")
 DEFAULT_EXPERIMENT = "online"
 
 
@@ -39,7 +39,7 @@ def set_folder(parent: Parent, folder: Path) -> None:
 
 def resume_parent(tracking_uri: str, run_id: str, settings: dict[str, Any]) -> tuple[Parent, Path]:
     """The parent run ``run_id`` and its round folder, once its settings are checked to be this call's."""
-    run = parent_to_resume(tracking_uri, run_id, ROLE_TAG, "online", SETTINGS_ARTIFACT, settings)
+    run = parent_to_resume(tracking_uri, run_id, ROLE_TAG, "online", settings)
     folder = Path(run.data.tags.get(FOLDER_TAG, ""))
     require(folder.is_dir(), "--resume", f"a parent run whose round folder is still there ({folder})", run_id)
     client = tracking_client(tracking_uri)

@@ -34,10 +34,14 @@ REWARD_RUN_TAG = "ddt_policy.reward_run_id"
 REWARD_CHECKPOINT_TAG = "ddt_policy.reward_checkpoint"
 MLP_CHECKPOINT_TAG = "ddt_policy.mlp_checkpoint"
 PARENT_TAG = "mlflow.parentRunId"
-SETTINGS_ARTIFACT = "policy/settings.json"
 RESULTS_ARTIFACT = "policy/results.json"
 RESULT_ARTIFACT = "policy/result.json"
 DEFAULT_EXPERIMENT = "policy"
+
+
+def settings_artifact(command: str) -> str:
+    """The artifact path of a ``command`` parent run's settings, which ``--resume`` compares with its own."""
+    return f"{command}/settings.json"
 
 
 @dataclass(frozen=True)
@@ -94,7 +98,7 @@ def start_parent(tracking_uri: str, experiment: str, command: str, role_tag: str
     run_id = new_run(tracking_uri, experiment, None, {role_tag: "parent", **tags})
     client = tracking_client(tracking_uri)
     with run_being_started(client, run_id):
-        retry_locked(lambda: client.log_dict(run_id, settings, f"{command}/settings.json"))
+        retry_locked(lambda: client.log_dict(run_id, settings, settings_artifact(command)))
         retry_locked(lambda: client.log_text(run_id, config_text, f"{command}/config.yaml"))
         log_params(client, run_id, params)
     return Parent(run_id, experiment, tracking_uri)
@@ -126,8 +130,7 @@ def setting_differences(stored: Any, current: Any, prefix: str = "") -> list[str
     return [] if stored == current else [f"{prefix.rstrip('.')} ({stored!r} there, {current!r} here)"]
 
 
-def parent_to_resume(tracking_uri: str, run_id: str, role_tag: str, command: str,
-                     settings_artifact: str, settings: dict[str, Any]) -> Run:
+def parent_to_resume(tracking_uri: str, run_id: str, role_tag: str, command: str, settings: dict[str, Any]) -> Run:
     """The ``--resume`` run: a parent run of ``command`` (its ``role_tag`` is ``parent``) with these settings.
 
     Raises:
@@ -142,7 +145,7 @@ def parent_to_resume(tracking_uri: str, run_id: str, role_tag: str, command: str
                           f"but got {run_id!r}.") from None
     require(run.data.tags.get(role_tag) == "parent", "--resume", f"the run id of {article} {command} parent run",
             run_id)
-    stored = mlflow.artifacts.load_dict(f"{run.info.artifact_uri}/{settings_artifact}")
+    stored = mlflow.artifacts.load_dict(f"{run.info.artifact_uri}/{settings_artifact(command)}")
     differences = setting_differences(stored, settings)
     require(not differences, "--resume", f"a parent run with these settings ({'; '.join(differences)} differ)",
             run_id)
@@ -166,7 +169,7 @@ def resume_parent(tracking_uri: str, run_id: str, settings: dict[str, Any], tags
     finished runs are all among the ``(variant, seed)`` runs this call plans, and its experiment is ``experiment``
     (when one is configured)."""
     client = tracking_client(tracking_uri)
-    run = parent_to_resume(tracking_uri, run_id, ROLE_TAG, "policy", SETTINGS_ARTIFACT, settings)
+    run = parent_to_resume(tracking_uri, run_id, ROLE_TAG, "policy", settings)
     parent = Parent(run_id, client.get_experiment(run.info.experiment_id).name, tracking_uri)
     # The parent stays where it is: a resume cannot move it, so another experiment asked for is refused.
     # The experiment comes from the flag or from the config's tracking section: the message names both.

@@ -165,7 +165,7 @@ def effective_hard_reward(tree: SoftDecisionTree, effective: EffectiveTree, stat
     path = _forced_leaf_log_probs(tree, effective, states.reshape(-1, tree.input_dim))  # [N, L]
     leaves = effective.leaves()
     scores = torch.stack([path[:, list(leaf.leaves)].max(1).values for leaf in leaves], dim=1)
-    classes = torch.tensor([leaf.hard_class for leaf in leaves])[scores.argmax(1)]
+    classes = torch.tensor([leaf.hard_class for leaf in leaves], device=scores.device)[scores.argmax(1)]
     return tree.class_values[classes].reshape(states.shape[:-1])
 
 

@@ -605,3 +605,80 @@ def test_sigterm_still_stops_the_page_once_it_has_drawn_a_cartpole_animation():
     finally:
         process.kill()
         process.wait()
+
+
+def test_labellers_are_kept_apart_in_progress_and_undo_and_a_name_is_its_stripped_self(tmp_path):
+    store = filled_store(tmp_path, pairs=4)
+    client = client_of(store)
+    for pair, labeller in ((1, "ann"), (2, "ann"), (1, "bob")):
+        assert client.post("/api/answer", json={"pair": pair, "labeller": labeller, "answer": "left"}).status_code \
+            == 200
+    # Each labeller's progress is their own answers: bob has 1 of 4, ann 2 (also when her name comes with spaces).
+    assert client.get("/api/state?labeller=bob").get_json()["answered"] == 1
+    assert client.get("/api/state?labeller=%20ann%20").get_json()["answered"] == 2
+    assert client.post("/api/answer", json={"pair": 3, "labeller": " ann ", "answer": "right"}).status_code == 200
+    assert [pair for pair, *_ in store.answers("ann")] == [1, 2, 3]
+    # Ann's undos take back her own answers, latest first; bob's answer to pair 1 stays.
+    assert [store.undo("ann") for _ in range(4)] == [3, 2, 1, None]
+    assert store.answers("bob") == [(1, "bob", "left", 1.0)]
+    # The longest name allowed is MAX_NAME_LENGTH characters; one more is a 400.
+    longest = {"pair": 2, "labeller": "x" * MAX_NAME_LENGTH, "answer": "left"}
+    assert client.post("/api/answer", json=longest).status_code == 200
+    too_long = client.post("/api/answer", json={**longest, "labeller": "x" * (MAX_NAME_LENGTH + 1)})
+    assert (too_long.status_code, too_long.get_json()["error"]) == (
+        400, f"labeller must be at most {MAX_NAME_LENGTH} characters but got {MAX_NAME_LENGTH + 1}.")
+
+
+def test_a_rounds_labels_wait_for_every_pair_and_the_page_prefetches_the_pairs_after_the_shown_one(tmp_path):
+    store = filled_store(tmp_path, pairs=6)
+    store.answer(1, "ann", "left")
+    assert store.batch_labels([1, 2]) is None  # pair 2 has no answer yet
+    store.answer(2, "bob", "skip")
+    store.answer(2, "ann", "equal")
+    assert store.batch_labels([1, 2]) == [1.0, 0.5]
+    state = client_of(store).get("/api/state?labeller=cat").get_json()
+    assert state["pair"]["id"] == 1 and [pair["id"] for pair in state["upcoming"]] == [2, 3, 4]
+
+
+def test_an_export_splits_by_the_stores_val_and_test_fractions_and_keeps_exactly_3_pairs(tmp_path):
+    store = filled_store(tmp_path, pairs=20)
+    store.set_meta("val_fraction", "0.1")
+    store.set_meta("test_fraction", "0.3")
+    for pair in range(1, 21):
+        store.answer(pair, "ann", "left")
+    assert export_store(store, tmp_path / "all.npz")[0] == 20
+    with np.load(tmp_path / "all.npz") as exported:
+        assert np.bincount(exported["split"][0::2]).tolist() == [12, 2, 6]  # 20 pairs: 10% val, 30% test
+    (tmp_path / "few").mkdir()
+    few = filled_store(tmp_path / "few", pairs=3)
+    for pair in range(1, 4):
+        few.answer(pair, "ann", "right")
+    assert export_store(few, tmp_path / "few.npz")[0] == 3  # the fewest a train, a val and a test split take
+
+
+def test_a_store_labeller_asked_again_adds_nothing_and_one_asking_an_old_pair_beside_a_new_one_adds_both(tmp_path):
+    from ddt_lightning.label import StoreLabeller
+
+    store = filled_store(tmp_path, pairs=2)
+    pairs = store.pairs()
+
+    def queries_of(sides):
+        return Queries(*(torch.tensor([[a[k], b[k]] for a, b in sides]) for k in range(3)))
+
+    for pair in pairs:
+        store.answer(pair.id, "ann", "left")
+    labeller = StoreLabeller(str(store.path), poll_seconds=0.01)
+
+    def ctrl_c():  # the loop's interrupt check, at the first wait: only pairs nobody answered make it wait
+        raise KeyboardInterrupt
+
+    labeller.check_interrupt = ctrl_c
+    asked = queries_of([p.sides for p in pairs])
+    assert labeller.label(store.pool, asked).tolist() == [1.0, 1.0]
+    assert labeller.label(store.pool, asked).tolist() == [1.0, 1.0]  # a resumed round: the same pairs
+    assert len(store.pairs()) == 2
+    # A new pair beside an old one: both go in as a new batch (asked, not matched), and nothing fails.
+    new_side = (pairs[0].sides[1], pairs[1].sides[0])
+    with pytest.raises(KeyboardInterrupt):
+        labeller.label(store.pool, queries_of([pairs[0].sides, new_side]))
+    assert [p.sides for p in store.pairs()[2:]] == [pairs[0].sides, new_side]

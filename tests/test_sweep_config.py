@@ -13,14 +13,14 @@ from optuna.distributions import FloatDistribution, IntDistribution
 from optuna.trial import TrialState
 
 from ddt_lightning.sweep.command import main
-from ddt_lightning.sweep.report import trial_line
+from ddt_lightning.sweep.report import summary_table, trial_line
 from ddt_lightning.sweep.config import Objective, StorageSettings, load_sweep_config, merge_configs
 from ddt_lightning.sweep.objective import EpochMetrics
 from ddt_lightning.sweep.space import config_has_key, override_args, parse_search_param, short_names
 from ddt_lightning.sweep.storage import (
     JOURNAL_HEARTBEAT_ATTR, absolute_location, fail_stale_trials, open_storage, record_heartbeat, trial_id,
 )
-from ddt_lightning.sweep.trials import TIE_BREAK_ATTR, count_trials, rank_trials
+from ddt_lightning.sweep.trials import EPIC_ATTR, TIE_BREAK_ATTR, count_trials, rank_trials
 from ddt_lightning.sweep.worker import Session, _next_trial
 
 REPO = Path(__file__).resolve().parents[1]
@@ -372,3 +372,47 @@ def test_the_shipped_mnist_sweep_file_is_valid():
     sweep = load_sweep_config(REPO / "sweeps/mnist.yaml")
     assert sweep.base_configs == ((REPO / "configs/mnist.yaml").resolve(),)
     assert "num_classes" in short_names([p.key for p in sweep.space]).values()
+
+
+def _table_rows(table: str) -> list[list[str]]:
+    """The summary table's data rows (after the header and its dashes), split into cells."""
+    lines = table.splitlines()
+    start = next(i for i, line in enumerate(lines) if line.startswith("---")) + 1
+    return [line.split() for line in lines[start:]]
+
+
+def test_a_summary_of_the_top_two_starts_at_the_best_trial(tmp_path):
+    sweep = load_sweep_config(write_sweep(tmp_path))
+    study = optuna.create_study(direction="maximize")
+    complete = TrialState.COMPLETE
+    _add_trials(study, [(complete, 0.7, 0.3), (complete, 0.9, 0.2), (complete, 0.8, 0.1)])
+    rows = _table_rows(summary_table(Session(sweep, study, None, "p"), top=2))
+    # trial, state, value, tie-break, model.depth (1 + number % 3)
+    assert rows == [["1", "COMPLETE", "0.9000", "0.2000", "2"], ["2", "COMPLETE", "0.8000", "0.1000", "3"]]
+
+
+def test_a_multi_objective_summary_puts_the_front_first_with_each_trials_epic(tmp_path):
+    objectives = [{"metric": "val/pref_acc", "direction": "maximize"},
+                  {"metric": "effective_nodes", "direction": "minimize"}]
+    sweep = load_sweep_config(write_sweep(tmp_path, objectives=objectives))
+    study = optuna.create_study(directions=["maximize", "minimize"])
+    distribution = {"model.depth": IntDistribution(1, 3)}
+    # Trial 1 is dominated by trial 2 (more accurate with fewer nodes); trials 0 and 2 make the front.
+    for number, (values, epic) in enumerate([((0.95, 7.0), 0.1), ((0.80, 5.0), 0.3), ((0.90, 3.0), 0.2)]):
+        study.add_trial(optuna.create_trial(values=list(values), params={"model.depth": 1 + number},
+                                            distributions=distribution, user_attrs={EPIC_ATTR: epic}))
+    table = summary_table(Session(sweep, study, None, "p"), top=2)
+    assert table.splitlines()[1] == "Pareto front: 2 trials (0, 2)"
+    # trial, state, front, accuracy, nodes, EPIC, model.depth: the front first, by accuracy.
+    assert _table_rows(table) == [["0", "COMPLETE", "*", "0.95", "7", "0.1", "1"],
+                                  ["2", "COMPLETE", "*", "0.9", "3", "0.2", "3"]]
+
+
+def test_a_grace_period_equal_to_the_heartbeat_interval_is_refused():
+    from ddt_lightning.checks import ConfigError
+    from ddt_lightning.sweep.config import parse_storage
+
+    with pytest.raises(ConfigError, match=r"^storage.grace_period must be an integer > heartbeat_interval \(10\) "
+                                          r"but got 10.$"):
+        parse_storage({"heartbeat_interval": 10, "grace_period": 10})
+    assert parse_storage({"heartbeat_interval": 10, "grace_period": 11}).grace_period == 11

@@ -170,3 +170,34 @@ def test_a_tree_that_reads_as_one_leaf_gives_exactly_that_leafs_soft_reward():
     summary = effective_summary(tree, effective, STATES)
     # A constant has no correlation to report; the mix of the full tree's values left noise of ~1e-7 here.
     assert summary["hard_agreement"] == 1.0 and summary["soft_pearson"] is None
+
+
+def test_the_summary_json_and_text_of_an_effective_tree_name_its_removed_directions_and_kept_sizes():
+    saturated = hand_set([1.0, 0.0, 1.0], [0.0, 20.0, -1.0], [1, 0, 1, 0], beta=10.0)
+    effective = effective_tree(saturated, STATES)
+    assert effective_to_dict(saturated, effective)["removed_nodes"] == {"1": "left", "2": "right"}
+    text = rules_text(saturated, ["x"], torch.zeros(1), torch.ones(1), effective=effective)
+    assert "node 1 (sends 100.0% left), node 2 (sends 100.0% right)" in text
+    # At threshold 1 only a node that sends every state's mass one way goes: node 1 (sigmoid(200) is 1 in float32),
+    # not node 2 (sigmoid(-10) leaves 0.005% on its left).
+    assert effective_tree(saturated, STATES, threshold=1.0).forced == {1: True}
+    # Merged leaves 2+3 count as one leaf and their node as removed: 2 of 3 nodes, 3 leaves.
+    merging = hand_set([1.0, 1.0, 1.0], [0.0, 0.0, 0.0], [0, 1, 1, 1])
+    summary = effective_summary(merging, effective_tree(merging, STATES), STATES)
+    assert (summary["effective_internal_nodes"], summary["effective_leaves"]) == (2, 3)
+    # Node 1's left share is its left probability weighted by the mass reaching it (the root's left probability).
+    reach = torch.sigmoid(STATES[:, 0])
+    expected = float((reach * reach).sum() / reach.sum())
+    assert effective_to_dict(merging, effective_tree(merging, STATES))["root"]["left"]["left_share"] == \
+        pytest.approx(expected, abs=1e-6)
+
+
+def test_merged_leaves_score_as_their_most_probable_member():
+    # Root at 0, node 1 (x > 0) at 0, node 2 (x < 0) at 0 with weight 2; leaves 2 and 3 share class 1 and merge.
+    # Left of 0 the merged leaf wins through its more probable member, as the full tree's hard reward says.
+    tree = hand_set([1.0, 1.0, 2.0], [0.0, 0.0, 0.0], [1, 0, 1, 1])
+    effective = effective_tree(tree, STATES)
+    assert effective.root == EffectiveNode(0, EffectiveNode(1, EffectiveLeaf((0,), 1), EffectiveLeaf((1,), 0)),
+                                           EffectiveLeaf((2, 3), 1))
+    hard = effective_hard_reward(tree, effective, STATES)
+    assert hard[0] == 1.0 and torch.equal(hard, tree.hard_reward(STATES))

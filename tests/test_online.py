@@ -87,6 +87,27 @@ def test_score_ties_are_broken_by_the_generator_not_by_position():
     assert all(set(order) == {0, 2, 3} for order in orders) and len(orders) > 1
 
 
+
+def test_disagreement_that_discounts_ties_weighs_by_the_share_of_members_that_decide():
+    # Four members: pair 0's hard returns tie in members 1-3, pair 1's in none. The tree's own hard returns tie on
+    # pair 1 only, so a rule reading them in place of the members' gets the shares the other way round.
+    soft = torch.tensor([[[0.0, 0.0], [0.0, 1.0]], [[1.0, 0.0], [2.0, 0.0]], [[2.0, 0.0], [0.0, 2.0]],
+                         [[3.0, 0.0], [1.0, 1.5]]])
+    hard = torch.tensor([[[1.0, 0.0], [0.0, 1.0]], [[1.0, 1.0], [1.0, 0.0]], [[2.0, 2.0], [0.0, 2.0]],
+                         [[0.0, 0.0], [2.0, 1.0]]])
+    assert decided_share(hard).tolist() == [0.25, 1.0]
+    tree_hard = torch.tensor([[1.0, 0.0], [1.0, 1.0]])
+    predictions = Predictions(soft[0], tree_hard, soft, hard)
+    plain = DisagreementSelection(4).scores(predictions)
+    discounted = DisagreementSelection(4, discount_ties=True).scores(predictions)
+    torch.testing.assert_close(discounted, plain * torch.tensor([0.25, 1.0]))
+
+
+def test_a_budget_of_every_candidate_selects_them_all():
+    soft = torch.tensor([[0.0, 1.0], [2.0, 0.0], [1.0, 1.0], [0.5, 0.0], [3.0, 1.0]])
+    chosen = UncertaintySelection().select(Predictions(soft, soft), 5, torch.Generator().manual_seed(0))
+    assert sorted(chosen.tolist()) == [0, 1, 2, 3, 4]
+
 # --- the batched ensemble ---------------------------------------------------------------------------------------
 
 def test_the_ensemble_computes_what_k_separate_trees_with_the_same_weights_compute():
@@ -164,6 +185,10 @@ def test_the_members_hard_returns_are_their_hard_rewards_summed_and_the_same_for
 
 def test_budgets_follow_the_schedule_and_sum_to_the_total():
     assert round_budgets(4, per_round=50) == [50, 50, 50, 50]
+    # By hand: the first round gets round(share * total) (10 / 4 = 2.5 rounds to 2, 3.6 to 4); the rest is split
+    # evenly, the labels left over by rounding down going to the earlier rounds.
+    assert round_budgets(4, total=10) == [2, 3, 3, 2]
+    assert round_budgets(2, total=10, initial_share=0.36) == [4, 6]
     assert round_budgets(3, total=100, initial_share=0.2, schedule="constant") == [20, 40, 40]
     # Hyperbolic, t = 0 and 1: the 80 after round 0 in proportion 1 : 1/2 = 53.3 : 26.7.
     assert round_budgets(3, total=100, initial_share=0.2, schedule="hyperbolic") == [20, 53, 27]
@@ -526,3 +551,29 @@ def test_a_stop_after_the_answers_resumes_without_asking_again_and_closes_the_ro
     assert statuses == [("0", "FINISHED"), ("1", "FINISHED"), ("1", "KILLED")]
     (state,) = (tmp_path / "online").glob("*/state.json")
     assert json.loads(state.read_text())["rows"][-1]["labels"] == 20
+
+
+
+def test_bootstrap_members_start_apart_and_each_one_is_the_same_in_any_ensemble_size():
+    template = SoftDecisionTree(3, depth=2)
+    three, five = TreeEnsemble(template, 3, seed=0), TreeEnsemble(template, 5, seed=0)
+    assert not torch.equal(three.weight[1], three.weight[2])
+    for name in ("weight", "bias", "leaf_logits"):
+        assert torch.equal(getattr(three, name)[2], getattr(five, name)[2]), name
+
+
+def test_bootstrap_counts_resample_every_label_and_keep_member_zero_at_one():
+    weights = bootstrap_weights(4, 2001, torch.Generator().manual_seed(0))
+    assert torch.equal(weights[0], torch.ones(4)) and torch.equal(weights[1:].sum(1), torch.full((2000,), 4.0))
+    # Each label is drawn once per member on average (a draw that never reaches the last label fails here).
+    assert torch.allclose(weights[1:].mean(0), torch.ones(4), atol=0.1)
+
+
+def test_a_rounds_new_trajectories_index_their_own_states_after_the_pool():
+    from ddt_lightning.online.pool import append_trajectories
+
+    pool = TrajectorySet.from_padded(torch.tensor([[[0.0], [1.0], [2.0]], [[3.0], [4.0], [5.0]]]))
+    grown = append_trajectories(pool, torch.tensor([[[10.0], [11.0], [12.0]]]), torch.tensor([3]),
+                                torch.zeros(1, 3))
+    assert grown.states[grown.state_index[2]].flatten().tolist() == [10.0, 11.0, 12.0]
+    assert grown.states[grown.state_index[1]].flatten().tolist() == [3.0, 4.0, 5.0]

@@ -333,6 +333,8 @@ def test_two_rounds_write_round_files_and_runs_and_resume_after_an_interrupt(tmp
                                        f"here) differ) but got '{parent_id}'.\n")
     assert main(["--config", str(config), "--resume", parent_id]) == 0
     assert client.get_run(parent_id).info.status == "FINISHED"
+    # The resumed call keeps round 0's row (the round it took up) beside its own.
+    assert [row["round"] for row in json.loads((folder / "state.json").read_text())["rows"]] == [0, 1]
     children = client.search_runs([client.get_run(parent_id).info.experiment_id],
                                   f"tags.`mlflow.parentRunId` = '{parent_id}'")
     assert sorted(run.data.tags["ddt_online.round"] for run in children) == ["0", "1"]
@@ -577,3 +579,17 @@ def test_a_rounds_new_trajectories_index_their_own_states_after_the_pool():
                                 torch.zeros(1, 3))
     assert grown.states[grown.state_index[2]].flatten().tolist() == [10.0, 11.0, 12.0]
     assert grown.states[grown.state_index[1]].flatten().tolist() == [3.0, 4.0, 5.0]
+
+
+
+def test_a_noisy_labellers_round_answers_depend_on_the_seed_and_round_alone():
+    trajectories = TrajectorySet.from_padded(torch.zeros(6, 4, 1), true_rewards=torch.arange(24.0).reshape(6, 4))
+    queries = Queries(torch.tensor([[0, 1], [2, 3], [4, 5], [1, 0], [3, 2]] * 8), torch.zeros(40, 2, dtype=torch.long),
+                      torch.full((40, 2), 4))
+    uninterrupted = SyntheticLabeller(temperature=20.0, seed=0)
+    uninterrupted.start_round(0)
+    uninterrupted.label(trajectories, queries)
+    uninterrupted.start_round(1)
+    resumed = SyntheticLabeller(temperature=20.0, seed=0)  # a resumed call starts at round 1
+    resumed.start_round(1)
+    assert torch.equal(uninterrupted.label(trajectories, queries), resumed.label(trajectories, queries))

@@ -94,3 +94,23 @@ def test_reliance_findings_flag_what_the_learned_reward_ignores():
             in findings)
     balanced = reliance_findings(names, torch.tensor([0.45, 0.55]), torch.tensor([0.5, 0.5]))
     assert balanced == ["The learned reward relies most on pole_angle (share 0.55)."]
+
+
+def test_reliance_averages_the_size_of_each_slope_and_steps_each_feature_by_its_spread():
+    # d/dx0 of x0^2 + x1 is 2 x0 = +-2 on states at x0 = +-1: size 2 against x1's 1, though the signed slopes cancel.
+    states = torch.tensor([[1.0, 0.0], [-1.0, 0.5], [1.0, 1.0], [-1.0, 2.0]])
+    shares = feature_reliance(lambda x: x[:, 0] ** 2 + x[:, 1], states, torch.ones(2))
+    torch.testing.assert_close(shares, torch.tensor([2 / 3, 1 / 3], dtype=torch.float64))
+    # A step at x0 = 0 seen from x0 = +-0.3: a step of 0.05 * spread 10 = 0.5 crosses it, so the slope is
+    # 1 / (2 * 0.5) = 1, times spread 10, against x1's slope 1 times spread 1.
+    near_step = torch.tensor([[0.3, 0.0], [-0.3, 1.0]])
+    shares = feature_reliance(lambda x: (x[:, 0] > 0).float() + x[:, 1], near_step, torch.tensor([10.0, 1.0]),
+                              finite_difference=0.05)
+    torch.testing.assert_close(shares, torch.tensor([10 / 11, 1 / 11], dtype=torch.float64))
+
+
+def test_a_feature_the_learned_reward_uses_and_the_true_one_barely_does_is_said():
+    findings = reliance_findings(["cart_position", "pole_angle"], torch.tensor([0.5, 0.5]), torch.tensor([0.99, 0.01]))
+    assert findings[-1] == ("The learned reward uses pole_angle, which the true reward barely uses on these states "
+                            "(share 0.50 against 0.01).")
+    assert not any("ignores cart_position" in finding for finding in findings)

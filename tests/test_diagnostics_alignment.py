@@ -114,3 +114,43 @@ def test_a_feature_the_learned_reward_uses_and_the_true_one_barely_does_is_said(
     assert findings[-1] == ("The learned reward uses pole_angle, which the true reward barely uses on these states "
                             "(share 0.50 against 0.01).")
     assert not any("ignores cart_position" in finding for finding in findings)
+
+
+LITERAL_REPORT = {
+    "held_out": "test split", "num_test_trajectories": 4, "num_test_states": 40, "reward_net": "SoftDecisionTree",
+    "pref_acc": {"soft": 0.8, "hard": 0.75},
+    "epic_distance": {"soft": 0.11, "hard": 0.12, "gamma": 0.99, "coverage_states": 40, "transitions": 36},
+    "returns": {"pearson": 0.1, "spearman": 0.2, "kendall": 0.3},
+    "state_rewards": {"pearson": 0.4, "spearman": 0.5, "kendall": 0.6},
+    "soft_vs_hard": {"agreement": 0.9, "mean_gap": 0.05},
+    "effective_tree": {"sentence": "depth 2 (3 nodes) reads as 1 nodes, with 99.0% agreement", "threshold": 0.99,
+                       "effective_internal_nodes": 1, "hard_agreement": 0.99, "pref_acc_effective": 0.74,
+                       "pref_acc_full_hard": 0.75, "pref_acc_effective_soft": 0.7},
+    "feature_reliance": {"method": "m", "held_out_states": {"learned": {"x": 0.25, "v": 0.75}, "true": None},
+                         "data_range": {"learned": {"x": 0.5, "v": 0.5}, "true": None}, "findings": []},
+}
+
+
+def test_the_headline_metrics_are_each_report_numbers_own():
+    from ddt_lightning.diagnostics.alignment import headline_metrics
+
+    assert headline_metrics(LITERAL_REPORT) == {
+        "test/epic_distance": 0.11, "test/epic_distance_hard": 0.12,
+        "test/return_pearson": 0.1, "test/return_kendall": 0.3,  # return_spearman is the module's own metric
+        "test/reward_pearson": 0.4, "test/reward_spearman": 0.5, "test/reward_kendall": 0.6,
+        "test/soft_hard_agreement": 0.9, "test/soft_hard_gap": 0.05,
+        "test/effective_nodes": 1.0, "test/effective_agreement": 0.99, "test/pref_acc_effective": 0.74,
+        "test/pref_acc_effective_soft": 0.7, "test/reliance_x": 0.25, "test/reliance_v": 0.75}
+
+
+def test_the_markdown_report_puts_each_number_in_its_column():
+    from ddt_lightning.diagnostics.markdown import report_markdown
+
+    page = report_markdown(LITERAL_REPORT)
+    assert "| preference accuracy | 0.800 | 0.750 |" in page
+    assert "| EPIC distance to the true reward (0 same, 1 opposite) | 0.110 | 0.120 |" in page
+    assert "| held-out trajectory returns | 0.100 | 0.200 | 0.300 |" in page
+    assert "| per-state rewards | 0.400 | 0.500 | 0.600 |" in page
+    assert ("preference accuracy 0.740 against 0.750 for the full tree's hard reward (soft rewards: 0.700 against "
+            "0.800)") in page
+    assert "| x | 0.250 | n/a | 0.500 | n/a |" in page

@@ -212,3 +212,11 @@ def test_a_four_trial_multi_objective_sweep_logs_its_front_to_the_parent(in_tmp_
     assert all(" COMPLETE val/pref_acc=" in line and " effective_nodes=" in line for line in out[:4])
     plural = "" if len(front) == 1 else "s"
     assert out[5] == f"Pareto front: {len(front)} trial{plural} ({', '.join(map(str, sorted(front)))})"
+
+
+def test_the_front_line_runs_by_effective_nodes_whatever_order_the_trials_finished_in():
+    study = _two_objective_study({0: (0.99, 7.0), 1: (0.90, 1.0), 2: (0.97, 3.0)})
+    figure = pareto_front_figure(study.get_trials(), {0, 1, 2}, ["val/pref_acc", "effective_nodes"])
+    (line,) = figure.axes[0].get_lines()
+    assert list(line.get_xdata()) == [1.0, 3.0, 7.0] and list(line.get_ydata()) == [0.90, 0.97, 0.99]
+    matplotlib.pyplot.close(figure)

@@ -593,3 +593,32 @@ def test_a_noisy_labellers_round_answers_depend_on_the_seed_and_round_alone():
     resumed = SyntheticLabeller(temperature=20.0, seed=0)  # a resumed call starts at round 1
     resumed.start_round(1)
     assert torch.equal(uninterrupted.label(trajectories, queries), resumed.label(trajectories, queries))
+
+
+def test_the_loops_policy_continues_its_step_count_explores_as_set_and_collects_with_round_seeds(monkeypatch):
+    import dataclasses
+
+    import numpy as np
+
+    import ddt_lightning.online.policy as online_policy
+    from ddt_lightning.online.config import PolicySettings
+    from ddt_lightning.reward import LearnedReward
+
+    data = {"class_path": "ddt_lightning.data.GymPreferenceDataModule", "init_args": {"env_id": "CartPole-v1"}}
+    reward = LearnedReward(SoftDecisionTree(4, depth=1).eval(), data, "tree")
+    settings = PolicySettings(timesteps=128, horizon=20, trajectories=3, exploration=0.0, n_envs=2,
+                              ppo={"policy": "MlpPolicy", "n_steps": 32, "batch_size": 32, "n_epochs": 1})
+    ppo = online_policy.ContinuedPPO(settings, "CartPole-v1", None, reward, seed=0)
+    ppo.learn(reward, 128)
+    ppo.learn(reward, 128)
+    assert ppo.model.num_timesteps == 256  # the second round goes on from the first's count
+    # Exploration 0 keeps the policy's actions; exploration 1 replaces every one by a random action.
+    monkeypatch.setattr(ppo.model, "predict", lambda observations, deterministic: (np.full(len(observations), 7), None))
+    observations = np.zeros((50, 4), dtype=np.float32)
+    assert (ppo.act(observations) == 7).all()
+    ppo.settings = dataclasses.replace(settings, exploration=1.0)
+    assert set(ppo.act(observations).tolist()) == {0, 1}
+    seeds = []
+    monkeypatch.setattr(online_policy, "rollout", lambda envs, act, reset_seeds, horizon: seeds.append(reset_seeds))
+    ppo.collect(1)
+    assert seeds == [[online_policy.COLLECTION_SEED + 3 + i for i in range(3)]]  # round 1 of 3 episodes a round

@@ -511,6 +511,12 @@ def test_member_zero_fits_alike_alone_and_beside_five_bootstrap_trees_weight_dec
         # above that, and far below what coupled members give (their loss or weight decay scaled by the ensemble's
         # size moves member 0 by more than 1e-3).
         torch.testing.assert_close(getattr(alone, name)[0], getattr(beside, name)[0], rtol=1e-3, atol=2e-4)
+    # The reported loss is member 0's, on every label once, whatever the bootstrap members' counts.
+    fit = fit_ensemble(beside, batch, bootstrap_weights(60, 6, torch.Generator().manual_seed(0)),
+                       FitSettings(steps=1, lr=0.05))
+    with torch.no_grad():
+        returns = member_returns(beside, batch)[0]
+    assert fit["loss"] == pytest.approx(float(bradley_terry_loss(returns[:, 0], returns[:, 1], batch["labels"])))
 
 
 class CountingLabeller(SyntheticLabeller):

@@ -628,3 +628,52 @@ def test_the_loops_policy_continues_its_step_count_explores_as_set_and_collects_
     monkeypatch.setattr(online_policy, "rollout", lambda envs, act, reset_seeds, horizon: seeds.append(reset_seeds))
     ppo.collect(1)
     assert seeds == [[online_policy.COLLECTION_SEED + 3 + i for i in range(3)]]  # round 1 of 3 episodes a round
+
+
+class RecordingSelection(RandomSelection):
+    """The random rule reading two bootstrap members, recording what each round's selection is offered."""
+
+    ensemble_size = 2
+    offered: list[tuple[int, int]] = []
+
+    def select(self, predictions, num, generator):
+        """Record the number of candidates and of members offered, then choose at random."""
+        type(self).offered.append((len(predictions), predictions.members_soft.shape[0]))
+        return super().select(predictions, num, generator)
+
+
+def test_without_a_policy_a_round_draws_its_candidates_from_the_pairs_not_labelled_before_up_to_the_whole_pool(
+        tmp_path, capsys):
+    import re
+
+    from ddt_lightning.data.npz import load_preferences_npz
+    from ddt_lightning.online.queries import pair_keys
+
+    path = tiny_online_config(tmp_path, candidate_factor=2, labels={"per_round": [4, 1000]},
+                              selection={"class_path": f"{__name__}.RecordingSelection"})
+    config = yaml.safe_load(path.read_text())
+    config["data"]["init_args"]["snippet_length"] = 29  # two snippets a trajectory: a pool of some 100 pairs
+    config["policy"]["timesteps"] = 0
+    path.write_text(yaml.safe_dump(config))
+    assert main(["--config", str(path)]) == 2
+    # The refusal says what round 1 may draw: the pool's pairs less round 0's 4 labels.
+    left = int(re.search(r"<= the (\d+) distinct snippet pairs of the pool not labelled before \(round 1\)",
+                         capsys.readouterr().err).group(1))
+    assert left == 116  # 8 train trajectories hold 16 snippets and 16 * 15 / 2 = 120 pairs
+    config["labels"]["per_round"] = [4, left // 2]  # round 1 takes candidates of every pair not labelled yet
+    path.write_text(yaml.safe_dump(config))
+    RecordingSelection.offered = []
+    assert main(["--config", str(path)]) == 0
+    assert RecordingSelection.offered == [(left, 2)]  # every unlabelled pair once, read by the two bootstrap trees
+    (folder,) = (tmp_path / "online").iterdir()
+    trajectories, pairs, split = load_preferences_npz(folder / "round_001.npz")
+    train = split[pairs.trajectory[:, 0]] == 0
+    keys = pair_keys(Queries.of(pairs.select(train)))
+    assert len(keys) == 4 + left // 2 == len(set(keys))  # no pair of round 0 asked again
+    # A smaller round 1 gets exactly budget x candidate_factor candidates, its draw's labelled pairs taken out.
+    config["labels"]["per_round"] = [4, 10]
+    config["out_dir"] = str(tmp_path / "smaller")
+    path.write_text(yaml.safe_dump(config))
+    RecordingSelection.offered = []
+    assert main(["--config", str(path)]) == 0
+    assert RecordingSelection.offered == [(20, 2)]

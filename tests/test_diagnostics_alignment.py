@@ -154,3 +154,19 @@ def test_the_markdown_report_puts_each_number_in_its_column():
     assert ("preference accuracy 0.740 against 0.750 for the full tree's hard reward (soft rewards: 0.700 against "
             "0.800)") in page
     assert "| x | 0.250 | n/a | 0.500 | n/a |" in page
+
+
+def test_held_out_epic_reads_the_transitions_in_their_direction():
+    from ddt_lightning.data.trajectories import TrajectorySet
+    from ddt_lightning.diagnostics.alignment import held_out_epic
+    from ddt_lightning.diagnostics.held_out import HeldOutData
+
+    # One trajectory through states 0, 1, 2, 3 with true reward x^2; the learned reward differs only at state 0.
+    # R(s, s') = r(s) canonicalises to gamma (r(s') - E r): only the states transitions lead to count, and state 0
+    # is none of them, so the distance is 0 (read the other way round, state 0 counts and it is not).
+    states = torch.tensor([[[0.0], [1.0], [2.0], [3.0]]])
+    data = HeldOutData(TrajectorySet.from_padded(states), torch.arange(4), torch.arange(4), torch.arange(1), None,
+                       torch.tensor([[0, 1], [1, 2], [2, 3]]), torch.tensor([0.0, 1.0, 4.0, 9.0]), ("x",))
+    learned = held_out_epic(lambda x: torch.where(x[:, 0] == 0, 7.0, x[:, 0] ** 2), data)
+    assert learned == pytest.approx(0.0, abs=1e-6)
+    assert held_out_epic(lambda x: -x[:, 0] ** 2, data) == pytest.approx(1.0, abs=1e-6)

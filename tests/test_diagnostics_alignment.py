@@ -170,3 +170,27 @@ def test_held_out_epic_reads_the_transitions_in_their_direction():
     learned = held_out_epic(lambda x: torch.where(x[:, 0] == 0, 7.0, x[:, 0] ** 2), data)
     assert learned == pytest.approx(0.0, abs=1e-6)
     assert held_out_epic(lambda x: -x[:, 0] ** 2, data) == pytest.approx(1.0, abs=1e-6)
+
+
+def test_the_effective_tree_is_found_on_the_training_states_and_judged_on_the_held_out_ones():
+    from ddt_lightning.data.trajectories import PreferencePairs, TrajectorySet
+    from ddt_lightning.diagnostics.alignment import effective_section, test_pair_batch
+    from ddt_lightning.diagnostics.held_out import HeldOutData
+    from ddt_lightning.tree import SoftDecisionTree
+
+    # Training states at x = 1, 2 all go left at the root (x > 0), which therefore goes; the held-out states are
+    # half left (x = 1, 2: reward 1) and half right (x = -1, -2: reward 0) of it.
+    tree = SoftDecisionTree(1, depth=1, beta=10.0)
+    with torch.no_grad():
+        tree.nodes.weight.fill_(1.0)
+        tree.nodes.bias.zero_()
+        tree.leaf_logits.copy_(torch.tensor([[0.0, 4.0], [4.0, 0.0]]))
+    trajectories = TrajectorySet.from_padded(torch.tensor([[[1.0], [2.0]], [[-1.0], [-2.0]], [[1.0], [2.0]]]))
+    pairs = PreferencePairs(torch.tensor([[1, 2]]), torch.zeros(1, 2, dtype=torch.long), torch.full((1, 2), 2),
+                            torch.tensor([0.0]))
+    data = HeldOutData(trajectories, torch.tensor([0, 1]), torch.tensor([2, 3, 4, 5]), torch.tensor([1, 2]), pairs,
+                       torch.tensor([[2, 3], [4, 5]]), None, ("x",))
+    section = effective_section(tree, data, test_pair_batch(data), 1.0)
+    # One leaf (reward 1) in place of the root: it agrees with the full tree on the held-out states right of 0 only.
+    assert (section["effective_internal_nodes"], section["effective_leaves"]) == (0, 1)
+    assert section["hard_agreement"] == 0.5

@@ -141,6 +141,15 @@ def test_boundary_toggles_average_over_the_images_nearest_each_nodes_boundary_an
     torch.testing.assert_close(maps[0], expected)
     left, right = node_prototypes(tree, images, count=1)
     assert (left.tolist(), right.tolist()) == ([[3]], [[0]])
+    # At depth 2 (every node splitting on the first pixel) a deeper node's scores carry the mass reaching it: node 1
+    # is reached with sigmoid(x), so its surest right-goer sigmoid(x) (1 - sigmoid(x)) is the image nearest 0
+    # (x = -0.1: 0.2494, against 0.2475 at x = 0.2), not the image that goes most surely right (x = -6).
+    deeper = SoftDecisionTree(4, depth=2)
+    with torch.no_grad():
+        deeper.nodes.weight.copy_(torch.tensor([[1.0, 0.0, 0.0, 0.0]]).expand(3, -1))
+        deeper.nodes.bias.zero_()
+    left, right = node_prototypes(deeper, images, count=1)
+    assert (left.tolist(), right.tolist()) == ([[3], [3], [1]], [[0], [1], [0]])
 
 
 def test_image_figures_have_one_titled_map_and_colour_bar_per_node(tmp_path):

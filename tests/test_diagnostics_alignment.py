@@ -194,3 +194,24 @@ def test_the_effective_tree_is_found_on_the_training_states_and_judged_on_the_he
     # One leaf (reward 1) in place of the root: it agrees with the full tree on the held-out states right of 0 only.
     assert (section["effective_internal_nodes"], section["effective_leaves"]) == (0, 1)
     assert section["hard_agreement"] == 0.5
+
+
+def test_reliance_over_the_data_range_samples_the_box_and_a_feature_the_true_reward_never_uses_gets_no_finding():
+    from ddt_lightning.data.trajectories import TrajectorySet
+    from ddt_lightning.diagnostics.alignment import _reliance_section
+    from ddt_lightning.diagnostics.held_out import HeldOutData
+
+    # 1,000 held-out states whose features are 0, or 1 in a tenth of them (x0 in states 0-99, x1 in 100-199).
+    states = torch.zeros(1000, 2)
+    states[:100, 0] = 1.0
+    states[100:200, 1] = 1.0
+    data = HeldOutData(TrajectorySet.from_padded(states[:, None]), torch.arange(1000), torch.arange(1000),
+                       torch.arange(1000), None, torch.zeros(0, 2, dtype=torch.long), None, ("x0", "x1"))
+    # relu(x0 - 0.5) has slope 1 where x0 > 0.5: a tenth of the held-out states, half of the box [0, 1]^2; x1's
+    # slope is 1 everywhere. Both spreads are equal, so the shares are [0.1, 1] / 1.1 and [0.5, 1] / 1.5.
+    section = _reliance_section(lambda x: torch.relu(x[:, 0] - 0.5) + x[:, 1], data, lambda x: x[:, 0])
+    assert section["held_out_states"]["learned"]["x0"] == pytest.approx(1 / 11, abs=1e-6)
+    assert section["data_range"]["learned"]["x0"] == pytest.approx(1 / 3, abs=0.02)
+    # The true reward (x0 alone) never moves with x1, on the held-out states or over the range: nothing to say.
+    assert section["data_range"]["true"]["x1"] == 0.0
+    assert not any("only away from the held-out states" in finding for finding in section["findings"])

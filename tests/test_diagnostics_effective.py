@@ -113,7 +113,7 @@ def test_a_node_reached_with_a_tiny_mass_keeps_its_share():
 
 
 def test_the_routing_table_of_a_depth_one_tree_over_two_classes_is_the_hand_computed_shares():
-    from ddt_lightning.diagnostics.routing_table import plot_routing_table, routing_table
+    from ddt_lightning.diagnostics.routing_table import RoutingTable, plot_routing_table, routing_table
 
     tree = SoftDecisionTree(1, depth=1)
     with torch.no_grad():
@@ -129,6 +129,10 @@ def test_the_routing_table_of_a_depth_one_tree_over_two_classes_is_the_hand_comp
     right = torch.stack((3 * (1 - low), 2 * (1 - high)))
     torch.testing.assert_close(table.leaf_mix, torch.stack((left / left.sum(), right / right.sum())))
     assert table.sent_left(0) == [1]
+    # A class split evenly counts as sent left: "at least" the share, as sent_left says.
+    even = RoutingTable([0, 1, 2], torch.tensor([[0.5, 0.49, 0.9]], dtype=torch.float64), torch.ones(1, 3),
+                        torch.ones(2, 3))
+    assert even.sent_left(0) == [0, 2] and even.sent_left(0, at_least=0.9) == [2]
     figure = plot_routing_table(table)
     assert [axes.get_title() for axes in figure.axes[:2]] == ["share of each class sent left",
                                                              "class mix arriving at each leaf"]

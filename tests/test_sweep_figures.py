@@ -128,3 +128,32 @@ def test_a_study_of_one_complete_trial_draws_its_history_and_says_in_one_line_wh
         "study figures param_importances, parallel_coordinate, slice skipped: they compare at least 2 complete "
         "trials, and the study has 1"]
     matplotlib.pyplot.close(figures["optimization_history"])
+
+
+def test_a_multi_objective_studys_figures_plot_the_first_objective_and_importances_rate_its_high_values(monkeypatch):
+    import matplotlib.pyplot as plt
+
+    import ddt_lightning.sweep.figures as figures_module
+    from ddt_lightning.sweep.runs import _log_study_figures
+
+    study = optuna.create_study(directions=["maximize", "minimize"])
+    for number, values in enumerate([(0.9, 7.0), (0.8, 3.0)]):
+        study.add_trial(optuna.create_trial(values=list(values), params={"model.lr": 0.01 * (number + 1)},
+                                            distributions={"model.lr": FloatDistribution(1e-3, 1e-1)}))
+    targets = {}
+
+    def recording(name):
+        def plot(copy, target=None, target_name=None):
+            targets[name] = [target(trial) for trial in copy.get_trials()]
+            return plt.subplots()[1]
+        return plot
+
+    monkeypatch.setattr(figures_module, "STUDY_FIGURES", {name: recording(name) for name in STUDY_FIGURES})
+
+    class Tracking:  # the one MlflowClient call the figures make
+        def log_figure(self, run_id, figure, path):
+            plt.close(figure)
+
+    assert _log_study_figures(Tracking(), "p", study, METRIC, several=True) == list(STUDY_FIGURES)
+    # Each plot shows val/pref_acc, the first objective; Optuna's importances rate low targets, so theirs is negated.
+    assert targets == {name: [-0.9, -0.8] if name == "param_importances" else [0.9, 0.8] for name in STUDY_FIGURES}

@@ -401,3 +401,36 @@ def test_a_labeller_without_a_constructor_is_saved_with_no_settings_and_builds_a
     assert EnvReward(args=(), kwargs={}).class_config() == saved
     assert CartPoleUprightReward(x_limit=2.0).class_config()["init_args"] == {
         "x_limit": 2.0, "angle_limit_deg": 12.0, "position_index": 0, "angle_index": 2}
+
+
+def test_a_drawn_pair_never_pairs_a_snippet_with_itself():
+    from ddt_lightning.data.pairs import draw_distinct_pairs
+
+    # Of two snippets the one distinct pair is {0, 1}: a draw of a snippet with itself must be thrown away.
+    for seed in range(20):
+        assert set(draw_distinct_pairs(2, 1, torch.Generator().manual_seed(seed))[0][0].tolist()) == {0, 1}
+
+
+def test_split_sizes_round_each_fraction_and_keep_val_and_test_apart():
+    from ddt_lightning.data.splits import split_trajectories
+
+    assert torch.bincount(split_trajectories(10, 0.1, 0.3, seed=0), minlength=3).tolist() == [6, 1, 3]
+    assert torch.bincount(split_trajectories(10, 0.19, 0.3, seed=0), minlength=3).tolist() == [5, 2, 3]  # 1.9 -> 2
+
+
+def test_padding_is_neither_a_snippet_step_nor_a_rewarded_step():
+    trajectories = TrajectorySet.from_padded(torch.arange(6.0).reshape(2, 3, 1), torch.tensor([2, 3]))
+    _, mask = trajectories.snippet_steps(torch.tensor([0, 1]), torch.tensor([0, 0]), torch.tensor([2, 3]), 3)
+    assert mask.tolist() == [[True, True, False], [True, True, True]]
+    rewarded = TrajectorySet.from_padded(torch.zeros(1, 3, 1), torch.tensor([2]), torch.ones(1, 3))
+    assert rewarded.true_rewards.tolist() == [[1.0, 1.0, 0.0]]
+
+
+def test_an_npz_snippet_without_a_length_runs_from_its_start_to_its_trajectorys_end(tmp_path):
+    path = tmp_path / "starts.npz"
+    np.savez(path, obs=np.zeros((2, 4, 1), np.float32), lengths=np.array([4, 3]), reward=np.ones((2, 4), np.float32),
+             pairs=np.array([[0, 1]]), starts=np.array([[1, 2]]), labels=np.array([1.0], np.float32))
+    trajectories, pairs, _ = load_preferences_npz(path)
+    assert pairs.length.tolist() == [[3, 1]]
+    # The file's reward on the second trajectory's padding step is not a reward.
+    assert trajectories.true_rewards.tolist() == [[1.0, 1.0, 1.0, 1.0], [1.0, 1.0, 1.0, 0.0]]

@@ -316,3 +316,9 @@ def test_cli_fit_on_tiny_idx_files_logs_a_run(mnist_root, tmp_path, monkeypatch,
     assert 0.0 <= run.data.metrics["test/pref_acc"] <= 1.0
     artifacts = {a.path for a in client.list_artifacts(run.info.run_id)}
     assert "config.yaml" in artifacts
+
+
+def test_random_sequences_reach_both_ends_of_their_length_range():
+    from ddt_lightning.data.mnist import random_sequences
+
+    assert {len(s) for s in random_sequences(5, 200, 2, 3, torch.Generator().manual_seed(0))} == {2, 3}

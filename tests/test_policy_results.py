@@ -105,3 +105,10 @@ def test_the_misalignment_sentence_joins_the_flag_and_the_side_start_outcome():
     table = {row[0]: row for row in misalignment_rows({"tree": reliance}, rows)}
     assert table["soft"][2] == "ignores cart_position, the true reward uses it" and table["soft"][3].startswith("9.0")
     assert table["true"][1] == "cart_position 0.40, pole_angle 0.60"
+
+
+def test_the_learned_return_is_aggregated_from_the_learned_returns_and_the_std_is_the_populations():
+    evaluations = {"soft": [Evaluation((10.0,), (3.0,), 0.0), Evaluation((20.0,), (5.0,), 0.0)]}
+    aggregated = aggregate(evaluations, [])
+    assert (aggregated["soft"].iqm, aggregated["soft"].learned_iqm) == (15.0, 4.0)  # under 4 seeds: the mean
+    assert Evaluation((1.0, 3.0), (0.0, 0.0), 0.0).metrics()["eval/true_return_std"] == 1.0

@@ -39,6 +39,17 @@ def load_study(folder: Path, study: str, url: str | None = None) -> optuna.Study
     return optuna.load_study(study_name=study, storage=storage)
 
 
+def running_trials(folder: Path, study: str, url: str | None = None) -> list:
+    """The study's RUNNING trials, read through a storage whose connections are closed again at once: a poll every
+    0.2 s would otherwise hold one more PostgreSQL connection each time, past its 100 clients on a slow machine."""
+    storage = open_storage(StorageSettings(url=url or str(folder / "mlruns/optuna" / f"{study}.journal")), study)
+    try:
+        return optuna.load_study(study_name=study, storage=storage).get_trials(states=(TrialState.RUNNING,))
+    finally:
+        if isinstance(storage, optuna.storages.RDBStorage):
+            storage.engine.dispose()
+
+
 def wait_for_running_trial(study: optuna.Study, matches, seconds: float, poll: float) -> None:
     """Return once a RUNNING trial of ``study`` satisfies ``matches`` (or ``seconds`` have passed)."""
     deadline = time.monotonic() + seconds
@@ -337,7 +348,7 @@ def _check_killed_worker(folder: Path, study_name: str, url: str | None) -> None
     while killed is None and time.monotonic() < deadline:
         time.sleep(0.2)
         try:
-            running = load_study(folder, study_name, url).get_trials(states=(TrialState.RUNNING,))
+            running = running_trials(folder, study_name, url)
         except KeyError:  # the study is not created yet
             continue
         # Kill once the victim's trial has its MLflow run, i.e. its fit is under way.

@@ -54,6 +54,11 @@ def client_of(store: LabelStore, token: str | None = None):
     return create_app(store, domain_of(data, store.pool.state_shape), FinishedPage("done"), token).test_client()
 
 
+def queries_of(sides: list) -> Queries:
+    """Queries of stored pairs' ``sides``, each ``((trajectory, start, length), (trajectory, start, length))``."""
+    return Queries(*(torch.tensor([[side0[k], side1[k]] for side0, side1 in sides]) for k in range(3)))
+
+
 def snapshot(store: LabelStore) -> list:
     return store.answers()
 
@@ -356,9 +361,7 @@ def test_a_waiting_store_labeller_stops_at_the_loops_interrupt_check(tmp_path):
 
     store = filled_store(tmp_path, pairs=4)
     pairs = store.pairs()
-    queries = Queries(torch.tensor([[p.sides[0][0], p.sides[1][0]] for p in pairs]),
-                      torch.tensor([[p.sides[0][1], p.sides[1][1]] for p in pairs]),
-                      torch.tensor([[p.sides[0][2], p.sides[1][2]] for p in pairs]))
+    queries = queries_of([p.sides for p in pairs])
     labeller = StoreLabeller(str(store.path), poll_seconds=0.01)
     checks = []
 
@@ -416,9 +419,7 @@ def test_100_pairs_answered_through_the_api_export_exactly_what_the_synthetic_la
     store = filled_store(tmp_path, pairs=100)
     client = client_of(store)
     pairs = store.pairs()
-    queries = Queries(torch.tensor([[p.sides[0][0], p.sides[1][0]] for p in pairs]),
-                      torch.tensor([[p.sides[0][1], p.sides[1][1]] for p in pairs]),
-                      torch.tensor([[p.sides[0][2], p.sides[1][2]] for p in pairs]))
+    queries = queries_of([p.sides for p in pairs])
     synthetic = SyntheticLabeller().label(store.pool, queries).tolist()
     state = client.get("/api/state?labeller=script").get_json()
     while state["pair"] is not None:
@@ -661,10 +662,6 @@ def test_a_store_labeller_asked_again_adds_nothing_and_one_asking_an_old_pair_be
 
     store = filled_store(tmp_path, pairs=2)
     pairs = store.pairs()
-
-    def queries_of(sides):
-        return Queries(*(torch.tensor([[a[k], b[k]] for a, b in sides]) for k in range(3)))
-
     for pair in pairs:
         store.answer(pair.id, "ann", "left")
     labeller = StoreLabeller(str(store.path), poll_seconds=0.01)

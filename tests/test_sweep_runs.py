@@ -34,15 +34,19 @@ def folder(in_tmp_path, monkeypatch):
     return in_tmp_path
 
 
+def study_storage(folder: Path, study: str, url: str | None = None):
+    """The storage of ``study``: the database at ``url``, else its journal file in ``folder``."""
+    return open_storage(StorageSettings(url=url or str(folder / "mlruns/optuna" / f"{study}.journal")), study)
+
+
 def load_study(folder: Path, study: str, url: str | None = None) -> optuna.Study:
-    storage = open_storage(StorageSettings(url=url or str(folder / "mlruns/optuna" / f"{study}.journal")), study)
-    return optuna.load_study(study_name=study, storage=storage)
+    return optuna.load_study(study_name=study, storage=study_storage(folder, study, url))
 
 
 def running_trials(folder: Path, study: str, url: str | None = None) -> list:
     """The study's RUNNING trials, read through a storage whose connections are closed again at once: a poll every
     0.2 s would otherwise hold one more PostgreSQL connection each time, past its 100 clients on a slow machine."""
-    storage = open_storage(StorageSettings(url=url or str(folder / "mlruns/optuna" / f"{study}.journal")), study)
+    storage = study_storage(folder, study, url)
     try:
         return optuna.load_study(study_name=study, storage=storage).get_trials(states=(TrialState.RUNNING,))
     finally:

@@ -5,7 +5,9 @@ import math
 import pytest
 import torch
 
+from ddt_lightning.data.trajectories import PreferencePairs, TrajectorySet
 from ddt_lightning.diagnostics.epic import canonicalize, epic_distance, state_reward_as_transition
+from ddt_lightning.diagnostics.held_out import HeldOutData
 from ddt_lightning.diagnostics.reliance import feature_reliance, reliance_findings
 from ddt_lightning.metrics import pearson
 from ddt_lightning.tree import SoftDecisionTree
@@ -157,9 +159,7 @@ def test_the_markdown_report_puts_each_number_in_its_column():
 
 
 def test_held_out_epic_reads_the_transitions_in_their_direction():
-    from ddt_lightning.data.trajectories import TrajectorySet
     from ddt_lightning.diagnostics.alignment import held_out_epic
-    from ddt_lightning.diagnostics.held_out import HeldOutData
 
     # One trajectory through states 0, 1, 2, 3 with true reward x^2; the learned reward differs only at state 0.
     # R(s, s') = r(s) canonicalises to gamma (r(s') - E r): only the states transitions lead to count, and state 0
@@ -173,10 +173,7 @@ def test_held_out_epic_reads_the_transitions_in_their_direction():
 
 
 def test_the_effective_tree_is_found_on_the_training_states_and_judged_on_the_held_out_ones():
-    from ddt_lightning.data.trajectories import PreferencePairs, TrajectorySet
     from ddt_lightning.diagnostics.alignment import effective_section, test_pair_batch
-    from ddt_lightning.diagnostics.held_out import HeldOutData
-    from ddt_lightning.tree import SoftDecisionTree
 
     # Training states at x = 1, 2 all go left at the root (x > 0), which therefore goes; the held-out states are
     # half left (x = 1, 2: reward 1) and half right (x = -1, -2: reward 0) of it.
@@ -197,9 +194,7 @@ def test_the_effective_tree_is_found_on_the_training_states_and_judged_on_the_he
 
 
 def test_reliance_over_the_data_range_samples_the_box_and_a_feature_the_true_reward_never_uses_gets_no_finding():
-    from ddt_lightning.data.trajectories import TrajectorySet
     from ddt_lightning.diagnostics.alignment import _reliance_section
-    from ddt_lightning.diagnostics.held_out import HeldOutData
 
     # 1,000 held-out states whose features are 0, or 1 in a tenth of them (x0 in states 0-99, x1 in 100-199).
     states = torch.zeros(1000, 2)

@@ -187,13 +187,13 @@ def test_the_summary_json_and_text_of_an_effective_tree_name_its_removed_directi
     assert effective_tree(saturated, STATES, threshold=1.0).forced == {1: True}
     # Merged leaves 2+3 count as one leaf and their node as removed: 2 of 3 nodes, 3 leaves.
     merging = hand_set([1.0, 1.0, 1.0], [0.0, 0.0, 0.0], [0, 1, 1, 1])
-    summary = effective_summary(merging, effective_tree(merging, STATES), STATES)
+    merged = effective_tree(merging, STATES)
+    summary = effective_summary(merging, merged, STATES)
     assert (summary["effective_internal_nodes"], summary["effective_leaves"]) == (2, 3)
     # Node 1's left share is its left probability weighted by the mass reaching it (the root's left probability).
     reach = torch.sigmoid(STATES[:, 0])
     expected = float((reach * reach).sum() / reach.sum())
-    assert effective_to_dict(merging, effective_tree(merging, STATES))["root"]["left"]["left_share"] == \
-        pytest.approx(expected, abs=1e-6)
+    assert effective_to_dict(merging, merged)["root"]["left"]["left_share"] == pytest.approx(expected, abs=1e-6)
 
 
 def test_merged_leaves_score_as_their_most_probable_member():

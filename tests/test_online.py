@@ -87,7 +87,6 @@ def test_score_ties_are_broken_by_the_generator_not_by_position():
     assert all(set(order) == {0, 2, 3} for order in orders) and len(orders) > 1
 
 
-
 def test_disagreement_that_discounts_ties_weighs_by_the_share_of_members_that_decide():
     # Four members: pair 0's hard returns tie in members 1-3, pair 1's in none. The tree's own hard returns tie on
     # pair 1 only, so a rule reading them in place of the members' gets the shares the other way round.
@@ -107,6 +106,7 @@ def test_a_budget_of_every_candidate_selects_them_all():
     soft = torch.tensor([[0.0, 1.0], [2.0, 0.0], [1.0, 1.0], [0.5, 0.0], [3.0, 1.0]])
     chosen = UncertaintySelection().select(Predictions(soft, soft), 5, torch.Generator().manual_seed(0))
     assert sorted(chosen.tolist()) == [0, 1, 2, 3, 4]
+
 
 # --- the batched ensemble ---------------------------------------------------------------------------------------
 
@@ -561,7 +561,6 @@ def test_a_stop_after_the_answers_resumes_without_asking_again_and_closes_the_ro
     assert json.loads(state.read_text())["rows"][-1]["labels"] == 20
 
 
-
 def test_bootstrap_members_start_apart_and_each_one_is_the_same_in_any_ensemble_size():
     template = SoftDecisionTree(3, depth=2)
     three, five = TreeEnsemble(template, 3, seed=0), TreeEnsemble(template, 5, seed=0)
@@ -585,7 +584,6 @@ def test_a_rounds_new_trajectories_index_their_own_states_after_the_pool():
                                 torch.zeros(1, 3))
     assert grown.states[grown.state_index[2]].flatten().tolist() == [10.0, 11.0, 12.0]
     assert grown.states[grown.state_index[1]].flatten().tolist() == [3.0, 4.0, 5.0]
-
 
 
 def test_a_noisy_labellers_round_answers_depend_on_the_seed_and_round_alone():

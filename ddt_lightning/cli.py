@@ -11,7 +11,8 @@ from lightning.pytorch import Trainer
 from lightning.pytorch.accelerators import AcceleratorRegistry
 from lightning.pytorch.utilities.exceptions import MisconfigurationException
 from lightning.pytorch.callbacks import ProgressBar
-from lightning.pytorch.cli import LightningArgumentParser, LightningCLI
+from lightning.pytorch.cli import LightningArgumentParser, LightningCLI, instantiate_class
+from jsonargparse import Namespace
 
 from ddt_lightning import quiet
 from ddt_lightning.checkpoints import load_checkpoint, reward_net_config_of
@@ -59,6 +60,9 @@ def readable_parser_error(message: str) -> str:
 class DDTLightningCLI(LightningCLI):
     """LightningCLI with the data chosen by ``class_path``, the reward net sized by the data, and a test after fit."""
 
+    #: The ``trainer.logger`` spec that :meth:`instantiate_trainer` builds (see :meth:`instantiate_classes`).
+    _deferred_logger: Namespace | list[Namespace] | None = None
+
     def add_arguments_to_parser(self, parser: LightningArgumentParser) -> None:
         """Link the data's feature count into the reward net and add the ``test_after_fit`` switch."""
         parser.link_arguments("data.input_dim", "model.reward_net.init_args.input_dim", apply_on="instantiate")
@@ -71,7 +75,18 @@ class DDTLightningCLI(LightningCLI):
         """Build the data, model and trainer; a reward net ``input_dim`` that was given must be the data's."""
         config = self.config[self.subcommand] if self.subcommand else self.config
         given = config.get("model.reward_net.init_args.input_dim")
-        super().instantiate_classes()
+        # Building an MLflow logger opens its store, and creates it (with MLflow's INFO lines) where there is none.
+        # jsonargparse builds trainer.logger before the model, so a setting the model refuses would leave a store
+        # behind and print those lines above its one-line error: the logger is built with the Trainer instead.
+        logger = config.get("trainer.logger")
+        self._deferred_logger = logger if is_class_spec(logger) else None
+        if self._deferred_logger is not None:
+            config["trainer.logger"] = None
+        try:
+            super().instantiate_classes()
+        finally:
+            if self._deferred_logger is not None:
+                config["trainer.logger"] = logger
         expected = self.datamodule.input_dim
         if given is None or given == expected:
             return
@@ -91,6 +106,10 @@ class DDTLightningCLI(LightningCLI):
             trainer_config["callbacks"] = [c for c in trainer_config["callbacks"] if not isinstance(c, ProgressBar)]
         if isinstance(trainer_config.get("accelerator"), str):
             require_available_accelerator(trainer_config["accelerator"])
+        if self._deferred_logger is not None:
+            specs = self._deferred_logger
+            trainer_config["logger"] = ([instantiate_class((), spec.as_dict()) for spec in specs]
+                                        if isinstance(specs, list) else instantiate_class((), specs.as_dict()))
         try:
             return super().instantiate_trainer(**kwargs)
         except ConfigError:
@@ -181,6 +200,13 @@ class DDTLightningCLI(LightningCLI):
             # The run id is what explain, policy and load_reward take; without this line it shows only in paths.
             print(f"MLflow run {logger.run_id} (experiment {logger.experiment_name!r} in {logger.tracking_uri}); "
                   "`ddt-lightning ui` shows it")
+
+
+def is_class_spec(value: Any) -> bool:
+    """Whether a parsed setting is a ``class_path`` spec (or a non-empty list of them) still to be built."""
+    if isinstance(value, list):
+        return bool(value) and all(is_class_spec(item) for item in value)
+    return isinstance(value, Namespace) and "class_path" in value
 
 
 def require_available_accelerator(name: str) -> None:

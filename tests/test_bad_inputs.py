@@ -462,6 +462,22 @@ def test_bad_input_gives_a_clear_error_and_exit_2(bad_files, monkeypatch, capsys
     assert "<class 'NoneType'>" not in lines[-1]  # a class_path section's typo is cut to the class's reason
 
 
+@pytest.mark.parametrize("setting", [["--model.lr", "-1"], ["--model.weight_decay", "-0.1"],
+                                     ["--model.balance_penalty", "-1"]], ids=["lr", "weight_decay", "balance_penalty"])
+def test_a_setting_the_model_refuses_leaves_no_mlflow_store_behind(tmp_path, monkeypatch, capsys, setting):
+    # jsonargparse builds trainer.logger before the model, and building the MLflow logger creates its store.
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.delenv("MLFLOW_TRACKING_URI", raising=False)
+    # TINY turns the logger off: these flags keep the config's MLflow logger.
+    monkeypatch.setattr(sys, "argv", ["ddt-lightning", "fit", "--config", CARTPOLE, *tiny_cli_args(max_epochs=1),
+                                      *setting])
+    with pytest.raises(SystemExit) as exit_info:
+        main()
+    assert exit_info.value.code == 2
+    assert f"{setting[0].removeprefix('--model.')} must be" in capsys.readouterr().err
+    assert list(tmp_path.iterdir()) == []
+
+
 def test_the_table_covers_at_least_twenty_cases_across_the_entry_points():
     kinds = {case[0].split("-")[0] for case in CASES}
     assert len(CASES) >= 20 and {"flag", "config", "npz", "ckpt", "explain", "sweep"} <= kinds

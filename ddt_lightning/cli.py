@@ -19,10 +19,13 @@ from ddt_lightning.checkpoints import load_checkpoint, reward_net_config_of
 from ddt_lightning.checks import ConfigError, first_line, require
 from ddt_lightning.data import PreferenceDataModule
 from ddt_lightning.entry import find_config_error, main  # noqa: F401  (the console entry point, also importable here)
+from ddt_lightning.entry import project_wording
 from ddt_lightning.interrupt import InterruptBetweenBatches, InterruptSeen
+from ddt_lightning.mlp_reward import MLPReward
 from ddt_lightning.module import DDTRewardModel
 from ddt_lightning.reward_nets import reward_net_class
 from ddt_lightning.tracking import LogConfigToRun, MLFlowLogger
+from ddt_lightning.tree import SoftDecisionTree
 
 
 #: The ``--ckpt_path`` values that name a checkpoint for Lightning to find rather than give a file.
@@ -37,8 +40,26 @@ class OneLineErrorParser(LightningArgumentParser):
         if not self.exit_on_error:  # jsonargparse parses with this off when it tries alternatives, and catches it
             super().error(message, ex)
         # The stock handler prints the whole usage (about 50 lines) above the one line that says what is wrong.
-        print(f"error: {readable_parser_error(' '.join(message.split()))}", file=sys.stderr)
+        print(f"error: {fit_wording(readable_parser_error(' '.join(message.split())))}", file=sys.stderr)
         sys.exit(2)
+
+
+#: The settings of the project's reward nets: ``--model.<name>`` with one of these is meant for the reward net.
+REWARD_NET_SETTINGS = frozenset(name for net in (SoftDecisionTree, MLPReward)
+                                for name in inspect.signature(net).parameters)
+
+
+def fit_wording(message: str) -> str:
+    """A refusal in the project's wording; an unknown ``--model.<name>`` that a reward net takes says where it goes."""
+    worded = project_wording(message)
+    if not message.startswith("unrecognized arguments:"):
+        return worded
+    # The tree's settings sit one level down (--model.reward_net.init_args.depth), where papers write --model.depth.
+    meant = [name for name in re.findall(r"--model\.(\w+)(?![\w.])", message) if name in REWARD_NET_SETTINGS]
+    if not meant:
+        return worded
+    return (f"{worded.removesuffix('.')}; a reward net's own setting goes under --model.reward_net.init_args "
+            f"(--model.reward_net.init_args.{meant[0]}).")
 
 
 # A ``class_path`` section (``data``, ``model.reward_net``, the data's ``true_reward``) is typed as "the class or

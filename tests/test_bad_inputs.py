@@ -174,10 +174,13 @@ CASES = [
      "error: features must be a non-empty list of observation indices but got []."),
     ("flag-eval-batch-zero", fit("--data.init_args.eval_batch_size", "0"),
      "error: eval_batch_size must be an integer >= 1 but got 0."),
-    ("flag-unknown", fit("--model.nonexistent", "3"), "unrecognized arguments: --model.nonexistent 3"),
-    ("flag-old-tree-key", fit("--model.depth", "3"), "unrecognized arguments: --model.depth 3"),
+    ("flag-unknown", fit("--model.nonexistent", "3"),
+     "error: every argument must be one this command takes (--help lists them) but got --model.nonexistent 3."),
+    ("flag-old-tree-key", fit("--model.depth", "3"),
+     "error: every argument must be one this command takes (--help lists them) but got --model.depth 3; a reward "
+     "net's own setting goes under --model.reward_net.init_args (--model.reward_net.init_args.depth)."),
     # A prefix of a flag is a typo, not that flag (argparse and jsonargparse 4 would expand it).
-    ("flag-abbreviated", fit("--trainer.max_epoch=1"), "error: unrecognized arguments: --trainer.max_epoch=1"),
+    ("flag-abbreviated", fit("--trainer.max_epoch=1"), "error: every argument must be one this command takes (--help lists them) but got --trainer.max_epoch=1."),
     ("explain-abbreviated", ["explain", "--ckp", "good.ckpt", "--no-log"],
      "error: --ckpt must be given but got none."),
     ("sweep-abbreviated", ["sweep", "--config", SWEEP, "--n-trial", "2"],
@@ -241,7 +244,7 @@ CASES = [
      "Expected a <class 'int'>. Got value: two"),
     ("config-malformed", ["fit", "--config", "malformed.yaml"], "line 2, column 1"),
     ("config-missing-key", ["fit", "--config", "missing_data.yaml"],
-     "the following arguments are required: fit.model.reward_net, fit.data"),
+     "error: fit.model.reward_net, fit.data must be given but got none."),
     ("config-missing-file", ["fit", "--config", "nope.yaml"], "File does not exist"),
     # The .npz preference file.
     ("npz-empty", fit(*NPZ, "empty.npz"), "path must be a readable .npz preference file but got 'empty.npz'"),

@@ -59,6 +59,18 @@ def test_the_data_labeller_and_the_env_share_the_upright_rule():
     assert 0 < rewards.sum() < 200
 
 
+@pytest.mark.parametrize(("x", "theta", "expected"), [
+    (2.4 + 1e-10, 0.0, 1.0),  # past the limit in float64, on it in the float32 the agent and the labeller see
+    (-2.4, math.radians(12), 1.0), (2.41, 0.0, 0.0), (0.0, math.radians(12.01), 0.0)])
+def test_a_state_on_the_limits_counts_as_inside_for_the_env_and_the_labeller_alike(x, theta, expected):
+    env = FixedHorizonCartPole(horizon=5)
+    env.reset(seed=0)
+    env.state = np.array([x, 0.0, theta, 0.0])
+    assert env.step(0)[1] == expected
+    observation = torch.tensor([[x, 0.0, theta, 0.0]], dtype=torch.float32)
+    assert float(CartPoleUprightReward()(observation, torch.zeros(1))[0]) == expected
+
+
 def test_a_cart_that_starts_outside_and_comes_back_in_scores_again():
     env = FixedHorizonCartPole(horizon=20)
     env.reset(seed=0)

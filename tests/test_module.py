@@ -195,6 +195,15 @@ def test_weights_that_do_not_fit_the_network_are_refused():
         reward_net_from_checkpoint(checkpoint, "x.ckpt")
 
 
+def test_a_checkpoint_that_lacks_some_weights_is_refused_rather_than_left_half_random():
+    checkpoint = {"state_dict": {"reward_net.linear.weight": torch.ones(1, 2)},  # no bias
+                  "hyper_parameters": {"reward_net": reward_net_config(LinearReward(2))}}
+    with pytest.raises(ConfigError, match=r"^ckpt_path must be a checkpoint whose weights fit its model\.reward_net "
+                                          r"but got 'x\.ckpt' \(.*Missing key\(s\) in state_dict: "
+                                          r"\"linear\.bias\""):
+        reward_net_from_checkpoint(checkpoint, "x.ckpt")
+
+
 class GradientNorms(Callback):
     """The gradient norm Lightning hands to clipping, and the one the optimizer then steps on."""
 

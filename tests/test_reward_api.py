@@ -14,7 +14,7 @@ import pytest
 import torch
 import yaml
 from mlflow import MlflowClient
-from stable_baselines3.common.vec_env import DummyVecEnv
+from stable_baselines3.common.vec_env import DummyVecEnv, VecEnvWrapper
 
 from conftest import free_port, tiny_data_settings
 from ddt_lightning import MLPReward, SoftDecisionTree
@@ -109,6 +109,48 @@ def test_the_vecenv_reward_is_the_trees_reward_of_the_state_acted_in_across_auto
                               tree_reward_of(tree, scored[HORIZON], hard))
 
 
+class SharedBufferVecEnv(VecEnvWrapper):
+    """Hands out one observation buffer that every reset and step overwrites in place, as some VecEnvs do."""
+
+    def reset(self):
+        self.buffer = self.venv.reset().copy()
+        return self.buffer
+
+    def step_wait(self):
+        observations, rewards, dones, infos = self.venv.step_wait()
+        self.buffer[:] = observations
+        return self.buffer, rewards, dones, infos
+
+
+def test_the_vecenv_wrapper_scores_the_state_acted_in_when_the_venv_overwrites_its_observation_buffer(tree_reward):
+    reward, tree = tree_reward
+    venv = LearnedRewardVecEnvWrapper(SharedBufferVecEnv(DummyVecEnv([fixed_horizon_env] * 2)), reward)
+    venv.seed(3)
+    observations = venv.reset()
+    returned, acted_in = [], []
+    for step_actions in seeded_actions(6, 2):
+        acted_in.append(observations.copy())
+        returned.append(venv.step(step_actions)[1])
+    expected = np.array([tree_reward_of(tree, states, False) for states in acted_in])
+    np.testing.assert_array_equal(returned, expected)
+    # The check has teeth: scoring the state reached (what the overwritten buffer holds) gives other rewards.
+    reached = np.array([tree_reward_of(tree, states, False) for states in [*acted_in[1:], observations]])
+    assert not np.array_equal(expected, reached)
+
+
+def test_the_gymnasium_wrapper_scores_the_state_acted_in_when_the_caller_overwrites_the_observation(tree_reward):
+    reward, tree = tree_reward
+    env = LearnedRewardWrapper(fixed_horizon_env(), reward)
+    observation, _ = env.reset(seed=3)
+    scribbled = np.full(4, -3.0, dtype=np.float32)  # what an outer wrapper normalising in place might leave
+    assert tree_reward_of(tree, scribbled[None], False)[0] != tree_reward_of(tree, observation[None], False)[0]
+    for action in (0, 1, 1):
+        acted_in = observation.copy()
+        observation[:] = scribbled
+        observation, value, *_ = env.step(action)
+        assert value == tree_reward_of(tree, acted_in[None], False)[0]
+
+
 @pytest.mark.parametrize("hard", [False, True])
 def test_the_gymnasium_wrapper_gives_the_vecenv_wrappers_rewards(tree_reward, hard):
     reward, _ = tree_reward
@@ -149,6 +191,19 @@ def test_the_gymnasium_wrapper_keeps_the_env_reward_in_info(tree_reward):
     _, value, _, _, info = env.step(1)
     assert info["env_reward"] == 1.0  # gymnasium's start is inside the limits
     assert value == pytest.approx(float(tree_reward_of(tree, observation[None], False)[0]), abs=0)
+
+
+def test_random_rollouts_reset_and_act_in_trajectory_n_with_seed_plus_n():
+    observations, rewards = random_rollouts("CartPole-v1", 2, 8, seed=5)
+    for n in range(2):
+        env = gym.make("CartPole-v1")
+        observation, _ = env.reset(seed=5 + n)
+        env.action_space.seed(5 + n)
+        expected = [observation]
+        for _ in range(7):
+            expected.append(env.step(env.action_space.sample())[0])
+        np.testing.assert_array_equal(observations[n].numpy(), np.array(expected))
+    np.testing.assert_array_equal(rewards.numpy(), np.ones((2, 8)))  # CartPole-v1 pays 1 a step
 
 
 def test_features_are_what_the_gym_data_made_of_the_env_observations(tiny_cartpole):
@@ -235,12 +290,13 @@ def mnist_images(tmp_path_factory):
     return root, write_raw_mnist(root, {"train": 40, "t10k": 20}, num_digits=3, shuffle=False)
 
 
-def log_checkpoint(client: MlflowClient, run_id: str, path: Path, score: float, tmp_path: Path) -> None:
+def log_checkpoint(client: MlflowClient, run_id: str, path: Path, score: float, tmp_path: Path,
+                   mode: str = "max") -> None:
     """Log a checkpoint as Lightning's MLFlowLogger does: a folder of its name with the file and its metadata."""
     folder = tmp_path / "logged" / path.stem
     folder.mkdir(parents=True)
     (folder / path.name).write_bytes(path.read_bytes())
-    (folder / "metadata.yaml").write_text(yaml.safe_dump({"score": score, "Checkpoint": {"mode": "max"}}))
+    (folder / "metadata.yaml").write_text(yaml.safe_dump({"score": score, "Checkpoint": {"mode": mode}}))
     client.log_artifacts(run_id, str(folder), path.stem)
 
 
@@ -276,6 +332,15 @@ def test_a_run_id_gives_the_best_logged_checkpoint_or_the_last(store, tmp_path, 
     assert load_reward(run_id, uri).source == best.source and f"ddt_lightning-reward-{run_id}-best" in best.source
     np.testing.assert_array_equal(best(states).numpy(), tree_reward_of(trees[0], states, False))
     np.testing.assert_array_equal(last(states).numpy(), tree_reward_of(trees[2], states, False))
+
+
+def test_a_run_id_whose_callback_minimised_gives_the_lowest_scored_checkpoint(store, tmp_path, monkeypatch):
+    uri, client, run_id = store
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))
+    for epoch, score in ((0, 0.5), (1, 0.3), (2, 0.4)):  # monitor val/loss, mode min: epoch 1 is the best
+        path = save_reward_checkpoint(tmp_path / f"best-epoch={epoch}.ckpt", SoftDecisionTree(2, depth=1))
+        log_checkpoint(client, run_id, path, score, tmp_path, mode="min")
+    assert Path(load_reward(run_id, uri).source).name == "best-epoch=1.ckpt"
 
 
 def test_a_run_id_reads_the_local_checkpoint_first(sqlite_store, store, tmp_path):

@@ -66,7 +66,7 @@ class LearnedRewardWrapper(gym.Wrapper):
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[Any, dict]:
         """Reset the env; its first observation is the first scored state."""
         observation, info = self.env.reset(seed=seed, options=options)
-        self._state = np.array(observation, copy=True)  # an env may hand out a buffer it later overwrites
+        self._state = np.array(observation, copy=True)  # a wrapper above may overwrite, in place, what it is handed
         return observation, info
 
     def step(self, action: Any) -> tuple[Any, SupportsFloat, bool, bool, dict]:

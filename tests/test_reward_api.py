@@ -290,7 +290,7 @@ def mnist_images(tmp_path_factory):
     return root, write_raw_mnist(root, {"train": 40, "t10k": 20}, num_digits=3, shuffle=False)
 
 
-def log_checkpoint(client: MlflowClient, run_id: str, path: Path, score: float, tmp_path: Path,
+def log_checkpoint(client: MlflowClient, run_id: str, path: Path, score: float | None, tmp_path: Path,
                    mode: str = "max") -> None:
     """Log a checkpoint as Lightning's MLFlowLogger does: a folder of its name with the file and its metadata."""
     folder = tmp_path / "logged" / path.stem
@@ -341,6 +341,17 @@ def test_a_run_id_whose_callback_minimised_gives_the_lowest_scored_checkpoint(st
         path = save_reward_checkpoint(tmp_path / f"best-epoch={epoch}.ckpt", SoftDecisionTree(2, depth=1))
         log_checkpoint(client, run_id, path, score, tmp_path, mode="min")
     assert Path(load_reward(run_id, uri).source).name == "best-epoch=1.ckpt"
+
+
+def test_a_run_id_with_several_best_checkpoints_and_no_scores_fails_in_one_line(store, tmp_path):
+    uri, client, run_id = store
+    for epoch in (0, 1):
+        path = save_reward_checkpoint(tmp_path / f"best-epoch={epoch}.ckpt", SoftDecisionTree(2, depth=1))
+        log_checkpoint(client, run_id, path, None, tmp_path)
+    with pytest.raises(ConfigError, match=rf"^source must be a run whose best-\* checkpoints have logged scores "
+                                          rf"\(metadata\.yaml\) to rank them by but got '{run_id} \(2 best-\* "
+                                          rf"checkpoints, none scored\)'\.$"):
+        load_reward(run_id, uri)
 
 
 def test_a_run_id_reads_the_local_checkpoint_first(sqlite_store, store, tmp_path):

@@ -212,7 +212,7 @@ def _run_checkpoint(run_id: str, uri: str, which: str, arg: str) -> Path:
     best = best_local_checkpoint(local, arg) if len(local) > 1 else None
     if best is not None:
         return best
-    artifact = _checkpoint_artifact(client, run_id, which)
+    artifact = _checkpoint_artifact(client, run_id, which, arg)
     require(artifact is not None, arg, f"a run with a {'best-*' if which == 'best' else 'last'}.ckpt checkpoint "
             f"(in {folder} or among its artifacts)", run_id)
     # One folder per run and checkpoint, reused by later loads, so repeated loads do not pile up copies; the copy
@@ -248,8 +248,12 @@ def best_local_checkpoint(paths: list[Path], arg: str = "source") -> Path | None
     return None if newest is None else newest[1]
 
 
-def _checkpoint_artifact(client: Any, run_id: str, which: str) -> str | None:
-    """The artifact path of the run's best (by its logged score) or last checkpoint, if it has one."""
+def _checkpoint_artifact(client: Any, run_id: str, which: str, arg: str) -> str | None:
+    """The artifact path of the run's best (by its logged score) or last checkpoint, if it has one.
+
+    Raises:
+        ConfigError: when the run has several best-* checkpoints and none has a logged score to rank them by.
+    """
     import yaml
 
     from ddt_lightning.tracking import no_artifact_download_bars
@@ -277,4 +281,6 @@ def _checkpoint_artifact(client: Any, run_id: str, which: str) -> str | None:
             score = details.get("score")
             if isinstance(score, (int, float)):
                 scored.append((score if mode == "max" else -score, checkpoint))
-    return max(scored)[1] if scored else None
+    require(bool(scored), arg, "a run whose best-* checkpoints have logged scores (metadata.yaml) to rank them by",
+            f"{run_id} ({len(candidates)} best-* checkpoints, none scored)")
+    return max(scored)[1]

@@ -2,6 +2,7 @@
 checkpoints rebuild the network, and Lightning's own optimization (clipping, accumulation) applies."""
 
 import importlib
+import math
 import subprocess
 import sys
 
@@ -10,9 +11,10 @@ import pytest
 import torch
 from lightning.pytorch.callbacks import Callback
 from torch import nn
+from torch.utils.data import DataLoader
 
 from benchmarks.training import build_from_config
-from conftest import CARTPOLE
+from conftest import CARTPOLE, THIRDS_STATES, thirds_tree
 from ddt_lightning.checkpoints import reward_net_from_checkpoint
 from ddt_lightning.checks import ConfigError
 from ddt_lightning.cli import cli_main
@@ -246,6 +248,82 @@ def test_accumulate_grad_batches_steps_once_per_two_batches(tmp_path, tiny_cartp
         trainer.fit(DDTRewardModel(SoftDecisionTree(data.input_dim, depth=2)), datamodule=data)
         counts[accumulate] = trainer.global_step
     assert counts == {1: 6, 2: 3}
+
+
+def bt_loss(difference: float, label: float) -> float:
+    """The Bradley-Terry loss of one pair, written out: -[y log s(d) + (1 - y) log s(-d)], s the logistic."""
+    return -(label * math.log(1 / (1 + math.exp(-difference))) + (1 - label) * math.log(1 / (1 + math.exp(difference))))
+
+
+def one_loader(batches: list[dict]) -> DataLoader:
+    """One dataloader that hands out ``batches`` as they are (a list would be read as one loader per batch)."""
+    return DataLoader(batches, batch_size=None)
+
+
+def eval_metrics(tmp_path, net: RewardNet, batches: list[dict]) -> dict[str, float]:
+    """The metrics ``Trainer.validate`` logs for ``net`` over hand-made val batches."""
+    results = quiet_trainer(tmp_path).validate(DDTRewardModel(net), dataloaders=one_loader(batches), verbose=False)
+    return {name: float(value) for name, value in results[0].items()}
+
+
+def test_the_eval_metrics_are_pair_weighted_over_batches_with_ties_left_out_of_the_accuracy(tmp_path):
+    from test_preference import StateSum, hand_batch
+
+    tied = {**hand_batch(), "labels": torch.tensor([1.0, 0.5])}  # returns [[3, 1], [1, 3]]: right, then a tie
+    wrong = {"states": torch.tensor([[[[2.0], [0.0]], [[1.0], [0.0]]]]), "mask": torch.ones(1, 2, 2, dtype=torch.bool),
+             "labels": torch.tensor([0.0])}  # returns [2, 1], labelled b: wrong
+    # Trajectory returns 1, 5, 3 against true returns in the same order.
+    trajectories = {"states": torch.tensor([[[1.0], [0.0]], [[2.0], [3.0]], [[3.0], [99.0]]]),
+                    "mask": torch.tensor([[True, True], [True, True], [True, False]]),
+                    "true_returns": torch.tensor([10.0, 30.0, 20.0])}
+    metrics = eval_metrics(tmp_path, StateSum(1), [tied, wrong, trajectories])
+    assert metrics["val/loss"] == pytest.approx((bt_loss(2, 1) + bt_loss(-2, 0.5) + bt_loss(1, 0)) / 3, rel=1e-6)
+    assert metrics["val/pref_acc"] == 0.5  # 1 right of the 2 decided pairs; the tie counts in neither
+    assert metrics["val/return_spearman"] == pytest.approx(1.0)
+    assert "val/pref_acc_hard" not in metrics  # StateSum has no hard reward
+
+
+def test_the_hard_accuracy_reads_the_hard_returns(tmp_path):
+    from ddt_lightning.preference import pair_returns
+
+    tree = thirds_tree()
+    batch = {"states": torch.tensor([THIRDS_STATES])[..., None], "mask": torch.ones(1, 2, 5, dtype=torch.bool),
+             "labels": torch.tensor([1.0])}
+    metrics = eval_metrics(tmp_path, tree, [batch])
+    assert metrics["val/pref_acc_hard"] == 0.5  # the hard returns tie (10/3 each, test_preference): half right
+    with torch.no_grad():
+        soft = pair_returns(tree, batch)[0]
+    assert soft[0] != soft[1] and metrics["val/pref_acc"] == float(soft[0] > soft[1])
+
+
+def test_predicted_rewards_are_zero_on_padding_soft_and_hard(tmp_path):
+    batch = {"states": torch.tensor([[[1.0], [10.0], [-10.0]]]), "mask": torch.tensor([[True, True, False]])}
+    (predicted,) = quiet_trainer(tmp_path).predict(DDTRewardModel(thirds_tree()), dataloaders=one_loader([batch]))
+    assert predicted["hard_reward"][0, 2] == 0 and predicted["soft_reward"][0, 2] == 0
+    # The real steps keep their rewards: x = 10 reaches leaf 3 (class 3 of 4 over [0, 1]: reward 1).
+    assert predicted["hard_reward"][0, 1] == pytest.approx(1.0)
+
+
+def test_train_loss_is_the_pair_weighted_mean_over_the_epochs_batches(tmp_path):
+    from test_preference import hand_batch
+
+    net = LinearReward(1)
+    with torch.no_grad():
+        net.linear.weight.fill_(1.0)
+        net.linear.bias.fill_(0.0)  # r(x) = x: the hand batch's returns [[3, 1], [1, 3]]
+    single = {"states": torch.tensor([[[[2.0], [0.0]], [[1.0], [0.0]]]]), "mask": torch.ones(1, 2, 2, dtype=torch.bool),
+              "labels": torch.tensor([0.0])}  # returns [2, 1]
+    # lr this small leaves the weights as set between the two batches (to float precision).
+    trainer = quiet_trainer(tmp_path, limit_val_batches=0)
+    trainer.fit(DDTRewardModel(net, lr=1e-12, weight_decay=0.0), train_dataloaders=one_loader([hand_batch(), single]))
+    expected = (bt_loss(2, 1) + bt_loss(-2, 0) + bt_loss(1, 0)) / 3
+    assert float(trainer.callback_metrics["train/loss"]) == pytest.approx(expected, rel=1e-5)
+
+
+def test_the_optimizer_is_adam_with_the_configured_learning_rate_and_weight_decay():
+    optimizer = DDTRewardModel(LinearReward(2), lr=0.003, weight_decay=0.01).configure_optimizers()
+    assert isinstance(optimizer, torch.optim.Adam)
+    assert optimizer.param_groups[0]["lr"] == 0.003 and optimizer.param_groups[0]["weight_decay"] == 0.01
 
 
 def test_the_training_loss_is_the_bradley_terry_loss_plus_the_balance_penalty():

@@ -98,6 +98,14 @@ def test_pair_returns_sum_each_snippets_rewards_over_its_real_steps():
     assert pair_returns(StateSum(1), hand_batch()).tolist() == [[3.0, 1.0], [1.0, 3.0]]
 
 
+def test_hard_returns_sum_the_hard_rewards_of_the_real_steps_only():
+    # thirds_tree's hard rewards: x = 1 earns 2/3, x = 10 earns 1, x = -10 earns 1/3; side b's last step is padding.
+    batch = {"states": torch.tensor([[[1.0, 10.0, 10.0], [10.0, -10.0, 99.0]]])[..., None],
+             "mask": torch.tensor([[[True, True, True], [True, True, False]]]), "labels": torch.tensor([1.0])}
+    returns = pair_returns(thirds_tree(), batch, hard=True)
+    assert returns[0].tolist() == pytest.approx([2 / 3 + 1 + 1, 1 + 1 / 3])
+
+
 def test_hard_returns_of_the_same_classes_in_another_order_are_a_predicted_tie():
     tree = thirds_tree()
     batch = {"states": torch.tensor([THIRDS_STATES])[..., None], "mask": torch.ones(1, 2, 5, dtype=torch.bool),

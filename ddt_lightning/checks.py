@@ -84,9 +84,8 @@ def require_positive(value: Any, arg: str) -> None:
 
 
 def require_non_negative(value: Any, arg: str) -> None:
-    """Require a number at least zero."""
-    require(isinstance(value, (int, float)) and not isinstance(value, bool) and value >= 0, arg, "a number >= 0",
-            value)
+    """Require a finite number at least zero (an infinite weight decay or penalty only turns training to NaN)."""
+    require(is_number(value) and value >= 0, arg, "a number >= 0", value)
 
 
 def require_fraction(value: Any, arg: str, *, open_right: bool = False) -> None:

@@ -60,6 +60,9 @@ def write_files(folder: Path) -> None:
     four = DDTRewardModel(SoftDecisionTree(4, depth=1))  # a reward of 4 features, against the data's 2
     torch.save({"state_dict": four.state_dict(), "hyper_parameters": dict(four.hparams),
                 "pytorch-lightning_version": "2.6.0"}, folder / "four_features.ckpt")
+    two = DDTRewardModel(SoftDecisionTree(2, depth=1))  # a reward of the data's 2 features, with a stray setting
+    torch.save({"state_dict": two.state_dict(), "hyper_parameters": {**two.hparams, "hidden_size": 7},
+                "pytorch-lightning_version": "2.6.0"}, folder / "stray_setting.ckpt")
     torch.jit.save(torch.jit.script(torch.nn.Linear(2, 1)), folder / "reward.pt")  # what reward.export writes
     # The first release kept the tree's settings as the model's own hyperparameters, its weights under tree.*.
     torch.save({"state_dict": {"tree.nodes.weight": torch.ones(3, 2), "tree.nodes.bias": torch.zeros(3)},
@@ -283,6 +286,9 @@ CASES = [
     ("ckpt-other-input-size", ckpt_test("four_features.ckpt"),
      "error: ckpt_path must be a checkpoint of a reward net for the data's 2 input features but got "
      "'four_features.ckpt' (its reward net takes 4)."),
+    ("ckpt-unknown-hyperparameter", ckpt_test("stray_setting.ckpt"),
+     "error: ckpt_path must be a checkpoint of a DDTRewardModel (unknown hyperparameters ['hidden_size']) but got "
+     "'stray_setting.ckpt'."),
     ("ckpt-torchscript", ckpt_test("reward.pt"),
      "error: ckpt_path must be a training checkpoint (.ckpt) but got 'reward.pt', an exported TorchScript reward "
      "(torch.jit.load reads it)."),

@@ -143,6 +143,41 @@ def test_validate_test_and_predict_from_a_checkpoint(in_tmp_path, tiny_cartpole)
     assert set(batch["hard_reward"].unique().tolist()) <= {0.0, 1.0}
 
 
+def record_calls(monkeypatch, method: str) -> list[dict]:
+    """Replace ``Trainer.<method>`` by a recorder of its keyword arguments; the signature stays, as LightningCLI
+    builds the subcommand's flags from it."""
+    import functools
+
+    import lightning.pytorch as pl
+
+    calls = []
+
+    @functools.wraps(getattr(pl.Trainer, method))
+    def record(self, *args, **kwargs):
+        calls.append(kwargs)
+
+    monkeypatch.setattr(pl.Trainer, method, record)
+    return calls
+
+
+@pytest.mark.parametrize("subcommand", ["validate", "test", "predict"])
+def test_evaluation_loads_its_checkpoint_weights_only(in_tmp_path, tiny_cartpole, monkeypatch, subcommand):
+    # The CLI's own loader refuses a checkpoint with pickled code first, so no file can show Lightning's setting:
+    # the call's arguments are read instead.
+    calls = record_calls(monkeypatch, subcommand)
+    run_id = tiny_fit(in_tmp_path, "--test_after_fit", "false")
+    checkpoint = next((in_tmp_path / "mlruns").glob(f"*/{run_id}/checkpoints/last.ckpt"))
+    cli_main([subcommand, "--config", CARTPOLE, *tiny_cartpole.cli_args(cache_dir=in_tmp_path / "cache"),
+              "--trainer.logger", "false", "--ckpt_path", str(checkpoint)])
+    assert calls[-1]["weights_only"] is True and calls[-1]["ckpt_path"] == str(checkpoint)
+
+
+def test_the_test_after_fit_scores_the_best_checkpoint(in_tmp_path, monkeypatch):
+    tests = record_calls(monkeypatch, "test")
+    tiny_fit(in_tmp_path)
+    assert len(tests) == 1 and tests[0]["ckpt_path"] == "best" and tests[0]["weights_only"] is True
+
+
 TREE = "--model.reward_net.init_args."
 BAD_SETTINGS = [
     ([TREE + "depth", "0"], "error: depth must be an integer >= 1 but got 0."),

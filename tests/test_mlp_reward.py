@@ -60,12 +60,20 @@ def test_it_is_a_soft_only_reward_net_that_a_checkpoint_can_rebuild():
 
 @pytest.mark.parametrize(("settings", "message"), [
     ({"hidden_sizes": [4, 0]}, r"hidden_sizes must be a list of integers >= 1 but got \[4, 0\]\."),
+    ({"hidden_sizes": [True]}, r"hidden_sizes must be a list of integers >= 1 but got \[True\]\."),
+    ({"input_dim": 0}, r"input_dim must be an integer >= 1 but got 0\."),
     ({"activation": "sigmoid"},
      r"activation must be one of \{'relu', 'tanh', 'elu', 'gelu', 'silu'\} but got 'sigmoid'\."),
 ])
 def test_bad_settings_fail_in_one_line(settings, message):
     with pytest.raises(ConfigError, match=rf"^{message}$"):
-        MLPReward(2, **settings)
+        MLPReward(**{"input_dim": 2, **settings})
+
+
+@pytest.mark.parametrize("features", [1, 3])
+def test_states_of_another_width_fail_in_one_line(features):
+    with pytest.raises(ConfigError, match=rf"^states\.shape\[-1\] must be input_dim=2 but got \(5, {features}\)\.$"):
+        MLPReward(2)(torch.zeros(5, features))
 
 
 def test_the_activation_estimate_covers_the_tensors_of_a_pass():

@@ -158,7 +158,7 @@ def main(argv: list[str]) -> int:
         datamodule = (datamodule_from(checkpoint, args.config, "--config") if args.config is not None
                       else datamodule_from(checkpoint, args.data))
         source = "--config" if args.config is not None else "--data" if args.data is not None else "--ckpt's data"
-        require(getattr(datamodule, "input_dim", reward_net.input_dim) == reward_net.input_dim, source,
+        require(datamodule.input_dim == reward_net.input_dim, source,
                 f"data of the {reward_net.input_dim} input features the reward takes", datamodule.input_dim)
         out = Path(args.out)
         diagnostics = write_diagnostics(reward_net, datamodule, out, tuple(args.map_features))

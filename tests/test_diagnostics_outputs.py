@@ -202,6 +202,20 @@ def test_explain_refuses_an_unknown_run_id_before_any_work(tmp_path, tiny_cartpo
     assert not (tmp_path / "out").exists() and not (tmp_path / "cache").exists()
 
 
+def test_the_run_id_flag_wins_over_the_run_the_checkpoint_path_names(tmp_path, monkeypatch):
+    from mlflow import MlflowClient
+
+    from ddt_lightning.explain import run_to_log_to
+
+    store = f"sqlite:///{tmp_path}/mlflow.db"
+    client = MlflowClient(store)
+    run_id = client.create_run(client.create_experiment("explain")).info.run_id
+    monkeypatch.setenv("MLFLOW_TRACKING_URI", store)
+    # A checkpoint copied out of another run's folder: the flag names the run to log to.
+    _, run = run_to_log_to(run_id, tmp_path / "mlruns/exp/abc123/checkpoints/best-epoch=3.ckpt")
+    assert run.info.run_id == run_id
+
+
 def test_explain_logs_to_the_tracking_uri_flag_over_the_environment(tmp_path, monkeypatch, capsys, tiny_cartpole):
     from mlflow import MlflowClient
 

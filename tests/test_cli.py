@@ -10,7 +10,7 @@ import torch
 from mlflow import MlflowClient
 
 from conftest import CARTPOLE, tiny_cli_args
-from ddt_lightning.cli import cli_main, main
+from ddt_lightning.cli import cli_main, main, readable_parser_error
 from ddt_lightning.reward import load_reward
 
 
@@ -141,6 +141,19 @@ def test_validate_test_and_predict_from_a_checkpoint(in_tmp_path, tiny_cartpole)
         torch.testing.assert_close(batch["soft_reward"], net(states) * mask)
         torch.testing.assert_close(batch["hard_reward"], net.hard_reward(states) * mask)
     assert set(batch["hard_reward"].unique().tolist()) <= {0.0, 1.0}
+
+
+UNION = "Does not validate against any of the Union subtypes Subtypes: "
+NOT_NONE = " - Expected a <class 'NoneType'> Given value type: <class 'dict'> Given value: {}"
+
+
+def test_a_class_or_none_refusal_is_cut_to_the_classs_reason_but_a_union_of_classes_keeps_every_reason():
+    section = f"Parser key \"data\": {UNION}[<class 'a.D'>, <class 'NoneType'>] Errors: - "
+    assert readable_parser_error(f"{section}flip_rate must be in [0, 1) but got 1.0.{NOT_NONE}") == (
+        "Parser key \"data\": flip_rate must be in [0, 1) but got 1.0.")
+    # Inside it, a union of two classes: each class's reason may be the one that matters, so nothing is cut.
+    nested = f"{section}{UNION}[<class 'a.A'>, <class 'a.B'>] Errors: - A's reason - B's reason{NOT_NONE}"
+    assert readable_parser_error(nested) == nested
 
 
 def record_calls(monkeypatch, method: str) -> list[dict]:

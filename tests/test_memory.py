@@ -136,3 +136,23 @@ def test_on_a_cuda_device_the_free_device_memory_counts(monkeypatch):
                                           r"state; 5\.0 GiB available on cuda:0\) but got Net\(\)\.$"):
         memory.require_memory(needed, "reward_net", "training it", "Net()", torch.device("cuda", 0))
     memory.require_memory({"parameters": 4 * GiB}, "reward_net", "training it", "Net()", torch.device("cuda", 0))
+
+
+def test_the_estimate_counts_parameters_off_the_cpu_and_the_balance_penalty_in_training(tiny_cartpole):
+    from types import SimpleNamespace
+
+    data = tiny_cartpole.data()
+    plain = DDTRewardModel(SoftDecisionTree(2, depth=3))
+    penalised = DDTRewardModel(SoftDecisionTree(2, depth=3), balance_penalty=0.1)
+    for model in (plain, penalised):
+        model.trainer = SimpleNamespace(datamodule=data)  # what _memory_needed reads of the trainer
+    net = plain.reward_net
+    # On the CPU the parameters are allocated already; on a GPU they are still to be copied there.
+    assert "parameters" not in plain._memory_needed("fit", torch.device("cpu"))
+    floats = sum(t.numel() for t in (*net.parameters(), *net.buffers()))
+    assert plain._memory_needed("test", torch.device("cuda", 0))["parameters"] == 4 * floats
+    (batch_key,) = [key for key in plain._memory_needed("fit", torch.device("cpu")) if key.startswith("a training")]
+    train_states = int(batch_key.split()[4].replace(",", ""))  # "a training batch of 1,234 states"
+    extra = (penalised._memory_needed("fit", torch.device("cpu"))[batch_key]
+             - plain._memory_needed("fit", torch.device("cpu"))[batch_key])
+    assert extra == net.balance_penalty_bytes(train_states) > 0

@@ -104,6 +104,16 @@ def test_a_reward_net_whose_package_is_not_installed_says_so_instead_of_advising
     assert "not_imported_anywhere" not in sys.modules
 
 
+def test_a_checkpoints_class_path_imports_only_this_packages_modules(tmp_path, monkeypatch):
+    # A module whose name only starts like the package's: a checkpoint naming it must not run its code.
+    (tmp_path / "ddt_lightning_extra.py").write_text("raise RuntimeError('imported')\nclass Net:\n    pass\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    with pytest.raises(ConfigError, match=r"^reward_net\.class_path must be a RewardNet subclass whose module is "
+                                          r"imported .* but got 'ddt_lightning_extra\.Net'\.$"):
+        build_reward_net({"class_path": "ddt_lightning_extra.Net", "init_args": {}})
+    assert "ddt_lightning_extra" not in sys.modules
+
+
 def test_a_class_missing_from_an_imported_module_is_named_as_a_typo():
     with pytest.raises(ConfigError, match=r"^reward_net\.class_path must be a RewardNet subclass in an imported module "
                                           r"but got 'ddt_lightning\.tree\.SoftDecisionTre' \(module ddt_lightning\.tree "

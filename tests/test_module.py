@@ -330,6 +330,34 @@ def test_train_loss_is_the_pair_weighted_mean_over_the_epochs_batches(tmp_path):
     assert float(trainer.callback_metrics["train/loss"]) == pytest.approx(expected, rel=1e-5)
 
 
+def test_train_loss_starts_afresh_each_epoch(tmp_path):
+    import copy
+
+    from test_preference import hand_batch
+
+    net = LinearReward(1)
+    with torch.no_grad():
+        net.linear.weight.fill_(1.0)
+        net.linear.bias.fill_(0.0)
+    batch = hand_batch()
+
+    def loss_of(reward_net) -> torch.Tensor:
+        returns = (reward_net(batch["states"]) * batch["mask"]).sum(-1)  # [pairs, 2]
+        return nn.functional.binary_cross_entropy_with_logits(returns[:, 0] - returns[:, 1], batch["labels"])
+
+    # Epoch 2's single batch is scored with the weights after one Adam step from the start.
+    stepped = copy.deepcopy(net)
+    optimizer = torch.optim.Adam(stepped.parameters(), lr=0.1)
+    loss_of(stepped).backward()
+    optimizer.step()
+    with torch.no_grad():
+        first, second = float(loss_of(net)), float(loss_of(stepped))
+    assert abs(first - second) > 0.01  # so that a sum carried over from epoch 1 would show
+    trainer = quiet_trainer(tmp_path, max_epochs=2, limit_val_batches=0)
+    trainer.fit(DDTRewardModel(net, lr=0.1, weight_decay=0.0), train_dataloaders=one_loader([batch]))
+    assert float(trainer.callback_metrics["train/loss"]) == pytest.approx(second, rel=1e-5)
+
+
 def test_the_optimizer_is_adam_with_the_configured_learning_rate_and_weight_decay():
     optimizer = DDTRewardModel(LinearReward(2), lr=0.003, weight_decay=0.01).configure_optimizers()
     assert isinstance(optimizer, torch.optim.Adam)

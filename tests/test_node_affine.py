@@ -41,3 +41,12 @@ def test_no_input_gradient_is_formed_for_states_without_grad():
     assert x.grad is None and weight.grad is not None
     # d(sum of outputs)/d weight[m, d] = sum over states of x[:, d].
     torch.testing.assert_close(weight.grad, x.sum(0).expand(3, 2))
+
+
+def test_the_state_gradient_flows_through_frozen_nodes():
+    # A frozen tree (weight and bias without grad) still gives the states' gradient, as linear does.
+    x = torch.randn(4, 2, dtype=torch.float64, requires_grad=True)
+    weight, bias = torch.randn(3, 2, dtype=torch.float64), torch.randn(3, dtype=torch.float64)
+    upstream = torch.randn(4, 3, dtype=torch.float64)
+    (grad_x,) = torch.autograd.grad(node_affine(x, weight, bias), x, upstream)
+    torch.testing.assert_close(grad_x, upstream @ weight, rtol=1e-12, atol=1e-12)

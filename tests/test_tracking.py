@@ -4,7 +4,8 @@ import pytest
 from mlflow import MlflowClient
 
 from ddt_lightning.checks import ConfigError
-from ddt_lightning.tracking import MLFlowLogger, check_tracking_server, ensure_experiment_kind, experiment_ui_url
+from ddt_lightning.tracking import (WRITE_ATTEMPTS, MLFlowLogger, check_tracking_server, ensure_experiment_kind,
+                                    experiment_ui_url, retry_locked)
 
 KIND = "mlflow.experimentKind"
 
@@ -269,3 +270,22 @@ def test_the_default_store_follows_the_working_folder_within_one_process(tmp_pat
     for name in ("first", "second"):
         client = MlflowClient(f"sqlite:///{tmp_path / name}/mlruns/mlflow.db")
         assert [e.name for e in client.search_experiments()] == [name, "Default"]
+
+
+@pytest.mark.parametrize(("message", "calls"), [("database is locked", WRITE_ATTEMPTS), ("no such table: runs", 1)])
+def test_a_write_is_tried_again_only_while_the_store_is_locked(monkeypatch, message, calls):
+    from mlflow.exceptions import MlflowException
+
+    from ddt_lightning import tracking
+
+    sleeps, tries = [], []
+    monkeypatch.setattr(tracking.time, "sleep", sleeps.append)
+
+    def write():
+        tries.append(1)
+        raise MlflowException(message)
+
+    with pytest.raises(MlflowException, match=message):
+        retry_locked(write, wait_s=0.5)
+    # Locked: every attempt, waiting 0.5, 1.0, ... s between them. Any other error: raised at once.
+    assert len(tries) == calls and sleeps == [0.5 * (n + 1) for n in range(calls - 1)]

@@ -169,11 +169,18 @@ def test_balance_penalty_weights_each_node_by_its_reach_and_depth():
         ({"reward_range": (1.0, 1.0)}, r"reward_range must be \[r_min, r_max\] with r_min < r_max but got \[1.0, 1.0\]."),
         ({"beta": 0.0}, "beta must be a finite number > 0 but got 0.0."),
         ({"beta": -1.0}, "beta must be a finite number > 0 but got -1.0."),
+        ({"reward_values": [0.0, float("inf")]}, r"reward_values must be finite numbers but got \[0.0, inf\]."),
     ],
 )
 def test_bad_tree_settings_fail_with_one_clear_message(kwargs, message):
     with pytest.raises(ValueError, match=f"^{message}$"):
         SoftDecisionTree(input_dim=2, **kwargs)
+
+
+@pytest.mark.parametrize("features", [1, 3])
+def test_states_of_another_width_fail_in_one_line(features):
+    with pytest.raises(ValueError, match=rf"^x\.shape\[-1\] must be input_dim=2 but got \(5, {features}\)\.$"):
+        SoftDecisionTree(input_dim=2)(torch.zeros(5, features))
 
 
 @pytest.mark.parametrize(("input_dim", "depth"), [(2, 4), (20, 2)])  # more nodes than inputs, and fewer

@@ -445,6 +445,13 @@ def test_a_checkpoint_that_is_not_a_reward_model_fails_in_one_line(tmp_path):
     with pytest.raises(ConfigError, match=r"^source must be a checkpoint of a reward model \(a DDTRewardModel, as "
                                           r"`ddt-lightning fit` writes\) but got '.*other\.ckpt'\.$"):
         load_reward(tmp_path / "other.ckpt")
+    # A checkpoint whose model took a setting DDTRewardModel does not take is another model's.
+    stray = torch.load(save_reward_checkpoint(tmp_path / "stray.ckpt", sharp_tree()), weights_only=True)
+    stray["hyper_parameters"]["hidden_size"] = 7
+    torch.save(stray, tmp_path / "stray.ckpt")
+    with pytest.raises(ConfigError, match=r"^source must be a checkpoint of a reward model \(a DDTRewardModel, as "
+                                          r"`ddt-lightning fit` writes\) but got '.*stray\.ckpt'\.$"):
+        load_reward(tmp_path / "stray.ckpt")
     # A reward model saved without the data's settings (not by the CLI) cannot say which observations it reads.
     path = save_reward_checkpoint(tmp_path / "no_data.ckpt", sharp_tree(), data={"horizon": 30})
     with pytest.raises(ConfigError, match=r"^source must be a checkpoint with the settings of the data it was fit "

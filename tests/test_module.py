@@ -2,7 +2,6 @@
 checkpoints rebuild the network, and Lightning's own optimization (clipping, accumulation) applies."""
 
 import importlib
-import math
 import subprocess
 import sys
 
@@ -21,6 +20,7 @@ from ddt_lightning.cli import cli_main
 from ddt_lightning.module import DDTRewardModel
 from ddt_lightning.reward_nets import RewardNet, build_reward_net, reward_net_config
 from ddt_lightning.tree import SoftDecisionTree
+from test_preference import StateSum, hand_batch, nll
 
 
 class LinearReward(RewardNet):
@@ -260,11 +260,6 @@ def test_accumulate_grad_batches_steps_once_per_two_batches(tmp_path, tiny_cartp
     assert counts == {1: 6, 2: 3}
 
 
-def bt_loss(difference: float, label: float) -> float:
-    """The Bradley-Terry loss of one pair, written out: -[y log s(d) + (1 - y) log s(-d)], s the logistic."""
-    return -(label * math.log(1 / (1 + math.exp(-difference))) + (1 - label) * math.log(1 / (1 + math.exp(difference))))
-
-
 def one_loader(batches: list[dict]) -> DataLoader:
     """One dataloader that hands out ``batches`` as they are (a list would be read as one loader per batch)."""
     return DataLoader(batches, batch_size=None)
@@ -277,8 +272,6 @@ def eval_metrics(tmp_path, net: RewardNet, batches: list[dict]) -> dict[str, flo
 
 
 def test_the_eval_metrics_are_pair_weighted_over_batches_with_ties_left_out_of_the_accuracy(tmp_path):
-    from test_preference import StateSum, hand_batch
-
     tied = {**hand_batch(), "labels": torch.tensor([1.0, 0.5])}  # returns [[3, 1], [1, 3]]: right, then a tie
     wrong = {"states": torch.tensor([[[[2.0], [0.0]], [[1.0], [0.0]]]]), "mask": torch.ones(1, 2, 2, dtype=torch.bool),
              "labels": torch.tensor([0.0])}  # returns [2, 1], labelled b: wrong
@@ -287,7 +280,7 @@ def test_the_eval_metrics_are_pair_weighted_over_batches_with_ties_left_out_of_t
                     "mask": torch.tensor([[True, True], [True, True], [True, False]]),
                     "true_returns": torch.tensor([10.0, 30.0, 20.0])}
     metrics = eval_metrics(tmp_path, StateSum(1), [tied, wrong, trajectories])
-    assert metrics["val/loss"] == pytest.approx((bt_loss(2, 1) + bt_loss(-2, 0.5) + bt_loss(1, 0)) / 3, rel=1e-6)
+    assert metrics["val/loss"] == pytest.approx((nll(2, 1) + nll(-2, 0.5) + nll(1, 0)) / 3, rel=1e-6)
     assert metrics["val/pref_acc"] == 0.5  # 1 right of the 2 decided pairs; the tie counts in neither
     assert metrics["val/return_spearman"] == pytest.approx(1.0)
     assert "val/pref_acc_hard" not in metrics  # StateSum has no hard reward
@@ -315,8 +308,6 @@ def test_predicted_rewards_are_zero_on_padding_soft_and_hard(tmp_path):
 
 
 def test_train_loss_is_the_pair_weighted_mean_over_the_epochs_batches(tmp_path):
-    from test_preference import hand_batch
-
     net = LinearReward(1)
     with torch.no_grad():
         net.linear.weight.fill_(1.0)
@@ -326,14 +317,12 @@ def test_train_loss_is_the_pair_weighted_mean_over_the_epochs_batches(tmp_path):
     # lr this small leaves the weights as set between the two batches (to float precision).
     trainer = quiet_trainer(tmp_path, limit_val_batches=0)
     trainer.fit(DDTRewardModel(net, lr=1e-12, weight_decay=0.0), train_dataloaders=one_loader([hand_batch(), single]))
-    expected = (bt_loss(2, 1) + bt_loss(-2, 0) + bt_loss(1, 0)) / 3
+    expected = (nll(2, 1) + nll(-2, 0) + nll(1, 0)) / 3
     assert float(trainer.callback_metrics["train/loss"]) == pytest.approx(expected, rel=1e-5)
 
 
 def test_train_loss_starts_afresh_each_epoch(tmp_path):
     import copy
-
-    from test_preference import hand_batch
 
     net = LinearReward(1)
     with torch.no_grad():
@@ -365,8 +354,6 @@ def test_the_optimizer_is_adam_with_the_configured_learning_rate_and_weight_deca
 
 
 def test_the_training_loss_is_the_bradley_terry_loss_plus_the_balance_penalty():
-    from test_preference import hand_batch
-
     torch.manual_seed(0)
     model = DDTRewardModel(SoftDecisionTree(1, depth=1), balance_penalty=0.5)
     batch = hand_batch()  # its one padded step holds 99, which the penalty must leave out

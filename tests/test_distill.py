@@ -19,10 +19,14 @@ from ddt_lightning import entry
 from ddt_lightning.checkpoints import write_reward_checkpoint
 from ddt_lightning.data.trajectories import PreferencePairs, TrajectorySet
 from ddt_lightning.diagnostics.held_out import HeldOutData, held_out_data
-from ddt_lightning.distill.command import main
-from ddt_lightning.distill.config import load_distill_config
+from ddt_lightning.checks import ConfigError
+from ddt_lightning.distill.command import DEFAULT_EXPERIMENT, main
+from ddt_lightning.distill.config import FitSettings, load_distill_config
 from ddt_lightning.distill.fidelity import fidelity, held_out_pref_acc
-from ddt_lightning.distill.objectives import RewardRegression, TeacherPreferences, TrainingData, batches
+from ddt_lightning.distill.objectives import (
+    RewardRegression, TeacherPreferences, TrainingData, batches, fit_student,
+)
+from ddt_lightning.policy.runs import experiment_name
 from ddt_lightning.reward import load_reward
 from ddt_lightning.reward_nets import RewardNet
 from ddt_lightning.tree import SoftDecisionTree
@@ -134,6 +138,86 @@ def test_teacher_preferences_label_each_pair_by_the_teachers_returns(settings, l
     assert float(objective.loss(PowerReward(power=1), torch.tensor([0]))) == pytest.approx(expected, rel=1e-5)
 
 
+def two_pair_data() -> TrainingData:
+    """States 1..4 (1-D), the training states, and 10 and -7 of another split; two pairs: steps (0, 1) against
+    (2, 3), returns 3 and 7 by the identity, and (0, 3) against (1, 2), a tie at 5 and 5."""
+    return TrainingData(torch.tensor([1.0, 2.0, 3.0, 4.0, 10.0, -7.0])[:, None], torch.arange(4),
+                        torch.tensor([[[0, 1], [2, 3]], [[0, 3], [1, 2]]]), torch.ones(2, 2, 2, dtype=torch.bool))
+
+
+@pytest.mark.parametrize(("settings", "labels"), [
+    # Auto: the teacher's span over the training states, 4 - 1, over the student's 2 - 0.
+    ({}, [1 / (1 + math.exp(4 / 1.5)), 0.5]),
+    ({"hard": True}, [0.0, 0.5]),  # an exact tie is half, not a loss for either side
+])
+def test_teacher_preferences_over_two_pairs_a_tie_is_half_and_a_batch_reads_its_own_labels(settings, labels):
+    objective = TeacherPreferences(**settings)
+    assert objective.prepare(PowerReward(power=1), SoftDecisionTree(1, reward_range=(0.0, 2.0)), two_pair_data()) == 2
+    assert objective.labels.tolist() == pytest.approx(labels)
+    assert objective.used_temperature == (None if settings else pytest.approx(1.5))
+
+    def cross_entropy(label: float, difference: float) -> float:
+        p = 1 / (1 + math.exp(-difference))
+        return -(label * math.log(p) + (1 - label) * math.log(1 - p))
+
+    # The teacher itself as the student: return differences -4 and 0.
+    first, second = cross_entropy(labels[0], -4.0), cross_entropy(labels[1], 0.0)
+    assert float(objective.loss(PowerReward(power=1), None)) == pytest.approx((first + second) / 2, rel=1e-5)
+    assert float(objective.loss(PowerReward(power=1), torch.tensor([1]))) == pytest.approx(math.log(2), rel=1e-5)
+    assert float(objective.loss(PowerReward(power=1), torch.tensor([0]))) == pytest.approx(first, rel=1e-5)
+
+
+def test_fit_student_takes_the_configured_adam_steps_on_the_configured_threads_then_restores_them():
+    torch.manual_seed(0)
+    student = SoftDecisionTree(1, depth=1)
+    by_hand = SoftDecisionTree(1, depth=1)
+    by_hand.load_state_dict(student.state_dict())
+    objective = RewardRegression()
+    objective.prepare(PowerReward(power=2), student, line_data())
+    settings = FitSettings(steps=3, lr=0.05, weight_decay=0.5, batch_size=None, threads=1)
+    # torch's own Adam, three full-batch steps with the same lr and weight decay.
+    optimizer = torch.optim.Adam(by_hand.parameters(), lr=0.05, weight_decay=0.5)
+    for _ in range(3):
+        optimizer.zero_grad()
+        objective.loss(by_hand, None).backward()
+        optimizer.step()
+    threads_seen = []
+    previous = torch.get_num_threads()
+    torch.set_num_threads(2)
+    try:
+        fit = fit_student(student, objective, 4, settings, torch.Generator().manual_seed(0),
+                          lambda: threads_seen.append(torch.get_num_threads()))
+        assert torch.get_num_threads() == 2
+    finally:
+        torch.set_num_threads(previous)
+    assert threads_seen == [1, 1, 1]
+    for name, value in student.state_dict().items():
+        assert torch.allclose(value, by_hand.state_dict()[name], atol=1e-6), name
+    with torch.no_grad():
+        assert fit["loss"] == pytest.approx(float(objective.loss(by_hand, None)), rel=1e-5)
+
+
+def test_the_experiment_is_the_teacher_runs_own_with_distill_after_it(in_tmp_path):
+    client = MlflowClient(f"sqlite:///{in_tmp_path}/mlflow.db")
+    teacher_run = client.create_run(client.create_experiment("cartpole_mlp")).info.run_id
+    assert experiment_name(None, client, teacher_run, DEFAULT_EXPERIMENT) == "cartpole_mlp-distill"
+    assert experiment_name(None, client, None, DEFAULT_EXPERIMENT) == "distill"  # a teacher checkpoint of no run
+    assert experiment_name("mine", client, teacher_run, DEFAULT_EXPERIMENT) == "mine"
+
+
+def test_the_seed_flag_wins_over_the_config_and_weight_decay_and_threads_are_checked(in_tmp_path):
+    path = in_tmp_path / "distill.yaml"
+    path.write_text(yaml.safe_dump({**yaml.safe_load(DISTILL_CARTPOLE.read_text()), "seed": 5}))
+    assert load_distill_config(path).seed == 5
+    assert load_distill_config(path, seed=3).seed == 3
+    for fit, message in (({"weight_decay": -0.1}, "fit.weight_decay must be a number >= 0 but got -0.1."),
+                         ({"threads": 0}, "fit.threads must be an integer >= 1 but got 0.")):
+        path.write_text(yaml.safe_dump({**yaml.safe_load(DISTILL_CARTPOLE.read_text()), "fit": fit}))
+        with pytest.raises(ConfigError) as error:
+            load_distill_config(path)
+        assert str(error.value) == message
+
+
 def test_batches_are_every_item_for_a_full_batch_and_each_item_once_per_pass_otherwise():
     generator = torch.Generator().manual_seed(0)
     assert next(batches(5, None, generator)) is None
@@ -201,6 +285,7 @@ def test_a_tree_teacher_is_distilled_into_its_own_shape_with_fidelity_at_least_0
     assert fidelity(student.net, teacher.net, data).pearson == pytest.approx(metrics["distill/pearson"])
     assert held_out_pref_acc(student.net, data) == pytest.approx(metrics["test/pref_acc"])
     assert held_out_pref_acc(teacher.net, data) == pytest.approx(metrics["test/teacher_pref_acc"])
+    assert metrics["test/pref_acc_gap"] == pytest.approx(metrics["test/teacher_pref_acc"] - metrics["test/pref_acc"])
     # A fit's figures and report, the checkpoint (where load_reward looks by run id) and the results.
     artifacts = {item.path for item in client.list_artifacts(run.info.run_id)}
     assert {"figures", "alignment", "tree.txt", "best-distilled", "distill"} <= artifacts
@@ -210,6 +295,30 @@ def test_a_tree_teacher_is_distilled_into_its_own_shape_with_fidelity_at_least_0
     assert load_reward(run.info.run_id, tracking_uri=uri).net.state_dict().keys() == student.net.state_dict().keys()
     out = capsys.readouterr().out
     assert f"  {'trajectory returns, Spearman':<42}{'':>9}{metrics['distill/spearman']:>9.3f}" in out.splitlines()
+
+
+def test_the_seed_sets_the_students_initial_weights_and_the_gap_is_the_teachers_lead(tree_teacher, in_tmp_path):
+    uri = f"sqlite:///{in_tmp_path}/mlruns/mlflow.db"
+    config = tiny_config(in_tmp_path)
+    students = {}
+    for seed in (0, 7):
+        assert main(["--teacher-ckpt", str(tree_teacher), "--config", str(config), "--seed", str(seed),
+                     "--steps", "1", "--tracking-uri", uri, "--experiment", f"seed{seed}"]) == 0
+        (checkpoint,) = (in_tmp_path / "mlruns" / f"seed{seed}").glob("*/checkpoints/best-*.ckpt")
+        students[seed] = load_reward(checkpoint).net.nodes.weight.detach()
+        client = MlflowClient(uri)
+        (run,) = client.search_runs([client.get_experiment_by_name(f"seed{seed}").experiment_id])
+        metrics = run.data.metrics
+        gap = metrics["test/teacher_pref_acc"] - metrics["test/pref_acc"]
+        assert gap > 0.05  # one step leaves the student far from the teacher, so the gap's sign shows
+        assert metrics["test/pref_acc_gap"] == pytest.approx(gap)
+    student_settings = yaml.safe_load(config.read_text())["student"]
+    for seed, weights in students.items():
+        torch.manual_seed(seed)
+        initial = SoftDecisionTree(2, **student_settings).nodes.weight.detach()
+        # One Adam step moves each weight by about the learning rate (0.01) at most.
+        assert (weights - initial).abs().max() <= 0.0101, seed
+    assert (students[0] - students[7]).abs().max() > 0.05
 
 
 @pytest.mark.parametrize(("flags", "changes", "message"), [

@@ -73,17 +73,6 @@ def main(argv: list[str]) -> int:
             return run(config, args.teacher_ckpt)
 
 
-def experiment_name(configured: str | None, tracking_uri: str, teacher: LearnedReward) -> str:
-    """The configured experiment, else ``<teacher's experiment>-distill``, else ``distill``."""
-    from ddt_lightning.policy.runs import reward_experiment
-    from ddt_lightning.tracking import tracking_client
-
-    if configured:
-        return configured
-    found = reward_experiment(tracking_client(tracking_uri), teacher.run_id)
-    return f"{found}-{DEFAULT_EXPERIMENT}" if found else DEFAULT_EXPERIMENT
-
-
 def run(config: DistillConfig, teacher_source: str) -> int:
     """Build and check everything, then train the student, write its checkpoint and diagnostics, log and print."""
     import torch
@@ -117,10 +106,11 @@ def run(config: DistillConfig, teacher_source: str) -> int:
     training = TrainingData.of(held_out.trajectories, held_out.train_states, datamodule.split_pairs("train"))
     num_items = objective.prepare(teacher.net, student, training)
 
-    from ddt_lightning.policy.runs import Parent, run_under_parent
-    from ddt_lightning.tracking import DEFAULT_ARTIFACT_ROOT, MLFlowLogger
+    from ddt_lightning.policy.runs import Parent, experiment_name, run_under_parent
+    from ddt_lightning.tracking import DEFAULT_ARTIFACT_ROOT, MLFlowLogger, tracking_client
 
-    experiment = experiment_name(config.tracking.experiment, tracking_uri, teacher)
+    experiment = experiment_name(config.tracking.experiment, tracking_client(tracking_uri), teacher.run_id,
+                                 DEFAULT_EXPERIMENT)
     tags = {TEACHER_CHECKPOINT_TAG: str(Path(teacher.source).resolve()), TEACHER_RUN_TAG: teacher.run_id or ""}
     logger = MLFlowLogger(experiment_name=experiment, tracking_uri=tracking_uri, tags=tags)
     parent = Parent(logger.run_id, experiment, tracking_uri)

@@ -75,12 +75,13 @@ def reward_experiment(client: MlflowClient, reward_run_id: str | None) -> str | 
         return None
 
 
-def experiment_name(configured: str | None, client: MlflowClient, reward_run_id: str | None) -> str:
-    """The configured experiment, else ``<reward experiment>-policy``, else ``policy``."""
+def experiment_name(configured: str | None, client: MlflowClient, reward_run_id: str | None,
+                    kind: str = DEFAULT_EXPERIMENT) -> str:
+    """The configured experiment, else ``<reward experiment>-<kind>``, else ``kind`` (``policy``, ``distill``)."""
     if configured:
         return configured
     found = reward_experiment(client, reward_run_id)
-    return f"{found}-policy" if found else DEFAULT_EXPERIMENT
+    return f"{found}-{kind}" if found else kind
 
 
 def reward_tags(reward_run_id: str | None, checkpoint: str, mlp_checkpoint: str | None) -> dict[str, str]:

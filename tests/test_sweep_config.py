@@ -12,6 +12,7 @@ import yaml
 from optuna.distributions import FloatDistribution, IntDistribution
 from optuna.trial import TrialState
 
+from ddt_lightning.checks import ConfigError
 from ddt_lightning.sweep.command import main
 from ddt_lightning.sweep.report import summary_table, trial_line
 from ddt_lightning.sweep.config import Objective, StorageSettings, load_sweep_config, merge_configs
@@ -77,6 +78,34 @@ def write_sweep(folder: Path, **changes: object) -> Path:
         ({"pruner": {"name": "asha"}},
          "error: pruner.name must be one of {'none', 'median', 'percentile', 'threshold', 'successive_halving', "
          "'hyperband'} but got 'asha'."),
+        # Optuna would refuse these inside trial 0, with a traceback; an int range would cut 1.5 to 1 unsaid.
+        ({"search_space": {"model.lr": {"type": "float", "low": 0.001, "high": 0.1, "log": True, "step": 0.01}}},
+         "error: search_space['model.lr'].step must be unset for a log range but got 0.01."),
+        ({"search_space": {"model.lr": {"type": "float", "low": 0.001, "high": 0.1, "step": 0}}},
+         "error: search_space['model.lr'].step must be a finite number > 0 but got 0."),
+        ({"search_space": {"model.depth": {"type": "int", "low": 1.5, "high": 3}}},
+         "error: search_space['model.depth'].low must be an integer but got 1.5."),
+        ({"search_space": {"model.depth": {"type": "int", "low": 1, "high": 3, "choices": [1, 2]}}},
+         "error: search_space['model.depth'] must be a mapping with keys among ['high', 'log', 'low', 'step', "
+         "'type'] but got ['choices']."),
+        ({"sampler": {"name": "random"}},
+         "error: sampler.seed must be set (an integer, for a reproducible study) but got None."),
+        ({"sampler": {"name": "tpe", "seed": 0, "multivariate": True, "constant_liar": True}},
+         "error: sampler.n_startup_trials must be set explicitly for tpe (Optuna 5 changed its default) but got None."),
+        ({"sampler": {"name": "tpe", "seed": 0, "multivariate": True, "n_startup_trials": 1}},
+         "error: sampler.constant_liar must be set explicitly for tpe (Optuna 5 changed its default) but got None."),
+        ({"objective": {"metric": "val/pref_acc", "tie_break_direction": "max"}},
+         "error: objective.tie_break_direction must be one of {'maximize', 'minimize'} but got 'max'."),
+        ({"storage": {"max_retry": -1}}, "error: storage.max_retry must be an integer >= 0 but got -1."),
+        ({"storage": {"heartbeat_interval": 0, "grace_period": 5}},
+         "error: storage.heartbeat_interval must be an integer >= 1 but got 0."),
+        ({"overrides": {"model.depth": 3}},
+         "error: overrides must be keys that are not also searched but got ['model.depth']."),
+        ({"overrides": {"model.dpeth": 3}},
+         "error: overrides key 'model.dpeth' must be a key of the base config but got 'model.dpeth'."),
+        ({"study_name": "a/b"},  # the name is a file name in the journal's folder
+         "error: study_name must be a name of letters, digits, '_', '.' or '-' but got 'a/b'."),
+        ({"torch_threads": 0}, "error: torch_threads must be an integer >= 1 but got 0."),
     ],
 )
 @pytest.mark.usefixtures("in_tmp_path")  # cwd = tmp_path, no inherited MLflow URI
@@ -86,6 +115,17 @@ def test_bad_sweep_file_is_one_error_line_before_any_trial(tmp_path, capsys, cha
     assert code == 2
     assert err == [message]
     assert not (tmp_path / "mlruns").exists()  # no study, no run
+
+
+@pytest.mark.usefixtures("in_tmp_path")
+def test_a_base_config_logging_elsewhere_than_mlflow_is_refused(tmp_path, capsys):
+    path = write_sweep(tmp_path)
+    csv = {"class_path": "lightning.pytorch.loggers.CSVLogger", "init_args": {"save_dir": "logs"}}
+    (tmp_path / "base.yaml").write_text(yaml.safe_dump({**BASE, "trainer": {**BASE["trainer"], "logger": csv}}))
+    assert main(["--config", str(path)]) == 2
+    assert capsys.readouterr().err == (
+        "error: trainer.logger must be ddt_lightning.tracking.MLFlowLogger in the base config (trials log to MLflow) "
+        f"but got {csv!r}.\n")
 
 
 @pytest.mark.usefixtures("in_tmp_path")
@@ -120,8 +160,17 @@ def test_sqlite_is_refused_for_parallel_workers(tmp_path, capsys):
 
 
 def test_command_line_values_replace_the_sweep_files(tmp_path):
-    sweep = load_sweep_config(write_sweep(tmp_path), n_trials=7, storage="x.journal", study_name="other")
+    path = write_sweep(tmp_path, storage={"heartbeat_interval": 5, "grace_period": 20, "max_retry": 1},
+                       mlflow={"experiment_name": "exp"})
+    sweep = load_sweep_config(path, n_trials=7, storage="x.journal", study_name="other")
     assert (sweep.n_trials, sweep.storage.url, sweep.study_name) == (7, "x.journal", "other")
+    # --storage replaces the URL alone: the file's heartbeat, grace and retry settings stay.
+    assert sweep.storage == StorageSettings("x.journal", 5, 20, 1)
+    assert sweep.experiment_name == "exp"
+    assert load_sweep_config(write_sweep(tmp_path)).experiment_name == "unit"  # the study's name by default
+    with pytest.raises(ConfigError) as error:
+        load_sweep_config(path, timeout=0)
+    assert str(error.value) == "--timeout must be a finite number > 0 but got 0."
     assert sweep.base_configs == ((tmp_path / "base.yaml").resolve(),)
     assert sweep.objective.metric == "val/pref_acc" and sweep.objective.direction == "maximize"
     assert sweep.objective.tie_break_metric == "val/loss"
@@ -258,6 +307,7 @@ def test_trials_are_counted_in_every_state():
         # Where the parts run out, the whole key.
         (["x.init_args.y", "x.y"], ["x.init_args.y", "x.y"]),
         (["b", "a.b", "c.a.b"], ["b", "a.b", "c.a.b"]),
+        (["model.init_args.lr", "data.init_args.lr"], ["model.lr", "data.lr"]),
     ],
 )
 def test_short_names_are_the_shortest_unique_suffixes(keys, labels):

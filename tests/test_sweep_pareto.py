@@ -49,6 +49,10 @@ def dominated(values: tuple[float, float], others: list[tuple[float, float]]) ->
          "'val/return_spearman', 'effective_nodes'} but got 'effective_node'."),
         ({"objectives": [OBJECTIVES[0], {"metric": "effective_nodes"}]},
          "error: objectives[1] must be a mapping of metric and direction but got {'metric': 'effective_nodes'}."),
+        # A tie-break belongs to one objective: with several, the Pareto front ranks the trials.
+        ({"objectives": [{**OBJECTIVES[0], "tie_break_metric": "val/loss"}, OBJECTIVES[1]]},
+         "error: objectives[0] must be a mapping of metric and direction but got {'metric': 'val/pref_acc', "
+         "'direction': 'maximize', 'tie_break_metric': 'val/loss'}."),
         ({"objective": {"metric": "val/loss"}},
          "error: objective must be absent when objectives is given (one or several objectives) but got "
          "{'metric': 'val/loss'}."),
@@ -78,6 +82,20 @@ def test_objectives_whose_directions_differ_from_the_stored_studys_fail_in_one_l
     assert main(["--config", str(sweep)]) == 2
     assert capsys.readouterr().err == ("error: objectives' directions must be the stored study's ['maximize', "
                                        "'maximize'] but got ['maximize', 'minimize'].\n")
+
+
+@pytest.mark.usefixtures("in_tmp_path")
+def test_one_objective_in_the_other_direction_than_the_stored_studys_fails_in_one_line(tmp_path, capsys):
+    sweep = write_sweep(tmp_path, "single", 2)
+    sweep.write_text(yaml.safe_dump({**yaml.safe_load(sweep.read_text()),
+                                     "objective": {"metric": "val/loss", "direction": "minimize"}}))
+    storage = tmp_path / "mlruns" / "optuna" / "single.journal"
+    storage.parent.mkdir(parents=True)
+    optuna.create_study(study_name="single", direction="maximize", storage=optuna.storages.JournalStorage(
+        optuna.storages.journal.JournalFileBackend(str(storage))))
+    assert main(["--config", str(sweep)]) == 2
+    assert capsys.readouterr().err == ("error: objective.direction must be 'maximize' (the stored study's) but got "
+                                       "'minimize'.\n")
 
 
 @pytest.mark.usefixtures("in_tmp_path")

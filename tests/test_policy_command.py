@@ -16,6 +16,7 @@ from mlflow.tracking import MlflowClient
 
 from conftest import CARTPOLE, REPO, tiny_cli_args
 from ddt_lightning.policy.command import main
+from ddt_lightning.policy.config import load_policy_config
 from ddt_lightning.policy.runs import Parent, create_child, setting_differences
 
 POLICY_CARTPOLE = REPO / "configs" / "policy_cartpole.yaml"
@@ -154,13 +155,24 @@ def test_results_json_holds_every_per_seed_number_and_the_aggregates_the_parent_
 
 
 @pytest.mark.slow
-def test_two_workers_give_each_run_the_results_it_gets_in_process(tiny_reward, smoke):
+def test_two_workers_give_each_run_the_results_it_gets_in_process(tiny_reward, smoke, monkeypatch):
     import contextlib
     import io
 
+    from ddt_lightning.policy import launcher
+
     before = {p.info.run_id for p in policy_runs(tiny_reward)[1]}
+    waited_on = []
+
+    def counting_wait(connections, timeout=None):
+        waited_on.append(len(connections))
+        return real_wait(connections, timeout=timeout)
+
+    real_wait = launcher.wait
+    monkeypatch.setattr(launcher, "wait", counting_wait)
     with contextlib.redirect_stdout(io.StringIO()):
         assert call(tiny_reward, "--variants", "true,soft", "--seeds", "2", "--workers", "2") == 0
+    assert max(waited_on) == 2  # four runs, never more than two worker processes at once
     (parent,) = [p for p in policy_runs(tiny_reward)[1] if p.info.run_id not in before]
     _, parent, children = family(tiny_reward, parent.info.run_id)
     assert parent.info.status == "FINISHED" and len(children) == 4
@@ -172,6 +184,10 @@ def test_two_workers_give_each_run_the_results_it_gets_in_process(tiny_reward, s
     assert sorted(in_workers) == [("soft", 0), ("soft", 1), ("true", 0), ("true", 1)]
     for key in (("true", 0), ("soft", 0)):
         assert in_workers[key]["true_returns"] == in_process[key]["true_returns"]
+    # The random floor is drawn once per training seed, each with that seed.
+    floors = artifact_json(parent, "policy/results.json")["random"]
+    assert [floor["seed"] for floor in floors] == [0, 1]
+    assert floors[0]["true_returns"] != floors[1]["true_returns"]
 
 
 @pytest.mark.slow
@@ -462,12 +478,46 @@ def test_a_linear_schedule_goes_from_start_at_the_first_update_to_end_at_the_las
     ("ppo: {stats_window_size: 0}\n", "ppo.stats_window_size must be an integer >= 1 but got 0."),
     ("ppo: {normalize_advantage: 'no'}\n", "ppo.normalize_advantage must be true or false but got 'no'."),
     ("ppo: {target_kl: 0}\n", "ppo.target_kl must be null or a number > 0 but got 0."),
+    # Each range's own end: gamma 0 discounts everything, gae_lambda above 1 and a negative vf_coef train wrongly.
+    ("ppo: {gamma: 0}\n", "ppo.gamma must be a number in (0, 1] but got 0."),
+    ("ppo: {gae_lambda: 1.5}\n", "ppo.gae_lambda must be a number in [0, 1] but got 1.5."),
+    ("ppo: {max_grad_norm: 0}\n", "ppo.max_grad_norm must be a finite number > 0 but got 0."),
+    ("ppo: {vf_coef: -1}\n", "ppo.vf_coef must be a number >= 0 but got -1."),
+    # SB3's n_steps default (2048) when the config leaves it out.
+    ("ppo: {n_envs: 1, batch_size: 4096}\n", "ppo.batch_size must be <= n_envs * n_steps = 2048 but got 4096."),
+    # The last training reset seed (5 seeds x 8 envs: 0..11) is refused too, not only the ones below it.
+    ("eval: {episodes: 20, seed: 11}\n",
+     "eval.seed must be an integer >= 12 (past the training envs' reset seeds 0..11) but got 11."),
+    ("eval: {episodes: 0, seed: 100}\n", "eval.episodes must be an integer >= 1 but got 0."),
+    ("method: planning\nhorizon: 0\n", "horizon must be an integer >= 1 but got 0."),
 ])
 def test_a_bad_config_value_is_one_line(text, message, tmp_path, capsys):
     path = tmp_path / "policy.yaml"
     path.write_text(text)
     status = main(["--config", str(path), "--reward-ckpt", str(tmp_path / "none.ckpt")])
     assert (status, capsys.readouterr().err) == (2, f"error: {message}\n")
+
+
+def test_each_variant_trains_on_its_own_reward_and_reading_and_is_judged_by_it(tiny_reward, tmp_path):
+    from ddt_lightning.policy.training import RunJob, training_env
+    from ddt_lightning.reward import LearnedRewardVecEnvWrapper
+
+    config = load_policy_config(tiny_reward.config)
+    job = lambda variant: RunJob(variant, 0, config, {"tree": str(tiny_reward.checkpoint)}, {},  # noqa: E731
+                                 tiny_reward.uri, "run", str(tmp_path))
+    soft, hard, true = (training_env(job(variant)) for variant in ("soft", "hard", "true"))
+    assert isinstance(soft, LearnedRewardVecEnvWrapper) and soft.hard is False
+    assert isinstance(hard, LearnedRewardVecEnvWrapper) and hard.hard is True
+    assert not isinstance(true, LearnedRewardVecEnvWrapper)
+    assert [job(variant).judge for variant in ("true", "soft", "hard", "mlp")] == ["tree", "tree", "tree", "mlp"]
+    for venv in (soft, hard, true):
+        venv.close()
+
+
+def test_an_unquoted_true_variant_reads_as_the_name_true(tmp_path):
+    path = tmp_path / "policy.yaml"
+    path.write_text("variants: [true, soft]\n")  # YAML reads an unquoted true as a boolean
+    assert load_policy_config(path).variants == ("true", "soft")
 
 
 def test_an_undefined_percent_of_true_is_written_as_null():

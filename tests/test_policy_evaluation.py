@@ -14,7 +14,7 @@ from gymnasium.envs.classic_control import CartPoleEnv
 from ddt_lightning.data.rewards import CartPoleUprightReward, TrueReward
 from ddt_lightning.policy.envs import TrueRewardWrapper, make_true_env
 from ddt_lightning.policy.evaluation import (
-    Episodes, RandomPolicy, StateBox, evaluate, out_of_range_share, rollout, score_episodes,
+    Episodes, Evaluation, RandomPolicy, StateBox, evaluate, out_of_range_share, rollout, sb3_policy, score_episodes,
 )
 
 
@@ -58,6 +58,42 @@ def test_each_step_scores_the_state_it_was_taken_in_and_the_state_after_the_last
     assert scored.true_returns == (10 + 11 + 12, 10 + 11 + 12)  # the env's rewards
     assert scored.learned_returns == (2 * (0 + 1 + 2),) * 2  # the learned reward of states 0, 1 and 2
     assert scored.out_of_range_share == pytest.approx(1 / 3)  # state 2 of 0, 1, 2
+
+
+def test_an_env_that_has_ended_is_not_stepped_while_the_others_run_on():
+    envs = [Counter(2), Counter(3)]
+    episodes = rollout(envs, lambda observations: np.zeros(len(observations), np.int64), seeds=[0, 1], max_steps=5)
+    assert episodes.valid.tolist() == [[True, True, False, False, False], [True, True, True, False, False]]
+    assert episodes.rewards.sum(1).tolist() == [10 + 11, 10 + 11 + 12]
+    assert [env.t for env in envs] == [2, 3]
+
+
+def test_an_sb3_model_is_asked_for_its_deterministic_action():
+    class Model:
+        def predict(self, observations, deterministic=False):
+            return np.full(len(observations), deterministic), None
+
+    assert sb3_policy(Model())(np.zeros((2, 4))).tolist() == [True, True]
+
+
+def test_an_evaluation_comes_back_from_its_dict_as_it_was():
+    evaluation = Evaluation((1.0, 2.0), (3.0, 4.0), 0.25)
+    assert Evaluation.from_dict(evaluation.to_dict()) == evaluation
+
+
+def test_the_training_box_spans_the_training_split_alone():
+    from conftest import tiny_data_settings
+    from ddt_lightning.data import GymPreferenceDataModule
+    from ddt_lightning.diagnostics.held_out import held_out_data
+    from ddt_lightning.policy.evaluation import training_box
+
+    datamodule = GymPreferenceDataModule(**{**tiny_data_settings(), "cache_dir": None})
+    data = held_out_data(datamodule)
+    flat = data.trajectories.states.flatten(1)
+    train = flat[data.train_states]
+    box = training_box(datamodule)
+    assert box == StateBox(tuple(train.min(0).values.tolist()), tuple(train.max(0).values.tolist()))
+    assert box != StateBox.of(flat)  # the held-out states reach further: the test has teeth
 
 
 class FirstEntry(TrueReward):

@@ -12,6 +12,7 @@ from ddt_lightning.envs.mnist_gridworld import MOVES, MNISTGridworldEnv
 from ddt_lightning.policy.planning import (
     ENV_SETTINGS,
     GridDynamics,
+    GridPlanResult,
     plan_on_learned_reward,
     policy_values,
     random_policy_values,
@@ -166,6 +167,21 @@ def test_a_reversed_reward_plans_worse_than_random():
     assert list(columns) == ["seed", "optimal", "soft", "pct_optimal/soft", "random", "pct_optimal/random"]
     assert all(len(column) == 30 for column in columns.values())
     assert columns["pct_optimal/soft"][4] == pytest.approx(100 * columns["soft"][4] / columns["optimal"][4])
+
+
+def test_the_hard_plan_is_made_on_the_hard_reward():
+    result = plan_on_learned_reward(bar_digit, lambda images: -bar_digit(images), num_grids=10, grid_size=5,
+                                    max_steps=20, images=IMAGES, labels=LABELS)
+    assert np.array_equal(result.soft, result.optimal)
+    assert (result.hard < result.random).all()
+
+
+def test_a_grid_whose_optimal_value_is_not_positive_has_no_percent_and_is_left_out_of_the_mean():
+    result = GridPlanResult(optimal=np.array([0.0, 10.0, -2.0]), soft=np.array([-3.0, 5.0, -4.0]), hard=None,
+                            random=np.array([-1.0, 2.0, -8.0]), seeds=np.arange(3), seconds=0.0)
+    percent = result.percent(result.soft)
+    assert np.isnan(percent[0]) and np.isnan(percent[2]) and percent[1] == 50.0
+    assert result.summary()["pct_optimal/soft"] == 50.0 and result.summary()["pct_optimal/random"] == 20.0
 
 
 def test_each_distinct_cell_image_is_scored_once_in_one_batch():

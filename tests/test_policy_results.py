@@ -8,7 +8,7 @@ import torch
 from ddt_lightning.diagnostics.reliance import reliance_findings
 from ddt_lightning.policy.evaluation import Evaluation
 from ddt_lightning.policy.misalignment import misalignment_rows, misalignment_sentence, reliance_of
-from ddt_lightning.policy.results import aggregate, aggregate_metrics, soft_beats_hard, summary_table
+from ddt_lightning.policy.results import RunResult, aggregate, aggregate_metrics, soft_beats_hard, summary_table
 
 
 def seeds(*returns: float, learned: float = 0.0, outside: float = 0.0) -> list[Evaluation]:
@@ -50,10 +50,20 @@ def test_the_parent_metrics_and_the_table_read_the_same_aggregates():
     metrics = aggregate_metrics(rows, 0.78)
     assert metrics["agg/soft/iqm"] == rows["soft"].iqm and metrics["agg/p_soft_beats_hard"] == 0.78
     assert {f"agg/hard/{key}" for key in ("iqm", "ci_low", "ci_high", "pct_true")} <= set(metrics)
+    assert metrics["agg/soft/out_of_range_share"] == 0.5 and metrics["agg/soft/learned_iqm"] == 0.0
     lines = summary_table(rows, 0.78).splitlines()
     soft = next(line for line in lines if line.startswith("soft"))
+    # variant, IQM, [CI low, CI high], % of true, learned return, out of range, seeds.
     assert soft.split()[1] == "185.0" and f"{rows['soft'].pct_true:.1f}" in soft
+    assert soft.split()[-3:] == ["0.0", "50.0%", "4"]
     assert lines[-1] == "P(soft beats hard) = 0.78"
+
+
+def test_the_out_of_range_share_is_the_mean_over_seeds_and_a_run_result_round_trips():
+    two = [Evaluation((1.0,), (0.0,), 0.2), Evaluation((3.0,), (0.0,), 0.6)]
+    assert aggregate({"soft": two}, two)["soft"].out_of_range_share == pytest.approx(0.4)
+    result = RunResult("soft", 3, "run", two[0], (64, 128), (9.0, 11.0), "", seconds=1.5, env_steps_per_s=300.0)
+    assert RunResult.from_dict(result.to_dict()) == result
 
 
 def cartpole_reliance(learned_position: float, true_position: float = 0.4, true_box_position: float | None = None):
@@ -105,6 +115,20 @@ def test_the_misalignment_sentence_joins_the_flag_and_the_side_start_outcome():
     table = {row[0]: row for row in misalignment_rows({"tree": reliance}, rows)}
     assert table["soft"][2] == "ignores cart_position, the true reward uses it" and table["soft"][3].startswith("9.0")
     assert table["true"][1] == "cart_position 0.40, pole_angle 0.60"
+
+
+def test_the_mlp_row_shows_the_mlps_reliance_and_the_sentence_counts_only_the_tree_policies():
+    rows = aggregate({"true": seeds(172, 172, 172), "soft": seeds(9, 9, 9, outside=0.6),
+                      "mlp": seeds(50, 50, 50, outside=0.9)}, seeds(10, 10, 10))
+    tree, mlp = reliance_of(cartpole_reliance(0.02)), reliance_of(cartpole_reliance(0.35))
+    table = {row[0]: row for row in misalignment_rows({"tree": tree, "mlp": mlp}, rows)}
+    assert table["mlp"][1] == "cart_position 0.35, pole_angle 0.65" and table["mlp"][2] == "-"
+    assert table["soft"][1] == "cart_position 0.02, pole_angle 0.98"
+    # The sentence is the tree's: the MLP policy (and its 90% of states out of range) is not among those trained on it.
+    assert misalignment_sentence(tree, rows, "side") == (
+        "The learned reward ignores cart_position; policies trained on it from the side start reach 9.0 (soft) of "
+        "the true-reward policy's 172.0 (IQM true return); up to 60% of the states they visit lie outside the "
+        "reward's training range.")
 
 
 def test_the_learned_return_is_aggregated_from_the_learned_returns_and_the_std_is_the_populations():

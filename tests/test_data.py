@@ -342,6 +342,26 @@ def test_eval_loader_shards_pairs_then_trajectories_without_repeats(num_processe
     assert sorted(seen_trajectories) == [0.0, 6.0, 12.0]
 
 
+def test_each_epoch_shuffles_afresh_and_an_epoch_repeats_its_own_order():
+    from ddt_lightning.data.batches import ShuffledIndexBatches
+
+    sampler = ShuffledIndexBatches(num_items=8, batch_size=8, seed=0)
+    orders = []
+    for epoch in (0, 1, 0):
+        sampler.set_epoch(epoch)
+        (batch,) = list(sampler)
+        orders.append(batch.tolist())
+    assert all(sorted(order) == list(range(8)) for order in orders)
+    assert orders[0] != orders[1] and orders[0] == orders[2]  # 1 in 40,320 that two epochs agree by chance
+
+
+def test_a_trajectory_batch_holds_the_summed_true_rewards():
+    batch = TrajectoryBatches(toy_trajectories(), torch.arange(3))[[0, 1]]
+    # Trajectory 0 is states 0..5 (its rewards sum to 15), trajectory 1 states 6..9 of its 6 padded steps (30).
+    assert batch["true_returns"].tolist() == [15.0, 30.0]
+    assert batch["mask"].sum(1).tolist() == [6, 4]
+
+
 def test_a_process_whose_share_of_pairs_is_empty_gets_no_batch():
     from ddt_lightning.data.batches import ShuffledIndexBatches
 

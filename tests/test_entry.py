@@ -171,6 +171,15 @@ def test_the_package_offers_its_public_names():
         ddt_lightning.nothing  # noqa: B018
 
 
+
+def test_dir_lists_the_public_names_before_any_is_imported():
+    # A fresh interpreter: no public name has been looked up yet, so each is still only an export.
+    code = "import ddt_lightning, sys; print(set(ddt_lightning.__all__) <= set(dir(ddt_lightning)), " \
+           "'ddt_lightning.tree' in sys.modules)"
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, cwd=REPO)
+    assert result.stdout.split() == ["True", "False"]
+
+
 def test_a_commands_help_description_is_its_whole_first_paragraph_in_plain_text(capsys):
     from ddt_lightning.label.command import build_parser
 

@@ -27,11 +27,12 @@ def test_torch_threads_sets_and_restores_the_thread_count() -> None:
     original = torch.get_num_threads()
     try:
         torch.set_num_threads(3)  # a count the callback neither sets nor could restore by chance
-        callback = TorchThreads(num_threads=1)
-        callback.setup(None, None, "fit")
-        assert torch.get_num_threads() == 1
-        callback.teardown(None, None, "fit")
-        assert torch.get_num_threads() == 3
+        for count in (1, 2):
+            callback = TorchThreads(num_threads=count)
+            callback.setup(None, None, "fit")
+            assert torch.get_num_threads() == count
+            callback.teardown(None, None, "fit")
+            assert torch.get_num_threads() == 3
     finally:
         torch.set_num_threads(original)
 

@@ -157,6 +157,35 @@ def test_a_sweep_silences_lightning_unless_verbose_and_restores_it_after(lightni
     assert lightning_messages == []  # and after the sweep, fit's banners are off again
 
 
+def test_a_sweep_sets_optunas_verbosity_and_mlflows_store_logger_and_restores_both():
+    import optuna
+
+    store = logging.getLogger(quiet.MLFLOW_STORE_LOGGER)
+    verbosity, level = optuna.logging.get_verbosity(), store.level
+    try:
+        optuna.logging.set_verbosity(optuna.logging.DEBUG)
+        store.setLevel(logging.DEBUG)
+        with quiet.sweep_console(verbose=False):
+            # MLflow's "Creating initial MLflow database tables" lines are INFO: a quiet sweep leaves them out.
+            assert (optuna.logging.get_verbosity(), store.level) == (optuna.logging.WARNING, logging.WARNING)
+        assert (optuna.logging.get_verbosity(), store.level) == (optuna.logging.DEBUG, logging.DEBUG)
+        with quiet.sweep_console(verbose=True):
+            assert (optuna.logging.get_verbosity(), store.level) == (optuna.logging.INFO, logging.INFO)
+    finally:
+        optuna.logging.set_verbosity(verbosity)
+        store.setLevel(level)
+
+
+def test_fit_ignores_the_known_lightning_warnings():
+    known = quiet.LIGHTNING_WARNINGS[5]
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        quiet.fit_console()
+        warnings.warn_explicit(EXAMPLES[known], known.category_class(), filename="f.py", lineno=1,
+                               module=_module_of(known))
+    assert caught == []
+
+
 def test_a_command_console_drops_the_loggers_experiment_notice_that_fit_shows(lightning_messages, tmp_path):
     from ddt_lightning.tracking import MLFlowLogger
 

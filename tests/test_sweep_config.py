@@ -8,6 +8,7 @@ from pathlib import Path
 
 import optuna
 import pytest
+import torch
 import yaml
 from optuna.distributions import FloatDistribution, IntDistribution
 from optuna.trial import TrialState
@@ -350,6 +351,55 @@ def test_journal_trial_with_a_stale_heartbeat_is_failed_and_retried_with_its_par
     assert [t.state for t in trials] == [TrialState.RUNNING, TrialState.FAIL, TrialState.WAITING]
     assert trials[2].params == trials[1].params
     assert trials[2].system_attrs["failed_trial"] == dead.number
+
+
+def test_a_stale_check_fails_only_running_trials_that_beat_once_and_retries_at_most_max_retry_times(tmp_path):
+    settings = StorageSettings(url=str(tmp_path / "study.journal"), heartbeat_interval=1, grace_period=30,
+                               max_retry=0)
+    storage = open_storage(settings, "stale")
+    study = optuna.create_study(storage=storage, study_name="stale")
+    earlier = study.ask()
+    study.tell(earlier, state=TrialState.FAIL)  # failed before: not this check's to report again
+    study.ask()  # this one has not beaten yet: its worker is still starting
+    dead = study.ask()
+    storage.set_trial_system_attr(trial_id(storage, "stale", dead.number), JOURNAL_HEARTBEAT_ATTR, time.time() - 100)
+    seen = []
+    assert fail_stale_trials(study, storage, settings, on_failed=lambda t: seen.append(t.number)) == [dead.number]
+    assert seen == [dead.number]
+    # max_retry 0: the dead trial is failed and not retried.
+    assert [t.state for t in study.get_trials()] == [TrialState.FAIL, TrialState.RUNNING, TrialState.FAIL]
+
+
+def test_a_heartbeat_block_beats_while_it_runs(tmp_path):
+    from ddt_lightning.sweep.storage import heartbeat
+
+    storage = open_storage(StorageSettings(url=str(tmp_path / "study.journal")), "beat")
+    trial = optuna.create_study(storage=storage, study_name="beat").ask()
+    number = trial_id(storage, "beat", trial.number)
+    with heartbeat(storage, number, 0.01):
+        deadline = time.monotonic() + 30
+        while JOURNAL_HEARTBEAT_ATTR not in storage.get_trial(number).system_attrs and time.monotonic() < deadline:
+            time.sleep(0.01)
+    assert JOURNAL_HEARTBEAT_ATTR in storage.get_trial(number).system_attrs
+
+
+def test_an_sqlite_storage_is_locked_beside_its_database_file(tmp_path, monkeypatch):
+    from ddt_lightning.sweep.storage import storage_lock
+
+    monkeypatch.chdir(tmp_path / "..")  # not the database's folder: a relative lock path would land here
+    with storage_lock(f"sqlite:///{tmp_path}/optuna.db", "study"):
+        assert (tmp_path / "optuna.lock").exists()
+
+
+def test_the_sanity_check_epochs_values_never_score_a_trial(tmp_path):
+    from types import SimpleNamespace
+
+    epochs = EpochMetrics(load_sweep_config(write_sweep(tmp_path)).objective)
+    metrics = {"val/pref_acc": torch.tensor(0.9), "val/loss": torch.tensor(0.3)}
+    epochs.on_validation_end(SimpleNamespace(sanity_checking=True, callback_metrics=metrics), None)
+    assert epochs.history == []
+    epochs.on_validation_end(SimpleNamespace(sanity_checking=False, callback_metrics=metrics), None)
+    assert epochs.history == [pytest.approx((0.9, 0.3))]
 
 
 

@@ -49,6 +49,9 @@ def test_a_two_trial_sweep_prints_a_line_per_trial_and_the_summary(tmp_path):
     verbose = _sweep(tmp_path, "--config", str(sweep), "--n-trials", "3", "--verbose")
     for expected in ("GPU available", "Restoring states from the checkpoint", "Test metric", "trial 2 COMPLETE"):
         assert any(expected in line for line in verbose), (expected, "\n".join(verbose))
+    # Trials that finished before this sweep started count towards the bar but get no line.
+    assert [line.split()[:3] for line in verbose if line.startswith("trial ") and "val/pref_acc=" in line] == [
+        ["trial", "2", "COMPLETE"]]
 
 
 def _imported(folder: Path, argv: list[str]) -> tuple[int, set[str]]:

@@ -391,6 +391,34 @@ def test_an_sqlite_storage_is_locked_beside_its_database_file(tmp_path, monkeypa
         assert (tmp_path / "optuna.lock").exists()
 
 
+@pytest.mark.usefixtures("in_tmp_path")  # the base config's store, sqlite:///mlruns/mlflow.db, lands in tmp_path
+def test_a_rerun_marks_an_ended_parent_run_running_again(tmp_path):
+    from mlflow.tracking import MlflowClient
+
+    from ddt_lightning.sweep.runs import reopen_parent_run
+
+    sweep = load_sweep_config(write_sweep(tmp_path))
+    tracking = MlflowClient(sweep.tracking_uri)
+    run_id = tracking.create_run(tracking.create_experiment("unit")).info.run_id
+    tracking.set_terminated(run_id, "FAILED")
+    reopen_parent_run(sweep, run_id)
+    assert tracking.get_run(run_id).info.status == "RUNNING"
+    reopen_parent_run(sweep, run_id)  # already running: stays so
+    assert tracking.get_run(run_id).info.status == "RUNNING"
+
+
+def test_the_study_figures_of_several_objectives_plot_the_first(monkeypatch):
+    from ddt_lightning.sweep import runs
+
+    targets = []
+    monkeypatch.setattr(runs, "study_figures", lambda study, metric, target: targets.append(target) or {})
+    assert runs._log_study_figures(None, "run", None, "val/pref_acc", several=True) == []
+    trial = optuna.trial.create_trial(values=[0.9, 5.0], distributions={}, params={})
+    assert targets[0](trial) == 0.9
+    runs._log_study_figures(None, "run", None, "val/pref_acc")
+    assert targets[1] is None  # one objective: Optuna's own target, the trial's value
+
+
 def test_the_sanity_check_epochs_values_never_score_a_trial(tmp_path):
     from types import SimpleNamespace
 

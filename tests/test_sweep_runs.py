@@ -99,9 +99,11 @@ def test_four_trials_make_one_parent_and_four_children_with_params_metrics_and_f
         assert float(run.data.params["lr"]) == pytest.approx(trial.params["model.lr"])
         assert float(run.data.params["weight_decay"]) == pytest.approx(trial.params["model.weight_decay"])
         assert float(run.data.params["balance_penalty"]) == trial.params["model.balance_penalty"]
+        assert float(run.data.params["sweep.model.lr"]) == pytest.approx(trial.params["model.lr"])
         history = [m.value for m in client.get_metric_history(run.info.run_id, "val/pref_acc")]
         assert len(history) == 2  # one per epoch
         assert trial.value == pytest.approx(max(history))  # a trial scores its best epoch
+        assert run.data.metrics["sweep/objective"] == pytest.approx(trial.value)  # the compare view's score
         artifacts = {a.path for a in client.list_artifacts(run.info.run_id)}
         assert "config.yaml" in artifacts and any(p.startswith("best-epoch=") for p in artifacts)
     # Every child has the same param and metric names, so MLflow's compare view lines them up.

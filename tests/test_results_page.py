@@ -183,6 +183,9 @@ def test_missing_values_read_not_measured_and_unknown_sections_are_shown() -> No
                         "new_benchmark": {"command": "python -m benchmarks.new", "speed": {"pairs_per_s": 1234.5}}})
     assert "| held-out preference accuracy `test/pref_acc` | 0.970 | ≥ 0.95 | met |" in page
     assert "| process start to the end of fit | not measured | < 60 s |  |" in page
+    # A value that is not a number is no measure either: it reads as not measured (formatting it would fail).
+    odd = render_page({"cartpole_fit": {"metrics": {"test/pref_acc": "n/a"}}})
+    assert "| held-out preference accuracy `test/pref_acc` | not measured | ≥ 0.95 |  |" in odd
     # A section the script has no view for is still rendered, as a flat table of its values.
     assert "## new_benchmark" in page and "| `speed.pairs_per_s` | 1.23e+03 |" in page
     assert "- Command: `python -m benchmarks.new`" in page

@@ -17,9 +17,9 @@ from mlflow.tracking import MlflowClient
 from conftest import REPO, tiny_data_settings
 from ddt_lightning import entry
 from ddt_lightning.checkpoints import write_reward_checkpoint
+from ddt_lightning.checks import ConfigError
 from ddt_lightning.data.trajectories import PreferencePairs, TrajectorySet
 from ddt_lightning.diagnostics.held_out import HeldOutData, held_out_data
-from ddt_lightning.checks import ConfigError
 from ddt_lightning.distill.command import DEFAULT_EXPERIMENT, main
 from ddt_lightning.distill.config import FitSettings, load_distill_config
 from ddt_lightning.distill.fidelity import fidelity, held_out_pref_acc
@@ -30,6 +30,7 @@ from ddt_lightning.policy.runs import experiment_name
 from ddt_lightning.reward import load_reward
 from ddt_lightning.reward_nets import RewardNet
 from ddt_lightning.tree import SoftDecisionTree
+from test_preference import nll  # the Bradley-Terry loss of one pair, written out
 
 DISTILL_CARTPOLE = REPO / "configs" / "distill_cartpole.yaml"
 DISTILL_MNIST = REPO / "configs" / "distill_mnist_digits.yaml"
@@ -132,8 +133,7 @@ def test_teacher_preferences_label_each_pair_by_the_teachers_returns(settings, l
     assert objective.prepare(PowerReward(power=1), SoftDecisionTree(1, reward_range=(0.0, 2.0)), line_data()) == 1
     assert objective.labels.tolist() == pytest.approx([label])
     # The teacher itself as the student: returns differ by -4, so the loss is the cross-entropy of sigmoid(-4).
-    p = 1 / (1 + math.exp(4.0))
-    expected = -(label * math.log(p) + (1 - label) * math.log(1 - p))
+    expected = nll(-4.0, label)
     assert float(objective.loss(PowerReward(power=1), None)) == pytest.approx(expected, rel=1e-5)
     assert float(objective.loss(PowerReward(power=1), torch.tensor([0]))) == pytest.approx(expected, rel=1e-5)
 
@@ -156,12 +156,8 @@ def test_teacher_preferences_over_two_pairs_a_tie_is_half_and_a_batch_reads_its_
     assert objective.labels.tolist() == pytest.approx(labels)
     assert objective.used_temperature == (None if settings else pytest.approx(1.5))
 
-    def cross_entropy(label: float, difference: float) -> float:
-        p = 1 / (1 + math.exp(-difference))
-        return -(label * math.log(p) + (1 - label) * math.log(1 - p))
-
     # The teacher itself as the student: return differences -4 and 0.
-    first, second = cross_entropy(labels[0], -4.0), cross_entropy(labels[1], 0.0)
+    first, second = nll(-4.0, labels[0]), nll(0.0, labels[1])
     assert float(objective.loss(PowerReward(power=1), None)) == pytest.approx((first + second) / 2, rel=1e-5)
     assert float(objective.loss(PowerReward(power=1), torch.tensor([1]))) == pytest.approx(math.log(2), rel=1e-5)
     assert float(objective.loss(PowerReward(power=1), torch.tensor([0]))) == pytest.approx(first, rel=1e-5)

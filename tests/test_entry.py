@@ -171,7 +171,6 @@ def test_the_package_offers_its_public_names():
         ddt_lightning.nothing  # noqa: B018
 
 
-
 def test_dir_lists_the_public_names_before_any_is_imported():
     # A fresh interpreter: no public name has been looked up yet, so each is still only an export.
     code = "import ddt_lightning, sys; print(set(ddt_lightning.__all__) <= set(dir(ddt_lightning)), " \

@@ -373,13 +373,13 @@ def test_a_stale_check_fails_only_running_trials_that_beat_once_and_retries_at_m
 def test_a_heartbeat_block_beats_while_it_runs(tmp_path):
     from ddt_lightning.sweep.storage import heartbeat
 
+    from test_sweep_runs import wait_for_running_trial
+
     storage = open_storage(StorageSettings(url=str(tmp_path / "study.journal")), "beat")
-    trial = optuna.create_study(storage=storage, study_name="beat").ask()
-    number = trial_id(storage, "beat", trial.number)
+    study = optuna.create_study(storage=storage, study_name="beat")
+    number = trial_id(storage, "beat", study.ask().number)
     with heartbeat(storage, number, 0.01):
-        deadline = time.monotonic() + 30
-        while JOURNAL_HEARTBEAT_ATTR not in storage.get_trial(number).system_attrs and time.monotonic() < deadline:
-            time.sleep(0.01)
+        wait_for_running_trial(study, lambda trial: JOURNAL_HEARTBEAT_ATTR in trial.system_attrs, 30, 0.01)
     assert JOURNAL_HEARTBEAT_ATTR in storage.get_trial(number).system_attrs
 
 
